@@ -1,0 +1,69 @@
+"""Helpers shared by the subcommands: loading with clear errors, progress, reports."""
+from __future__ import annotations
+
+import contextlib
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import click
+
+from ..errors import OptionError
+from ..fileio import write_json_atomic
+from ..mesh import Mesh, load_mesh, require
+
+# Reusable click types: existence is checked by our loader so the message names the file.
+PATH = click.Path(dir_okay=False, path_type=Path)
+OUT_DIR = click.Path(file_okay=False, path_type=Path)
+
+quiet_option = click.option("--quiet", "-q", is_flag=True, help="No progress output (for scripts).")
+
+
+def load_checked(path: Path, *, closed: bool = False, manifold: bool = False) -> Mesh:
+    """Load a mesh and enforce a stage's requirements (raises MeshError naming the file)."""
+    mesh = load_mesh(path)
+    if closed or manifold:
+        require(mesh, closed=closed, manifold=manifold)
+    return mesh
+
+
+def check_output_path(out: Path, allowed: tuple[str, ...]) -> None:
+    """Reject an output path with a suffix we cannot write, before any work is done."""
+    if out.suffix.lower() not in allowed:
+        raise OptionError(f"cannot write '{out.suffix or '(no suffix)'}' files (use one of {', '.join(allowed)})", str(out))
+
+
+def write_report(path: Path | None, data: dict) -> None:
+    if path is not None:
+        write_json_atomic(path, data)
+
+
+@contextlib.contextmanager
+def progress_bar(label: str, quiet: bool = False) -> Iterator:
+    """Yield a ``progress(done, total, message)`` callback rendered with rich on stderr."""
+    if quiet or not sys.stderr.isatty():
+        last = {"msg": None}
+
+        def cb(done: int, total: int, message: str = "") -> None:
+            if quiet:
+                return
+            # non-interactive: one line per distinct message, no bar redraws
+            if message and message != last["msg"]:
+                click.echo(f"{label}: {message}", err=True)
+                last["msg"] = message
+
+        yield cb
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(
+        TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[msg]}"), TimeElapsedColumn(),
+        transient=False, console=Console(stderr=True), redirect_stdout=False,
+    ) as prog:
+        task = prog.add_task(label, total=1, msg="")
+
+        def cb(done: int, total: int, message: str = "") -> None:
+            prog.update(task, completed=done, total=max(total, 1), msg=message)
+
+        yield cb

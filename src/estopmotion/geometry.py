@@ -1,0 +1,343 @@
+"""Vectorised geometry kernels over ``(V, F)`` arrays.
+
+``V`` is ``(n, 3) float64``, ``F`` is ``(m, 3) int64``.  No function here loops over vertices
+or faces in Python.  Edge convention: the edge of face ``f`` at slot ``k`` joins
+``F[f, k]`` and ``F[f, (k + 1) % 3]``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+
+# ----------------------------------------------------------------------------------------
+# faces and vertices
+
+
+def face_cross(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Unnormalised face normals ``(v2 - v1) x (v3 - v1)``; length is twice the area."""
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    return np.cross(b - a, c - a)
+
+
+def face_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Triangle areas, ``(m,)``."""
+    return 0.5 * np.linalg.norm(face_cross(V, F), axis=1)
+
+
+def face_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Unit face normals, ``(m, 3)`` (zero for degenerate faces)."""
+    c = face_cross(V, F)
+    n = np.linalg.norm(c, axis=1, keepdims=True)
+    return np.divide(c, n, out=np.zeros_like(c), where=n > 0)
+
+
+def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals, ``(n, 3)``."""
+    c = face_cross(V, F)
+    N = np.zeros_like(V)
+    for k in range(3):  # three scatter-adds, not a loop over elements
+        np.add.at(N, F[:, k], c)
+    n = np.linalg.norm(N, axis=1, keepdims=True)
+    return np.divide(N, n, out=np.zeros_like(N), where=n > 0)
+
+
+def face_centroids(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    return V[F].mean(axis=1)
+
+
+def internal_angles(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Corner angles ``(m, 3)``: angle at ``F[f, k]``."""
+    P = V[F]
+    out = np.empty(F.shape, dtype=np.float64)
+    for k in range(3):
+        u = P[:, (k + 1) % 3] - P[:, k]
+        w = P[:, (k + 2) % 3] - P[:, k]
+        out[:, k] = np.arctan2(np.linalg.norm(np.cross(u, w), axis=1), np.einsum("ij,ij->i", u, w))
+    return out
+
+
+def bounding_box_diagonal(V: np.ndarray) -> float:
+    return float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+
+
+# ----------------------------------------------------------------------------------------
+# edges and adjacency
+
+
+@dataclass(frozen=True)
+class EdgeTopology:
+    """Unique undirected edges and their faces.
+
+    Attributes:
+        edges: ``(E, 2)`` vertex pairs with ``edges[:, 0] < edges[:, 1]``.
+        face_edges: ``(m, 3)`` edge index of each face slot.
+        edge_faces: ``(E, 2)`` the first two faces of each edge, ``-1`` where absent.
+        edge_face_count: ``(E,)`` how many faces use the edge (1 boundary, 2 interior, >2
+            non-manifold).
+    """
+
+    edges: np.ndarray
+    face_edges: np.ndarray
+    edge_faces: np.ndarray
+    edge_face_count: np.ndarray
+
+    @property
+    def interior(self) -> np.ndarray:
+        """Indices of edges with exactly two faces."""
+        return np.flatnonzero(self.edge_face_count == 2)
+
+    @property
+    def boundary(self) -> np.ndarray:
+        return np.flatnonzero(self.edge_face_count == 1)
+
+
+def edge_topology(F: np.ndarray) -> EdgeTopology:
+    """Unique edges, face-to-edge and edge-to-face adjacency of a triangle list."""
+    m = len(F)
+    half = np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2)  # slot k: F[k] -> F[k+1]
+    und = np.sort(half, axis=1)
+    edges, inv, counts = np.unique(und, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    face_of_half = np.repeat(np.arange(m), 3)
+    order = np.argsort(inv, kind="stable")
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    ef = np.full((len(edges), 2), -1, dtype=np.int64)
+    ef[:, 0] = face_of_half[order[starts]]
+    two = counts >= 2
+    ef[two, 1] = face_of_half[order[starts[two] + 1]]
+    return EdgeTopology(edges.astype(np.int64), inv.reshape(m, 3).astype(np.int64), ef, counts.astype(np.int64))
+
+
+def unique_edges(F: np.ndarray) -> np.ndarray:
+    """``(E, 2)`` unique undirected edges."""
+    return edge_topology(F).edges
+
+
+def edge_lengths(V: np.ndarray, E: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(V[E[:, 1]] - V[E[:, 0]], axis=1)
+
+
+def vertex_adjacency(F: np.ndarray, n: int) -> sp.csr_matrix:
+    """Symmetric ``n x n`` 0/1 adjacency matrix of the edge graph."""
+    E = unique_edges(F)
+    A = sp.coo_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(n, n))
+    return (A + A.T).tocsr()
+
+
+def connected_components(F: np.ndarray, n: int) -> tuple[int, np.ndarray]:
+    """Number of components among referenced vertices and a label per vertex.
+
+    Unreferenced vertices get label ``-1`` and are not counted.
+    """
+    from scipy.sparse.csgraph import connected_components as cc
+
+    _, labels = cc(vertex_adjacency(F, n), directed=False)
+    used = np.zeros(n, dtype=bool)
+    used[F.ravel()] = True
+    labels = labels.astype(np.int64)
+    uniq, relabel = np.unique(labels[used], return_inverse=True)
+    out = np.full(n, -1, dtype=np.int64)
+    out[used] = relabel.ravel()
+    return len(uniq), out
+
+
+def nonmanifold_vertices(F: np.ndarray, n: int) -> np.ndarray:
+    """Vertices whose incident faces form more than one edge-connected fan (bow-ties).
+
+    Corners ``(f, k)`` are graph nodes; two corners of the same vertex are joined when their
+    faces share an edge through that vertex.  A manifold vertex has one component of corners.
+    """
+    from scipy.sparse.csgraph import connected_components as cc
+
+    topo = edge_topology(F)
+    m = len(F)
+    inner = topo.interior
+    f0, f1 = topo.edge_faces[inner, 0], topo.edge_faces[inner, 1]
+    rows, cols = [], []
+    for end in range(2):
+        v = topo.edges[inner, end]
+        k0 = np.argmax(F[f0] == v[:, None], axis=1)
+        k1 = np.argmax(F[f1] == v[:, None], axis=1)
+        rows.append(3 * f0 + k0)
+        cols.append(3 * f1 + k1)
+    r = np.concatenate(rows)
+    c = np.concatenate(cols)
+    G = sp.coo_matrix((np.ones(len(r)), (r, c)), shape=(3 * m, 3 * m))
+    ncomp, lab = cc(G, directed=False)
+    vert_of_corner = F.ravel()
+    pairs = np.unique(np.stack([vert_of_corner, lab], axis=1), axis=0)
+    fans = np.bincount(pairs[:, 0], minlength=n)
+    return np.flatnonzero(fans > 1)
+
+
+def boundary_loops(F: np.ndarray) -> list[np.ndarray]:
+    """Ordered vertex loops of the open boundary, longest first.
+
+    Boundary half-edges keep the face orientation, so each loop is traversed consistently.
+    The walk runs once over boundary vertices (their count, not the mesh size).
+    """
+    half = np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2)
+    topo = edge_topology(F)
+    bmask = topo.edge_face_count[topo.face_edges.ravel()] == 1
+    bh = half[bmask]
+    if len(bh) == 0:
+        return []
+    nxt = dict(zip(bh[:, 0].tolist(), bh[:, 1].tolist()))
+    loops: list[np.ndarray] = []
+    seen: set[int] = set()
+    for start in bh[:, 0].tolist():
+        if start in seen:
+            continue
+        loop = [start]
+        seen.add(start)
+        cur = nxt.get(start)
+        while cur is not None and cur != start and cur not in seen:
+            loop.append(cur)
+            seen.add(cur)
+            cur = nxt.get(cur)
+        loops.append(np.array(loop, dtype=np.int64))
+    loops.sort(key=len, reverse=True)
+    return loops
+
+
+def dihedral_angles(V: np.ndarray, F: np.ndarray, topo: EdgeTopology | None = None) -> np.ndarray:
+    """Signed dihedral angle per interior edge (``topo.interior`` order), in radians.
+
+    Zero for a flat pair, positive where the surface is convex (the two normals turn away
+    from each other over the edge), i.e. ``pi - interior angle``.
+    """
+    topo = topo or edge_topology(F)
+    inner = topo.interior
+    N = face_normals(V, F)
+    n0, n1 = N[topo.edge_faces[inner, 0]], N[topo.edge_faces[inner, 1]]
+    e = V[topo.edges[inner, 1]] - V[topo.edges[inner, 0]]
+    e /= np.linalg.norm(e, axis=1, keepdims=True)
+    sin = np.einsum("ij,ij->i", np.cross(n0, n1), e)
+    cos = np.einsum("ij,ij->i", n0, n1)
+    ang = np.arctan2(sin, cos)
+    # orient the sign by the edge direction as seen from face 0 (so convex is positive)
+    f0 = topo.edge_faces[inner, 0]
+    a = topo.edges[inner, 0]
+    k = np.argmax(F[f0] == a[:, None], axis=1)
+    forward = F[f0, (k + 1) % 3] == topo.edges[inner, 1]
+    return np.where(forward, ang, -ang)
+
+
+# ----------------------------------------------------------------------------------------
+# volumes and tetrahedra
+
+
+def signed_volume(V: np.ndarray, F: np.ndarray) -> float:
+    """Enclosed volume of a closed, outward-oriented mesh (divergence theorem)."""
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+
+
+def face_tet_volumes(V: np.ndarray, F: np.ndarray, origin: np.ndarray | None = None) -> np.ndarray:
+    """Signed volume of the tetrahedron (origin, v1, v2, v3) per face.
+
+    Summed over a closed mesh this is the enclosed volume whatever ``origin`` is; the thesis'
+    volume energy (4.63) uses one global point (default: the vertex centroid).
+    """
+    o = V.mean(axis=0) if origin is None else np.asarray(origin, dtype=np.float64)
+    a, b, c = V[F[:, 0]] - o, V[F[:, 1]] - o, V[F[:, 2]] - o
+    return np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0
+
+
+def surface_tetrahedra(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Per-face tetrahedra of thesis equation (3.1), ``(m, 4, 3)``.
+
+    ``v4 = (v1 + v2 + v3) / 3 + c / sqrt(|c|)`` with ``c = (v2 - v1) x (v3 - v2)``: the fourth
+    vertex sits above the centroid along the normal at height ``sqrt(2 * area)``, so the
+    tetrahedron scales like the triangle (Liu et al. 2011).
+    """
+    P = V[F]
+    c = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 1])
+    s = np.sqrt(np.linalg.norm(c, axis=1, keepdims=True))
+    v4 = P.mean(axis=1) + np.divide(c, s, out=np.zeros_like(c), where=s > 0)
+    return np.concatenate([P, v4[:, None, :]], axis=1)
+
+
+def tetrahedra_volumes(T: np.ndarray) -> np.ndarray:
+    """Signed volumes of ``(m, 4, 3)`` tetrahedra."""
+    d = T[:, :3] - T[:, 3:4]
+    return np.linalg.det(d) / 6.0
+
+
+def surface_tet_volumes(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Volume of each (3.1) surface tetrahedron: ``area * sqrt(2 area) / 3`` (positive)."""
+    return np.abs(tetrahedra_volumes(surface_tetrahedra(V, F)))
+
+
+# ----------------------------------------------------------------------------------------
+# curvature and operators
+
+
+def gaussian_curvature(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Angle-defect Gaussian curvature per vertex, thesis equation (5.8).
+
+    ``K(v) = 3 (2 pi - sum theta_i) / sum A_i`` (one third of each incident face's area is the
+    vertex's share).  The thesis is silent on boundaries; we use the geodesic-curvature
+    convention ``pi - sum theta_i`` there, so a flat open disk has zero curvature.
+    """
+    n = len(V)
+    ang = internal_angles(V, F)
+    A = face_areas(V, F)
+    sum_ang = np.bincount(F.ravel(), weights=ang.ravel(), minlength=n)
+    sum_area = np.bincount(F.ravel(), weights=np.repeat(A, 3), minlength=n)
+    full = np.full(n, 2 * np.pi)
+    topo = edge_topology(F)
+    bverts = np.unique(topo.edges[topo.boundary])
+    full[bverts] = np.pi
+    return np.divide(3.0 * (full - sum_ang), sum_area, out=np.zeros(n), where=sum_area > 0)
+
+
+def cotangent_laplacian(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
+    """Cotangent Laplacian ``L`` (libigl convention: symmetric, negative semi-definite)."""
+    import igl
+
+    return sp.csr_matrix(igl.cotmatrix(V, F))
+
+
+def mass_matrix(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
+    """Diagonal Voronoi mass matrix (libigl)."""
+    import igl
+
+    return sp.csr_matrix(igl.massmatrix(V, F, igl.MASSMATRIX_TYPE_VORONOI))
+
+
+# ----------------------------------------------------------------------------------------
+# normalisation
+
+
+@dataclass(frozen=True)
+class UnitBox:
+    """Similarity that maps a mesh into the unit bounding box and back.
+
+    ``to_unit(V) = (V - center) * scale`` puts the bounding box's centre at the origin and its
+    longest side at length 1 (the thesis reports distances "within a 1 x 1 x 1 bounding box").
+    """
+
+    center: np.ndarray
+    scale: float
+
+    @classmethod
+    def of(cls, V: np.ndarray) -> "UnitBox":
+        lo, hi = V.min(axis=0), V.max(axis=0)
+        ext = float((hi - lo).max())
+        return cls(center=(lo + hi) / 2.0, scale=1.0 / ext if ext > 0 else 1.0)
+
+    def to_unit(self, V: np.ndarray) -> np.ndarray:
+        return (np.asarray(V) - self.center) * self.scale
+
+    def from_unit(self, V: np.ndarray) -> np.ndarray:
+        return np.asarray(V) / self.scale + self.center
+
+    def length_to_unit(self, d):
+        return np.asarray(d) * self.scale
+
+    def length_from_unit(self, d):
+        return np.asarray(d) / self.scale

@@ -1,0 +1,561 @@
+"""The Mesh value, loading and saving, and validation.
+
+Vertex identity is the file's own: an OBJ's vertices are its ``v`` lines in order and are
+never split along UV or normal seams (trimesh's default loader does split them).  UVs are
+kept per face corner (``UV`` + ``FUV``), so any mesh with the template's connectivity can be
+written back textured with :meth:`Mesh.with_vertices`.
+
+Read: OBJ (own parser), PLY, STL, OFF, GLB/glTF (through trimesh).  Write: OBJ (+ MTL and
+texture), PLY, GLB.  Every write is atomic (see :mod:`estopmotion.fileio`).
+"""
+from __future__ import annotations
+
+import dataclasses
+import io
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import MeshError, first_few
+from .fileio import atomic_path
+
+READ_FORMATS = (".obj", ".ply", ".stl", ".off", ".glb", ".gltf")
+WRITE_FORMATS = (".obj", ".ply", ".glb")
+
+
+@dataclass(frozen=True, eq=False)
+class Material:
+    """A single diffuse material: colour and an optional texture image file."""
+
+    name: str = "material0"
+    diffuse: tuple[float, float, float] = (0.8, 0.8, 0.8)
+    texture: Path | None = None  # absolute path of the image file, if it exists on disk
+    image: object | None = field(default=None, repr=False)  # PIL image when only in memory
+
+
+@dataclass(frozen=True, eq=False)
+class Mesh:
+    """A triangle mesh with optional per-corner texture coordinates.
+
+    Attributes:
+        V: ``(n, 3) float64`` vertex positions, in the coordinates and units of the file
+            (after the file's own node transform, see ``transform``).
+        F: ``(m, 3) int64`` triangles, counter-clockwise seen from outside.
+        UV: ``(k, 2) float64`` texture coordinates, or None.
+        FUV: ``(m, 3) int64`` index into ``UV`` per face corner, or None.
+        material: the diffuse material and texture, or None.
+        path: the file the mesh came from, for error messages.
+        transform: ``4x4`` matrix that was applied to the file's raw coordinates to obtain
+            ``V`` (identity except for glTF node transforms).
+        units: the unit the file declares (glTF: ``"m"``), or None when the format has none.
+    """
+
+    V: np.ndarray
+    F: np.ndarray
+    UV: np.ndarray | None = None
+    FUV: np.ndarray | None = None
+    material: Material | None = None
+    path: str | None = None
+    transform: np.ndarray = field(default_factory=lambda: np.eye(4))
+    units: str | None = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "V", np.ascontiguousarray(self.V, dtype=np.float64))
+        object.__setattr__(self, "F", np.ascontiguousarray(self.F, dtype=np.int64))
+        if self.UV is not None:
+            object.__setattr__(self, "UV", np.ascontiguousarray(self.UV, dtype=np.float64))
+            object.__setattr__(self, "FUV", np.ascontiguousarray(self.FUV, dtype=np.int64))
+
+    @property
+    def n_vertices(self) -> int:
+        return int(self.V.shape[0])
+
+    @property
+    def n_faces(self) -> int:
+        return int(self.F.shape[0])
+
+    @property
+    def has_uv(self) -> bool:
+        return self.UV is not None and self.FUV is not None
+
+    @property
+    def name(self) -> str:
+        return self.path if self.path else "<mesh>"
+
+    def with_vertices(self, V: np.ndarray, path: str | None = None) -> "Mesh":
+        """The same connectivity, UVs and material with new vertex positions."""
+        V = np.asarray(V, dtype=np.float64)
+        if V.shape != self.V.shape:
+            raise MeshError(f"new vertices have shape {V.shape}, expected {self.V.shape}", self.path)
+        return dataclasses.replace(self, V=V, path=path if path is not None else self.path)
+
+    def same_connectivity(self, other: "Mesh") -> bool:
+        return self.V.shape == other.V.shape and np.array_equal(self.F, other.F)
+
+    def to_trimesh(self):
+        """A ``trimesh.Trimesh`` with exactly these vertices and faces (no processing)."""
+        import trimesh
+
+        return trimesh.Trimesh(self.V, self.F, process=False, validate=False)
+
+
+# ----------------------------------------------------------------------------------------
+# loading
+
+
+def load_mesh(path: str | Path, *, validate: bool = True) -> Mesh:
+    """Read a mesh file; raise :class:`MeshError` naming the file and the problem.
+
+    With ``validate`` (the default) the basic invariants are enforced: at least one face,
+    finite coordinates and face indices in range (see :func:`check_basic`).  Stage-specific
+    requirements (closed, manifold, non-degenerate) are checked by :func:`require`.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise MeshError("file not found", path)
+    if path.is_dir():
+        raise MeshError("is a directory, not a mesh file", path)
+    suffix = path.suffix.lower()
+    if suffix not in READ_FORMATS:
+        raise MeshError(
+            f"unknown mesh format '{path.suffix or '(no suffix)'}' (readable: {', '.join(READ_FORMATS)})", path
+        )
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(1)
+    except OSError as exc:
+        raise MeshError(f"cannot read file: {exc.strerror or exc}", path) from None
+    if not head:
+        raise MeshError("file is empty", path)
+    try:
+        if suffix == ".obj":
+            mesh = _read_obj(path)
+        else:
+            mesh = _read_with_trimesh(path, suffix)
+    except MeshError:
+        raise
+    except Exception as exc:  # any parser failure becomes one clear line
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise MeshError(f"cannot parse {suffix[1:].upper()} file: {msg}", path) from None
+    if validate:
+        check_basic(mesh)
+    return mesh
+
+
+def _parse_index(tok: str, count: int, path: Path, what: str) -> int:
+    i = int(tok)
+    if i > 0:
+        return i - 1
+    if i < 0:
+        return count + i
+    raise MeshError(f"OBJ {what} index 0 is invalid (OBJ indices start at 1)", path)
+
+
+def _read_obj(path: Path) -> Mesh:
+    text = path.read_text(encoding="utf-8", errors="replace")
+    verts: list[list[str]] = []
+    uvs: list[list[str]] = []
+    faces: list[int] = []
+    fuvs: list[int] = []
+    uv_missing = False
+    mtllib: str | None = None
+    usemtl: str | None = None
+    for lineno, line in enumerate(text.splitlines(), 1):
+        parts = line.split()
+        if not parts or parts[0].startswith("#"):
+            continue
+        tag = parts[0]
+        if tag == "v":
+            if len(parts) < 4:
+                raise MeshError(f"line {lineno}: vertex with fewer than 3 coordinates", path)
+            verts.append(parts[1:4])
+        elif tag == "vt":
+            uvs.append((parts[1:3] + ["0"])[:2])
+        elif tag == "f":
+            corners = parts[1:]
+            if len(corners) < 3:
+                raise MeshError(f"line {lineno}: face with fewer than 3 vertices", path)
+            vi, ti = [], []
+            try:
+                for tok in corners:
+                    s = tok.split("/")
+                    vi.append(_parse_index(s[0], len(verts), path, "vertex"))
+                    if len(s) > 1 and s[1]:
+                        ti.append(_parse_index(s[1], len(uvs), path, "texture"))
+            except ValueError:
+                raise MeshError(f"line {lineno}: malformed face '{line.strip()}'", path) from None
+            if len(ti) != len(vi):
+                uv_missing = True
+                ti = [0] * len(vi)
+            for k in range(1, len(vi) - 1):  # fan triangulation of polygons
+                faces.extend((vi[0], vi[k], vi[k + 1]))
+                fuvs.extend((ti[0], ti[k], ti[k + 1]))
+        elif tag == "mtllib" and mtllib is None and len(parts) > 1:
+            mtllib = line.split(None, 1)[1].strip()
+        elif tag == "usemtl" and usemtl is None and len(parts) > 1:
+            usemtl = parts[1]
+    try:
+        V = np.array(verts, dtype=np.float64).reshape(-1, 3)
+        UV = np.array(uvs, dtype=np.float64).reshape(-1, 2) if uvs else None
+    except ValueError as exc:
+        raise MeshError(f"non-numeric coordinate ({exc})", path) from None
+    F = np.array(faces, dtype=np.int64).reshape(-1, 3)
+    FUV = None
+    if UV is not None and len(F) and not uv_missing:
+        FUV = np.array(fuvs, dtype=np.int64).reshape(-1, 3)
+        if FUV.min() < 0 or FUV.max() >= len(UV):
+            FUV = None  # broken texture indices: keep the geometry, drop the UVs
+    if FUV is None:
+        UV = None
+    material = _read_mtl(path.parent / mtllib, usemtl) if mtllib else None
+    return Mesh(V, F, UV, FUV, material, path=str(path))
+
+
+def _read_mtl(mtl_path: Path, wanted: str | None) -> Material | None:
+    """Read the material named ``wanted`` (or the first) from an MTL file; None if absent."""
+    if not mtl_path.exists():
+        return None
+    mats: dict[str, dict] = {}
+    current = None
+    for line in mtl_path.read_text(encoding="utf-8", errors="replace").splitlines():
+        parts = line.split()
+        if not parts:
+            continue
+        if parts[0] == "newmtl" and len(parts) > 1:
+            current = parts[1]
+            mats[current] = {}
+        elif current is None:
+            continue
+        elif parts[0] == "Kd" and len(parts) >= 4:
+            try:
+                mats[current]["Kd"] = tuple(float(x) for x in parts[1:4])
+            except ValueError:
+                pass
+        elif parts[0] == "map_Kd" and len(parts) > 1:
+            # the file name is the last token (options such as -s may precede it)
+            mats[current]["map_Kd"] = line.split(None, 1)[1].strip().split()[-1]
+    if not mats:
+        return None
+    name = wanted if wanted in mats else next(iter(mats))
+    m = mats[name]
+    tex = None
+    if "map_Kd" in m:
+        cand = (mtl_path.parent / m["map_Kd"]).resolve()
+        tex = cand if cand.exists() else None
+    return Material(name=name, diffuse=m.get("Kd", (0.8, 0.8, 0.8)), texture=tex)
+
+
+def _read_with_trimesh(path: Path, suffix: str) -> Mesh:
+    import trimesh
+
+    loaded = trimesh.load(str(path), process=False, force="scene" if suffix in (".glb", ".gltf") else None)
+    transform = np.eye(4)
+    units = None
+    if isinstance(loaded, trimesh.Scene):
+        units = "m"  # glTF 2.0 specifies metres
+        items = []
+        for node in loaded.graph.nodes_geometry:
+            T, gname = loaded.graph[node]
+            geom = loaded.geometry[gname]
+            if isinstance(geom, trimesh.Trimesh) and len(geom.faces):
+                items.append((T, geom))
+        if not items:
+            raise MeshError("no triangle geometry in the scene", path)
+        if len(items) == 1:
+            transform, tm = items[0]
+            tm = tm.copy()
+            tm.apply_transform(transform)
+        else:
+            parts = []
+            for T, geom in items:
+                g = geom.copy()
+                g.apply_transform(T)
+                parts.append(g)
+            tm = trimesh.util.concatenate(parts)
+    else:
+        tm = loaded
+    if not isinstance(tm, trimesh.Trimesh):
+        raise MeshError(f"contains no triangle surface (got {type(tm).__name__})", path)
+    if suffix == ".stl":
+        tm.merge_vertices()  # STL stores a triangle soup: vertex identity is position
+    V = np.asarray(tm.vertices, dtype=np.float64)
+    F = np.asarray(tm.faces, dtype=np.int64)
+    UV = FUV = None
+    material = None
+    vis = getattr(tm, "visual", None)
+    if vis is not None and getattr(vis, "kind", None) == "texture" and getattr(vis, "uv", None) is not None:
+        uv = np.asarray(vis.uv, dtype=np.float64)
+        if len(uv) == len(V):
+            UV, FUV = uv[:, :2].copy(), F.copy()
+        mat = getattr(vis, "material", None)
+        img = getattr(mat, "image", None) if mat is not None else None
+        if img is None and mat is not None:
+            img = getattr(mat, "baseColorTexture", None)
+        if mat is not None:
+            material = Material(name=getattr(mat, "name", None) or "material0", image=img)
+    return Mesh(V, F, UV, FUV, material, path=str(path), transform=transform, units=units)
+
+
+# ----------------------------------------------------------------------------------------
+# validation
+
+
+def check_basic(mesh: Mesh) -> None:
+    """Raise :class:`MeshError` unless the mesh has faces, finite coordinates, indices in range."""
+    p = mesh.path
+    if mesh.V.ndim != 2 or mesh.V.shape[1] != 3:
+        raise MeshError(f"vertices have shape {mesh.V.shape}, expected (n, 3)", p)
+    if mesh.F.ndim != 2 or mesh.F.shape[1] != 3:
+        raise MeshError(f"faces have shape {mesh.F.shape}, expected (m, 3)", p)
+    if len(mesh.V) == 0:
+        raise MeshError("mesh has no vertices", p)
+    if len(mesh.F) == 0:
+        raise MeshError("mesh has no faces", p)
+    bad = np.flatnonzero(~np.isfinite(mesh.V).all(axis=1))
+    if len(bad):
+        raise MeshError(f"{len(bad)} vertices have NaN or infinite coordinates, first {first_few(bad)}", p)
+    out = np.flatnonzero(((mesh.F < 0) | (mesh.F >= len(mesh.V))).any(axis=1))
+    if len(out):
+        raise MeshError(
+            f"{len(out)} faces index vertices out of range 0..{len(mesh.V) - 1}, first {first_few(out)}", p
+        )
+
+
+def degenerate_faces(V: np.ndarray, F: np.ndarray, rel_area: float = 1e-12) -> np.ndarray:
+    """Indices of faces with a repeated vertex or area below ``rel_area * diag^2``."""
+    from .geometry import face_areas
+
+    rep = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 0] == F[:, 2])
+    diag = float(np.linalg.norm(V.max(0) - V.min(0))) if len(V) else 0.0
+    small = face_areas(V, F) <= rel_area * diag * diag
+    return np.flatnonzero(rep | small)
+
+
+def require(
+    mesh: Mesh,
+    *,
+    closed: bool = False,
+    manifold: bool = False,
+    non_degenerate: bool = False,
+    single_component: bool = False,
+) -> None:
+    """Raise :class:`MeshError` if the mesh violates any requirement a stage states.
+
+    ``closed`` implies ``manifold``: every edge must have exactly two faces.
+    """
+    from . import geometry as g
+
+    check_basic(mesh)
+    p = mesh.path
+    if non_degenerate:
+        deg = degenerate_faces(mesh.V, mesh.F)
+        if len(deg):
+            raise MeshError(f"{len(deg)} degenerate (zero-area) faces, first {first_few(deg)}", p)
+    if manifold or closed:
+        topo = g.edge_topology(mesh.F)
+        nm = np.flatnonzero(topo.edge_face_count > 2)
+        if len(nm):
+            pairs = [tuple(e) for e in topo.edges[nm[:5]].tolist()]
+            raise MeshError(f"{len(nm)} non-manifold edges (more than two faces), first {first_few(pairs)}", p)
+        nmv = g.nonmanifold_vertices(mesh.F, len(mesh.V))
+        if len(nmv):
+            raise MeshError(f"{len(nmv)} non-manifold vertices (bow-tie), first {first_few(nmv)}", p)
+    if closed:
+        topo = g.edge_topology(mesh.F)
+        bnd = np.flatnonzero(topo.edge_face_count == 1)
+        if len(bnd):
+            loops = g.boundary_loops(mesh.F)
+            raise MeshError(
+                f"surface is not closed: {len(bnd)} boundary edges in {len(loops)} holes "
+                f"(first edges {first_few([tuple(e) for e in topo.edges[bnd[:5]].tolist()])}); "
+                "run 'estopmotion clean' first",
+                p,
+            )
+    if single_component:
+        n = g.connected_components(mesh.F, len(mesh.V))[0]
+        if n > 1:
+            raise MeshError(f"mesh has {n} separate components, expected one", p)
+
+
+# ----------------------------------------------------------------------------------------
+# saving
+
+
+def save_mesh(mesh: Mesh, path: str | Path, *, mtl_name: str | None = None, write_material: bool = True) -> Path:
+    """Write ``mesh`` to ``path`` (format from the suffix), atomically.
+
+    OBJ: writes ``v``/``vt``/``f`` with the mesh's own vertex order, plus an MTL file and a
+    copy of the texture next to it (``write_material=False`` references ``mtl_name``
+    without writing it, for frame sequences that share one MTL).  PLY: positions and faces.
+    GLB: via trimesh; vertices are split at UV seams there, as glTF requires.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in WRITE_FORMATS:
+        raise MeshError(f"cannot write format '{path.suffix}' (writable: {', '.join(WRITE_FORMATS)})", path)
+    if suffix == ".obj":
+        _write_obj(mesh, path, mtl_name=mtl_name, write_material=write_material)
+    elif suffix == ".ply":
+        with atomic_path(path) as tmp:
+            mesh.to_trimesh().export(str(tmp), file_type="ply")
+    else:
+        with atomic_path(path) as tmp:
+            tmp.write_bytes(_glb_bytes(mesh))
+    return path
+
+
+def texture_image(mesh: Mesh):
+    """The texture as a PIL image (loaded from disk if needed), or None."""
+    mat = mesh.material
+    if mat is None:
+        return None
+    if mat.image is not None:
+        return mat.image
+    if mat.texture is not None and Path(mat.texture).exists():
+        from PIL import Image
+
+        return Image.open(mat.texture)
+    return None
+
+
+def write_material(mesh: Mesh, directory: Path, mtl_name: str) -> None:
+    """Write ``directory/mtl_name`` and copy the texture beside it (atomic, idempotent)."""
+    mat = mesh.material or Material()
+    lines = [f"newmtl {mat.name}", "Ka 0 0 0", "Kd {:.6g} {:.6g} {:.6g}".format(*mat.diffuse), "Ks 0 0 0", "d 1", "illum 1"]
+    tex_name = None
+    if mat.texture is not None and Path(mat.texture).exists():
+        tex_name = Path(mat.texture).name
+        dest = directory / tex_name
+        if not dest.exists() or not dest.samefile(mat.texture):
+            with atomic_path(dest) as tmp:
+                shutil.copyfile(mat.texture, tmp)
+    elif mat.image is not None:
+        tex_name = f"{Path(mtl_name).stem}_texture.png"
+        with atomic_path(directory / tex_name) as tmp:
+            mat.image.save(tmp, format="PNG")
+    if tex_name:
+        lines.append(f"map_Kd {tex_name}")
+    with atomic_path(directory / mtl_name) as tmp:
+        tmp.write_text("\n".join(lines) + "\n")
+
+
+def _write_obj(mesh: Mesh, path: Path, *, mtl_name: str | None, write_material: bool) -> None:
+    has_mat = mesh.material is not None
+    mtl_name = mtl_name or (f"{path.stem}.mtl" if has_mat else None)
+    buf = io.StringIO()
+    buf.write("# written by estopmotion\n")
+    if mtl_name:
+        buf.write(f"mtllib {mtl_name}\n")
+    np.savetxt(buf, mesh.V, fmt="v %.10g %.10g %.10g")
+    if mesh.has_uv:
+        np.savetxt(buf, mesh.UV, fmt="vt %.8g %.8g")
+    if mtl_name:
+        buf.write(f"usemtl {(mesh.material or Material()).name}\n")
+    if mesh.has_uv:
+        corners = np.empty((mesh.n_faces, 6), dtype=np.int64)
+        corners[:, 0::2] = mesh.F + 1
+        corners[:, 1::2] = mesh.FUV + 1
+        np.savetxt(buf, corners, fmt="f %d/%d %d/%d %d/%d")
+    else:
+        np.savetxt(buf, mesh.F + 1, fmt="f %d %d %d")
+    if mtl_name and write_material:
+        write_material(mesh, path.parent, mtl_name)
+    with atomic_path(path) as tmp:
+        tmp.write_text(buf.getvalue())
+
+
+def split_at_seams(mesh: Mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
+    """Per-vertex UV layout for formats that need it (glTF, PLY with UVs).
+
+    Returns ``(V2, F2, UV2, vmap)`` where every distinct (vertex, uv) corner pair becomes a
+    vertex and ``vmap[i]`` is the original vertex of new vertex ``i``.  Without UVs the mesh
+    is returned as is with the identity map.
+    """
+    if not mesh.has_uv:
+        return mesh.V, mesh.F, None, np.arange(mesh.n_vertices)
+    pairs = np.stack([mesh.F.ravel(), mesh.FUV.ravel()], axis=1)
+    uniq, inv = np.unique(pairs, axis=0, return_inverse=True)
+    vmap = uniq[:, 0]
+    return mesh.V[vmap], inv.reshape(-1, 3).astype(np.int64), mesh.UV[uniq[:, 1]], vmap
+
+
+def _glb_bytes(mesh: Mesh) -> bytes:
+    import trimesh
+
+    V2, F2, UV2, _ = split_at_seams(mesh)
+    tm = trimesh.Trimesh(V2, F2, process=False, validate=False)
+    img = texture_image(mesh)
+    if UV2 is not None:
+        mat = trimesh.visual.material.PBRMaterial(baseColorTexture=img, metallicFactor=0.0, roughnessFactor=1.0)
+        tm.visual = trimesh.visual.TextureVisuals(uv=UV2, material=mat)
+    return trimesh.exchange.gltf.export_glb(trimesh.Scene(tm))
+
+
+def diagnose(mesh: Mesh) -> dict:
+    """What later stages would reject, as counts (used by ``estopmotion check``).
+
+    Keys: vertices, faces, unreferenced_vertices, duplicate_faces, degenerate_faces,
+    boundary_edges, holes, nonmanifold_edges, nonmanifold_vertices, components, genus
+    (closed single component only, else None), volume, inverted (closed with negative
+    volume), inconsistent_winding (interior edges traversed the same way by both faces),
+    and ``problems``: a list of one-line descriptions.
+    """
+    from . import geometry as g
+
+    V, F = mesh.V, mesh.F
+    topo = g.edge_topology(F)
+    used = np.zeros(len(V), dtype=bool)
+    used[F.ravel()] = True
+    dup = len(F) - len(np.unique(np.sort(F, axis=1), axis=0))
+    deg = degenerate_faces(V, F)
+    nbnd = int((topo.edge_face_count == 1).sum())
+    nnm = int((topo.edge_face_count > 2).sum())
+    nmv = g.nonmanifold_vertices(F, len(V)) if nnm == 0 else np.array([], dtype=np.int64)
+    ncomp, _ = g.connected_components(F, len(V))
+    # winding: on an interior edge the two faces must traverse it in opposite directions
+    inner = topo.interior
+    f0, f1 = topo.edge_faces[inner, 0], topo.edge_faces[inner, 1]
+    a = topo.edges[inner, 0]
+    b = topo.edges[inner, 1]
+
+    def forward(f):
+        k = np.argmax(F[f] == a[:, None], axis=1)
+        return F[f, (k + 1) % 3] == b
+
+    bad_wind = int((forward(f0) == forward(f1)).sum())
+    closed = nbnd == 0 and nnm == 0
+    vol = g.signed_volume(V, F) if closed else None
+    genus = None
+    if closed and ncomp == 1 and len(nmv) == 0:
+        chi = int(used.sum()) - len(topo.edges) + len(F)
+        genus = (2 - chi) // 2
+    holes = len(g.boundary_loops(F)) if nbnd else 0
+    d = {
+        "vertices": len(V), "faces": len(F), "unreferenced_vertices": int((~used).sum()),
+        "duplicate_faces": int(dup), "degenerate_faces": int(len(deg)), "boundary_edges": nbnd,
+        "holes": holes, "nonmanifold_edges": nnm, "nonmanifold_vertices": int(len(nmv)),
+        "components": int(ncomp), "genus": genus, "volume": vol,
+        "inverted": bool(vol is not None and vol < 0 and bad_wind == 0),
+        "inconsistent_winding": bad_wind,
+    }
+    probs = []
+    if nbnd:
+        probs.append(f"open boundary: {nbnd} boundary edges in {holes} holes")
+    if nnm:
+        probs.append(f"{nnm} non-manifold edges")
+    if len(nmv):
+        probs.append(f"{len(nmv)} non-manifold vertices")
+    if ncomp > 1:
+        probs.append(f"{ncomp} separate components")
+    if len(deg):
+        probs.append(f"{len(deg)} degenerate faces")
+    if dup:
+        probs.append(f"{dup} duplicate faces")
+    if bad_wind:
+        probs.append(f"{bad_wind} edges with inconsistent winding")
+    if d["inverted"]:
+        probs.append("normals point inwards (negative volume)")
+    d["problems"] = probs
+    return d
