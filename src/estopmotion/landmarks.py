@@ -1,0 +1,142 @@
+"""Landmark pairs between a source and a target mesh (``estopmotion.landmarks/1``).
+
+File format (see shared/DESIGN.md)::
+
+    {"format": "estopmotion.landmarks/1",
+     "pairs": [{"source_vertex": 12, "target_vertex": 345},
+               {"source_vertex": 80, "target_point": [0.1, 0.5, -0.2]}]}
+
+Indices are 0-based positions in the file as written; a target point is in the target
+file's coordinates.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import LandmarkError, first_few
+from .fileio import write_json_atomic
+
+FORMAT = "estopmotion.landmarks/1"
+MIN_PAIRS = 3
+
+
+@dataclass(frozen=True)
+class LandmarkPairs:
+    """Resolved pairs: source vertex indices and target positions (target coordinates).
+
+    ``target_vertex`` holds the target vertex index where the file gave one, else -1.
+    """
+
+    source_vertex: np.ndarray  # (k,) int64
+    target_point: np.ndarray  # (k, 3) float64
+    target_vertex: np.ndarray  # (k,) int64, -1 where a point was given
+    path: str | None = None
+
+    def __len__(self) -> int:
+        return int(len(self.source_vertex))
+
+
+def parse_landmarks(data: dict, path: str | None = None) -> list[dict]:
+    """Check the JSON structure and return the raw pair dicts."""
+    if not isinstance(data, dict):
+        raise LandmarkError("expected a JSON object with 'format' and 'pairs'", path)
+    fmt = data.get("format")
+    if fmt != FORMAT:
+        raise LandmarkError(f"unknown format {fmt!r}, expected {FORMAT!r}", path)
+    pairs = data.get("pairs")
+    if not isinstance(pairs, list):
+        raise LandmarkError("'pairs' must be a list", path)
+    for i, p in enumerate(pairs):
+        if not isinstance(p, dict) or "source_vertex" not in p:
+            raise LandmarkError(f"pair {i} has no 'source_vertex'", path)
+        if ("target_vertex" in p) == ("target_point" in p):
+            raise LandmarkError(f"pair {i} needs exactly one of 'target_vertex' or 'target_point'", path)
+    return pairs
+
+
+def resolve_landmarks(
+    pairs: list[dict], n_source: int, target_V: np.ndarray, path: str | None = None
+) -> LandmarkPairs:
+    """Turn raw pairs into arrays and validate them against both meshes.
+
+    Rejected: fewer than three pairs, non-integer or out-of-range indices, a source vertex
+    used twice, non-finite target points, and target positions that are (nearly) collinear
+    (a similarity is then undetermined).
+    """
+    try:
+        src = np.array([int(p["source_vertex"]) for p in pairs], dtype=np.int64)
+        if any(isinstance(p["source_vertex"], bool) or float(p["source_vertex"]) != int(p["source_vertex"]) for p in pairs):
+            raise ValueError
+    except (TypeError, ValueError):
+        raise LandmarkError("source_vertex values must be integers", path) from None
+    if len(src) < MIN_PAIRS:
+        raise LandmarkError(f"{len(src)} landmark pairs given, at least {MIN_PAIRS} are needed", path)
+    bad = np.flatnonzero((src < 0) | (src >= n_source))
+    if len(bad):
+        raise LandmarkError(
+            f"{len(bad)} source_vertex indices out of range 0..{n_source - 1} (pairs {first_few(bad)}, "
+            f"values {first_few(src[bad])}); is this landmark file for another mesh?", path)
+    uniq, counts = np.unique(src, return_counts=True)
+    if (counts > 1).any():
+        raise LandmarkError(f"source vertices used by more than one pair: {first_few(uniq[counts > 1])}", path)
+    n_t = len(target_V)
+    tv = np.full(len(src), -1, dtype=np.int64)
+    pts = np.zeros((len(src), 3))
+    for i, p in enumerate(pairs):  # k is tens of pairs: parsing, not a hot path
+        if "target_vertex" in p:
+            try:
+                j = int(p["target_vertex"])
+            except (TypeError, ValueError):
+                raise LandmarkError(f"pair {i}: target_vertex must be an integer", path) from None
+            if not 0 <= j < n_t:
+                raise LandmarkError(
+                    f"pair {i}: target_vertex {j} out of range 0..{n_t - 1}; is this landmark file for another mesh?", path)
+            tv[i] = j
+            pts[i] = target_V[j]
+        else:
+            try:
+                q = np.asarray(p["target_point"], dtype=np.float64)
+            except (TypeError, ValueError):
+                raise LandmarkError(f"pair {i}: target_point must be three numbers", path) from None
+            if q.shape != (3,) or not np.isfinite(q).all():
+                raise LandmarkError(f"pair {i}: target_point must be three finite numbers", path)
+            pts[i] = q
+    _check_not_collinear(pts, path)
+    return LandmarkPairs(src, pts, tv, path)
+
+
+def _check_not_collinear(P: np.ndarray, path: str | None) -> None:
+    c = P - P.mean(axis=0)
+    s = np.linalg.svd(c, compute_uv=False)
+    if s[0] == 0 or s[1] / s[0] < 1e-6:
+        raise LandmarkError("landmarks are collinear (or coincide): they cannot fix an orientation", path)
+
+
+def load_landmarks(path: str | Path, n_source: int, target_V: np.ndarray) -> LandmarkPairs:
+    """Read and validate a landmark file against the source vertex count and target mesh."""
+    path = Path(path)
+    if not path.exists():
+        raise LandmarkError("file not found", path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise LandmarkError(f"cannot read file: {exc}", path) from None
+    except json.JSONDecodeError as exc:
+        raise LandmarkError(f"not valid JSON: {exc.msg} at line {exc.lineno}", path) from None
+    return resolve_landmarks(parse_landmarks(data, str(path)), n_source, target_V, str(path))
+
+
+def save_landmarks(path: str | Path, source_vertex, target_vertex=None, target_point=None) -> None:
+    """Write a landmark file (atomically).  Give ``target_vertex`` or ``target_point`` per pair."""
+    src = np.asarray(source_vertex, dtype=np.int64)
+    pairs = []
+    for i, s in enumerate(src.tolist()):
+        if target_vertex is not None and int(np.asarray(target_vertex)[i]) >= 0:
+            pairs.append({"source_vertex": s, "target_vertex": int(np.asarray(target_vertex)[i])})
+        else:
+            pairs.append({"source_vertex": s, "target_point": [float(x) for x in np.asarray(target_point)[i]]})
+    write_json_atomic(path, {"format": FORMAT, "pairs": pairs})
