@@ -281,7 +281,9 @@ def gaussian_curvature(V: np.ndarray, F: np.ndarray) -> np.ndarray:
 
     ``K(v) = 3 (2 pi - sum theta_i) / sum A_i`` (one third of each incident face's area is the
     vertex's share).  The thesis is silent on boundaries; we use the geodesic-curvature
-    convention ``pi - sum theta_i`` there, so a flat open disk has zero curvature.
+    convention ``pi - sum theta_i`` there: zero along a straight boundary of a flat patch,
+    and the discrete Gauss-Bonnet sum ``sum K A / 3`` equals ``2 pi chi`` with or without
+    boundary.
     """
     n = len(V)
     ang = internal_angles(V, F)
