@@ -1,0 +1,71 @@
+"""OBJ sequence: one file per frame sharing one MTL file and one texture.
+
+Every frame keeps the template's vertex order, UVs (``vt``) and faces, so tools that load
+numbered OBJ files (Blender's "Stop-motion OBJ" add-on, Houdini's File SOP with ``$F``,
+Maya's import of sequences) see one connectivity.  Written through
+:func:`estopmotion.mesh.save_mesh` (atomic per file); the sequence directory as a whole is
+assembled in a temporary directory and moved into place when complete, so an interrupted
+export leaves either the previous sequence or none.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import OptionError
+from ..fileio import atomic_dir
+from ..mesh import Mesh, save_mesh, write_material
+
+
+@dataclass(frozen=True)
+class ObjSequence:
+    directory: Path
+    files: tuple[Path, ...]
+    mtl: Path | None
+    textured: bool
+
+
+def frame_file_name(stem: str, i: int, digits: int = 4) -> str:
+    return f"{stem}_{i:0{digits}d}.obj"
+
+
+def write_obj_sequence(
+    template: Mesh,
+    frames,
+    directory: str | Path,
+    *,
+    stem: str = "frame",
+    mtl_name: str | None = None,
+) -> ObjSequence:
+    """Write ``directory/{stem}_0000.obj`` ... one per frame, plus one shared MTL/texture.
+
+    Args:
+        template: connectivity, UVs and material shared by all frames.
+        frames: ``(k, n, 3)`` positions per frame in the template's vertex order.
+        directory: created (or replaced as a whole once the new sequence is complete).
+        mtl_name: shared material file name (default ``{stem}.mtl``); only written when the
+            template has a material or UVs.
+    """
+    frames = np.asarray(frames, dtype=np.float64)
+    if frames.ndim != 3 or frames.shape[1:] != template.V.shape:
+        raise OptionError(f"frames have shape {frames.shape}, expected (k, {template.n_vertices}, 3)", template.path)
+    if not np.isfinite(frames).all():
+        raise OptionError("frames contain NaN or infinite coordinates", template.path)
+    directory = Path(directory)
+    has_mat = template.material is not None or template.has_uv
+    mtl = mtl_name or f"{stem}.mtl"
+    digits = max(4, len(str(len(frames) - 1)))
+    names = [frame_file_name(stem, i, digits) for i in range(len(frames))]
+    with atomic_dir(directory) as tmp:
+        if has_mat:
+            write_material(template, tmp, mtl)
+        for name, Vi in zip(names, frames):
+            save_mesh(template.with_vertices(Vi), tmp / name, mtl_name=mtl if has_mat else None, write_material=False)
+    return ObjSequence(
+        directory=directory,
+        files=tuple(directory / n for n in names),
+        mtl=directory / mtl if has_mat else None,
+        textured=template.has_uv,
+    )

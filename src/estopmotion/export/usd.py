@@ -1,0 +1,166 @@
+"""USD with time-sampled points, for film pipelines (Houdini, Maya, Blender, Omniverse).
+
+One ``UsdGeomMesh`` with the template's faces, UVs as the ``st`` primvar (``faceVarying``,
+indexed by the template's per-corner UV indices, so seams are kept without splitting
+vertices) and ``points`` sampled over time.  The stage's ``timeCodesPerSecond`` and
+``framesPerSecond`` are the playback fps; frame ``i`` is held for ``hold`` time codes: a
+sample is written at every integer time code, so players that interpolate between samples
+still show stop motion at integer frames.  A texture is copied next to the file and bound
+through a ``UsdPreviewSurface`` material.
+
+Needs ``usd-core`` (``pip install estopmotion[usd]``); :func:`usd_available` tells whether it
+is installed, and :func:`write_usd` raises :class:`OptionError` when it is not.
+"""
+from __future__ import annotations
+
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import OptionError
+from ..fileio import atomic_path
+from ..mesh import Mesh, texture_image
+from .gltf import check_timing
+
+
+@dataclass(frozen=True)
+class UsdSummary:
+    path: Path
+    frames: int
+    time_codes: int
+    fps: float
+    hold: int
+    textured: bool
+
+
+def usd_available() -> bool:
+    try:
+        import pxr  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def write_usd(
+    template: Mesh,
+    frames,
+    path: str | Path,
+    *,
+    fps: float = 12.0,
+    hold: int = 1,
+    name: str = "character",
+) -> UsdSummary:
+    """Write ``path`` (``.usd``/``.usdc`` binary or ``.usda`` text) atomically."""
+    if not usd_available():
+        raise OptionError("USD export needs usd-core: pip install 'estopmotion[usd]'", str(path))
+    from pxr import Sdf, Usd, UsdGeom, UsdShade, Vt
+
+    check_timing(fps, hold, template.path)
+    frames = np.asarray(frames, dtype=np.float64)
+    if frames.ndim != 3 or frames.shape[1:] != template.V.shape:
+        raise OptionError(f"frames have shape {frames.shape}, expected (k, {template.n_vertices}, 3)", template.path)
+    path = Path(path)
+    if path.suffix.lower() not in (".usd", ".usdc", ".usda"):
+        raise OptionError(f"USD file must end in .usd, .usdc or .usda, got '{path.suffix}'", str(path))
+    k = len(frames)
+    n_codes = k * hold
+
+    stage = Usd.Stage.CreateInMemory()
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    stage.SetTimeCodesPerSecond(float(fps))
+    stage.SetFramesPerSecond(float(fps))
+    stage.SetStartTimeCode(0)
+    stage.SetEndTimeCode(max(n_codes - 1, 0))
+    safe = "".join(c if c.isalnum() or c == "_" else "_" for c in name) or "character"
+    if safe[0].isdigit():
+        safe = "_" + safe
+    root = UsdGeom.Xform.Define(stage, f"/{safe}")
+    stage.SetDefaultPrim(root.GetPrim())
+    mesh = UsdGeom.Mesh.Define(stage, f"/{safe}/mesh")
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(template.n_faces, 3, dtype=np.int32)))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(template.F.astype(np.int32).ravel()))
+    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    mesh.CreateOrientationAttr(UsdGeom.Tokens.rightHanded)
+    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(template.V.astype(np.float32)))
+    pts = mesh.GetPointsAttr()
+    lo = frames.min(axis=(0, 1))
+    hi = frames.max(axis=(0, 1))
+    mesh.CreateExtentAttr(Vt.Vec3fArray.FromNumpy(np.stack([lo, hi]).astype(np.float32)))
+    for c in range(n_codes):
+        pts.Set(Vt.Vec3fArray.FromNumpy(frames[c // hold].astype(np.float32)), Usd.TimeCode(c))
+    textured = template.has_uv
+    if textured:
+        pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
+        pv.Set(Vt.Vec2fArray.FromNumpy(template.UV.astype(np.float32)))
+        pv.SetIndices(Vt.IntArray.FromNumpy(template.FUV.astype(np.int32).ravel()))
+
+    tex_name = _texture_file(template, path)
+    mat = UsdShade.Material.Define(stage, f"/{safe}/material")
+    shader = UsdShade.Shader.Define(stage, f"/{safe}/material/surface")
+    shader.CreateIdAttr("UsdPreviewSurface")
+    shader.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
+    shader.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(0.0)
+    diffuse = shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f)
+    if tex_name and textured:
+        reader = UsdShade.Shader.Define(stage, f"/{safe}/material/st_reader")
+        reader.CreateIdAttr("UsdPrimvarReader_float2")
+        reader.CreateInput("varname", Sdf.ValueTypeNames.Token).Set("st")
+        tex = UsdShade.Shader.Define(stage, f"/{safe}/material/texture")
+        tex.CreateIdAttr("UsdUVTexture")
+        tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(f"./{tex_name}")
+        tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
+        tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+        diffuse.ConnectToSource(tex.ConnectableAPI(), "rgb")
+    else:
+        from pxr import Gf
+
+        d = template.material.diffuse if template.material else (0.8, 0.8, 0.8)
+        diffuse.Set(Gf.Vec3f(*map(float, d)))
+    mat.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
+    UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(mat)
+
+    with atomic_path(path) as tmp:
+        if not stage.GetRootLayer().Export(str(tmp)):
+            raise OptionError("USD export failed", str(path))
+    return UsdSummary(path=path, frames=k, time_codes=n_codes, fps=float(fps), hold=int(hold), textured=textured)
+
+
+def _texture_file(template: Mesh, usd_path: Path) -> str | None:
+    """Copy (or save) the template's texture next to the USD file; its file name or None."""
+    mat = template.material
+    if mat is None:
+        return None
+    if mat.texture is not None and Path(mat.texture).exists():
+        name = f"{usd_path.stem}_{Path(mat.texture).name}"
+        with atomic_path(usd_path.parent / name) as tmp:
+            shutil.copyfile(mat.texture, tmp)
+        return name
+    img = texture_image(template)
+    if img is None:
+        return None
+    name = f"{usd_path.stem}_texture.png"
+    with atomic_path(usd_path.parent / name) as tmp:
+        img.save(tmp, format="PNG")
+    return name
+
+
+def read_usd_summary(path: str | Path) -> dict:
+    """Time codes and points of every sample, fps, face count and the ``st`` primvar (for tests)."""
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(path))
+    mesh = next(UsdGeom.Mesh(p) for p in stage.Traverse() if p.IsA(UsdGeom.Mesh))
+    pts = mesh.GetPointsAttr()
+    times = pts.GetTimeSamples()
+    st = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("st")
+    samples = [np.array(pts.Get(Usd.TimeCode(t)), dtype=np.float64) for t in times]
+    return {
+        "time_samples": [float(t) for t in times],
+        "points": samples,
+        "fps": stage.GetTimeCodesPerSecond(),
+        "faces": len(mesh.GetFaceVertexCountsAttr().Get()),
+        "has_st": bool(st and st.HasValue()),
+        "st_interpolation": st.GetInterpolation() if st else None,
+    }

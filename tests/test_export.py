@@ -1,0 +1,237 @@
+"""Exports: GLB morph targets (Khronos validator + read-back), OBJ sequence UVs, USD samples.
+
+Frames are synthetic (an analytic squash-and-stretch of a UV-mapped sphere), so every
+expected value below comes from the construction, not from the code under test.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from estopmotion.errors import OptionError
+from estopmotion.export.gltf import frame_times, read_glb_animation, write_glb
+from estopmotion.export.obj import write_obj_sequence
+from estopmotion.mesh import Material, Mesh, load_mesh, split_at_seams
+
+VALIDATOR_DIR = Path(__file__).resolve().parent / "tools" / "gltf-validator"
+
+
+def uv_sphere(nu: int = 24, nv: int = 12, texture: bool = True) -> Mesh:
+    """Closed lat-long sphere: one vertex per position, UVs with a seam column and poles."""
+    th = np.linspace(0, np.pi, nv + 1)
+    ph = np.linspace(0, 2 * np.pi, nu + 1)
+    rings = [[np.sin(th[i]) * np.cos(ph[j]), np.sin(th[i]) * np.sin(ph[j]), np.cos(th[i])]
+             for i in range(1, nv) for j in range(nu)]
+    V = np.array([[0, 0, 1.0], *rings, [0, 0, -1.0]])
+    UV = np.array([[j / nu, 1 - i / nv] for i in range(nv + 1) for j in range(nu + 1)])
+
+    def vid(i, j):
+        return 0 if i == 0 else len(V) - 1 if i == nv else 1 + (i - 1) * nu + (j % nu)
+
+    F, FUV = [], []
+    for i in range(nv):
+        for j in range(nu):
+            quad = [(i, j), (i + 1, j), (i + 1, j + 1), (i, j + 1)]
+            for tri in ((quad[0], quad[1], quad[2]), (quad[0], quad[2], quad[3])):
+                f = [vid(*p) for p in tri]
+                if len(set(f)) == 3:
+                    F.append(f)
+                    FUV.append([p[0] * (nu + 1) + p[1] for p in tri])
+    if not texture:
+        return Mesh(V, np.array(F))
+    img = Image.fromarray((np.indices((32, 32)).sum(0) // 4 % 2 * 255).astype(np.uint8)).convert("RGB")
+    return Mesh(V, np.array(F), UV, np.array(FUV), Material(name="clay", image=img))
+
+
+def squash_frames(V: np.ndarray, k: int = 5) -> np.ndarray:
+    """Volume-keeping squash and stretch: z scaled by s, x and y by 1/sqrt(s)."""
+    s = np.linspace(1.0, 1.6, k)
+    return np.stack([V * np.array([1 / np.sqrt(si), 1 / np.sqrt(si), si]) for si in s])
+
+
+# ----------------------------------------------------------------------------------------
+# Khronos validator (npm), installed on first use into tests/tools/gltf-validator
+
+
+def _validator() -> list[str]:
+    node = shutil.which("node")
+    npm = shutil.which("npm")
+    if node is None or npm is None:
+        pytest.skip("node/npm not installed: cannot run the Khronos glTF validator")
+    if not (VALIDATOR_DIR / "node_modules" / "gltf-validator").exists():
+        try:
+            subprocess.run(
+                [npm, "install", "--no-audit", "--no-fund", "--no-package-lock", "--prefix", str(VALIDATOR_DIR)],
+                cwd=VALIDATOR_DIR, check=True, capture_output=True, timeout=300,
+            )
+        except (subprocess.CalledProcessError, subprocess.TimeoutExpired) as exc:
+            pytest.skip(f"npm install gltf-validator failed: {getattr(exc, 'stderr', exc)!r}"[:300])
+    return [node, str(VALIDATOR_DIR / "validate.js")]
+
+
+def validate_glb(path: Path) -> dict:
+    out = subprocess.run([*_validator(), str(path)], check=True, capture_output=True, text=True, timeout=120)
+    return json.loads(out.stdout)
+
+
+@pytest.mark.parametrize("smooth,hold", [(False, 2), (True, 1)])
+def test_glb_passes_khronos_validator(tmp_path, smooth, hold):
+    m = uv_sphere()
+    frames = squash_frames(m.V, 6)
+    glb = tmp_path / "anim.glb"
+    write_glb(m, frames, glb, fps=12, hold=hold, smooth=smooth)
+    report = validate_glb(glb)
+    issues = report["issues"]
+    assert issues["numErrors"] == 0, issues["messages"]
+    assert issues["numWarnings"] == 0, issues["messages"]
+    info = report["info"]
+    assert info["animationCount"] == 1 and info["hasMorphTargets"] and info["hasTextures"]
+    assert info["totalVertexCount"] == len(split_at_seams(m)[3])
+    assert info["totalTriangleCount"] == m.n_faces
+
+
+def test_glb_untextured_passes_validator(tmp_path):
+    m = uv_sphere(texture=False)
+    glb = tmp_path / "plain.glb"
+    write_glb(m, squash_frames(m.V, 3), glb)
+    assert validate_glb(glb)["issues"]["numErrors"] == 0
+
+
+@pytest.mark.parametrize("fps,hold,k", [(12, 1, 7), (12, 2, 7), (24, 3, 4)])
+def test_glb_read_back_counts_and_duration(tmp_path, fps, hold, k):
+    import pygltflib
+
+    m = uv_sphere()
+    frames = squash_frames(m.V, k)
+    glb = tmp_path / "a.glb"
+    s = write_glb(m, frames, glb, fps=fps, hold=hold)
+    r = read_glb_animation(glb)
+    n_split = len(split_at_seams(m)[3])
+    assert r["morph_targets"] == k
+    assert r["vertices"] == n_split and s.template_vertices == m.n_vertices
+    assert r["duration"] == pytest.approx(k / fps * hold, rel=1e-6)
+    assert r["keys"] == k + 1 and r["interpolation"] == "STEP"
+    assert r["textured"]
+
+    # the morph target of frame i added to the base gives frame i, vertex by vertex
+    gl = pygltflib.GLTF2().load(str(glb))
+    blob = gl.binary_blob()
+    prim = gl.meshes[0].primitives[0]
+
+    def read(acc_index):
+        acc = gl.accessors[acc_index]
+        bv = gl.bufferViews[acc.bufferView]
+        ncomp = {"SCALAR": 1, "VEC2": 2, "VEC3": 3}[acc.type]
+        a = np.frombuffer(blob, dtype=np.float32, count=acc.count * ncomp, offset=bv.byteOffset)
+        return a.reshape(acc.count, ncomp)
+
+    base = read(prim.attributes.POSITION)
+    vmap = split_at_seams(m)[3]
+    for i in (0, k - 1):
+        got = base + read(prim.targets[i]["POSITION"])
+        np.testing.assert_allclose(got, frames[i][vmap], atol=1e-5)
+    # weights: exactly one target on during every held frame
+    W = read(gl.animations[0].samplers[0].output).reshape(k + 1, k)
+    np.testing.assert_array_equal(W.sum(axis=1), 1.0)
+    np.testing.assert_array_equal(np.argmax(W[:k], axis=1), np.arange(k))
+    np.testing.assert_allclose(read(gl.animations[0].samplers[0].input).ravel(), frame_times(k, fps, hold), rtol=1e-6)
+
+
+def test_glb_texture_is_embedded_and_uvs_flipped_for_gltf(tmp_path):
+    import pygltflib
+
+    m = uv_sphere()
+    glb = tmp_path / "t.glb"
+    write_glb(m, squash_frames(m.V, 2), glb)
+    gl = pygltflib.GLTF2().load(str(glb))
+    assert len(gl.images) == 1 and gl.images[0].mimeType == "image/png"
+    acc = gl.accessors[gl.meshes[0].primitives[0].attributes.TEXCOORD_0]
+    bv = gl.bufferViews[acc.bufferView]
+    uv = np.frombuffer(gl.binary_blob(), np.float32, acc.count * 2, bv.byteOffset).reshape(-1, 2)
+    _, _, UV2, _ = split_at_seams(m)
+    np.testing.assert_allclose(uv[:, 0], UV2[:, 0], atol=1e-6)
+    np.testing.assert_allclose(uv[:, 1], 1 - UV2[:, 1], atol=1e-6)
+
+
+@pytest.mark.parametrize("kw", [{"fps": 0}, {"fps": -3}, {"hold": 0}, {"hold": 1.5}])
+def test_glb_rejects_bad_timing_and_writes_nothing(tmp_path, kw):
+    m = uv_sphere()
+    with pytest.raises(OptionError):
+        write_glb(m, squash_frames(m.V, 2), tmp_path / "x.glb", **kw)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_glb_rejects_frames_of_another_mesh(tmp_path):
+    m = uv_sphere()
+    with pytest.raises(OptionError, match="expected"):
+        write_glb(m, np.zeros((2, m.n_vertices + 1, 3)), tmp_path / "x.glb")
+    assert list(tmp_path.iterdir()) == []
+
+
+# ----------------------------------------------------------------------------------------
+# OBJ sequence
+
+
+def test_obj_sequence_carries_template_uvs_and_shares_one_mtl(tmp_path):
+    m = uv_sphere()
+    frames = squash_frames(m.V, 4)
+    seq = write_obj_sequence(m, frames, tmp_path / "obj")
+    assert [p.name for p in seq.files] == [f"frame_{i:04d}.obj" for i in range(4)]
+    mtls = sorted(p.name for p in (tmp_path / "obj").glob("*.mtl"))
+    assert mtls == ["frame.mtl"]
+    for i, f in enumerate(seq.files):
+        back = load_mesh(f)
+        np.testing.assert_array_equal(back.F, m.F)
+        np.testing.assert_array_equal(back.FUV, m.FUV)
+        np.testing.assert_allclose(back.UV, m.UV, atol=1e-7)
+        np.testing.assert_allclose(back.V, frames[i], atol=1e-8)
+        assert back.material is not None and back.material.texture is not None
+        assert Path(back.material.texture).parent == (tmp_path / "obj").resolve()
+
+
+def test_obj_sequence_replaces_a_previous_sequence_whole(tmp_path):
+    m = uv_sphere()
+    write_obj_sequence(m, squash_frames(m.V, 6), tmp_path / "obj")
+    write_obj_sequence(m, squash_frames(m.V, 3), tmp_path / "obj")
+    assert len(list((tmp_path / "obj").glob("*.obj"))) == 3
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_obj_sequence_from_real_textured_scan(tmp_path, shared_data):
+    spot = shared_data / "nvdiffrec" / "spot" / "spot.obj"
+    if not spot.exists():
+        pytest.skip("spot.obj not in shared data")
+    m = load_mesh(spot)
+    frames = np.stack([m.V, m.V * 1.1])
+    seq = write_obj_sequence(m, frames, tmp_path / "spot")
+    assert (tmp_path / "spot" / "spot_texture.png").exists()
+    back = load_mesh(seq.files[1])
+    np.testing.assert_array_equal(back.FUV, m.FUV)
+    np.testing.assert_allclose(back.V, m.V * 1.1, atol=1e-7)
+
+
+# ----------------------------------------------------------------------------------------
+# USD
+
+
+def test_usd_points_are_time_sampled_and_held(tmp_path):
+    pytest.importorskip("pxr")
+    from estopmotion.export.usd import read_usd_summary, write_usd
+
+    m = uv_sphere()
+    frames = squash_frames(m.V, 4)
+    write_usd(m, frames, tmp_path / "c.usd", fps=12, hold=2)
+    r = read_usd_summary(tmp_path / "c.usd")
+    assert r["time_samples"] == [float(c) for c in range(8)]
+    assert r["fps"] == 12 and r["faces"] == m.n_faces
+    assert r["has_st"] and r["st_interpolation"] == "faceVarying"
+    for c in range(8):  # time code c shows frame c // hold
+        np.testing.assert_allclose(r["points"][c], frames[c // 2], atol=1e-6)
+    assert (tmp_path / "c_texture.png").exists()
