@@ -234,17 +234,48 @@ def _read_mtl(mtl_path: Path, wanted: str | None) -> Material | None:
             except ValueError:
                 pass
         elif parts[0] == "map_Kd" and len(parts) > 1:
-            # the file name is the last token (options such as -s may precede it)
-            mats[current]["map_Kd"] = line.split(None, 1)[1].strip().split()[-1]
+            mats[current]["map_Kd"] = line.split(None, 1)[1].strip()
     if not mats:
         return None
     name = wanted if wanted in mats else next(iter(mats))
     m = mats[name]
     tex = None
     if "map_Kd" in m:
-        cand = (mtl_path.parent / m["map_Kd"]).resolve()
-        tex = cand if cand.exists() else None
+        tex = _texture_file(mtl_path.parent, m["map_Kd"])
     return Material(name=name, diffuse=m.get("Kd", (0.8, 0.8, 0.8)), texture=tex)
+
+
+# map_Kd options and how many arguments each takes (MTL specification)
+_MAP_OPTIONS = {"-blendu": 1, "-blendv": 1, "-boost": 1, "-cc": 1, "-clamp": 1, "-imfchan": 1,
+                "-mm": 2, "-o": 3, "-s": 3, "-t": 3, "-texres": 1, "-bm": 1, "-type": 1}
+
+
+def _texture_file(folder: Path, spec: str) -> Path | None:
+    """The existing image file a ``map_Kd`` value names, or None.
+
+    File names may contain spaces (``map_Kd fuze uv.jpg``) and may be preceded by options
+    (``map_Kd -s 1 1 1 tex.png``); ``-o``/``-s``/``-t`` take one to three numbers.
+    """
+    toks = spec.split()
+    i = 0
+    while i < len(toks) and toks[i] in _MAP_OPTIONS:
+        n = _MAP_OPTIONS[toks[i]]
+        i += 1
+        taken = 0
+        while taken < n and i < len(toks) - 1:
+            if n == 3 and taken >= 1:
+                try:
+                    float(toks[i])
+                except ValueError:
+                    break
+            i += 1
+            taken += 1
+    for name in (" ".join(toks[i:]), spec, toks[-1] if toks else ""):
+        if name:
+            cand = (folder / name.replace("\\", "/")).resolve()
+            if cand.is_file():
+                return cand
+    return None
 
 
 def _read_with_trimesh(path: Path, suffix: str) -> Mesh:
@@ -388,7 +419,8 @@ def save_mesh(mesh: Mesh, path: str | Path, *, mtl_name: str | None = None, writ
 
     OBJ: writes ``v``/``vt``/``f`` with the mesh's own vertex order, plus an MTL file and a
     copy of the texture next to it (``write_material=False`` references ``mtl_name``
-    without writing it, for frame sequences that share one MTL).  PLY: positions and faces.
+    without writing it, for frame sequences that share one MTL).  PLY: positions (double)
+    and faces.
     GLB: via trimesh; vertices are split at UV seams there, as glTF requires.
     """
     path = Path(path)
@@ -396,14 +428,28 @@ def save_mesh(mesh: Mesh, path: str | Path, *, mtl_name: str | None = None, writ
     if suffix not in WRITE_FORMATS:
         raise MeshError(f"cannot write format '{path.suffix}' (writable: {', '.join(WRITE_FORMATS)})", path)
     if suffix == ".obj":
-        _write_obj(mesh, path, mtl_name=mtl_name, write_material=write_material)
+        _write_obj(mesh, path, mtl_name=mtl_name, with_material=write_material)
     elif suffix == ".ply":
         with atomic_path(path) as tmp:
-            mesh.to_trimesh().export(str(tmp), file_type="ply")
+            tmp.write_bytes(_ply_bytes(mesh))
     else:
         with atomic_path(path) as tmp:
             tmp.write_bytes(_glb_bytes(mesh))
     return path
+
+
+def _ply_bytes(mesh: Mesh) -> bytes:
+    """Binary little-endian PLY with ``double`` coordinates (trimesh writes ``float``, which
+    loses precision on a round trip) and ``int`` triangle lists."""
+    header = (
+        "ply\nformat binary_little_endian 1.0\ncomment written by estopmotion\n"
+        f"element vertex {mesh.n_vertices}\nproperty double x\nproperty double y\nproperty double z\n"
+        f"element face {mesh.n_faces}\nproperty list uchar int vertex_indices\nend_header\n"
+    ).encode("ascii")
+    faces = np.zeros(mesh.n_faces, dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    faces["n"] = 3
+    faces["i"] = mesh.F
+    return header + mesh.V.astype("<f8").tobytes() + faces.tobytes()
 
 
 def texture_image(mesh: Mesh):
@@ -441,7 +487,7 @@ def write_material(mesh: Mesh, directory: Path, mtl_name: str) -> None:
         tmp.write_text("\n".join(lines) + "\n")
 
 
-def _write_obj(mesh: Mesh, path: Path, *, mtl_name: str | None, write_material: bool) -> None:
+def _write_obj(mesh: Mesh, path: Path, *, mtl_name: str | None, with_material: bool) -> None:
     has_mat = mesh.material is not None
     mtl_name = mtl_name or (f"{path.stem}.mtl" if has_mat else None)
     buf = io.StringIO()
@@ -460,7 +506,7 @@ def _write_obj(mesh: Mesh, path: Path, *, mtl_name: str | None, write_material: 
         np.savetxt(buf, corners, fmt="f %d/%d %d/%d %d/%d")
     else:
         np.savetxt(buf, mesh.F + 1, fmt="f %d %d %d")
-    if mtl_name and write_material:
+    if mtl_name and with_material:  # (the flag must not shadow write_material())
         write_material(mesh, path.parent, mtl_name)
     with atomic_path(path) as tmp:
         tmp.write_text(buf.getvalue())
