@@ -199,6 +199,10 @@ def test_stl_soup_is_merged_to_shared_vertices(tmp_path):
     assert m.n_vertices == len(V) and m.n_faces == len(F)
     require(m, closed=True)
     assert G.signed_volume(m.V, m.F) == pytest.approx(G.signed_volume(V, F), rel=1e-6)
+    a = tmp_path / "ascii.stl"
+    a.write_text(trimesh.exchange.stl.export_stl_ascii(trimesh.Trimesh(V, F, process=False)))
+    m = load_mesh(a)
+    assert m.n_vertices == len(V) and m.n_faces == len(F)
 
 
 def test_off_polygons_are_triangulated(write_text):
@@ -273,8 +277,15 @@ def test_load_errors_name_file_and_problem(tmp_path, write_text):
     expect_mesh_error(write_text("short.obj", "v 0 0\n"), "fewer than 3")
     expect_mesh_error(write_text("f2.obj", "v 0 0 0\nv 1 0 0\nf 1 2\n"), "fewer than 3")
     expect_mesh_error(write_text("garbage.ply", bytes(range(256)) * 4), "cannot parse")
-    expect_mesh_error(write_text("garbage.off", "not an off file\n\x00\x01"), "cannot parse")
+    expect_mesh_error(write_text("garbage.off", "not an off file\n1 2 3\n"), "not an OFF file")
+    expect_mesh_error(write_text("binary.off", bytes(range(256)) * 4), "not an OFF file", "binary")
+    expect_mesh_error(write_text("short.off", "OFF\n3 1 0\n0 0 0\n"), "cannot parse OFF")
     expect_mesh_error(write_text("garbage.glb", b"glTF\x02\x00\x00\x00garbage" * 3), "cannot parse")
+    expect_mesh_error(write_text("garbage.gltf", bytes(range(256)) * 4), "not a glTF file")
+    expect_mesh_error(write_text("text.gltf", "hello"), "not a glTF file")
+    expect_mesh_error(write_text("empty.gltf", '{"asset": {"version": "2.0"}}'), "no triangles")
+    expect_mesh_error(write_text("garbage.stl", bytes(range(256)) * 4 + b"x"), "not an STL file")
+    expect_mesh_error(write_text("empty.stl", "solid x\nendsolid x\n"), "no triangles")
 
 
 @pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0, reason="root can read any file")

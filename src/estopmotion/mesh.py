@@ -133,11 +133,19 @@ def load_mesh(path: str | Path, *, validate: bool = True) -> Mesh:
         if suffix == ".obj":
             mesh = _read_obj(path)
         else:
+            if suffix == ".stl":
+                _check_stl(path)
+            elif suffix in (".off", ".gltf"):
+                _check_text_header(path, suffix)
             mesh = _read_with_trimesh(path, suffix)
     except MeshError:
         raise
     except Exception as exc:  # any parser failure becomes one clear line
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        if isinstance(exc, ModuleNotFoundError):  # trimesh guessing a text encoding
+            msg = "not a valid file of this format (unreadable text)"
+        elif isinstance(exc, (KeyError, IndexError)):  # bare key/index is meaningless alone
+            msg = f"malformed content ({type(exc).__name__} {msg})"
         raise MeshError(f"cannot parse {suffix[1:].upper()} file: {msg}", path) from None
     if validate:
         check_basic(mesh)
@@ -278,6 +286,48 @@ def _texture_file(folder: Path, spec: str) -> Path | None:
     return None
 
 
+def _check_text_header(path: Path, suffix: str) -> None:
+    """OFF and glTF are text: reject binary garbage and a missing header before trimesh."""
+    with open(path, "rb") as fh:
+        head = fh.read(4096)
+    try:
+        text = head.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        if exc.start < len(head) - 4:  # not just a multi-byte character cut at the end
+            raise MeshError(f"not a{'n OFF' if suffix == '.off' else ' glTF'} file: binary content, "
+                            "expected text", path) from None
+        text = head[: exc.start].decode("utf-8")
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    first = lines[0].lstrip() if lines else ""
+    if suffix == ".off" and not (first.split() or [""])[0].upper().endswith("OFF"):
+        raise MeshError("not an OFF file: the first line must be 'OFF'", path)
+    if suffix == ".gltf" and not first.startswith("{"):
+        raise MeshError("not a glTF file: expected a JSON object", path)
+
+
+def _check_stl(path: Path) -> None:
+    """Reject a file that is neither binary STL (size = 84 + 50 * count) nor ASCII STL.
+
+    trimesh falls back to guessing a text encoding for anything that is not binary STL and
+    fails with an unrelated message (a missing optional module).
+    """
+    size = path.stat().st_size
+    with open(path, "rb") as fh:
+        head = fh.read(512)
+    if size >= 84:
+        count = int(np.frombuffer(head[80:84], dtype="<u4")[0]) if len(head) >= 84 else -1
+        if size == 84 + 50 * count:
+            return
+    try:
+        text = head.decode("ascii")
+    except UnicodeDecodeError:
+        text = ""
+    if not text.lstrip().lower().startswith("solid"):
+        raise MeshError(
+            f"not an STL file: neither binary STL ({size} bytes does not match its triangle count) "
+            "nor ASCII STL (starting with 'solid')", path)
+
+
 def _read_with_trimesh(path: Path, suffix: str) -> Mesh:
     import trimesh
 
@@ -293,7 +343,7 @@ def _read_with_trimesh(path: Path, suffix: str) -> Mesh:
             if isinstance(geom, trimesh.Trimesh) and len(geom.faces):
                 items.append((T, geom))
         if not items:
-            raise MeshError("no triangle geometry in the scene", path)
+            raise MeshError("contains no triangles", path)
         if len(items) == 1:
             transform, tm = items[0]
             tm = tm.copy()
