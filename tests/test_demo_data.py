@@ -117,6 +117,41 @@ def test_scans_closed_manifold_with_their_own_connectivity(demo):
         assert not scan.has_uv  # scans are untextured, the template carries the texture
 
 
+def _self_intersecting_faces(V, F) -> int:
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=V, face_matrix=F.astype(np.int32)))
+    ms.compute_selection_by_self_intersections_per_face()
+    return int(ms.current_mesh().selected_face_number())
+
+
+def test_no_self_intersections_in_template_scans_and_ground_truth(demo):
+    """The bend and squash must not fold the clay through itself."""
+    assert _self_intersecting_faces(demo.template.V, demo.template.F) == 0
+    for scan, gt in zip(demo.poses, demo.ground_truth):
+        assert _self_intersecting_faces(scan.V, scan.F) == 0
+        assert _self_intersecting_faces(gt, demo.template.F) == 0
+
+
+def test_landmarks_recover_the_rigid_motion_of_the_rest_pose(demo):
+    """Kabsch on the 14 clicked pairs of the straight pose finds its turntable motion."""
+    lm = demo.landmarks[1]
+    A = demo.template.V[lm.source_vertex]
+    B = lm.target_point
+    ca, cb = A.mean(0), B.mean(0)
+    U, _, Wt = np.linalg.svd((A - ca).T @ (B - cb))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Wt.T @ U.T))])
+    R = Wt.T @ D @ U.T
+    t = cb - R @ ca
+    T = demo.rigid[1]
+    err_deg = np.degrees(np.arccos(np.clip((np.trace(R.T @ T[:3, :3]) - 1) / 2, -1, 1)))
+    assert err_deg < 2.0
+    diag = g.bounding_box_diagonal(demo.template.V)
+    moved = demo.template.V @ R.T + t
+    assert np.linalg.norm(moved - demo.ground_truth[1], axis=1).max() < 0.02 * diag
+
+
 def test_ground_truth_lies_on_the_scans(demo):
     for k, (scan, gt) in enumerate(zip(demo.poses, demo.ground_truth)):
         diag = g.bounding_box_diagonal(scan.V)
