@@ -374,11 +374,29 @@ def build(source: Path, out: Path) -> dict:
             })
         write_json_atomic(stage / "ground_truth.json", info)
         write_text_atomic(stage / "character.toml", CHARACTER_TOML)
-        write_text_atomic(stage / "README.md", README_MD.replace("{BLUB_README}", readme.read_text().strip()))
+        readme_text = README_MD.replace("{MEASURED}", measured_table(info)).replace("{DIAG}", f"{diag:.4f}")
+        write_text_atomic(stage / "README.md", readme_text.replace("{BLUB_README}", readme.read_text().strip()))
         for f in stage.iterdir():  # temp files are private (0600); package data is readable
             f.chmod(0o644)
         stage.chmod(0o755)
     return info
+
+
+def measured_table(info: dict) -> str:
+    """Markdown table of what :func:`build` measured (sizes, volumes, ground-truth accuracy)."""
+    t = info["template"]
+    rows = [
+        "| mesh | vertices | faces | volume change | ground truth -> scan, max / mean (% diag) | landmark snap, max (% diag) |",
+        "|---|---|---|---|---|---|",
+        f"| template | {t['vertices']} | {t['faces']} | (volume {t['volume']:.4f}) | "
+        f"Hausdorff to blub {100 * t['hausdorff_to_source_over_diag']:.2f} | - |",
+    ]
+    for k, p in enumerate(info["poses"]):
+        rows.append(
+            f"| pose_{k} `{p['name']}` | {p['vertices']} | {p['faces']} | scan {100 * p['volume_change_scan']:+.2f} %, "
+            f"deformation {100 * p['volume_change_ground_truth']:+.3f} % | {100 * p['gt_to_scan_max_over_diag']:.2f} / "
+            f"{100 * p['gt_to_scan_mean_over_diag']:.3f} | {100 * p['landmark_snap_max_over_diag']:.2f} |")
+    return "\n".join(rows)
 
 
 CHARACTER_TOML = """\
@@ -391,16 +409,19 @@ template = "template.obj"
 # Key poses in animation order.
 [[poses]]
 # 0: tail swung 40 degrees to the fish's left
+name = "tail_left"
 scan = "pose_0.obj"
 landmarks = "template_to_pose_0.landmarks.json"
 
 [[poses]]
 # 1: straight (the rest shape, scanned again)
+name = "straight"
 scan = "pose_1.obj"
 landmarks = "template_to_pose_1.landmarks.json"
 
 [[poses]]
 # 2: tail swung 40 degrees to the right, body squashed to 0.85 of its height
+name = "tail_right_squash"
 scan = "pose_2.obj"
 landmarks = "template_to_pose_2.landmarks.json"
 
@@ -460,13 +481,25 @@ Landmarks are picked by fixed rules on the template (nose, both eyes from the da
 pixels, chin, cheeks, dorsal fin tip and back, belly, both pectoral fin tips, tail tips and
 end); each target vertex is the scan vertex nearest to the landmark's ground-truth position.
 
+## Measured (by the generator)
+
+Volume changes are relative to the template; "deformation" is the template moved by the
+pose's exact map, "scan" includes the remeshing (which shrinks slightly). The bounding-box
+diagonal of the template is {DIAG}.
+
+{MEASURED}
+
 ## `character.toml` schema
+
+The full schema (more optional sections: `[clean]`, `[deform]`, stage options) is read by
+`estopmotion.project.load_project`; the demo uses this part of it:
 
 ```toml
 [character]
 name = "blub"                 # used for output names
 template = "template.obj"     # path relative to the toml file
 [[poses]]                     # key poses in animation order, one table each
+name = "tail_left"            # optional display/output name (default: the scan's stem)
 scan = "pose_0.obj"           # the key-pose scan (any readable mesh format)
 landmarks = "template_to_pose_0.landmarks.json"   # optional: template -> scan pairs
 [register]                    # options of the registration stage (defaults if omitted)

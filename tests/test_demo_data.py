@@ -60,11 +60,19 @@ def test_character_toml_schema():
     cfg = tomllib.loads(demo_project().read_text())
     assert cfg["character"]["template"] == "template.obj"
     assert [p["scan"] for p in cfg["poses"]] == ["pose_0.obj", "pose_1.obj", "pose_2.obj"]
+    assert [p["name"] for p in cfg["poses"]] == ["tail_left", "straight", "tail_right_squash"]
     for p in cfg["poses"]:
         assert (demo_dir() / p["scan"]).is_file() and (demo_dir() / p["landmarks"]).is_file()
     assert cfg["interpolate"] == {"method": "arap", "frames": 6}
     assert cfg["export"] == {"fps": 12, "hold": 2, "formats": ["glb", "obj", "usd"]}
     assert "register" in cfg
+
+
+def test_project_loader_accepts_the_demo_project():
+    project = pytest.importorskip("estopmotion.project")
+    p = project.load_project(demo_project())
+    assert [x.name for x in p.poses] == ["tail_left", "straight", "tail_right_squash"]
+    assert all(x.scan.is_file() and x.landmarks.is_file() for x in p.poses)
 
 
 def test_template_textured_closed_manifold_single_component(demo):

@@ -116,7 +116,7 @@ def _load_cached(validate: bool) -> DemoCharacter:
         poses.append(scan)
         gts.append(gt)
         rigid.append(np.asarray(meta["rigid"]["matrix"], dtype=np.float64))
-        names.append(meta["name"])
+        names.append(entry.get("name", meta["name"]))
     return DemoCharacter(
         directory=d, config=config, template=template, poses=tuple(poses), pose_names=tuple(names),
         landmarks=tuple(lms), ground_truth=tuple(gts), rigid=tuple(rigid),
