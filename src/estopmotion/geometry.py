@@ -37,9 +37,9 @@ def face_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
 def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Area-weighted unit vertex normals, ``(n, 3)``."""
     c = face_cross(V, F)
-    N = np.zeros_like(V)
-    for k in range(3):  # three scatter-adds, not a loop over elements
-        np.add.at(N, F[:, k], c)
+    idx = F.ravel()
+    w = np.repeat(c, 3, axis=0)  # the face's vector for each of its three corners
+    N = np.stack([np.bincount(idx, weights=w[:, j], minlength=len(V)) for j in range(3)], axis=1)
     n = np.linalg.norm(N, axis=1, keepdims=True)
     return np.divide(N, n, out=np.zeros_like(N), where=n > 0)
 
@@ -94,21 +94,38 @@ class EdgeTopology:
         return np.flatnonzero(self.edge_face_count == 1)
 
 
+def _edge_keys(a: np.ndarray, b: np.ndarray, n: int) -> np.ndarray:
+    """One int64 per undirected edge: ``min * n + max`` (1-D keys sort ~10x faster than rows)."""
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    return lo.astype(np.int64) * np.int64(n) + hi
+
+
 def edge_topology(F: np.ndarray) -> EdgeTopology:
-    """Unique edges, face-to-edge and edge-to-face adjacency of a triangle list."""
+    """Unique edges, face-to-edge and edge-to-face adjacency of a triangle list.
+
+    Edges are sorted lexicographically by ``(min vertex, max vertex)``; ``edge_faces`` lists
+    the faces of an edge in increasing face order.
+    """
+    F = np.asarray(F, dtype=np.int64)
     m = len(F)
-    half = np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2)  # slot k: F[k] -> F[k+1]
-    und = np.sort(half, axis=1)
-    edges, inv, counts = np.unique(und, axis=0, return_inverse=True, return_counts=True)
-    inv = inv.ravel()
-    face_of_half = np.repeat(np.arange(m), 3)
-    order = np.argsort(inv, kind="stable")
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    ef = np.full((len(edges), 2), -1, dtype=np.int64)
-    ef[:, 0] = face_of_half[order[starts]]
+    n = int(F.max()) + 1 if m else 1
+    keys = _edge_keys(F, np.roll(F, -1, axis=1), n).ravel()  # slot k: F[k] -> F[k+1]
+    order = np.argsort(keys, kind="stable")  # stable: faces of an edge in increasing order
+    sk = keys[order]
+    first = np.ones(len(sk), dtype=bool)
+    first[1:] = sk[1:] != sk[:-1]
+    starts = np.flatnonzero(first)
+    counts = np.diff(np.append(starts, len(sk)))
+    ukeys = sk[starts]
+    inv = np.empty(len(keys), dtype=np.int64)
+    inv[order] = np.cumsum(first) - 1
+    edges = np.stack([ukeys // n, ukeys % n], axis=1)
+    face_of_half = order // 3
+    ef = np.full((len(ukeys), 2), -1, dtype=np.int64)
+    ef[:, 0] = face_of_half[starts]
     two = counts >= 2
-    ef[two, 1] = face_of_half[order[starts[two] + 1]]
-    return EdgeTopology(edges.astype(np.int64), inv.reshape(m, 3).astype(np.int64), ef, counts.astype(np.int64))
+    ef[two, 1] = face_of_half[starts[two] + 1]
+    return EdgeTopology(edges, inv.reshape(m, 3), ef, counts.astype(np.int64))
 
 
 def unique_edges(F: np.ndarray) -> np.ndarray:
@@ -168,8 +185,8 @@ def nonmanifold_vertices(F: np.ndarray, n: int) -> np.ndarray:
     G = sp.coo_matrix((np.ones(len(r)), (r, c)), shape=(3 * m, 3 * m))
     ncomp, lab = cc(G, directed=False)
     vert_of_corner = F.ravel()
-    pairs = np.unique(np.stack([vert_of_corner, lab], axis=1), axis=0)
-    fans = np.bincount(pairs[:, 0], minlength=n)
+    pairs = np.unique(vert_of_corner * np.int64(ncomp) + lab)  # distinct (vertex, fan) pairs
+    fans = np.bincount(pairs // ncomp, minlength=n)
     return np.flatnonzero(fans > 1)
 
 
