@@ -33,6 +33,7 @@ class UsdSummary:
     fps: float
     hold: int
     textured: bool
+    texture: Path | None = None  # the texture file written next to the USD file
 
 
 def usd_available() -> bool:
@@ -124,7 +125,8 @@ def write_usd(
     with atomic_path(path) as tmp:
         if not stage.GetRootLayer().Export(str(tmp)):
             raise OptionError("USD export failed", str(path))
-    return UsdSummary(path=path, frames=k, time_codes=n_codes, fps=float(fps), hold=int(hold), textured=textured)
+    return UsdSummary(path=path, frames=k, time_codes=n_codes, fps=float(fps), hold=int(hold), textured=textured,
+                      texture=path.parent / tex_name if tex_name else None)
 
 
 def _texture_file(template: Mesh, usd_path: Path) -> str | None:
@@ -133,7 +135,7 @@ def _texture_file(template: Mesh, usd_path: Path) -> str | None:
     if mat is None:
         return None
     if mat.texture is not None and Path(mat.texture).exists():
-        name = f"{usd_path.stem}_{Path(mat.texture).name}"
+        name = Path(mat.texture).name
         with atomic_path(usd_path.parent / name) as tmp:
             shutil.copyfile(mat.texture, tmp)
         return name

@@ -1,0 +1,88 @@
+"""`estopmotion init` and `estopmotion reconstruct`: a character project end to end."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from ._common import OUT_DIR, PATH, progress_bar, quiet_option
+
+
+@click.command()
+@click.argument("directory", type=click.Path(file_okay=False, path_type=Path))
+@click.option("--template", "-t", type=PATH, required=True, help="The template scan (clean, textured if possible).")
+@click.option("--poses", "-p", type=PATH, multiple=True, required=True,
+              help="Key-pose scans in animation order: --poses P1 P2 P3 ...")
+@click.argument("more_poses", nargs=-1, type=PATH, metavar="[P2 P3 ...]")
+@click.option("--landmarks", "-l", type=PATH, multiple=True,
+              help="Landmark file per pose (template -> pose), repeat once per pose, same order.")
+@click.option("--name", default=None, help="Character name (default: the template's file name).")
+@click.option("--force", is_flag=True, help="Overwrite an existing character.toml.")
+def init(directory: Path, template: Path, poses: tuple[Path, ...], more_poses: tuple[Path, ...],
+         landmarks: tuple[Path, ...], name: str | None, force: bool) -> int:
+    """Write a commented DIRECTORY/character.toml for a template and its key-pose scans."""
+    from ..project import load_project, write_project
+
+    all_poses = [*poses, *more_poses]
+    lms = list(landmarks)
+    # `--landmarks L1 L2`: the extra files land among the positional poses; route them back
+    extra_lm = [p for p in all_poses if p.name.endswith(".json")]
+    if extra_lm:
+        all_poses = [p for p in all_poses if not p.name.endswith(".json")]
+        lms += extra_lm
+    dest = write_project(directory, template, all_poses, landmarks=lms or None, name=name, overwrite=force)
+    proj = load_project(dest, check_options=False)
+    click.echo(f"wrote {dest}: template {proj.template.name}, {len(proj.poses)} key poses")
+    missing = [p.name for p in proj.poses if p.landmarks is None]
+    if missing:
+        click.echo(f"note: no landmark file for {', '.join(missing)}: registration works best with 6-15 landmark "
+                   "pairs per pose (see docs/tutorial.md)")
+    click.echo(f"next: estopmotion reconstruct {dest} --out {directory / 'out'}")
+    return 0
+
+
+@click.command()
+@click.argument("project", type=click.Path(path_type=Path))
+@click.option("--out", "out", type=OUT_DIR, required=True, help="Output folder (created; its .cache/ makes re-runs fast).")
+@click.option("--fresh", is_flag=True, help="Ignore cached stage results and recompute everything.")
+@quiet_option
+def reconstruct(project: Path, out: Path, fresh: bool, quiet: bool) -> int:
+    """Register the template onto every key pose, interpolate, and export GLB/OBJ/USD, previews and a report.
+
+    Everything is validated before any work; nothing is written into OUT when validation fails.
+    """
+    return run_project(project, out, fresh=fresh, quiet=quiet)
+
+
+def run_project(project: Path, out: Path, *, fresh: bool = False, quiet: bool = False, label: str | None = None) -> int:
+    """Shared by `reconstruct` and `demo`: validate, run, summarise."""
+    import shutil
+
+    from .. import pipeline
+
+    pipeline.check_out_dir(out)
+    inputs = pipeline.prepare(project)  # every check before any work or write
+    if fresh and (out / pipeline.CACHE_DIR).exists():
+        shutil.rmtree(out / pipeline.CACHE_DIR)
+
+    def bars(stage: str):
+        return progress_bar(stage, quiet)
+
+    anim = pipeline.reconstruct(inputs, out, progress=bars)
+    manifest = pipeline.write_outputs(inputs, anim, out, progress=bars)
+    if not quiet:
+        proj = inputs.project
+        reused = [s for s, c in anim.cached.items() if c]
+        click.echo(f"{label or proj.name}: {len(proj.poses)} key poses -> {len(anim.frames)} frames "
+                   f"({anim.method}, {proj.export.fps:g} fps, hold {proj.export.hold})"
+                   + (f"; reused from cache: {', '.join(reused)}" if reused else ""))
+        for p in anim.poses:
+            h = "–" if p.hausdorff is None else f"{p.hausdorff:.4g}"
+            lr = "–" if p.landmark_residual is None else f"{p.landmark_residual:.4g}"
+            click.echo(f"  {p.name}: Hausdorff {h}, landmark residual {lr}")
+        for w in list(anim.warnings) + list(manifest.get("warnings", [])):
+            click.echo(f"  warning: {w}")
+        shown = [f for f in manifest["files"] if not f.startswith("obj/")]
+        n_obj = sum(1 for f in manifest["files"] if f.startswith("obj/") and f.endswith(".obj"))
+        click.echo(f"wrote {out}/: " + ", ".join(shown) + (f", obj/ ({n_obj} frames)" if n_obj else ""))
+    return 0

@@ -1,0 +1,268 @@
+"""A self-contained ``report.html`` of a reconstruction (every image embedded as base64).
+
+Sections: the animation (contact sheet, playback), per-stage timings, registration quality
+per key pose (Hausdorff and Chamfer distance to the scan, landmark residual, iterations and
+the energy per iteration as in thesis Figures 5-5/5-6), and interpolation distortion per
+frame with its distribution over faces (as thesis Figure 3-13).
+
+Distortion is thesis equation (3.6), ``d = current / initial - 1`` per triangle (area) and per
+surface tetrahedron (volume, eq. 3.1), measured for every frame against the key pose that
+starts its segment (the "initial" shape of that interpolation), through
+:mod:`estopmotion.metrics`.  Key poses themselves are measured against the previous key.
+"""
+from __future__ import annotations
+
+import base64
+import html
+import io
+from pathlib import Path
+
+import numpy as np
+
+from ..fileio import write_text_atomic
+
+STAGES = ("clean", "register", "align", "interpolate", "export")
+
+
+def frame_distortions(F: np.ndarray, frames: np.ndarray, key_index) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Per-face area and volume distortion (3.6) of every frame against its segment's start key."""
+    from ..metrics import area_distortion, volume_distortion
+
+    keys = sorted(int(k) for k in key_index)
+    A, Vd = [], []
+    for i in range(len(frames)):
+        earlier = [k for k in keys if k < i]
+        ref = earlier[-1] if earlier else i  # segment start (a key: the previous key)
+        A.append(area_distortion(frames[ref], frames[i], F))
+        Vd.append(volume_distortion(frames[ref], frames[i], F))
+    return A, Vd
+
+
+def _fig_png(fig) -> bytes:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(fig)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100, metadata={"Software": None})
+    return buf.getvalue()
+
+
+def _img(data: bytes, mime: str, alt: str, width: str | None = None) -> str:
+    style = f' style="max-width:{width}"' if width else ""
+    return f'<img alt="{html.escape(alt)}"{style} src="data:{mime};base64,{base64.b64encode(data).decode()}">'
+
+
+def _flatten_energies(e) -> list[float]:
+    out: list[float] = []
+
+    def walk(x):
+        if isinstance(x, (list, tuple, np.ndarray)):
+            for y in x:
+                walk(y)
+        elif isinstance(x, dict):
+            for k in ("energy", "total", "E"):
+                if k in x:
+                    walk(x[k])
+                    return
+        elif x is not None:
+            try:
+                out.append(float(x))
+            except (TypeError, ValueError):
+                pass
+
+    walk(e)
+    return out
+
+
+def energy_plot(poses) -> bytes | None:
+    from matplotlib.figure import Figure
+
+    curves = [(p.name, _flatten_energies(p.energies)) for p in poses]
+    curves = [(n, c) for n, c in curves if c]
+    if not curves:
+        return None
+    fig = Figure(figsize=(6.4, 3.4))
+    ax = fig.add_subplot(1, 1, 1)
+    for name, c in curves:
+        ax.plot(np.arange(1, len(c) + 1), c, marker=".", label=name)
+    if all(min(c) > 0 for _, c in curves):
+        ax.set_yscale("log")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("NRICP energy")
+    ax.set_title("Registration energy per iteration (cf. thesis Figs. 5-5, 5-6)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return _fig_png(fig)
+
+
+def distortion_plots(A: list[np.ndarray], Vd: list[np.ndarray], key_index) -> tuple[bytes, bytes]:
+    from matplotlib.figure import Figure
+
+    k = len(A)
+    keys = set(int(i) for i in key_index)
+    x = np.arange(k)
+    am = np.array([np.nanmean(a) for a in A])
+    asd = np.array([np.nanstd(a) for a in A])
+    vm = np.array([np.nanmean(v) for v in Vd])
+    vsd = np.array([np.nanstd(v) for v in Vd])
+    fig = Figure(figsize=(6.4, 3.4))
+    ax = fig.add_subplot(1, 1, 1)
+    ax.errorbar(x, am, yerr=asd, marker="o", ms=3, capsize=2, label="area (mean ± σ)")
+    ax.errorbar(x + 0.15, vm, yerr=vsd, marker="s", ms=3, capsize=2, label="volume (mean ± σ)")
+    for kk in keys:
+        ax.axvline(kk, color="0.8", lw=0.8, zorder=0)
+    ax.axhline(0, color="k", lw=0.6)
+    ax.set_xlabel("frame (grey lines: key poses)")
+    ax.set_ylabel("relative distortion (3.6)")
+    ax.set_title("Distortion per frame against its segment's start key")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    per_frame = _fig_png(fig)
+
+    inb = [i for i in range(k) if i not in keys] or list(range(k))
+    a_all = np.concatenate([A[i] for i in inb])
+    v_all = np.concatenate([Vd[i] for i in inb])
+    a_all, v_all = a_all[np.isfinite(a_all)], v_all[np.isfinite(v_all)]
+    fig = Figure(figsize=(6.4, 3.4))
+    for j, (data, label) in enumerate(((a_all, "area"), (v_all, "volume"))):
+        ax = fig.add_subplot(1, 2, j + 1)
+        if len(data):
+            lo, hi = np.percentile(data, [0.5, 99.5])
+            if hi <= lo:
+                lo, hi = lo - 1e-3, hi + 1e-3
+            ax.hist(np.clip(data, lo, hi), bins=60, density=True, color=("tab:blue", "tab:orange")[j], alpha=0.8)
+        ax.set_title(f"{label}: all faces of all in-betweens", fontsize=9)
+        ax.set_xlabel("relative distortion")
+    fig.suptitle("Distribution of distortions (cf. thesis Fig. 3-13)", fontsize=10)
+    fig.tight_layout()
+    return per_frame, _fig_png(fig)
+
+
+def _fmt(x, digits: int = 4) -> str:
+    if x is None:
+        return "–"
+    if isinstance(x, (int, np.integer)):
+        return str(int(x))
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        return html.escape(str(x))
+    if not np.isfinite(x):
+        return "–"
+    return f"{x:.{digits}g}"
+
+
+def _table(head: list[str], rows: list[list]) -> str:
+    th = "".join(f"<th>{html.escape(h)}</th>" for h in head)
+    body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in rows)
+    return f"<table><thead><tr>{th}</tr></thead><tbody>{body}</tbody></table>"
+
+
+CSS = """
+body{font:14px/1.45 system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:2em auto;max-width:1100px;color:#222;padding:0 1em}
+h1{font-size:1.6em;margin-bottom:.2em}h2{margin-top:1.6em;border-bottom:1px solid #ddd;padding-bottom:.2em}
+table{border-collapse:collapse;margin:.6em 0}td,th{border:1px solid #ddd;padding:.25em .6em;text-align:right}
+th{background:#f4f1ec}td:first-child,th:first-child{text-align:left}img{max-width:100%;border:1px solid #eee}
+.note{color:#555;font-size:.92em}.warn{color:#a33}
+"""
+
+
+def write_report(
+    anim,
+    path: str | Path,
+    *,
+    images: dict | None = None,
+    base: str | Path | None = None,
+    settings=None,
+    project=None,
+    warnings: list[str] | None = None,
+) -> Path:
+    """Write the HTML report of an :class:`estopmotion.pipeline.Animation` atomically."""
+    path = Path(path)
+    base = Path(base) if base is not None else path.parent
+    images = images or {}
+    F = anim.template.F
+    k = len(anim.frames)
+    fps = getattr(settings, "fps", 12.0)
+    hold = getattr(settings, "hold", 1)
+    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(anim.name)} – E-StopMotion report</title>",
+             f"<style>{CSS}</style></head><body>",
+             f"<h1>{html.escape(anim.name)}: reconstruction report</h1>",
+             f"<p>{len(anim.poses)} key poses, {k} frames, template {anim.template.n_vertices} vertices / "
+             f"{anim.template.n_faces} faces; playback {fps:g} fps on {'ones' if hold == 1 else 'twos' if hold == 2 else f'{hold}s'}"
+             f" = {k * hold / fps:.2f} s; interpolation <b>{html.escape(str(anim.method))}</b>.</p>"]
+    align_note = {
+        "similarity": "Every registered key pose was moved into the first pose's frame by the least-squares "
+                      "similarity (rotation, translation, uniform scale; Umeyama) of all its vertices onto the first "
+                      "registered pose, so a turntable offset between scans does not make the animation jump.",
+        "rigid": "Every registered key pose was moved into the first pose's frame by the least-squares rigid "
+                 "motion of all its vertices onto the first registered pose.",
+        "none": "Key poses were used in their own scan's coordinates (no alignment).",
+    }.get(anim.align, "")
+    parts.append(f"<p class='note'>{align_note} All outputs are in the first scan's coordinates and units.</p>")
+    for w in warnings or []:
+        parts.append(f"<p class='warn'>warning: {html.escape(w)}</p>")
+
+    parts.append("<h2>Animation</h2>")
+    for key, alt in (("contact_sheet", "contact sheet of key poses (red) and in-betweens"), ("playback_gif", "playback")):
+        rel = images.get(key)
+        if rel and (base / rel).exists():
+            mime = "image/gif" if rel.endswith(".gif") else "image/png"
+            parts.append(f"<p>{_img((base / rel).read_bytes(), mime, alt)}</p>")
+
+    parts.append("<h2>Stages</h2>")
+    rows = []
+    for st in STAGES:
+        if st in anim.timings:
+            rows.append([st, _fmt(anim.timings[st], 3)])
+        elif st == "clean":
+            rows.append([st, "not run (no [clean] section)"])
+    parts.append(_table(["stage", "seconds"], rows))
+    parts.append("<p class='note'>Seconds as measured when the stage ran (a stage reused from the cache keeps its "
+                 "original time).</p>")
+
+    parts.append("<h2>Registration</h2>")
+    rows = []
+    for p in anim.poses:
+        rows.append([html.escape(p.name), f"{p.scan_vertices} / {p.scan_faces}", _fmt(p.hausdorff), _fmt(p.chamfer),
+                     _fmt(p.landmark_residual), _fmt(p.iterations), _fmt(p.seconds, 3),
+                     _fmt(p.alignment.get("scale")), _fmt(p.alignment.get("rms"))])
+    parts.append(_table(["pose", "scan V / F", "Hausdorff", "Chamfer", "landmark residual", "iterations", "seconds",
+                         "align scale", "align rms"], rows))
+    parts.append("<p class='note'>Distances between the registered template and its scan as reported by the "
+                 "registration stage; align rms: residual of the alignment onto the first pose (shape change "
+                 "between the poses, not an error).</p>")
+    ep = energy_plot(anim.poses)
+    if ep:
+        parts.append(f"<p>{_img(ep, 'image/png', 'energy per iteration')}</p>")
+
+    parts.append("<h2>Interpolation</h2>")
+    A, Vd = frame_distortions(F, anim.frames, anim.key_index)
+    per_frame, hist = distortion_plots(A, Vd, anim.key_index)
+    parts.append(f"<p>{_img(per_frame, 'image/png', 'distortion per frame')}</p>")
+    parts.append(f"<p>{_img(hist, 'image/png', 'distortion distribution')}</p>")
+    keys = set(int(i) for i in anim.key_index)
+    rows = []
+    for i in range(k):
+        rows.append([f"{i}{' (key)' if i in keys else ''}", _fmt(np.nanmean(A[i])), _fmt(np.nanstd(A[i])),
+                     _fmt(np.nanmean(Vd[i])), _fmt(np.nanstd(Vd[i]))])
+    parts.append(_table(["frame", "area mean", "area σ", "volume mean", "volume σ"], rows))
+    parts.append("<p class='note'>Relative distortion (thesis eq. 3.6) per triangle (area) and per surface "
+                 "tetrahedron (volume, eq. 3.1) of every frame against the key pose that starts its segment; "
+                 "averages are unweighted over faces, as in thesis Tables 3.1/3.2.</p>")
+
+    if getattr(anim, "clean_reports", None):
+        parts.append("<h2>Cleanup</h2>")
+        for role, rep in anim.clean_reports.items():
+            parts.append(f"<h3>{html.escape(role)}</h3><pre>{html.escape(str(rep))[:4000]}</pre>")
+
+    if project is not None:
+        parts.append("<h2>Inputs</h2>")
+        rows = [["template", html.escape(str(project.template))]]
+        for p in project.poses:
+            rows.append([html.escape(p.name), html.escape(f"{p.scan}  |  landmarks: {p.landmarks}")])
+        parts.append(_table(["role", "file"], rows))
+    parts.append("<p class='note'>Written by estopmotion.</p></body></html>\n")
+    write_text_atomic(path, "\n".join(parts))
+    return path
