@@ -30,6 +30,7 @@ def atomic_path(dest: str | os.PathLike, suffix: str | None = None) -> Iterator[
     tmp_path = Path(tmp)
     try:
         yield tmp_path
+        _chmod_default(tmp_path, 0o666)  # mkstemp makes 0600; outputs get the usual umask mode
         os.replace(tmp_path, dest)
     finally:
         if tmp_path.exists():
@@ -47,6 +48,7 @@ def atomic_dir(dest: str | os.PathLike) -> Iterator[Path]:
     tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".part", dir=dest.parent))
     try:
         yield tmp
+        _chmod_default(tmp, 0o777)
         if dest.exists():
             old = dest.with_name(f".{dest.name}.old")
             if old.exists():
@@ -59,6 +61,14 @@ def atomic_dir(dest: str | os.PathLike) -> Iterator[Path]:
     finally:
         if tmp.exists():
             shutil.rmtree(tmp)
+
+
+def _chmod_default(path: Path, base: int) -> None:
+    """Give ``path`` the mode a plain ``open()``/``mkdir()`` would (``base & ~umask``)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    with contextlib.suppress(OSError):
+        os.chmod(path, base & ~mask)
 
 
 def write_text_atomic(dest: str | os.PathLike, text: str) -> None:
