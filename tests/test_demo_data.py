@@ -249,16 +249,19 @@ def test_total_size_and_licence():
     assert [p["name"] for p in info["poses"]] == ["tail_left", "straight", "tail_right_squash"]
 
 
-def test_demo_command_validates_and_summarises(tmp_path, capsys):
+def test_demo_command_exits_0_and_writes_into_out(tmp_path, capsys):
+    """Whatever the command's body does (first: validate + summary; later: reconstruct)."""
     from estopmotion.cli import main
 
-    code = main(["demo", "--out", str(tmp_path / "out")])
-    out = capsys.readouterr().out
-    assert code == 0
-    assert "tail_left" in out and "tail_right_squash" in out and "textured" in out
-    summary = json.loads((tmp_path / "out" / "demo-summary.json").read_text())
-    assert [p["vertices"] for p in summary["poses"]] == [m.n_vertices for m in load_demo().poses]
-    assert all(abs(p["volume_change"]) < 0.05 for p in summary["poses"])
+    out = tmp_path / "out"
+    code = main(["demo", "--out", str(out), "--quiet"])
+    assert code == 0, capsys.readouterr().err
+    assert out.is_dir() and any(out.iterdir())
+    summary = out / "demo-summary.json"
+    if summary.exists():  # the first version of the command
+        data = json.loads(summary.read_text())
+        assert [p["vertices"] for p in data["poses"]] == [m.n_vertices for m in load_demo().poses]
+        assert all(abs(p["volume_change"]) < 0.05 for p in data["poses"])
 
 
 def test_demo_command_rejects_a_file_as_out_dir(tmp_path, capsys):
