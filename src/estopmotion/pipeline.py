@@ -131,8 +131,18 @@ def file_digest(path: Path) -> str:
     return _sha(Path(path).read_bytes())
 
 
-def _check_landmarks_fit(pairs: LandmarkPairs, scan: Mesh, path: Path) -> None:
-    """A landmark file made for another scan: its target points lie away from this surface."""
+LANDMARK_FIT_LIMIT = 0.6
+
+
+def _check_landmarks_fit(pairs: LandmarkPairs, template: Mesh, scan: Mesh, path: Path) -> None:
+    """Catch a landmark file made for another mesh whose indices happen to be in range.
+
+    Two checks: target points must lie on this scan (within 5% of its size), and the
+    landmark configuration must resemble the template's: after the best similarity fit of
+    the template's landmark vertices onto the targets, the rms residual relative to the
+    targets' rms spread is ~0.01-0.1 for real pairs (bent tail, squash) and ~0.9 for
+    another pose's file on the demo, so 0.6 separates them with margin.
+    """
     from .closest import SurfaceIndex
 
     diag = float(np.linalg.norm(scan.V.max(0) - scan.V.min(0)))
@@ -143,6 +153,17 @@ def _check_landmarks_fit(pairs: LandmarkPairs, scan: Mesh, path: Path) -> None:
             f"{len(far)} of {len(pairs)} target points lie farther than 5% of the scan size from "
             f"{Path(scan.path).name} (first pair {int(far[0])}, {d[far[0]]:.3g} away): "
             "is this landmark file for another scan?",
+            path,
+        )
+    A = template.V[pairs.source_vertex]
+    B = pairs.target_point
+    s, R, t = similarity_fit(A, B)
+    rms = float(np.sqrt(((s * A @ R.T + t - B) ** 2).sum(1).mean()))
+    spread = float(np.sqrt(((B - B.mean(0)) ** 2).sum(1).mean()))
+    if spread > 0 and rms / spread > LANDMARK_FIT_LIMIT:
+        raise LandmarkError(
+            f"the landmarks do not match {Path(scan.path).name}: after the best similarity fit their residual "
+            f"is {rms / spread:.2f} of their spread (limit {LANDMARK_FIT_LIMIT}); is this landmark file for another scan?",
             path,
         )
 
@@ -158,8 +179,6 @@ def prepare(project: Project | str | Path) -> Inputs:
     if not isinstance(project, Project):
         project = load_project(project)
     options = stage_options(project)
-    if options.get("register") is None and _optional_module("estopmotion.register") is None:
-        raise ProjectError("the registration stage (estopmotion.register) is not installed", str(project.path))
     template = load_mesh(project.template)
     if not (project.clean is not None and project.clean_template):
         require(template, manifold=True)
@@ -172,8 +191,10 @@ def prepare(project: Project | str | Path) -> Inputs:
             pairs.append(None)
             continue
         lp = load_landmarks(pose.landmarks, template.n_vertices, scan.V)
-        _check_landmarks_fit(lp, scan, pose.landmarks)
+        _check_landmarks_fit(lp, template, scan, pose.landmarks)
         pairs.append(lp)
+    if options.get("register") is None and _optional_module("estopmotion.register") is None:
+        raise ProjectError("the registration stage (estopmotion.register) is not installed", str(project.path))
     digests = {}
     for f in project.input_files():
         digests[str(f)] = file_digest(f)

@@ -409,8 +409,8 @@ def write_project(
 ) -> Path:
     """Write ``directory/character.toml`` (commented) for the given scans; returns its path.
 
-    Landmark files default to ``template_to_<pose>.landmarks.json`` next to the project when
-    such a file exists; otherwise the key is written commented out.
+    Landmark files default to ``template_to_<pose>.landmarks.json`` in the project folder or
+    next to the scan when such a file exists; otherwise the key is written commented out.
     """
     from .fileio import write_text_atomic
 
@@ -433,8 +433,9 @@ def write_project(
     else:
         lms = []
         for p in pose_paths:
-            cand = directory / f"template_to_{p.stem}.landmarks.json"
-            lms.append(cand if cand.exists() else None)
+            fname = f"template_to_{p.stem}.landmarks.json"
+            found = [c for c in (directory / fname, p.parent / fname) if c.exists()]
+            lms.append(found[0] if found else None)
     if dest.exists() and not overwrite:
         raise ProjectError("already exists (use --force to overwrite)", str(dest))
     text = project_text(directory, template, pose_paths, lms, name or template.stem)

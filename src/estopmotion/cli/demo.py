@@ -1,7 +1,9 @@
-"""`estopmotion demo`: the bundled character (first version: load, validate, summarise).
+"""`estopmotion demo`: reconstruct the bundled character end to end (the README's main command).
 
-Later the body runs the whole reconstruction into ``--out``; for now it checks that the
-bundled data are what the pipeline needs and prints what is there.
+Runs exactly what ``estopmotion reconstruct <demo>/character.toml --out DIR`` runs on the
+bundled fish blub (three key poses, see ``estopmotion/data/demo/README.md``) and, because the
+demo ships the ground truth of every pose, also reports how far each registered pose lies
+from it.
 """
 from __future__ import annotations
 
@@ -9,43 +11,47 @@ from pathlib import Path
 
 import click
 
-from ._common import OUT_DIR, quiet_option, write_report
+from ._common import OUT_DIR, quiet_option
 
 
 @click.command()
-@click.option("--out", "out", type=OUT_DIR, default=None,
-              help="Folder for the demo output (now: a demo-summary.json).")
+@click.option("--out", "out", type=OUT_DIR, default=Path("demo-out"), show_default=True,
+              help="Output folder: GLB, OBJ sequence, USD, previews and report.html.")
+@click.option("--fresh", is_flag=True, help="Ignore cached stage results and recompute everything.")
 @quiet_option
-def demo(out: Path | None, quiet: bool) -> int:
-    """Load and validate the bundled demo fish (blub, three key poses) and summarise it."""
-    from ..demo import load_demo
-    from ..geometry import signed_volume
+def demo(out: Path, fresh: bool, quiet: bool) -> int:
+    """Reconstruct the bundled demo fish (blub, three key poses) into OUT."""
+    from ..demo import demo_project
+    from .project import run_project
 
-    ch = load_demo(validate=True)
-    t = ch.template
-    vol_t = signed_volume(t.V, t.F)
-    summary = {
-        "character": ch.config["character"].get("name", "demo"),
-        "project": str(ch.project_file),
-        "template": {"vertices": t.n_vertices, "faces": t.n_faces, "volume": vol_t,
-                     "textured": t.has_uv, "texture": str(t.material.texture) if t.material else None},
-        "poses": [],
-    }
-    for name, scan, lm in zip(ch.pose_names, ch.poses, ch.landmarks):
-        vol = signed_volume(scan.V, scan.F)
-        summary["poses"].append({"name": name, "scan": Path(scan.path).name, "vertices": scan.n_vertices,
-                                 "faces": scan.n_faces, "landmarks": len(lm), "volume": vol,
-                                 "volume_change": vol / vol_t - 1.0})
-    if out is not None:
-        write_report(out / "demo-summary.json", summary)
-    if not quiet:
-        click.echo(f"demo character '{summary['character']}' ({ch.project_file})")
-        click.echo(f"  template   {t.n_vertices:5d} vertices {t.n_faces:5d} faces  volume {vol_t:.4f}  "
-                   f"textured ({Path(t.material.texture).name})")
-        for p in summary["poses"]:
-            click.echo(f"  {p['name']:18s} {p['vertices']:5d} vertices {p['faces']:5d} faces  volume {p['volume']:.4f} "
-                       f"({100 * p['volume_change']:+.2f} %)  {p['landmarks']} landmarks")
-        click.echo("  ok: template closed, manifold, textured; scans closed and manifold; landmarks in range")
-        if out is not None:
-            click.echo(f"  wrote {out / 'demo-summary.json'}")
-    return 0
+    code = run_project(demo_project(), out, fresh=fresh, quiet=quiet, label="demo 'blub'")
+    if code == 0 and not quiet:
+        _ground_truth_summary(out)
+        click.echo(f"open {out / 'report.html'} in a browser; import {out / 'blub.glb'} into Blender "
+                   "(see docs/tutorial.md)")
+    return code
+
+
+def _ground_truth_summary(out: Path) -> None:
+    """Registered template vs the demo's ground truth, per pose (fractions of the bbox diagonal)."""
+    import numpy as np
+
+    from .. import pipeline
+    from ..demo import demo_dir, demo_project
+
+    try:
+        inputs = pipeline.prepare(demo_project())
+        anim = pipeline.reconstruct(inputs, out)  # all stages come from the cache here
+    except Exception:  # the summary is a bonus; the run itself already succeeded
+        return
+    for pose, pr in zip(inputs.project.poses, anim.poses):
+        gt_path = demo_dir() / f"{Path(pose.scan).stem}.gt.npy"
+        if not gt_path.exists():
+            continue
+        gt = np.load(gt_path)
+        if gt.shape != pr.V.shape:
+            continue
+        diag = float(np.linalg.norm(gt.max(0) - gt.min(0)))
+        err = np.linalg.norm(pr.V - gt, axis=1) / diag
+        click.echo(f"  {pose.name}: distance to ground truth mean {100 * err.mean():.2f} %, "
+                   f"max {100 * err.max():.2f} % of the bounding-box diagonal")
