@@ -476,9 +476,9 @@ def interpolate_pair(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, ts, method: 
     """In-betweens of one key pair at parameters ``ts`` (``0`` = ``V0``, ``1`` = ``V1``), ``(k, n, 3)``."""
     _check_method(method)
     V0, F = _check_vf(V0, F, "key 0")
+    if np.shape(V1) != V0.shape:
+        raise MeshError(f"key 1 has shape {np.shape(V1)}, key 0 has {V0.shape}: keys must share connectivity")
     V1, _ = _check_vf(V1, F, "key 1")
-    if V1.shape != V0.shape:
-        raise MeshError(f"key 1 has {len(V1)} vertices, key 0 has {len(V0)}: keys must share connectivity")
     if method == "linear":
         return linear_frames(V0, V1, ts)
     return ArapInterpolator(V0, F).frames(V1, ts)
@@ -545,9 +545,10 @@ def interpolate_sequence(
     V0, F = _check_vf(keys[0], F, "key 0")
     checked = [V0]
     for i, K in enumerate(keys[1:], 1):
-        K, _ = _check_vf(K, F, f"key {i}")
+        K = np.asarray(K)
         if K.shape != V0.shape:
-            raise MeshError(f"key {i} has {len(K)} vertices, key 0 has {len(V0)}: keys must share connectivity")
+            raise MeshError(f"key {i} has shape {K.shape}, key 0 has {V0.shape}: keys must share connectivity")
+        K, _ = _check_vf(K, F, f"key {i}")
         checked.append(K)
     keys = checked
     nb = int(frames_between)
