@@ -43,7 +43,9 @@ def _tree_digest(d: Path) -> dict:
 
 @pytest.fixture(scope="module")
 def demo_run(tmp_path_factory):
-    pytest.importorskip("estopmotion.register", reason="registration stage not installed")
+    reg = pytest.importorskip("estopmotion.register", reason="registration stage not installed")
+    if not hasattr(reg, "register_meshes"):
+        pytest.skip("registration stage not installed yet")
     root = tmp_path_factory.mktemp("demo")
     toml = _copy_demo(root / "project")
     out = root / "out"
@@ -170,7 +172,9 @@ def test_reconstruct_unknown_or_bad_option_fails(tmp_path, capsys, old, new, nee
     assert old in text
     toml.write_text(text.replace(old, new, 1))
     if "no_such_option" in needle:
-        pytest.importorskip("estopmotion.register", reason="registration options are validated by that stage")
+        reg = pytest.importorskip("estopmotion.register", reason="registration options are validated by that stage")
+        if not hasattr(reg, "NricpOptions"):
+            pytest.skip("registration stage not installed yet")
     msg = _cli_fails(["reconstruct", str(toml), "--out", str(tmp_path / "out")], capsys, tmp_path / "out", needle)
     assert "character.toml" in msg
 

@@ -193,7 +193,8 @@ def prepare(project: Project | str | Path) -> Inputs:
         lp = load_landmarks(pose.landmarks, template.n_vertices, scan.V)
         _check_landmarks_fit(lp, template, scan, pose.landmarks)
         pairs.append(lp)
-    if options.get("register") is None and _optional_module("estopmotion.register") is None:
+    reg = _optional_module("estopmotion.register")
+    if reg is None or not hasattr(reg, "register_meshes"):
         raise ProjectError("the registration stage (estopmotion.register) is not installed", str(project.path))
     digests = {}
     for f in project.input_files():

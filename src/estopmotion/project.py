@@ -32,7 +32,7 @@ from .errors import EStopMotionError, OptionError, ProjectError
 
 PROJECT_FORMAT = "estopmotion.character/1"
 
-ALIGN_MODES = ("similarity", "rigid", "none")
+ALIGN_MODES = ("rigid", "similarity", "none")
 REGISTER_INITS = ("rigid", "deform")
 EXPORT_FORMATS = ("glb", "obj", "usd")
 
@@ -67,7 +67,10 @@ class InterpolateSettings:
     method: str = "arap"
     frames: int = 6  # in-betweens between consecutive key poses
     easing: str = "linear"
-    align: str = "similarity"  # express every registered pose in the first pose's frame
+    # express every registered pose in the first pose's frame: "rigid" keeps each pose's size
+    # (clay keeps its volume; a similarity fit would shrink a squashed pose), "similarity"
+    # also removes a scale difference between scans, "none" keeps each scan's placement
+    align: str = "rigid"
 
 
 @dataclass(frozen=True)
@@ -385,7 +388,7 @@ def project_text(
         "method = \"arap\"            # \"arap\" (as-rigid-as-possible) or \"linear\"",
         "frames = 6                 # in-betweens between consecutive key poses",
         "easing = \"linear\"          # \"linear\" or \"ease\" (slow in, slow out)",
-        "align = \"similarity\"       # put every pose in the first pose's frame: \"similarity\", \"rigid\", \"none\"",
+        "align = \"rigid\"            # move every pose onto the first: \"rigid\", \"similarity\" (scans of different scale), \"none\"",
         "",
         "[export]",
         "fps = 12                   # playback rate",

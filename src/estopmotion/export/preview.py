@@ -1,8 +1,9 @@
 """Previews rendered headless: a PNG contact sheet and a GIF/MP4 playback (or turntable).
 
-Rendering is a painter's algorithm drawn with matplotlib's Agg backend (no display, no
-OpenGL): faces are projected by a fixed orthographic camera, sorted back to front and
-filled with two-sided Lambert shading.  The camera frames the bounding box of ALL frames so
+Rendering is a painter's algorithm drawn with PIL (no display, no OpenGL): faces are
+projected by a fixed orthographic camera, sorted back to front and filled with two-sided
+Lambert shading, at twice the size and downsampled for antialiasing (matplotlib's Agg
+polygons did the same about 20x slower).  The camera frames the bounding box of ALL frames so
 the character does not jitter between frames.  Large meshes are drawn from a random (seeded)
 subset of the front-facing faces above ``max_faces`` so a preview stays a few tenths of a
 second per frame; the exports themselves are never decimated.
@@ -78,20 +79,21 @@ def render(
     rgb = np.clip(base * shade[:, None], 0, 1)
     tri = P[F[faces]][:, :, :2]
 
-    dpi = 100
-    fig = Figure(figsize=(size / dpi, size / dpi), dpi=dpi)
-    FigureCanvasAgg(fig)
-    fig.patch.set_facecolor(np.array(BACKGROUND) / 255)
-    ax = fig.add_axes((0, 0, 1, 1))
-    ax.set_axis_off()
-    ax.set_xlim(-radius * 0.9, radius * 0.9)
-    ax.set_ylim(-radius * 0.9, radius * 0.9)
-    ax.set_aspect("equal")
-    pc = PolyCollection(tri, facecolors=rgb, edgecolors=rgb, linewidths=0.25, antialiaseds=False)
-    ax.add_collection(pc)
-    fig.canvas.draw()
-    img = np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy()
-    return img
+    # painter's algorithm with PIL at twice the size, downsampled (antialiasing)
+    from PIL import Image, ImageDraw
+
+    ss = 2
+    W = size * ss
+    half = radius * 0.9
+    px = (tri[:, :, 0] + half) / (2 * half) * W
+    py = (half - tri[:, :, 1]) / (2 * half) * W  # image rows go down
+    img = Image.new("RGB", (W, W), BACKGROUND)
+    draw = ImageDraw.Draw(img)
+    cols = (rgb * 255 + 0.5).astype(np.uint8)
+    pts = np.stack([px, py], axis=2).round(2).tolist()
+    for poly, c in zip(pts, map(tuple, cols.tolist())):
+        draw.polygon([tuple(q) for q in poly], fill=c, outline=c)
+    return np.asarray(img.resize((size, size), Image.Resampling.LANCZOS))
 
 
 def texture_face_colors(mesh) -> np.ndarray | None:
