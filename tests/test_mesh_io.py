@@ -119,6 +119,62 @@ def test_obj_zero_index_is_rejected(write_text):
         load_mesh(p)
 
 
+OBJ_CASES = {
+    "relative": "v 0 0 0\nv 1 0 0\nv 0 1 0\nf -3 -2 -1\nv 1 1 0\nf -3 -1 -2\n",
+    "relative_uv": "v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nf -3/-3 -2/-2 -1/-1\n"
+                   "v 1 1 0\nvt 1 1\nf 2/2 4/-1 3/3\n",
+    "polygons": "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 2 2 0\nf 1 2 3 4 5\nf 1 2 3\nf 3 4 5 1\n",
+    "v//vn": "v 0 0 0\nv 1 0 0\nv 0 1 0\nvn 0 0 1\nf 1//1 2//1 3//1\n",
+    "crlf_v/vt/vn": "mtllib a b.mtl\r\nv 0 0 0\r\nv 1 0 0\r\nv 0 1 0\r\nvt 0 0 0\r\nvt 1 0 0\r\n"
+                    "vt 0 1 0\r\nvn 0 0 1\r\nusemtl skin\r\nf 1/1/1 2/2/1 3/3/1\r\n",
+    "vertex_colours": "v 0 0 0 1 0 0\nv 1 0 0 0 1 0\nv 0 1 0 0 0 1\nf 1 2 3\n",
+    "uv_out_of_range": "v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nf 1/1 2/5 3/1\n",
+}
+
+
+@pytest.mark.parametrize("name", sorted(OBJ_CASES))
+def test_fast_obj_parser_matches_line_parser(name):
+    """The vectorised parser must give exactly what the reference line parser gives."""
+    from pathlib import Path
+
+    from estopmotion.mesh import _parse_obj_fast, _parse_obj_lines
+
+    text = OBJ_CASES[name]
+    fast = _parse_obj_fast(text)
+    assert fast is not None, "regular file expected on the fast path"
+    ref = _parse_obj_lines(text.replace("\r\n", "\n"), Path(name))
+    for a, b in zip(fast, ref):
+        if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+            assert a is not None and b is not None and np.array_equal(a, b)
+        else:
+            assert a == b
+
+
+def test_fast_obj_parser_matches_on_real_files(shared_data, thesis_scans):
+    from estopmotion.mesh import _parse_obj_fast, _parse_obj_lines
+
+    files = sorted(thesis_scans.glob("*.obj")) + [shared_data / "trimesh-models" / "fuze.obj",
+                                                  shared_data / "nvdiffrec" / "spot" / "spot.obj"]
+    for p in files:
+        text = p.read_text(encoding="utf-8", errors="replace")
+        fast, ref = _parse_obj_fast(text), _parse_obj_lines(text, p)
+        assert fast is not None, p
+        for a, b in zip(fast, ref):
+            assert (np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b), p
+
+
+def test_irregular_obj_falls_back_to_line_parser(write_text):
+    from estopmotion.mesh import _parse_obj_fast
+
+    for text in ("v 0 0 0 # comment\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",  # trailing comment
+                 "v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nf 1/1 2/1 3/1\nf 1 2 3\n",  # mixed corners
+                 "v 0 0\nv 1 0 0 0\nv 0 1 0\nf 1 2 3\n",  # ragged vertex rows
+                 "v\t0 0 0\nv 1 0 0\nv 0 1 0\n  f 1 2 3\n"):  # tabs, indentation
+        assert _parse_obj_fast(text) is None
+    m = load_mesh(write_text("c.obj", "v 0 0 0 # c\nv 1 0 0\n\tv 0 1 0\nf 1 2 3 # tri\n"))
+    assert m.n_vertices == 3 and m.F.tolist() == [[0, 1, 2]]
+
+
 # ----------------------------------------------------------------------------------------
 # round trips
 

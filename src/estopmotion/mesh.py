@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import io
+import re
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -163,6 +164,131 @@ def _parse_index(tok: str, count: int, path: Path, what: str) -> int:
 
 def _read_obj(path: Path) -> Mesh:
     text = path.read_text(encoding="utf-8", errors="replace")
+    parsed = _parse_obj_fast(text)
+    if parsed is None:  # anything irregular: the line parser (and its precise errors)
+        parsed = _parse_obj_lines(text, path)
+    V, UV, F, FUV, mtllib, usemtl = parsed
+    if UV is None or not len(F) or FUV is None or FUV.min() < 0 or FUV.max() >= len(UV):
+        UV = FUV = None  # no or broken texture indices: keep the geometry, drop the UVs
+    material = _read_mtl(path.parent / mtllib, usemtl) if mtllib else None
+    return Mesh(V, F, UV, FUV, material, path=str(path))
+
+
+_SENTINEL = -1.2345678901234567e300  # row separator for bulk parsing (see _rows_of_numbers)
+
+
+def _rows_of_numbers(rows: list[str], width: int) -> np.ndarray | None:
+    """Parse rows of whitespace-separated numbers that all have the same count ``>= width``
+    and return the first ``width`` columns; None if the rows are irregular or not numeric.
+
+    The rows are parsed in one call with a sentinel between them; the sentinel positions
+    give every row's length.  A value equal to the sentinel splits its row and so makes the
+    rows irregular: never a wrong parse, only the slow path.
+    """
+    if not rows:
+        return np.zeros((0, width))
+    sep = f" {_SENTINEL!r} "
+    try:
+        a = np.fromstring(sep.join(rows) + sep, dtype=np.float64, sep=" ")
+    except ValueError:
+        return None
+    ends = np.flatnonzero(a == _SENTINEL)
+    if len(ends) != len(rows):
+        return None
+    k = int(ends[0])
+    if k < width or not (np.diff(ends) == k + 1).all():
+        return None
+    return a.reshape(len(rows), k + 1)[:, :width].copy()
+
+
+_INDEX = r"-?[1-9][0-9]*"
+_CORNER = {  # corner form -> (regex of one corner, numbers per corner, has texture index)
+    "v": (_INDEX, 1, False),
+    "v/vt": (rf"{_INDEX}/{_INDEX}", 2, True),
+    "v//vn": (rf"{_INDEX}//{_INDEX}", 2, False),
+    "v/vt/vn": (rf"{_INDEX}/{_INDEX}/{_INDEX}", 3, True),
+}
+
+
+def _parse_obj_fast(text: str):
+    """Vectorised OBJ parser for the regular case (several times faster than line by line).
+
+    Lines are sorted by tag with list comprehensions and their numbers parsed by numpy in
+    bulk.  Handles polygons (fan-triangulated), negative (relative) indices and the ``v``,
+    ``v/vt``, ``v//vn``, ``v/vt/vn`` corner forms (one form per file).  Returns None for
+    anything irregular (mixed forms, short or non-numeric lines, index 0, comments after
+    data) so that :func:`_parse_obj_lines` handles it and reports the exact error.
+    """
+    if "\r" in text:
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
+    if "\t" in text or "\n " in text or text.startswith(" "):
+        return None  # tabs or indented lines: rare, leave them to the line parser
+    lines = text.split("\n")
+    v_rows = [ln[2:] for ln in lines if ln[:2] == "v "]
+    vt_rows = [ln[3:] for ln in lines if ln[:3] == "vt "]
+    f_rows = [ln[2:] for ln in lines if ln[:2] == "f "]
+    if any(ln in ("v", "vt", "f") for ln in lines):
+        return None  # a tag without data: the line parser names the line
+    mtllib = usemtl = None
+    if "mtllib" in text:
+        mt = re.search(r"^mtllib +([^\n]*\S)", text, re.M)
+        mtllib = mt.group(1).strip() if mt else None
+    if "usemtl" in text:
+        mt = re.search(r"^usemtl +(\S+)", text, re.M)
+        usemtl = mt.group(1) if mt else None
+    V = _rows_of_numbers(v_rows, 3)
+    UV = _rows_of_numbers(vt_rows, 2) if vt_rows else None
+    if V is None or (vt_rows and UV is None):
+        return None
+    if not f_rows:
+        return V, UV, np.zeros((0, 3), dtype=np.int64), None, mtllib, usemtl
+    first = f_rows[0].split()
+    if not first:
+        return None
+    form = {0: "v", 1: "v/vt", 2: "v//vn" if "//" in first[0] else "v/vt/vn"}.get(first[0].count("/"))
+    if form is None:
+        return None
+    corner, per, has_uv = _CORNER[form]
+    # every row: at least three corners of this one form and nothing else
+    row = rf"[ \t]*{corner}(?:[ \t]+{corner}){{2,}}[ \t]*"
+    if re.fullmatch(rf"{row}(?:\n{row})*", "\n".join(f_rows)) is None:
+        return None
+    # row ends marked by 0 (no valid index is 0); numbers per row give the corner counts
+    nums = np.fromstring(" 0 ".join(f_rows).replace("/", " ") + " 0", dtype=np.float64, sep=" ")
+    ends = np.flatnonzero(nums == 0)
+    kc = (np.diff(np.concatenate([[-1], ends])) - 1) // per  # corners per face
+    nums = np.delete(nums, ends).astype(np.int64).reshape(-1, per)
+
+    def absolute(idx: np.ndarray, prefix: str) -> np.ndarray:
+        if (idx > 0).all():
+            return idx - 1
+        # relative index: count the `prefix` lines (v or vt) before each face line
+        is_f = np.array([ln[:2] == "f " for ln in lines])
+        is_d = np.array([ln[: len(prefix)] == prefix for ln in lines])
+        before = np.cumsum(is_d)[is_f]
+        return np.where(idx > 0, idx - 1, np.repeat(before, kc) + idx)
+
+    vi = absolute(nums[:, 0], "v ")
+    ti = absolute(nums[:, 1], "vt ") if has_uv else None
+    # fan triangulation: face with k corners -> triangles (0, j, j + 1), j = 1 .. k - 2
+    ntri = kc - 2
+    start = np.concatenate([[0], np.cumsum(kc)[:-1]])
+    first_tri = np.concatenate([[0], np.cumsum(ntri)[:-1]])
+    face_of_tri = np.repeat(np.arange(len(kc)), ntri)
+    j = np.arange(int(ntri.sum())) - first_tri[face_of_tri] + 1
+    a = start[face_of_tri]
+    corners = np.stack([a, a + j, a + j + 1], axis=1)
+    F = vi[corners]
+    FUV = ti[corners] if has_uv else None
+    return V, UV, F, FUV, mtllib, usemtl
+
+
+def _parse_obj_lines(text: str, path: Path):
+    """Reference OBJ parser, line by line; raises the precise MeshError for any bad line.
+
+    Returns ``(V, UV, F, FUV, mtllib, usemtl)`` with ``FUV`` None unless every face has
+    texture indices.
+    """
     verts: list[list[str]] = []
     uvs: list[list[str]] = []
     faces: list[int] = []
@@ -175,6 +301,8 @@ def _read_obj(path: Path) -> Mesh:
         if not parts or parts[0].startswith("#"):
             continue
         tag = parts[0]
+        if tag in ("v", "vt", "f") and "#" in line:  # trailing comment after the data
+            parts = line.split("#", 1)[0].split()
         if tag == "v":
             if len(parts) < 4:
                 raise MeshError(f"line {lineno}: vertex with fewer than 3 coordinates", path)
@@ -210,15 +338,8 @@ def _read_obj(path: Path) -> Mesh:
     except ValueError as exc:
         raise MeshError(f"non-numeric coordinate ({exc})", path) from None
     F = np.array(faces, dtype=np.int64).reshape(-1, 3)
-    FUV = None
-    if UV is not None and len(F) and not uv_missing:
-        FUV = np.array(fuvs, dtype=np.int64).reshape(-1, 3)
-        if FUV.min() < 0 or FUV.max() >= len(UV):
-            FUV = None  # broken texture indices: keep the geometry, drop the UVs
-    if FUV is None:
-        UV = None
-    material = _read_mtl(path.parent / mtllib, usemtl) if mtllib else None
-    return Mesh(V, F, UV, FUV, material, path=str(path))
+    FUV = None if uv_missing or UV is None else np.array(fuvs, dtype=np.int64).reshape(-1, 3)
+    return V, UV, F, FUV, mtllib, usemtl
 
 
 def _read_mtl(mtl_path: Path, wanted: str | None) -> Material | None:
