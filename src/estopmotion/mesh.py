@@ -658,6 +658,12 @@ def write_material(mesh: Mesh, directory: Path, mtl_name: str) -> None:
         tmp.write_text("\n".join(lines) + "\n")
 
 
+def _rows(fmt: str, A: np.ndarray) -> str:
+    """``fmt % row`` for every row, in one C-level formatting call (2x faster than savetxt,
+    same text)."""
+    return (fmt * len(A)) % tuple(A.ravel().tolist()) if len(A) else ""
+
+
 def _write_obj(mesh: Mesh, path: Path, *, mtl_name: str | None, with_material: bool) -> None:
     has_mat = mesh.material is not None
     mtl_name = mtl_name or (f"{path.stem}.mtl" if has_mat else None)
@@ -665,18 +671,18 @@ def _write_obj(mesh: Mesh, path: Path, *, mtl_name: str | None, with_material: b
     buf.write("# written by estopmotion\n")
     if mtl_name:
         buf.write(f"mtllib {mtl_name}\n")
-    np.savetxt(buf, mesh.V, fmt="v %.10g %.10g %.10g")
+    buf.write(_rows("v %.10g %.10g %.10g\n", mesh.V))
     if mesh.has_uv:
-        np.savetxt(buf, mesh.UV, fmt="vt %.8g %.8g")
+        buf.write(_rows("vt %.8g %.8g\n", mesh.UV))
     if mtl_name:
         buf.write(f"usemtl {(mesh.material or Material()).name}\n")
     if mesh.has_uv:
         corners = np.empty((mesh.n_faces, 6), dtype=np.int64)
         corners[:, 0::2] = mesh.F + 1
         corners[:, 1::2] = mesh.FUV + 1
-        np.savetxt(buf, corners, fmt="f %d/%d %d/%d %d/%d")
+        buf.write(_rows("f %d/%d %d/%d %d/%d\n", corners))
     else:
-        np.savetxt(buf, mesh.F + 1, fmt="f %d %d %d")
+        buf.write(_rows("f %d %d %d\n", mesh.F + 1))
     if mtl_name and with_material:  # (the flag must not shadow write_material())
         write_material(mesh, path.parent, mtl_name)
     with atomic_path(path) as tmp:
