@@ -333,3 +333,33 @@ def test_cli_rejects_single_key_and_bad_options(tmp_path, capsys):
     assert main(["interpolate", str(paths[0]), str(missing), "--out", str(out)]) == 2
     assert str(missing) in _one_error_line(capsys)
     assert not out.exists()
+
+
+def test_separate_components_each_follow_their_own_rigid_motion():
+    """Two disjoint parts (a character and a prop): each is a rigid copy at the in-between."""
+    Va, Fa = _ellipsoid()
+    Vb, Fb = icosphere(2)
+    Vb = Vb * 0.5 + [-3.0, 0.0, 0.0]
+    V0 = np.vstack([Va, Vb])
+    F = np.vstack([Fa, Fb + len(Va)])
+    Ra = Rotation.from_euler("z", 100, degrees=True)
+    Rb = Rotation.from_euler("x", -60, degrees=True)
+    V1 = np.vstack([Ra.apply(Va) + [0, 1, 0], Rb.apply(Vb) + [0, 0, 2]])
+    mid = interpolate_pair(V0, V1, F, [0.5], "arap")[0]
+    diag = bounding_box_diagonal(V0)
+    for part, R in ((slice(0, len(Va)), Ra), (slice(len(Va), None), Rb)):
+        X, P0 = mid[part], V0[part]
+        half = Rotation.from_rotvec(0.5 * R.as_rotvec())
+        # rigid: the mid shape equals the half rotation of the part about its centroid
+        E = half.apply(P0 - P0.mean(0)) - (X - X.mean(0))
+        assert np.abs(E).max() < 1e-6 * diag
+
+
+def test_degenerate_face_does_not_break_the_solve():
+    V0, F = _ellipsoid()
+    V0 = V0.copy()
+    V0[F[0, 1]] = V0[F[0, 0]]          # collapse one edge: faces around it become degenerate
+    V1 = V0 @ Rotation.from_euler("y", 45, degrees=True).as_matrix().T
+    mid = interpolate_pair(V0, V1, F, [0.5], "arap")[0]
+    assert np.isfinite(mid).all()
+    assert abs(signed_volume(mid, F) / signed_volume(V0, F) - 1) < 1e-6

@@ -86,25 +86,38 @@ def _matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
     return Rotation.from_matrix(R).as_rotvec()
 
 
-def _cofactor(M: np.ndarray) -> np.ndarray:
-    """Cofactor matrices of ``(m, 3, 3)`` stacks: ``cof(M) = det(M) M^-T``.
+def _cofactor_soa(X: np.ndarray) -> np.ndarray:
+    """Cofactors of 3x3 matrices stored component-major, ``X[i, j]`` an ``(m,)`` array.
 
-    Column ``j`` of ``cof(M)`` is the cross product of the two other columns of ``M``.
+    ``cof_ij = X[i+1, j+1] X[i+2, j+2] - X[i+1, j+2] X[i+2, j+1]`` (indices mod 3; the
+    cyclic order gives the sign), i.e. ``cof(M) = det(M) M^-T``.  Component-major layout keeps
+    every operation a contiguous pass over ``m`` numbers (much faster than ``np.cross`` on
+    ``(m, 3)`` stacks or a stacked LAPACK call).
     """
-    c0, c1, c2 = M[:, :, 0], M[:, :, 1], M[:, :, 2]
-    return np.stack([np.cross(c1, c2), np.cross(c2, c0), np.cross(c0, c1)], axis=2)
+    C = np.empty_like(X)
+    for i in range(3):
+        i1, i2 = (i + 1) % 3, (i + 2) % 3
+        for j in range(3):
+            j1, j2 = (j + 1) % 3, (j + 2) % 3
+            np.multiply(X[i1, j1], X[i2, j2], out=C[i, j])
+            C[i, j] -= X[i1, j2] * X[i2, j1]
+    return C
 
 
-def _det_from_cofactor(M: np.ndarray, C: np.ndarray) -> np.ndarray:
-    """``det M`` from its cofactors (expansion along the first column), ``(m,)``."""
-    return np.einsum("mi,mi->m", M[:, :, 0], C[:, :, 0])
+def _soa(M: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(np.transpose(M, (1, 2, 0)))
+
+
+def _aos(X: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(np.transpose(X, (2, 0, 1)))
 
 
 def inverse3(M: np.ndarray) -> np.ndarray:
-    """Inverses of ``(m, 3, 3)`` matrices by cofactors (much faster than a stacked LAPACK call)."""
-    C = _cofactor(M)
-    d = _det_from_cofactor(M, C)
-    return np.transpose(C, (0, 2, 1)) / d[:, None, None]
+    """Inverses of ``(m, 3, 3)`` matrices by cofactors."""
+    X = _soa(M)
+    C = _cofactor_soa(X)
+    d = (X[0] * C[0]).sum(axis=0)
+    return _aos(np.transpose(C, (1, 0, 2)) / d)
 
 
 def polar_decomposition(M: np.ndarray, tol: float = 1e-13, max_iter: int = 30) -> tuple[np.ndarray, np.ndarray]:
@@ -118,28 +131,31 @@ def polar_decomposition(M: np.ndarray, tol: float = 1e-13, max_iter: int = 30) -
     takes the negative eigenvalue, as in Alexa et al. 2000.
     """
     M = np.asarray(M, dtype=np.float64)
-    C = _cofactor(M)
-    det = _det_from_cofactor(M, C)
+    X = _soa(M)
+    C = _cofactor_soa(X)
+    det = (X[0] * C[0]).sum(axis=0)
     good = det > 1e-300
-    Xg, Cg, dg = M[good], C[good], det[good]
+    if not good.all():
+        X, C, det = X[:, :, good], C[:, :, good], det[good]
     for _ in range(max_iter):
-        g = np.cbrt(dg)[:, None, None]
+        g = np.cbrt(det)
         # (g X)^-T = cof(X) / (g det X)  (cof(gX) = g^2 cof(X), det(gX) = g^3 det X)
-        Xn = 0.5 * (Xg / g + Cg * (g / dg[:, None, None]))
-        delta = np.abs(Xn - Xg).max() if len(Xg) else 0.0
-        Xg = Xn
-        Cg = _cofactor(Xg)
-        dg = _det_from_cofactor(Xg, Cg)
+        Xn = X / g
+        Xn += C * (g / det)
+        Xn *= 0.5
+        delta = np.abs(Xn - X).max() if X.shape[2] else 0.0
+        X = Xn
+        C = _cofactor_soa(X)
+        det = (X[0] * C[0]).sum(axis=0)
         if delta < tol:
             break
     R = np.empty_like(M)
-    R[good] = Xg
+    R[good] = _aos(X)
     bad = ~good
     # unconverged elements (if any) and reflections: SVD
-    if len(Xg):
-        resid = np.abs(np.einsum("mki,mkj->mij", Xg, Xg) - np.eye(3)).max(axis=(1, 2))
-        idx = np.flatnonzero(good)[resid > 1e-10]
-        bad[idx] = True
+    if X.shape[2]:
+        resid = np.abs(np.einsum("ikm,jkm->ijm", X, X) - np.eye(3)[:, :, None]).max(axis=(0, 1))
+        bad[np.flatnonzero(good)[resid > 1e-10]] = True
     if bad.any():
         U, sv, Vt = np.linalg.svd(M[bad])
         d = np.sign(np.linalg.det(U @ Vt))
@@ -149,6 +165,23 @@ def polar_decomposition(M: np.ndarray, tol: float = 1e-13, max_iter: int = 30) -
     S = np.transpose(R, (0, 2, 1)) @ M
     S = 0.5 * (S + np.transpose(S, (0, 2, 1)))
     return R, S
+
+
+def rotation_vectors(R: np.ndarray) -> np.ndarray:
+    """Principal rotation vectors ``theta k`` (``theta`` in ``[0, pi]``) of ``(m, 3, 3)`` rotations.
+
+    ``theta = atan2(|v| / 2, (tr R - 1) / 2)`` with ``v`` the axial vector of ``R - R^T``
+    (accurate at every angle) and ``k = v / |v|``; within ``1e-3`` of ``pi`` where ``v`` loses
+    its precision, SciPy's quaternion route is used for those few elements.
+    """
+    v = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
+    nv = np.sqrt(np.einsum("ij,ij->i", v, v))
+    theta = np.arctan2(0.5 * nv, 0.5 * (R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2] - 1.0))
+    out = v * np.divide(theta, nv, out=np.zeros_like(nv), where=nv > 0)[:, None]
+    near_pi = theta > np.pi - 1e-3
+    if near_pi.any():
+        out[near_pi] = _matrix_to_rotvec(R[near_pi])
+    return out
 
 
 def face_adjacency_graph(F: np.ndarray) -> sp.csr_matrix:
@@ -220,7 +253,8 @@ class _Factor:
     """Cholesky (cholespy, CHOLMOD-based) or SuperLU factor of an SPD CSR matrix.
 
     ``solve(B)`` accepts ``(n,)`` or ``(n, k)`` right-hand sides.  cholespy is preferred when
-    importable (see bench/interpolate.py for the measured difference).
+    importable: its factorisation is about as fast as SuperLU in symmetric mode and its
+    three-column solves about 1.7x faster at 50k unknowns (bench/interpolate.py).
     """
 
     def __init__(self, A: sp.csr_matrix, backend: str = "auto"):
@@ -240,7 +274,11 @@ class _Factor:
         if self.backend is None:
             from scipy.sparse.linalg import splu
 
-            self._lu = splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A")
+            # symmetric mode (diagonal pivots, ordering of A + A^T): on these SPD matrices it
+            # is about as fast as cholespy to factor (measured, bench/interpolate.py) and
+            # several times faster than SuperLU's default partial pivoting
+            self._lu = splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                            options={"SymmetricMode": True})
             self.backend = "superlu"
 
     def solve(self, B: np.ndarray) -> np.ndarray:
@@ -425,7 +463,7 @@ class ArapInterpolator:
         if not np.isfinite(V1).all():
             raise MeshError("target key: vertices contain NaN or infinite coordinates")
         R, S = polar_decomposition(self.element_maps(V1))
-        rotvec = consistent_rotation_vectors(_matrix_to_rotvec(R), self._graph)
+        rotvec = consistent_rotation_vectors(rotation_vectors(R), self._graph)
         return ArapPath.build(self, V1, rotvec, S, self.centroids(V1))
 
     def _solve(self, A_t: np.ndarray, t: float, path: ArapPath) -> np.ndarray:
