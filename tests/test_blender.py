@@ -18,9 +18,12 @@ from pathlib import Path
 
 import pytest
 
+import numpy as np
+from PIL import Image
 from test_export import squash_frames, uv_sphere
 
 from estopmotion.export.gltf import write_glb
+from estopmotion.mesh import split_at_seams
 
 pytestmark = pytest.mark.blender
 
@@ -52,33 +55,73 @@ if keys and keys.animation_data and keys.animation_data.action:
     interps = sorted({kp.interpolation for fc in curves for kp in fc.keyframe_points})
 else:
     interps = []
+# the evaluated (shape-keyed) mesh at every key frame: its bounding-box extents
+scene = bpy.context.scene
+extents = []
+for f in sorted(set(frames)):
+    scene.frame_set(int(round(f)))
+    ev = o.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    me = ev.to_mesh()
+    co = [v.co[:] for v in me.vertices]
+    extents.append([max(c[i] for c in co) - min(c[i] for c in co) for i in range(3)])
+    ev.to_mesh_clear()
+render = None
+if len(sys.argv) > 2:  # render one frame with Cycles on the CPU
+    import mathutils
+    cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    c = sum((o.matrix_world @ mathutils.Vector(b) for b in o.bound_box), mathutils.Vector()) / 8
+    cam.location = c + mathutils.Vector((0, -3.0, 0.5)) * max(o.dimensions)
+    cam.rotation_euler = (c - cam.location).to_track_quat("-Z", "Y").to_euler()
+    sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
+    scene.collection.objects.link(sun)
+    scene.render.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.cycles.samples = 2
+    scene.render.resolution_x = scene.render.resolution_y = 48
+    scene.frame_set(0)
+    scene.render.filepath = sys.argv[2]
+    bpy.ops.render.render(write_still=True)
+    render = sys.argv[2]
 print("JSON" + json.dumps({"meshes": len(objs), "vertices": len(o.data.vertices), "shape_keys": blocks,
                            "key_frames": sorted(set(frames)), "interpolations": interps,
-                           "fps": bpy.context.scene.render.fps}))
+                           "fps": scene.render.fps, "extents": extents, "render": render}))
 """
+
+
+def _probe(tmp_path: Path, glb: Path, render: Path | None = None) -> dict:
+    script = tmp_path / "probe.py"
+    script.write_text(SCRIPT)
+    args = [BPY_PYTHON, str(script), str(glb)] + ([str(render)] if render else [])
+    res = subprocess.run(args, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    line = next(x for x in res.stdout.splitlines() if x.startswith("JSON"))
+    return json.loads(line[4:])
 
 
 @pytest.mark.skipif(not BPY_PYTHON, reason="set ESTOPMOTION_BPY_PYTHON to a python with bpy==5.0.1 (opt-in)")
 def test_blender_imports_morph_targets_as_shape_keys(tmp_path):
     m = uv_sphere()
-    k = 5
+    k, fps, hold = 5, 12, 2
+    frames = squash_frames(m.V, k)
     glb = tmp_path / "anim.glb"
-    write_glb(m, squash_frames(m.V, k), glb, fps=12, hold=2)
-    script = tmp_path / "probe.py"
-    script.write_text(SCRIPT)
-    res = subprocess.run([BPY_PYTHON, str(script), str(glb)], capture_output=True, text=True, timeout=600)
-    assert res.returncode == 0, res.stderr[-2000:]
-    line = next(x for x in res.stdout.splitlines() if x.startswith("JSON"))
-    info = json.loads(line[4:])
+    write_glb(m, frames, glb, fps=fps, hold=hold)
+    info = _probe(tmp_path, glb, tmp_path / "render.png")
     assert info["meshes"] == 1
-    # Blender merges the seam-split vertices back? It keeps glTF's vertices (split at seams)
-    assert info["vertices"] >= m.n_vertices
+    assert info["vertices"] == len(split_at_seams(m)[3])  # glTF's vertices, split at UV seams
     # the basis plus one shape key per frame, named after the frames
-    assert len(info["shape_keys"]) == k + 1
-    assert info["shape_keys"][1:] == [f"frame_{i:04d}" for i in range(k)]
-    # keys every hold/fps seconds -> every `hold` scene frames at the scene's fps
-    step = 2 * info["fps"] / 12
-    kf = info["key_frames"]
-    assert len(kf) >= k
-    assert all(abs((b - a) - step) < 1e-3 or abs(b - a) < 1e-3 for a, b in zip(kf, kf[1:]))
-    assert "CONSTANT" in info["interpolations"]  # STEP imports as constant interpolation
+    assert info["shape_keys"] == ["Basis"] + [f"frame_{i:04d}" for i in range(k)]
+    # a key every hold/fps seconds at the scene's frame rate (Blender's default 24 fps: every 4 frames),
+    # plus the closing key at frames * hold / fps
+    step = hold / fps * info["fps"]
+    assert info["key_frames"] == pytest.approx([i * step for i in range(k + 1)], abs=1e-3)
+    assert info["interpolations"] == ["CONSTANT"]  # STEP imports as constant: stop motion
+    # at key frame i the shape-keyed mesh is frame i: glTF z (stretched by s_i) is Blender's y
+    s = np.linspace(1.0, 1.6, k)
+    ext = np.array(info["extents"])[:k]
+    np.testing.assert_allclose(ext[:, 1], 2 * s, rtol=1e-4)
+    np.testing.assert_allclose(ext[:, 0], 2 / np.sqrt(s), rtol=2e-2)  # the sphere's equator is a 24-gon
+    # Cycles rendered the textured character (not an empty image)
+    img = np.asarray(Image.open(info["render"]).convert("RGB"), dtype=float)
+    assert img.std() > 5
