@@ -141,8 +141,8 @@ def main() -> int:
     cases = [("human_man (decimated), forearm twist 120 deg", V35, F35, forearm_twist(V35)),
              ("crane mesh_0000 -> mesh_0020 (captured)", Vc, Fc, Vc1),
              ("armadillo (upsampled+decimated), bend 90 deg", Va, Fa, Va1)]
-    print("## Timing (seconds; ARAP setup = tetrahedra + normal matrix + factor, then polar + rotations)\n")
-    print("| mesh | faces | vertices | factor | path prep | setup | per frame | ARAP total | linear total | solver |")
+    print("## Timing (seconds; ARAP setup = init: tetrahedra, normal matrix, factor; path prep: polar decompositions, consistent rotations)\n")
+    print("| mesh | faces | vertices | init (3.3 + factor) | path prep | setup | per frame | ARAP total | linear total | solver |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for name, V, F, V1 in cases:
         r = min((time_pair(V, F, V1) for _ in range(2)), key=lambda d: d["total"])
