@@ -179,6 +179,31 @@ def test_reconstruct_unknown_or_bad_option_fails(tmp_path, capsys, old, new, nee
     assert "character.toml" in msg
 
 
+@pytest.mark.parametrize(
+    "table,needle",
+    [("[clean]\nbogus = 1\n", "unknown key 'bogus' in [clean]"),
+     ("[clean]\nfaces = 5\n", "[clean]"),
+     ("[clean]\nkeep = \"some\"\n", "keep"),
+     ("[clean]\nscans = \"yes\"\n", "[clean] scans must be true or false")],
+)
+def test_clean_section_is_validated_by_the_cleanup_options(tmp_path, table, needle):
+    pytest.importorskip("estopmotion.cleanup")
+    toml = _copy_demo(tmp_path / "p", extra="\n" + table)
+    with pytest.raises(ProjectError) as exc:
+        load_project(toml)
+    assert needle in str(exc.value) and str(toml.resolve()) in str(exc.value)
+
+
+def test_clean_section_with_valid_options_loads(tmp_path):
+    cleanup = pytest.importorskip("estopmotion.cleanup")
+    from estopmotion.project import stage_options
+
+    toml = _copy_demo(tmp_path / "p", extra="\n[clean]\ntemplate = false\nfaces = 3000\n")
+    p = load_project(toml)
+    assert p.clean == {"faces": 3000} and not p.clean_template and p.clean_scans
+    assert stage_options(p)["clean"] == cleanup.CleanOptions(faces=3000)
+
+
 def test_reconstruct_rejects_an_output_path_that_is_a_file(tmp_path, capsys):
     f = tmp_path / "out"
     f.write_text("x")

@@ -196,6 +196,13 @@ def prepare(project: Project | str | Path) -> Inputs:
     reg = _optional_module("estopmotion.register")
     if reg is None or not hasattr(reg, "register_meshes"):
         raise ProjectError("the registration stage (estopmotion.register) is not installed", str(project.path))
+    if project.register_init == "deform":
+        clay = _optional_module("estopmotion.clayreg")
+        if clay is None or not hasattr(clay, "deform_then_register"):
+            raise ProjectError("[register] init = \"deform\" needs estopmotion.clayreg, which is not installed",
+                               str(project.path))
+    if project.clean is not None and _optional_module("estopmotion.cleanup") is None:
+        raise ProjectError("[clean] needs estopmotion.cleanup, which is not installed", str(project.path))
     digests = {}
     for f in project.input_files():
         digests[str(f)] = file_digest(f)
@@ -307,9 +314,10 @@ def _no_progress(label: str) -> Iterator[ProgressFn]:
 
 def _accepts(fn, name: str) -> bool:
     try:
-        return name in inspect.signature(fn).parameters
+        params = inspect.signature(fn).parameters
     except (TypeError, ValueError):
         return False
+    return name in params or any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
 
 
 def _call(fn, *args, progress=None, **kw):

@@ -125,8 +125,8 @@ def render_frames(
     *,
     size: int = 320,
     turntable: bool = False,
-    elev: float = 30.0,
-    azim: float = 30.0,
+    elev: float = 55.0,
+    azim: float = 25.0,
     face_colors: np.ndarray | None = None,
 ) -> list[np.ndarray]:
     """One image per frame with a shared camera; ``turntable`` turns it once over the animation."""
