@@ -195,6 +195,20 @@ def test_boundary_loop_follows_face_orientation():
     assert signed_area == pytest.approx(1.0)
 
 
+def test_boundary_loops_at_a_pinched_vertex():
+    # bow-tie: two triangles touching at vertex 0 have two boundary loops, both through 0
+    _, F = bowtie()
+    loops = G.boundary_loops(F)
+    assert sorted(sorted(lp.tolist()) for lp in loops) == [[0, 1, 2], [0, 3, 4]]
+    # two squares sharing one corner: two loops of 8, the shared corner in both
+    V, F = grid(3)
+    F2 = np.concatenate([F, F + len(V)])
+    F2[F2 == len(V)] = 8  # glue corner 0 of the second copy onto corner 8 of the first
+    loops = G.boundary_loops(F2)
+    assert [len(lp) for lp in loops] == [8, 8]
+    assert all(8 in lp for lp in loops)
+
+
 def test_adjacency_and_components():
     V, F = icosphere(1)
     A = G.vertex_adjacency(F, len(V))

@@ -194,27 +194,36 @@ def boundary_loops(F: np.ndarray) -> list[np.ndarray]:
     """Ordered vertex loops of the open boundary, longest first.
 
     Boundary half-edges keep the face orientation, so each loop is traversed consistently.
-    The walk runs once over boundary vertices (their count, not the mesh size).
+    The walk follows half-edges (not vertices), so a vertex where two holes touch (a pinched
+    boundary) appears in both loops.  If inconsistent winding breaks a chain, the open chain
+    is returned as it is.  Runs over the boundary only (its size, not the mesh's).
     """
+    F = np.asarray(F, dtype=np.int64)
     half = np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2)
     topo = edge_topology(F)
     bmask = topo.edge_face_count[topo.face_edges.ravel()] == 1
     bh = half[bmask]
     if len(bh) == 0:
         return []
-    nxt = dict(zip(bh[:, 0].tolist(), bh[:, 1].tolist()))
+    tails, heads = bh[:, 0].tolist(), bh[:, 1].tolist()
+    out: dict[int, list[int]] = {}
+    for h, t in enumerate(tails):
+        out.setdefault(t, []).append(h)
+    used = [False] * len(bh)
     loops: list[np.ndarray] = []
-    seen: set[int] = set()
-    for start in bh[:, 0].tolist():
-        if start in seen:
+    for h0 in range(len(bh)):
+        if used[h0]:
             continue
+        used[h0] = True
+        start, cur = tails[h0], heads[h0]
         loop = [start]
-        seen.add(start)
-        cur = nxt.get(start)
-        while cur is not None and cur != start and cur not in seen:
+        while cur != start:
             loop.append(cur)
-            seen.add(cur)
-            cur = nxt.get(cur)
+            nxt = next((h for h in out.get(cur, ()) if not used[h]), None)
+            if nxt is None:
+                break  # open chain
+            used[nxt] = True
+            cur = heads[nxt]
         loops.append(np.array(loop, dtype=np.int64))
     loops.sort(key=len, reverse=True)
     return loops
