@@ -317,3 +317,37 @@ def test_interrupted_export_leaves_no_partial_file_and_rerun_finishes(demo_run, 
     assert main(["reconstruct", str(toml), "--out", str(out2), "--quiet"]) == 0
     assert _tree_digest(out2)["blub.glb"] == _tree_digest(out)["blub.glb"]
     assert (out2 / "report.html").exists()
+
+
+@pytest.mark.slow
+def test_clean_stage_runs_and_landmarks_follow_the_cleaned_template(tmp_path):
+    """[clean] on template and scans: the animation has the CLEANED template's connectivity."""
+    pytest.importorskip("estopmotion.cleanup")
+    reg = pytest.importorskip("estopmotion.register")
+    if not hasattr(reg, "register_meshes"):
+        pytest.skip("registration stage not installed yet")
+    from estopmotion import pipeline
+    from estopmotion.export.gltf import read_glb_animation
+
+    toml = _copy_demo(tmp_path / "p", frames=1, formats='["glb"]',
+                      extra="\n[clean]\nfaces = 3000\n")
+    text = toml.read_text().replace("preview = true", "")
+    # keep two poses (straight -> tail right) to keep the test short
+    head, *poses = text.split("[[poses]]")
+    rest = poses[-1].split("\n[", 1)
+    toml.write_text(head + "[[poses]]" + poses[1] + "[[poses]]" + rest[0] + "\n[" + rest[1])
+    out = tmp_path / "out"
+    anim, manifest = pipeline.run(toml, out)
+    template = load_mesh(tmp_path / "p" / "template.obj")
+    assert anim.template.n_vertices != template.n_vertices  # remeshed
+    assert abs(anim.template.n_faces - 3000) <= 0.05 * 3000
+    assert anim.template.has_uv  # the texture was carried over
+    assert len(anim.frames) == 3 and anim.frames.shape[1] == anim.template.n_vertices
+    assert "clean" in anim.timings and set(anim.clean_reports) == {"template", "straight", "tail_right_squash"}
+    diag = float(np.linalg.norm(template.V.max(0) - template.V.min(0)))
+    for p in anim.poses:  # the cleaned template still lands on every scan
+        assert p.hausdorff is not None and p.hausdorff < 0.05 * diag, (p.name, p.hausdorff)
+    r = read_glb_animation(out / "blub.glb")
+    assert r["morph_targets"] == 3 and r["extras"]["template_vertices"] == anim.template.n_vertices
+    html = (out / "report.html").read_text()
+    assert "<td>clean</td>" in html and "Cleanup" in html
