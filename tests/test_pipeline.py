@@ -351,3 +351,23 @@ def test_clean_stage_runs_and_landmarks_follow_the_cleaned_template(tmp_path):
     assert r["morph_targets"] == 3 and r["extras"]["template_vertices"] == anim.template.n_vertices
     html = (out / "report.html").read_text()
     assert "<td>clean</td>" in html and "Cleanup" in html
+
+
+def test_landmark_fit_check_accepts_a_strong_articulation_and_rejects_shuffled_targets():
+    from estopmotion.errors import LandmarkError
+    from estopmotion.landmarks import LandmarkPairs
+    from estopmotion.pipeline import _check_landmarks_fit
+
+    t = load_mesh(demo_dir() / "template.obj")
+    V = t.V.copy()
+    back = V[:, 2] < np.median(V[:, 2])  # fold the back half of the fish by 90 degrees
+    R = np.array([[0.0, 0, 1], [0, 1, 0], [-1, 0, 0]])
+    V[back] = V[back] @ R.T
+    folded = t.with_vertices(V, path="folded.obj")
+    src = np.linspace(0, t.n_vertices - 1, 14).astype(np.int64)
+    good = LandmarkPairs(src, V[src], src.copy())
+    _check_landmarks_fit(good, t, folded, Path("good.landmarks.json"))  # no error
+    perm = np.random.default_rng(1).permutation(t.n_vertices)[:14]
+    bad = LandmarkPairs(src, V[perm], perm)
+    with pytest.raises(LandmarkError, match="another scan"):
+        _check_landmarks_fit(bad, t, folded, Path("bad.landmarks.json"))

@@ -131,18 +131,22 @@ def file_digest(path: Path) -> str:
     return _sha(Path(path).read_bytes())
 
 
-LANDMARK_FIT_LIMIT = 0.6
+LANDMARK_MIN_CORRELATION = 0.5
 
 
 def _check_landmarks_fit(pairs: LandmarkPairs, template: Mesh, scan: Mesh, path: Path) -> None:
     """Catch a landmark file made for another mesh whose indices happen to be in range.
 
     Two checks: target points must lie on this scan (within 5% of its size), and the
-    landmark configuration must resemble the template's: after the best similarity fit of
-    the template's landmark vertices onto the targets, the rms residual relative to the
-    targets' rms spread is ~0.01-0.1 for real pairs (bent tail, squash) and ~0.9 for
-    another pose's file on the demo, so 0.6 separates them with margin.
+    landmark layout must resemble the template's: the correlation between the pairwise
+    distances of the template's landmark vertices and those of their targets (invariant to
+    rigid motion and scale).  Measured on the demo: 0.99-1.0 for the real files, 0.90 when
+    half of the body is folded by 90 degrees, -0.04-0.09 for another pose's file, and below
+    0.31 for 99 % of random vertex choices; so a limit of 0.5 rejects wrong files and keeps
+    strongly articulated poses.  Needs at least 5 pairs (10 distances).
     """
+    from scipy.spatial.distance import pdist
+
     from .closest import SurfaceIndex
 
     diag = float(np.linalg.norm(scan.V.max(0) - scan.V.min(0)))
@@ -155,15 +159,18 @@ def _check_landmarks_fit(pairs: LandmarkPairs, template: Mesh, scan: Mesh, path:
             "is this landmark file for another scan?",
             path,
         )
-    A = template.V[pairs.source_vertex]
-    B = pairs.target_point
-    s, R, t = similarity_fit(A, B)
-    rms = float(np.sqrt(((s * A @ R.T + t - B) ** 2).sum(1).mean()))
-    spread = float(np.sqrt(((B - B.mean(0)) ** 2).sum(1).mean()))
-    if spread > 0 and rms / spread > LANDMARK_FIT_LIMIT:
+    if len(pairs) < 5:
+        return
+    da = pdist(template.V[pairs.source_vertex])
+    db = pdist(pairs.target_point)
+    if da.std() == 0 or db.std() == 0:
+        return
+    r = float(np.corrcoef(da, db)[0, 1])
+    if r < LANDMARK_MIN_CORRELATION:
         raise LandmarkError(
-            f"the landmarks do not match {Path(scan.path).name}: after the best similarity fit their residual "
-            f"is {rms / spread:.2f} of their spread (limit {LANDMARK_FIT_LIMIT}); is this landmark file for another scan?",
+            f"the landmarks do not match {Path(scan.path).name}: the distances between them on the template and "
+            f"on the scan are unrelated (correlation {r:.2f}, expected > {LANDMARK_MIN_CORRELATION}); "
+            "is this landmark file for another scan?",
             path,
         )
 
