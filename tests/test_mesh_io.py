@@ -365,11 +365,11 @@ def test_require_closed_manifold_nondegenerate_single_component():
     require(as_mesh(V, F), manifold=True)  # open but manifold is fine
 
     V, F = fin()
-    with pytest.raises(MeshError, match=r"1 non-manifold edges .*\(0, 1\)"):
+    with pytest.raises(MeshError, match=r"1 non-manifold edge .*\(0, 1\)"):
         require(as_mesh(V, F, path="fin.obj"), manifold=True)
 
     V, F = bowtie()
-    with pytest.raises(MeshError, match=r"1 non-manifold vertices \(bow-tie\), first \[0\]"):
+    with pytest.raises(MeshError, match=r"1 non-manifold vertex \(bow-tie\), first \[0\]"):
         require(as_mesh(V, F, path="bowtie.obj"), manifold=True)
 
     V, F = cube()

@@ -504,6 +504,10 @@ def _read_with_trimesh(path: Path, suffix: str) -> Mesh:
 # validation
 
 
+def _count(n: int, singular: str, plural: str) -> str:
+    return f"{n} {singular if n == 1 else plural}"
+
+
 def check_basic(mesh: Mesh) -> None:
     """Raise :class:`MeshError` unless the mesh has faces, finite coordinates, indices in range."""
     p = mesh.path
@@ -517,11 +521,12 @@ def check_basic(mesh: Mesh) -> None:
         raise MeshError("mesh has no faces", p)
     bad = np.flatnonzero(~np.isfinite(mesh.V).all(axis=1))
     if len(bad):
-        raise MeshError(f"{len(bad)} vertices have NaN or infinite coordinates, first {first_few(bad)}", p)
+        raise MeshError(f"{_count(len(bad), 'vertex has', 'vertices have')} NaN or infinite coordinates, first {first_few(bad)}", p)
     out = np.flatnonzero(((mesh.F < 0) | (mesh.F >= len(mesh.V))).any(axis=1))
     if len(out):
         raise MeshError(
-            f"{len(out)} faces index vertices out of range 0..{len(mesh.V) - 1}, first {first_few(out)}", p
+            f"{_count(len(out), 'face indexes', 'faces index')} vertices out of range 0..{len(mesh.V) - 1}, "
+            f"first {first_few(out)}", p
         )
 
 
@@ -554,16 +559,16 @@ def require(
     if non_degenerate:
         deg = degenerate_faces(mesh.V, mesh.F)
         if len(deg):
-            raise MeshError(f"{len(deg)} degenerate (zero-area) faces, first {first_few(deg)}", p)
+            raise MeshError(f"{_count(len(deg), 'degenerate (zero-area) face', 'degenerate (zero-area) faces')}, first {first_few(deg)}", p)
     if manifold or closed:
         topo = g.edge_topology(mesh.F)
         nm = np.flatnonzero(topo.edge_face_count > 2)
         if len(nm):
             pairs = [tuple(e) for e in topo.edges[nm[:5]].tolist()]
-            raise MeshError(f"{len(nm)} non-manifold edges (more than two faces), first {first_few(pairs)}", p)
+            raise MeshError(f"{_count(len(nm), 'non-manifold edge', 'non-manifold edges')} (more than two faces), first {first_few(pairs)}", p)
         nmv = g.nonmanifold_vertices(mesh.F, len(mesh.V))
         if len(nmv):
-            raise MeshError(f"{len(nmv)} non-manifold vertices (bow-tie), first {first_few(nmv)}", p)
+            raise MeshError(f"{_count(len(nmv), 'non-manifold vertex', 'non-manifold vertices')} (bow-tie), first {first_few(nmv)}", p)
     if closed:
         topo = g.edge_topology(mesh.F)
         bnd = np.flatnonzero(topo.edge_face_count == 1)
