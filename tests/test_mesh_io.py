@@ -245,6 +245,23 @@ def test_glb_node_transform_and_units_recorded(tmp_path):
     assert G.signed_volume(m.V, m.F) == pytest.approx(1.0)
 
 
+def test_gltf_with_external_buffers(tmp_path):
+    import trimesh
+
+    V, F = icosphere(2)
+    files = trimesh.Scene(trimesh.Trimesh(V, F, process=False)).export(file_type="gltf")
+    for name, data in files.items():
+        (tmp_path / name).write_bytes(data)
+    m = load_mesh(tmp_path / "model.gltf")
+    assert m.units == "m"
+    assert np.allclose(m.V, V) and np.array_equal(m.F, F)
+    # a missing buffer file is an error naming the glTF file
+    next(p for p in tmp_path.glob("*.bin")).unlink()
+    with pytest.raises(MeshError) as ei:
+        load_mesh(tmp_path / "model.gltf")
+    assert ei.value.path == str(tmp_path / "model.gltf")
+
+
 def test_stl_soup_is_merged_to_shared_vertices(tmp_path):
     import trimesh
 
