@@ -235,3 +235,12 @@ def test_usd_points_are_time_sampled_and_held(tmp_path):
     for c in range(8):  # time code c shows frame c // hold
         np.testing.assert_allclose(r["points"][c], frames[c // 2], atol=1e-6)
     assert (tmp_path / "c_texture.png").exists()
+
+
+def test_usd_passes_usd_core_validators(tmp_path):
+    pytest.importorskip("pxr")
+    from estopmotion.export.usd import validate_usd, write_usd
+
+    m = uv_sphere()
+    write_usd(m, squash_frames(m.V, 3), tmp_path / "c.usda", fps=24, hold=1)
+    assert validate_usd(tmp_path / "c.usda") == []

@@ -52,8 +52,14 @@ def write_usd(
     fps: float = 12.0,
     hold: int = 1,
     name: str = "character",
+    meters_per_unit: float | None = None,
 ) -> UsdSummary:
-    """Write ``path`` (``.usd``/``.usdc`` binary or ``.usda`` text) atomically."""
+    """Write ``path`` (``.usd``/``.usdc`` binary or ``.usda`` text) atomically.
+
+    ``meters_per_unit`` declares the scan unit (USD requires one); by default 1.0, the
+    same convention as the GLB (glTF readers take coordinates as metres), unless the
+    template declares centimetres or millimetres.  Coordinates are never rescaled.
+    """
     if not usd_available():
         raise OptionError("USD export needs usd-core: pip install 'estopmotion[usd]'", str(path))
     from pxr import Sdf, Usd, UsdGeom, UsdShade, Vt
@@ -70,6 +76,9 @@ def write_usd(
 
     stage = Usd.Stage.CreateInMemory()
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    if meters_per_unit is None:
+        meters_per_unit = {"m": 1.0, "cm": 0.01, "mm": 0.001}.get(template.units or "m", 1.0)
+    UsdGeom.SetStageMetersPerUnit(stage, float(meters_per_unit))
     stage.SetTimeCodesPerSecond(float(fps))
     stage.SetFramesPerSecond(float(fps))
     stage.SetStartTimeCode(0)
@@ -107,7 +116,7 @@ def write_usd(
     if tex_name and textured:
         reader = UsdShade.Shader.Define(stage, f"/{safe}/material/st_reader")
         reader.CreateIdAttr("UsdPrimvarReader_float2")
-        reader.CreateInput("varname", Sdf.ValueTypeNames.Token).Set("st")
+        reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
         tex = UsdShade.Shader.Define(stage, f"/{safe}/material/texture")
         tex.CreateIdAttr("UsdUVTexture")
         tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(f"./{tex_name}")
@@ -146,6 +155,18 @@ def _texture_file(template: Mesh, usd_path: Path) -> str | None:
     with atomic_path(usd_path.parent / name) as tmp:
         img.save(tmp, format="PNG")
     return name
+
+
+def validate_usd(path: str | Path) -> list[str]:
+    """Errors of every validator registered with usd-core (``UsdValidation``), as strings."""
+    from pxr import Usd, UsdValidation
+
+    reg = UsdValidation.ValidationRegistry()
+    validators = [reg.GetOrLoadValidatorByName(m.name) for m in reg.GetAllValidatorMetadata()]
+    ctx = UsdValidation.ValidationContext(validators)
+    errors = ctx.Validate(Usd.Stage.Open(str(path)))
+    return [f"{e.GetValidator().GetMetadata().name if e.GetValidator() else '?'}: {e.GetMessage()}"
+            for e in errors if e.GetType() == UsdValidation.ValidationErrorType.Error]
 
 
 def read_usd_summary(path: str | Path) -> dict:
