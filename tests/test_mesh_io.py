@@ -257,7 +257,7 @@ def test_gltf_with_external_buffers(tmp_path):
     assert np.allclose(m.V, V) and np.array_equal(m.F, F)
     # a missing buffer file is an error naming the glTF file
     next(p for p in tmp_path.glob("*.bin")).unlink()
-    with pytest.raises(MeshError) as ei:
+    with pytest.raises(MeshError, match="refers to is missing: gltf_buffer") as ei:
         load_mesh(tmp_path / "model.gltf")
     assert ei.value.path == str(tmp_path / "model.gltf")
 

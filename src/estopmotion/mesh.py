@@ -145,6 +145,8 @@ def load_mesh(path: str | Path, *, validate: bool = True) -> Mesh:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         if isinstance(exc, ModuleNotFoundError):  # trimesh guessing a text encoding
             msg = "not a valid file of this format (unreadable text)"
+        elif isinstance(exc, FileNotFoundError):  # a file the mesh refers to (glTF buffer, image)
+            msg = f"a file it refers to is missing: {exc.filename or msg}"
         elif isinstance(exc, (KeyError, IndexError)):  # bare key/index is meaningless alone
             msg = f"malformed content ({type(exc).__name__} {msg})"
         raise MeshError(f"cannot parse {suffix[1:].upper()} file: {msg}", path) from None
