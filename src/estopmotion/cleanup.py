@@ -132,7 +132,9 @@ class CleanReport:
     surface), ``clean_to_input`` (max over the clean surface of the distance to the kept
     part, leaving out the points that project onto its open boundary, i.e. the filled holes),
     ``max`` of both, and ``clean_to_input_with_holes`` (the same including the hole fills,
-    which measures the size of the largest hole more than the cleanup).
+    which measures the size of the largest hole more than the cleanup).  The kept part is
+    the input's faces that survive the repairs (not junk components, fins on non-manifold
+    edges, flipped faces): ``kept_area_fraction`` says how much of the area that is.
     """
 
     steps: tuple[CleanStep, ...]
@@ -269,6 +271,12 @@ def uv_charts(F: np.ndarray, FUV: np.ndarray, n_uv: int) -> np.ndarray:
     return lab.astype(np.int64)
 
 
+def _uv_stretch(uv: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """UV-space area over 3D area per face (``uv``: ``(m, 3, 2)`` corner UVs)."""
+    a, b = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+    return 0.5 * np.abs(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]) / np.maximum(g.face_areas(V, F), 1e-300)
+
+
 def transfer_uvs(source: Mesh, V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per-corner UVs for ``(V, F)`` from the textured ``source`` by closest-point transfer.
 
@@ -277,7 +285,10 @@ def transfer_uvs(source: Mesh, V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray
     straddles a UV seam of the source, its corners would land in different UV islands and the
     face would span the texture between them; so the chart (UV island) holding the new face's
     centroid is taken as the face's chart and corners that landed elsewhere are re-projected
-    onto that chart only (closest point restricted to the chart's faces).
+    onto that chart only (closest point restricted to the chart's faces).  Faces whose UV
+    area is still out of proportion to their 3D area (more than 8x the source face's under
+    their centroid: a chart that meets itself across a cut) take the affine UV map of the source face under their
+    centroid for all three corners.
 
     Sound because the clean mesh stays within about 1 % of the diagonal of the source surface
     (checked by :func:`clean_mesh`'s Hausdorff measure), so closest points are the
@@ -313,6 +324,17 @@ def transfer_uvs(source: Mesh, V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray
     bary = np.clip(bary, 0.0, 1.0)
     bary /= bary.sum(axis=2, keepdims=True)
     uv = np.einsum("fkj,fkjd->fkd", bary, SUV[SFUV[hit_face]])  # (m, 3, 2)
+    # a chart can also meet itself across a cut (a sleeve cut open along one side): the
+    # corners then share the chart but not the side, and the face's UV area blows up against
+    # its 3D area.  Those faces take the affine UV map of the one source face under their
+    # centroid, extended to their corners (a small extrapolation, no seam crossed).
+    blown = np.flatnonzero(_uv_stretch(uv, V, F) > 8.0 * _uv_stretch(SUV[SFUV], SV, SF)[cen.faces])
+    if len(blown):
+        cf = np.repeat(cen.faces[blown], 3)
+        from .closest import barycentric
+
+        b = barycentric(SV, SF, cf, V[F[blown].ravel()])  # unclamped: affine extension
+        uv[blown] = np.einsum("pj,pjd->pd", b, SUV[SFUV[cf]]).reshape(-1, 3, 2)
     UV, FUV = np.unique(np.round(uv.reshape(-1, 2), 9), axis=0, return_inverse=True)
     return UV, FUV.reshape(-1, 3).astype(np.int64)
 
@@ -369,9 +391,9 @@ def _select_components(V, F, keep: str, min_faces: int):
                     "dropped_area_fraction": float(1 - areas[keep_c].sum() / areas.sum())}
 
 
-def _nonmanifold(V, F):
+def _nonmanifold(V, F, method: str = "Remove Faces"):
     ms = _ms_from(V, F)
-    ms.meshing_repair_non_manifold_edges(method="Remove Faces")
+    ms.meshing_repair_non_manifold_edges(method=method)
     ms.meshing_repair_non_manifold_vertices(vertdispratio=0)
     ms.meshing_repair_non_manifold_edges(method="Remove Faces")  # splitting can expose more
     ms.meshing_repair_non_manifold_vertices(vertdispratio=0)
@@ -484,6 +506,70 @@ def _repair_per_component(V, F, keep: str, min_faces: int):
     return Vc, Fc, {"meshfix_components": fixed}
 
 
+def _fix_degenerate(V: np.ndarray, F: np.ndarray, rounds: int = 4):
+    """Remove sliver faces from a closed mesh without opening it.
+
+    Needles (two corners at one position) are collapsed by merging coincident vertices
+    (pymeshlab ``meshing_merge_close_vertices``) and dropping the faces that then repeat a
+    vertex; caps (a corner on the opposite edge) get their longest edge flipped when the
+    other diagonal is not an edge yet.  Only the handful of degenerate faces is visited.
+    """
+    import pymeshlab
+
+    from .mesh import degenerate_faces
+
+    diag = g.bounding_box_diagonal(V)
+    flips = merged = 0
+    for _ in range(rounds):
+        deg = degenerate_faces(V, F)
+        if len(deg) == 0:
+            break
+        e = np.stack([V[F[deg, 1]] - V[F[deg, 0]], V[F[deg, 2]] - V[F[deg, 1]], V[F[deg, 0]] - V[F[deg, 2]]], 1)
+        lens = np.linalg.norm(e, axis=2)
+        if (lens.min(axis=1) < 1e-7 * diag).any():  # needles
+            ms = _ms_from(V, F)
+            ms.meshing_merge_close_vertices(threshold=pymeshlab.PureValue(1e-7 * diag))
+            V2, F2 = _ms_arrays(ms)
+            ok = (F2[:, 0] != F2[:, 1]) & (F2[:, 1] != F2[:, 2]) & (F2[:, 0] != F2[:, 2])
+            V2, F2 = _compact(V2, F2[ok])
+            if not _problems(V2, F2, degenerate=False):
+                merged += len(F) - len(F2)
+                V, F = V2, F2
+                continue
+        F = F.copy()
+        topo = g.edge_topology(F)
+        edge_set = set(map(tuple, topo.edges.tolist()))
+        for f, k in zip(deg.tolist(), np.argmax(lens, axis=1).tolist()):
+            ei = topo.face_edges[f, k]
+            if topo.edge_face_count[ei] != 2:
+                continue
+            a, b, c = F[f, k], F[f, (k + 1) % 3], F[f, (k + 2) % 3]
+            o = topo.edge_faces[ei, 0] if topo.edge_faces[ei, 1] == f else topo.edge_faces[ei, 1]
+            d = int(np.setdiff1d(F[o], [a, b])[0]) if len(np.setdiff1d(F[o], [a, b])) == 1 else -1
+            if d < 0 or (min(c, d), max(c, d)) in edge_set or set(F[o].tolist()) != {a, b, d}:
+                continue
+            F[f] = (a, d, c)
+            F[o] = (d, b, c)
+            flips += 1
+            break  # topology changed: recompute
+    # what is left (collinear corners of a flat hole fill, flips undone by their neighbours):
+    # half a Laplacian step on the corners of those faces only
+    smoothed = 0
+    for _ in range(rounds):
+        deg = degenerate_faces(V, F)
+        if len(deg) == 0:
+            break
+        A = g.vertex_adjacency(F, len(V))
+        vs = np.unique(F[deg].ravel())
+        nb = np.asarray(A[vs].sum(axis=1)).ravel()
+        mean = (A[vs] @ V) / np.maximum(nb, 1)[:, None]
+        V = V.copy()
+        V[vs] = 0.5 * V[vs] + 0.5 * mean
+        smoothed += len(vs)
+    return V, F, {"flipped_edges": flips, "merged_needle_faces": merged, "smoothed_vertices": smoothed,
+                  "left": int(len(degenerate_faces(V, F)))}
+
+
 def _resolve_intersections(V, F, target: int, opts: CleanOptions):
     """Remove self-intersections with MeshFix where that keeps the shape.
 
@@ -516,14 +602,14 @@ def _resolve_intersections(V, F, target: int, opts: CleanOptions):
     return V, F, detail
 
 
-def _remesh_once(V, F, length: float, iterations: int, maxdist: float):
+def _remesh_once(V, F, length: float, iterations: int, maxdist: float, smooth: bool = True):
     import pymeshlab
 
     ms = _ms_from(V, F)
     ms.meshing_isotropic_explicit_remeshing(
         iterations=iterations, targetlen=pymeshlab.PureValue(length), featuredeg=30.0, checksurfdist=True,
         maxsurfdist=pymeshlab.PureValue(maxdist), splitflag=True, collapseflag=True,
-        swapflag=True, smoothflag=True, reprojectflag=True)
+        swapflag=True, smoothflag=smooth, reprojectflag=True)
     return _ms_arrays(ms)
 
 
@@ -549,31 +635,65 @@ def _to_budget(V, F, target: int, opts: CleanOptions):
         detail["attempts"] = []
         return V, F, detail
     area = float(g.face_areas(V, F).sum())
-    length = target_edge_length(area, target)
+    diag = g.bounding_box_diagonal(V)
     attempts = []
-    best = None
-    for _ in range(4):
-        V2, F2 = _remesh_once(V, F, length, opts.remesh_iterations, opts.max_surface_distance * length)
-        ratio = len(F2) / target
-        attempts.append({"edge_length": length, "faces": int(len(F2))})
-        if best is None or abs(np.log(ratio)) < abs(np.log(len(best[1]) / target)):
-            best = (V2, F2)
-        if abs(ratio - 1) <= tol:
-            break
-        length *= float(np.sqrt(ratio)) * (1.0 if ratio > 1 else 0.98)
+
+    def series(smooth: bool):
+        length = target_edge_length(area, target)
+        best = best_key = None
+        for _ in range(5):
+            V2, F2 = _remesh_once(V, F, length, opts.remesh_iterations, opts.max_surface_distance * length, smooth)
+            ratio = len(F2) / target
+            # remeshing a self-intersecting scan can pinch an edge (non-manifold); repairing
+            # that afterwards cuts the pinch and flattens it, so a sound attempt is preferred
+            sound = not _problems(V2, F2, degenerate=False)
+            attempts.append({"edge_length": length, "faces": int(len(F2)), "sound": sound, "smooth": smooth})
+            key = (not sound, abs(np.log(ratio)) > np.log1p(tol), abs(np.log(ratio)))
+            if best is None or key < best_key:
+                best, best_key = (V2, F2), key
+            if sound and abs(ratio - 1) <= tol:
+                break
+            if abs(ratio - 1) <= tol:
+                length *= 1.0 + 0.01 * (len(attempts) % 2 * 2 - 1)  # same budget, another sampling
+            else:
+                length *= float(np.sqrt(ratio)) * (1.0 if ratio > 1 else 0.98)
+        dist = float(one_sided_distances(V, F, *best, samples=5000).max() / diag)
+        return best, best_key, dist
+
+    best, key, dist = series(True)
+    detail["distance_rel"] = dist
+    if dist > 0.008:
+        # tangential smoothing slides vertices along the surface; where a raw scan folds over
+        # itself it slides them from one sheet onto the other and cuts the fold (1 % of the
+        # diagonal on the Rob T-pose).  Without it the triangles are less even but stay put.
+        best2, key2, dist2 = series(False)
+        if key2[:2] <= key[:2] and dist2 < dist:
+            best, dist = best2, dist2
+            detail.update(distance_rel=dist2, smoothing=False)
     V2, F2 = best
     if len(F2) > target * (1 + tol):  # remeshing overshot: decimate the rest of the way
-        V2, F2 = _decimate(V2, F2, target)
-        detail["decimated_to"] = int(len(F2))
+        V3, F3 = _decimate(V2, F2, target)
+        if not _problems(V3, F3, degenerate=False) or _problems(V2, F2, degenerate=False):
+            V2, F2 = V3, F3
+            detail["decimated_to"] = int(len(F2))
     detail["attempts"] = attempts
     return V2, F2, detail
 
 
-def _repair_chain(rec: "_Recorder", V, F, keep: str, minf: int, rounds: int = 3, tag: str = ""):
-    """non-manifold -> components -> orientation -> holes, repeated while something is left."""
+def _repair_chain(rec: "_Recorder", V, F, keep: str, minf: int, rounds: int = 3, tag: str = "",
+                  nm_method: str = "Remove Faces"):
+    """non-manifold -> components -> orientation -> holes, repeated while something is left.
+
+    ``nm_method``: pymeshlab's non-manifold edge repair, "Remove Faces" (the fewest faces
+    that make the edge manifold; right for the fins and flaps of a raw scan) or "Split
+    Vertices" (keeps every face; right for a pinch the remesher made, where removing faces
+    would cut the pinched part off and the hole filling would flatten it).
+    """
     for r in range(rounds):
         sfx = tag + (f" #{r + 1}" if r else "")
-        V, F = rec.run("non-manifold" + sfx, "pymeshlab repair non-manifold edges/vertices", V, F, _nonmanifold)
+        method = nm_method if r == 0 else "Remove Faces"
+        V, F = rec.run("non-manifold" + sfx, f"pymeshlab repair non-manifold edges ({method.lower()})/vertices",
+                       V, F, lambda V, F: _nonmanifold(V, F, method))
         V, F = rec.run("components" + sfx, "numpy", V, F, lambda V, F: _select_components(V, F, keep, minf))
         V, F = rec.run("orientation" + sfx, "pymeshlab re-orient coherently + signed volume", V, F, _orient)
         V, F = rec.run("holes" + sfx, "pymeshlab close holes", V, F, _fill_holes)
@@ -605,13 +725,22 @@ def clean_mesh(mesh: Mesh, options: CleanOptions = CleanOptions(),
     keep, minf = options.keep, options.min_component_faces
 
     V, F = rec.run("basic", "pymeshlab remove duplicate/unreferenced/null", V, F, _basic)
+    basic_V, basic_F = V, F
     V, F = rec.run("components", "numpy", V, F, lambda V, F: _select_components(V, F, keep, minf))
-    kept_V, kept_F = V, F  # the input's kept part (for the Hausdorff measure)
     V, F = _repair_chain(rec, V, F, keep, minf)
     V, F = rec.run("repair", "pymeshfix", V, F, lambda V, F: _repair_per_component(V, F, keep, minf))
     if len(F) == 0:
         raise MeshError("cleanup removed every face (nothing closed could be made of this scan)", mesh.path)
     repaired_V, repaired_F = V, F  # input faces + hole fills, before remeshing
+    # the input's kept part: its faces that survive the repairs (junk components, fins on
+    # non-manifold edges and flipped faces are dropped), for the Hausdorff measure
+    from .closest import SurfaceIndex
+
+    surv = SurfaceIndex(V, F).query(g.face_centroids(basic_V, basic_F)).distances
+    keep_mask = surv <= 1e-6 * g.bounding_box_diagonal(basic_V)
+    kept_V, kept_F = _compact(basic_V, basic_F[keep_mask])
+    basic_area = g.face_areas(basic_V, basic_F)
+    kept_area_fraction = float(basic_area[keep_mask].sum() / basic_area.sum())
     target = int(options.faces) if options.faces is not None else int(len(kept_F))
     V, F = rec.run("remesh" if options.remesh else "decimate",
                    "pymeshlab isotropic remeshing / quadric decimation", V, F,
@@ -619,13 +748,17 @@ def clean_mesh(mesh: Mesh, options: CleanOptions = CleanOptions(),
 
     probs = _problems(V, F, degenerate=False)
     if probs:  # remeshing a self-intersecting scan can pinch edges: repair lightly again
-        V, F = _repair_chain(rec, V, F, keep, minf, rounds=2, tag=" (after remesh)")
+        V, F = _repair_chain(rec, V, F, keep, minf, rounds=2, tag=" (after remesh)", nm_method="Split Vertices")
 
     def verify(V, F):
         probs = _problems(V, F)
         detail = {"problems_found": probs}
+        if any("degenerate" in p for p in probs):
+            V, F, detail["degenerate"] = _fix_degenerate(V, F)
+            probs = _problems(V, F)
         if probs:
             V, F, _ = _repair_per_component(V, F, keep, minf)
+            V, F, _ = _fix_degenerate(V, F)
         return V, F, detail
 
     V, F = rec.run("verify", "estopmotion diagnose + pymeshfix", V, F, verify)
@@ -649,7 +782,8 @@ def clean_mesh(mesh: Mesh, options: CleanOptions = CleanOptions(),
     hd = {"kept_to_clean": d_kc * to_in, "clean_to_input": d_ci * to_in, "max": max(d_ci, d_kc) * to_in,
           "clean_to_input_with_holes": d_all * to_in, "diagonal": diag_unit * to_in,
           "kept_to_clean_rel": d_kc / diag_unit, "clean_to_input_rel": d_ci / diag_unit,
-          "max_rel": max(d_ci, d_kc) / diag_unit, "clean_to_input_with_holes_rel": d_all / diag_unit}
+          "max_rel": max(d_ci, d_kc) / diag_unit, "clean_to_input_with_holes_rel": d_all / diag_unit,
+          "kept_area_fraction": kept_area_fraction}
 
     Vout = box.from_unit(V)
     UV = FUV = None
