@@ -125,3 +125,44 @@ def test_blender_imports_morph_targets_as_shape_keys(tmp_path):
     # Cycles rendered the textured character (not an empty image)
     img = np.asarray(Image.open(info["render"]).convert("RGB"), dtype=float)
     assert img.std() > 5
+
+
+USD_SCRIPT = r"""
+import json, sys
+import bpy
+bpy.ops.wm.read_factory_settings(use_empty=True)
+bpy.ops.wm.usd_import(filepath=sys.argv[1])
+o = [o for o in bpy.data.objects if o.type == "MESH"][0]
+scene = bpy.context.scene
+ext = []
+for f in range(int(sys.argv[2])):
+    scene.frame_set(f)
+    ev = o.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    me = ev.to_mesh()
+    co = [v.co[:] for v in me.vertices]
+    ext.append([max(c[i] for c in co) - min(c[i] for c in co) for i in range(3)])
+    ev.to_mesh_clear()
+print("JSON" + json.dumps({"vertices": len(o.data.vertices), "modifiers": [m.type for m in o.modifiers],
+                           "uv_layers": len(o.data.uv_layers), "extents": ext}))
+"""
+
+
+@pytest.mark.skipif(not BPY_PYTHON, reason="set ESTOPMOTION_BPY_PYTHON to a python with bpy==5.0.1 (opt-in)")
+def test_blender_reads_usd_points_held_per_frame(tmp_path):
+    pytest.importorskip("pxr")
+    from estopmotion.export.usd import write_usd
+
+    m = uv_sphere()
+    k, hold = 3, 2
+    write_usd(m, squash_frames(m.V, k), tmp_path / "c.usd", fps=12, hold=hold)
+    script = tmp_path / "usd_probe.py"
+    script.write_text(USD_SCRIPT)
+    res = subprocess.run([BPY_PYTHON, str(script), str(tmp_path / "c.usd"), str(k * hold)],
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    info = json.loads(next(x for x in res.stdout.splitlines() if x.startswith("JSON"))[4:])
+    assert info["vertices"] == m.n_vertices  # USD keeps the template's own vertices (faceVarying UVs)
+    assert info["uv_layers"] == 1 and "MESH_SEQUENCE_CACHE" in info["modifiers"]
+    s = np.linspace(1.0, 1.6, k)
+    tall = np.array(info["extents"]).max(axis=1)  # the stretched axis, whatever Blender's up is
+    np.testing.assert_allclose(tall, 2 * np.repeat(s, hold), rtol=1e-4)  # each frame held `hold` codes
