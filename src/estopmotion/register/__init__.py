@@ -1,0 +1,179 @@
+"""Non-rigid registration of a template onto a key-pose scan (thesis section 5.2, Alg. 2).
+
+``register`` (arrays) and ``register_meshes`` (Mesh values) run:
+
+1. the initial alignment: a similarity Procrustes (Umeyama) from the landmark pairs, optionally
+   refined by similarity ICP (:mod:`.rigid`); or a caller-given ``V_init`` (deform-then-register,
+   thesis Algorithm 3 / "Enhancement 1");
+2. optimal-step NRICP (:mod:`.nricp`) in the target's unit box, with per-vertex local stiffness
+   ("Enhancement 2") when ``vertex_stiffness`` is given;
+3. metrics of the result (Hausdorff/Chamfer in the target's unit box, landmark residual).
+
+Everything returned is in the target's coordinates and units; the registered mesh has exactly
+the source's vertices (count and order), faces, UVs and material.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import LandmarkError, MeshError, OptionError
+from ..geometry import UnitBox
+from ..progress import ProgressFn
+from .nricp import NricpOptions, NricpTrace, _TargetSurface, nricp
+from .rigid import apply_transform, rigid_icp, similarity_transform
+
+__all__ = ["NricpOptions", "RegistrationResult", "register", "register_meshes", "similarity_transform",
+           "initial_alignment"]
+
+
+@dataclass(frozen=True)
+class RegistrationResult:
+    """Outcome of :func:`register` (positions in the target's coordinates and units).
+
+    Attributes:
+        V: ``(n, 3)`` registered source vertices.
+        history: pose after every outer (stiffness) step: the thesis' in-between poses.
+        energies: NRICP energy (5.5) after every inner iteration (unit box).
+        iterations: total inner iterations.
+        seconds: wall-clock time of alignment + NRICP (metrics excluded).
+        landmark_residual: mean landmark distance, target unit box.
+        hausdorff, chamfer: symmetric surface distances to the target, target unit box.
+        alignment: 4x4 similarity applied to the source before NRICP (identity with V_init).
+        level_iterations: inner iterations per stiffness level.
+        accepted_fraction: share of vertices with an accepted correspondence, per level.
+        solver: sparse-solver statistics (backend, factorizations, PCG iterations).
+    """
+
+    V: np.ndarray
+    history: list
+    energies: list
+    iterations: int
+    seconds: float
+    landmark_residual: float
+    hausdorff: float
+    chamfer: float
+    alignment: np.ndarray
+    level_iterations: list = field(default_factory=list)
+    accepted_fraction: list = field(default_factory=list)
+    solver: dict = field(default_factory=dict)
+
+    def report(self) -> dict:
+        """JSON-ready summary (what ``estopmotion register --report`` writes)."""
+        return {
+            "hausdorff": self.hausdorff,
+            "chamfer": self.chamfer,
+            "landmark_residual": self.landmark_residual,
+            "seconds": self.seconds,
+            "iterations": self.iterations,
+            "energies": [float(e) for e in self.energies],
+            "level_iterations": [int(i) for i in self.level_iterations],
+            "accepted_fraction": [float(a) for a in self.accepted_fraction],
+            "alignment": np.asarray(self.alignment).tolist(),
+            "solver": self.solver,
+            "units": "hausdorff, chamfer and landmark_residual are in the target's unit box "
+                     "(fraction of its longest bounding-box side)",
+        }
+
+
+def _check_arrays(V, F, what: str) -> tuple[np.ndarray, np.ndarray]:
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    if V.ndim != 2 or V.shape[1] != 3 or len(V) == 0:
+        raise MeshError(f"{what} has no vertices (shape {V.shape})")
+    if F.ndim != 2 or F.shape[1] != 3 or len(F) == 0:
+        raise MeshError(f"{what} has no faces (shape {F.shape})")
+    if not np.isfinite(V).all():
+        raise MeshError(f"{what} has non-finite vertex coordinates")
+    if F.min() < 0 or F.max() >= len(V):
+        raise MeshError(f"{what} has face indices out of range 0..{len(V) - 1}")
+    return V, F
+
+
+def initial_alignment(source_V, target_V, target_F, src_idx, tgt_points, *, rigid_icp_refine: bool = False,
+                      source_F=None, normal_threshold_deg: float = 90.0) -> np.ndarray:
+    """4x4 similarity taking the source into the target's coordinates (Procrustes + ICP)."""
+    T = similarity_transform(source_V[src_idx], tgt_points, scale=True)
+    if rigid_icp_refine:
+        box = UnitBox.of(target_V)
+        surf = _TargetSurface(box.to_unit(target_V), target_F)
+        Vs = box.to_unit(apply_transform(T, source_V))
+        T_u = rigid_icp(Vs, source_F, surf.index, surf.normals, src_idx, box.to_unit(tgt_points),
+                        normal_threshold_deg=normal_threshold_deg)
+        # compose: unit -> refine -> back to target units
+        S = np.eye(4)
+        S[:3, :3] *= box.scale
+        S[:3, 3] = -box.center * box.scale
+        T = np.linalg.inv(S) @ T_u @ S @ T
+    return T
+
+
+def register(source_V, source_F, target_V, target_F, src_idx, tgt_points, *,
+             options: NricpOptions = NricpOptions(), V_init=None, vertex_stiffness=None,
+             progress: ProgressFn | None = None, compute_metrics: bool = True) -> RegistrationResult:
+    """Register the source mesh onto the target surface; see the module docstring.
+
+    ``src_idx`` (k,) source vertex indices and ``tgt_points`` (k, 3) their positions in target
+    coordinates (k >= 3, not collinear).  ``V_init`` (n, 3), in target coordinates with source
+    connectivity, replaces the landmark alignment.  ``vertex_stiffness`` (n,) scales the
+    stiffness locally.  ``compute_metrics=False`` skips Hausdorff/Chamfer (NaN).
+    """
+    t0 = time.perf_counter()
+    options.validate()
+    Vs, Fs = _check_arrays(source_V, source_F, "source mesh")
+    Vt, Ft = _check_arrays(target_V, target_F, "target mesh")
+    src_idx = np.asarray(src_idx, dtype=np.int64).ravel()
+    tgt_points = np.asarray(tgt_points, dtype=np.float64).reshape(-1, 3)
+    if len(src_idx) != len(tgt_points):
+        raise LandmarkError(f"{len(src_idx)} source landmarks but {len(tgt_points)} target points")
+    if len(src_idx) < 3 and V_init is None:
+        raise LandmarkError(f"{len(src_idx)} landmark pairs given, at least 3 are needed for the alignment")
+    if len(src_idx) and (src_idx.min() < 0 or src_idx.max() >= len(Vs)):
+        raise LandmarkError(f"landmark source indices out of range 0..{len(Vs) - 1}")
+    if len(np.unique(src_idx)) != len(src_idx):
+        raise LandmarkError("a source vertex is used by more than one landmark pair")
+    if not np.isfinite(tgt_points).all():
+        raise LandmarkError("landmark target points are not finite")
+    if V_init is None:
+        c = tgt_points - tgt_points.mean(axis=0)
+        s = np.linalg.svd(c, compute_uv=False)
+        if s[0] == 0 or s[1] / s[0] < 1e-6:
+            raise LandmarkError("landmarks are collinear (or coincide): they cannot fix an orientation")
+        T = initial_alignment(Vs, Vt, Ft, src_idx, tgt_points, rigid_icp_refine=options.rigid_icp,
+                              source_F=Fs, normal_threshold_deg=options.normal_threshold_deg)
+        V_start = apply_transform(T, Vs)
+    else:
+        V_start = np.asarray(V_init, dtype=np.float64)
+        if V_start.shape != Vs.shape or not np.isfinite(V_start).all():
+            raise OptionError(f"V_init must be {Vs.shape} finite positions, got {V_start.shape}")
+        T = np.eye(4)
+    box = UnitBox.of(Vt)
+    tr: NricpTrace = nricp(box.to_unit(V_start), Fs, box.to_unit(Vt), Ft, src_idx, box.to_unit(tgt_points),
+                           options, vertex_stiffness=vertex_stiffness, progress=progress)
+    V = box.from_unit(tr.V)
+    seconds = time.perf_counter() - t0
+    lres = float(np.linalg.norm(tr.V[src_idx] - box.to_unit(tgt_points), axis=1).mean()) if len(src_idx) else 0.0
+    if compute_metrics:
+        from ..metrics import surface_distance_report
+
+        d = surface_distance_report(V, Fs, Vt, Ft, unit=box)
+        hd, ch = float(d["hausdorff"]), float(d["chamfer"])
+    else:
+        hd = ch = float("nan")
+    return RegistrationResult(
+        V=V, history=[box.from_unit(h) for h in tr.history], energies=list(tr.energies),
+        iterations=tr.iterations, seconds=seconds, landmark_residual=lres, hausdorff=hd, chamfer=ch,
+        alignment=T, level_iterations=tr.level_iterations, accepted_fraction=tr.accepted_fraction,
+        solver=tr.solver)
+
+
+def register_meshes(source, target, pairs, **kw):
+    """``register`` on :class:`~estopmotion.mesh.Mesh` values and :class:`LandmarkPairs`.
+
+    Returns ``(mesh, result)`` where ``mesh = source.with_vertices(result.V)``: the source's
+    vertices (same count and order), faces, UVs and texture, placed on the target.
+    """
+    res = register(source.V, source.F, target.V, target.F, pairs.source_vertex, pairs.target_point, **kw)
+    return source.with_vertices(res.V), res

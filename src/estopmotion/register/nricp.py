@@ -1,0 +1,332 @@
+"""Optimal-step non-rigid ICP (Amberg, Romdhani & Vetter 2007; thesis section 5.2.1, Alg. 2).
+
+Every source vertex ``v_i`` gets a 3x4 affine ``X_i`` (stored transposed, 4x3, so that the
+moved vertex is ``[v_i, 1] X_i``).  For fixed correspondences ``u_i`` one step minimises the
+thesis energy (5.1)-(5.4), in matrix form (5.5):
+
+    E(X) = || [alpha M (x) G ; W D ; beta D_L] X - [0 ; W U ; U_L] ||_F^2
+
+``M`` is the node-arc incidence matrix of the source edges, ``G = diag(1, 1, 1, gamma)``,
+``D`` holds the homogeneous source vertices, ``W`` the 0/1 correspondence weights, ``D_L``/``U_L``
+the landmarks weighted by ``beta``.  Its minimiser solves the normal equations
+
+    (alpha^2 (M^T S^2 M) (x) G^2 + D^T W^2 D + beta^2 D_L^T D_L) X = D^T W^2 U + beta^2 D_L^T U_L
+
+with ``S = diag(k_e)`` the per-edge local stiffness (thesis "Enhancement 2", ``k_e`` the mean
+of the two vertices' stiffness; all ones for the global-stiffness algorithm).  The matrix has
+one fixed sparsity pattern (4x4 blocks on the source's vertex adjacency), assembled once; per
+iteration only its values change (``alpha``, ``beta``, ``W``), by vectorised writes into the
+pattern's data array.  Solves go through :class:`.solve.ReusedFactorSolver`.
+
+Correspondences are the closest points on the target *surface* (libigl AABB built once), not
+only target vertices.  A pair is rejected (``w_i = 0``) when the normals disagree by more than
+``normal_threshold_deg`` (thesis: 90 degrees), when the closest point lies on the target's open
+boundary (Amberg et al.; the thesis skipped it, scans need it), optionally when it is farther
+than ``max_distance`` and optionally when the segment to it crosses the current template.
+
+Outer loop (thesis Algorithm 2): the stiffness ``alpha`` decreases along ``stiffness``; the
+inner loop alternates correspondences and solves until ``|X_t - X_{t-1}|`` (RMS over vertices
+of the 4x3 Frobenius norm) drops below ``tol``.  The pose after every outer step is kept.
+
+Everything here works in the target's unit box; :func:`estopmotion.register.register` does the
+mapping from and to scan units.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..closest import SurfaceIndex
+from ..errors import OptionError
+from ..geometry import edge_topology, unique_edges, vertex_normals
+from ..progress import ProgressFn, report
+from .solve import ReusedFactorSolver, available_backends
+
+# relative size of the proximal term eps * |X - X_prev|^2 that keeps the system definite when a
+# whole component has no accepted correspondence and no landmark (its transform is then only
+# determined up to a constant); 1e-8 of the data weight changes nothing measurable otherwise.
+_EPS = 1e-8
+
+
+@dataclass(frozen=True)
+class NricpOptions:
+    """Every knob of the registration, in one place (distances in the target's unit box).
+
+    Attributes:
+        stiffness: decreasing stiffness schedule ``alpha`` (one outer step each, thesis
+            Algorithm 2).  Values are for the unit box and unit edge weights.
+        gamma: weight of the translation part in ``G = diag(1, 1, 1, gamma)`` (5.3).
+        landmark_weight: ``beta`` per outer step: a float ``f`` gives ``beta = f * alpha``
+            (landmarks outweigh the stiffness early, thesis ``beta > alpha``, and fade as it
+            decreases); a tuple gives ``beta`` per step explicitly.
+        final_landmark_weight: floor for ``beta``: ``beta = max(beta, final_landmark_weight)``.
+            0 is the thesis (landmarks off once the match is close); a large value (e.g. 100)
+            pins the landmarks onto their targets.
+        normal_threshold_deg: reject a correspondence when the source and target normals
+            differ by more than this (thesis: 90).
+        reject_boundary: reject correspondences that land on the target's open boundary.
+        reject_crossing: reject a correspondence whose segment crosses the current template
+            (slower: one ray cast per vertex and iteration).
+        max_distance: reject correspondences farther than this (unit box); None: no limit.
+        max_inner: cap on inner iterations per stiffness level.
+        tol: inner-loop stop: RMS change of the per-vertex 4x3 transforms.
+        rigid_icp: refine the landmark Procrustes alignment by similarity ICP first.
+        solver: sparse backend ("cholmod", "cholespy", "splu"); None picks the fastest one
+            installed (see :mod:`estopmotion.register.solve`).
+    """
+
+    stiffness: tuple[float, ...] = (50.0, 25.0, 12.0, 6.0, 3.0, 1.5, 0.8, 0.4)
+    gamma: float = 1.0
+    landmark_weight: float | tuple[float, ...] = 1.0
+    final_landmark_weight: float = 1.0
+    normal_threshold_deg: float = 90.0
+    reject_boundary: bool = True
+    reject_crossing: bool = False
+    max_distance: float | None = None
+    max_inner: int = 10
+    tol: float = 1e-3
+    rigid_icp: bool = False
+    solver: str | None = None
+
+    def validate(self) -> None:
+        """Raise :class:`OptionError` for values the algorithm cannot use."""
+        a = np.asarray(self.stiffness, dtype=float)
+        if a.ndim != 1 or len(a) == 0 or not np.isfinite(a).all() or (a <= 0).any():
+            raise OptionError(f"stiffness schedule must be one or more positive numbers, got {self.stiffness!r}")
+        if (np.diff(a) > 0).any():
+            raise OptionError(f"stiffness schedule must not increase, got {tuple(a.tolist())}")
+        if not (np.isfinite(self.gamma) and self.gamma > 0):
+            raise OptionError(f"gamma must be positive, got {self.gamma}")
+        lw = np.atleast_1d(np.asarray(self.landmark_weight, dtype=float))
+        if not np.isfinite(lw).all() or (lw < 0).any():
+            raise OptionError(f"landmark weights must be >= 0, got {self.landmark_weight!r}")
+        if lw.size > 1 and lw.size != a.size:
+            raise OptionError(f"{lw.size} landmark weights given for {a.size} stiffness levels")
+        if not (np.isfinite(self.final_landmark_weight) and self.final_landmark_weight >= 0):
+            raise OptionError(f"final landmark weight must be >= 0, got {self.final_landmark_weight}")
+        if not 0 < self.normal_threshold_deg <= 180:
+            raise OptionError(f"normal threshold must be in (0, 180] degrees, got {self.normal_threshold_deg}")
+        if self.max_distance is not None and not self.max_distance > 0:
+            raise OptionError(f"max distance must be positive, got {self.max_distance}")
+        if int(self.max_inner) < 1:
+            raise OptionError(f"max_inner must be >= 1, got {self.max_inner}")
+        if not self.tol > 0:
+            raise OptionError(f"tol must be positive, got {self.tol}")
+        if self.solver is not None and self.solver not in available_backends():
+            raise OptionError(f"solver {self.solver!r} is not available (have {', '.join(available_backends())})")
+
+    def landmark_schedule(self) -> np.ndarray:
+        """``beta`` for every outer step."""
+        a = np.asarray(self.stiffness, dtype=float)
+        lw = np.atleast_1d(np.asarray(self.landmark_weight, dtype=float))
+        beta = lw * a if lw.size == 1 else lw.copy()
+        return np.maximum(beta, self.final_landmark_weight)
+
+
+@dataclass(frozen=True)
+class NricpTrace:
+    """Raw NRICP output in the target's unit box (see ``RegistrationResult`` for users)."""
+
+    V: np.ndarray
+    history: list
+    energies: list
+    iterations: int
+    level_iterations: list
+    accepted_fraction: list
+    solver: dict = field(default_factory=dict)
+
+
+class _Pattern:
+    """The fixed sparsity pattern of the NRICP normal matrix and where each term writes."""
+
+    def __init__(self, n: int, E: np.ndarray, edge_weight: np.ndarray, gamma: float):
+        N = 4 * n
+        c = np.arange(4)
+        ne = len(E)
+        # Laplacian M^T S^2 M of the node-arc matrix M (5.5), as COO with its diagonal
+        w2 = edge_weight ** 2
+        r = np.concatenate([E[:, 0], E[:, 1], E[:, 0], E[:, 1]])
+        cc = np.concatenate([E[:, 1], E[:, 0], E[:, 0], E[:, 1]])
+        v = np.concatenate([-w2, -w2, w2, w2])
+        Ls = sp.coo_matrix((v, (r, cc)), shape=(n, n)).tocsr()
+        Ls.sum_duplicates()
+        Ls = Ls.tocoo()
+        g2 = np.array([1.0, 1.0, 1.0, gamma * gamma])
+        kr = (4 * Ls.row[:, None] + c).ravel()
+        kc = (4 * Ls.col[:, None] + c).ravel()
+        kv = (Ls.data[:, None] * g2).ravel()
+        base = 4 * np.arange(n)[:, None, None]
+        br = np.broadcast_to(base + c[None, :, None], (n, 4, 4)).ravel()
+        bc = np.broadcast_to(base + c[None, None, :], (n, 4, 4)).ravel()
+        pat = sp.csr_matrix((np.ones(len(kr) + len(br)), (np.concatenate([kr, br]), np.concatenate([kc, bc]))),
+                            shape=(N, N))
+        pat.sum_duplicates()
+        pat.sort_indices()
+        self.N, self.n, self.ne = N, n, ne
+        self.indptr = pat.indptr
+        self.indices = pat.indices
+        rows = np.repeat(np.arange(N, dtype=np.int64), np.diff(pat.indptr))
+        self._keys = rows * N + pat.indices.astype(np.int64)
+        self.L = np.zeros(len(self._keys))
+        self.L[self._pos(kr, kc)] = kv
+        self.block = self._pos(br, bc).reshape(n, 16)
+        self.diag = self._pos(np.arange(N), np.arange(N))
+
+    def _pos(self, r, c) -> np.ndarray:
+        return np.searchsorted(self._keys, np.asarray(r, dtype=np.int64) * self.N + np.asarray(c, dtype=np.int64))
+
+    def matrix(self, data: np.ndarray) -> sp.csr_matrix:
+        return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.N, self.N))
+
+
+class _TargetSurface:
+    """Closest points, interpolated normals and open-boundary tests on the fixed target."""
+
+    def __init__(self, V: np.ndarray, F: np.ndarray):
+        self.index = SurfaceIndex(V, F)
+        self.V, self.F = self.index.V, self.index.F
+        self.normals = vertex_normals(self.V, self.F)
+        topo = edge_topology(self.F)
+        on_b = topo.edge_face_count == 1
+        # slot k of a face is its edge F[k] -> F[k+1]; the point is on it when the
+        # barycentric coordinate of the opposite corner (k + 2) % 3 vanishes
+        self.slot_boundary = on_b[topo.face_edges]
+        self.vertex_boundary = np.zeros(len(self.V), dtype=bool)
+        self.vertex_boundary[topo.edges[on_b].ravel()] = True
+        self.has_boundary = bool(on_b.any())
+
+    def query(self, P: np.ndarray):
+        cp = self.index.query(P)
+        b = cp.barycentric
+        n = (self.normals[self.F[cp.faces]] * b[:, :, None]).sum(axis=1)
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+        return cp, n
+
+    def on_boundary(self, faces: np.ndarray, b: np.ndarray, eps: float = 1e-6) -> np.ndarray:
+        if not self.has_boundary:
+            return np.zeros(len(faces), dtype=bool)
+        sb = self.slot_boundary[faces]
+        opposite_zero = np.abs(b[:, [2, 0, 1]]) <= eps  # for slot k: corner (k + 2) % 3
+        on_edge = (sb & opposite_zero).any(axis=1)
+        corner = np.argmax(b, axis=1)
+        at_vertex = (b[np.arange(len(b)), corner] >= 1 - eps) & self.vertex_boundary[self.F[faces, corner]]
+        return on_edge | at_vertex
+
+
+def _crossing(P: np.ndarray, F: np.ndarray, U: np.ndarray, ok: np.ndarray, delta: float = 1e-4) -> np.ndarray:
+    """True where the segment ``P_i -> U_i`` passes through the mesh ``(P, F)`` itself."""
+    import igl
+
+    out = np.zeros(len(P), dtype=bool)
+    d = U - P
+    length = np.linalg.norm(d, axis=1)
+    idx = np.flatnonzero(ok & (length > 4 * delta))
+    if len(idx) == 0:
+        return out
+    dirs = d[idx] / length[idx, None]
+    tree = igl.AABB()
+    Pc = np.ascontiguousarray(P)
+    Fc = np.ascontiguousarray(F, dtype=np.int64)
+    tree.init(Pc, Fc)
+    hit_f, hit_t, _ = tree.intersect_ray_first(Pc, Fc, np.ascontiguousarray(P[idx] + delta * dirs), np.ascontiguousarray(dirs))
+    hit = (np.asarray(hit_f) >= 0) & (np.asarray(hit_t) < length[idx] - 2 * delta)
+    out[idx[hit]] = True
+    return out
+
+
+def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
+          src_idx: np.ndarray, tgt_points: np.ndarray, options: NricpOptions = NricpOptions(), *,
+          vertex_stiffness: np.ndarray | None = None, progress: ProgressFn | None = None,
+          target: _TargetSurface | None = None) -> NricpTrace:
+    """Register ``(V0, F)`` onto ``(Vt, Ft)``; all inputs already aligned, in one unit box.
+
+    ``src_idx`` (k,) source vertex ids, ``tgt_points`` (k, 3) their target positions.
+    ``vertex_stiffness`` (n,) scales ``alpha`` locally (edge weight = mean of its vertices).
+    Returns an :class:`NricpTrace` (unit box).
+    """
+    options.validate()
+    V0 = np.ascontiguousarray(V0, dtype=np.float64)
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    n = len(V0)
+    E = unique_edges(F)
+    if vertex_stiffness is None:
+        ke = np.ones(len(E))
+    else:
+        ks = np.asarray(vertex_stiffness, dtype=np.float64)
+        if ks.shape != (n,) or not np.isfinite(ks).all() or (ks < 0).any() or not (ks > 0).any():
+            raise OptionError(f"vertex stiffness must be {n} finite values >= 0 (not all 0), got shape {ks.shape}")
+        ke = 0.5 * (ks[E[:, 0]] + ks[E[:, 1]])
+    pat = _Pattern(n, E, ke, options.gamma)
+    target = target if target is not None else _TargetSurface(Vt, Ft)
+    src_idx = np.asarray(src_idx, dtype=np.int64)
+    tgt_points = np.asarray(tgt_points, dtype=np.float64)
+
+    Dh = np.concatenate([V0, np.ones((n, 1))], axis=1)  # rows of D (5.5)
+    outer = (Dh[:, :, None] * Dh[:, None, :]).reshape(n, 16)
+    lm_outer = outer[src_idx]
+    lm_rhs = Dh[src_idx][:, :, None] * tgt_points[:, None, :]  # D_L^T U_L per landmark (k, 4, 3)
+    X = np.tile(np.vstack([np.eye(3), np.zeros((1, 3))]), (n, 1))  # identity transforms
+    cos_t = np.cos(np.deg2rad(options.normal_threshold_deg))
+    solver = ReusedFactorSolver(options.solver)
+    alphas = np.asarray(options.stiffness, dtype=float)
+    betas = options.landmark_schedule()
+    Lk = pat.matrix(pat.L)
+
+    def positions(X):
+        return np.einsum("ni,nij->nj", Dh, X.reshape(n, 4, 3))
+
+    history, energies, level_its, accepted = [], [], [], []
+    total = 0
+    P = positions(X)
+    for lev, (alpha, beta) in enumerate(zip(alphas, betas)):
+        base = alpha * alpha * pat.L
+        base[pat.diag] += _EPS
+        if len(src_idx):
+            base[pat.block[src_idx]] += beta * beta * lm_outer
+        its = 0
+        for its in range(1, int(options.max_inner) + 1):
+            cp, nt = target.query(P)
+            U = cp.points
+            ns = vertex_normals(P, F)
+            w = np.einsum("ij,ij->i", ns, nt) >= cos_t
+            w &= np.linalg.norm(ns, axis=1) > 0
+            if options.reject_boundary:
+                w &= ~target.on_boundary(cp.faces, cp.barycentric)
+            if options.max_distance is not None:
+                w &= cp.distances <= options.max_distance
+            if options.reject_crossing:
+                w &= ~_crossing(P, F, U, w)
+            wf = w.astype(np.float64)
+            data = base.copy()
+            data[pat.block] += wf[:, None] * outer
+            B = wf[:, None, None] * Dh[:, :, None] * U[:, None, :]
+            if len(src_idx):
+                B[src_idx] += beta * beta * lm_rhs
+            B = B.reshape(4 * n, 3) + _EPS * X
+            K = pat.matrix(data)
+            X_new = solver.solve(K, B, X)
+            P = positions(X_new)
+            # energy (5.5) of the new transforms for the current correspondences
+            e_s = alpha * alpha * float(np.einsum("ij,ij->", X_new, Lk @ X_new))
+            e_d = float((wf * ((P - U) ** 2).sum(axis=1)).sum())
+            e_l = beta * beta * float(((P[src_idx] - tgt_points) ** 2).sum()) if len(src_idx) else 0.0
+            energies.append(e_s + e_d + e_l)
+            change = float(np.sqrt(((X_new - X) ** 2).sum() / n))
+            X = X_new
+            total += 1
+            accepted_frac = float(wf.mean())
+            report(progress, lev, len(alphas),
+                   f"stiffness {alpha:g}: iteration {its}, {100 * accepted_frac:.0f}% matched, change {change:.1e}")
+            if change < options.tol:
+                break
+        accepted.append(accepted_frac)
+        level_its.append(its)
+        history.append(P.copy())
+    report(progress, len(alphas), len(alphas), "done")
+    stats = {"backend": solver.backend, "factorizations": solver.factorizations,
+             "pcg_iterations": solver.pcg_iterations, "solves": solver.solves,
+             "solve_seconds": round(solver.t_total, 4)}
+    return NricpTrace(P, history, energies, total, level_its, accepted, stats)

@@ -1,0 +1,195 @@
+"""Sparse SPD solves for the NRICP normal equations: a reused Cholesky factor + PCG.
+
+Choice of factorisation (measured on this 2-core machine under shared load, the NRICP matrix
+``alpha^2 (M^T M) (x) G^2 + D^T W D`` of an icosphere; see bench/register.py):
+
+==========================  =========  ==============  ======================
+unknowns (4 n)               cholespy   scipy ``splu``  CHOLMOD (scikit-sparse)
+==========================  =========  ==============  ======================
+10 k  (2.5 k vertices)       0.38 s     6.2 s           (not installed)
+41 k  (10 k vertices)        2.7 s      > 60 s
+164 k (41 k vertices)        68 s       --
+==========================  =========  ==============  ======================
+
+* scipy's SuperLU (``splu``/``factorized``) ignores symmetry and fills in badly: 15-20x
+  slower than cholespy already at 10 k unknowns, so it is only the last-resort fallback.
+* cholespy ships a self-contained wheel (CHOLMOD simplicial + METIS, no BLAS): it is the
+  default.  A solve with 3 right-hand sides costs ~1 % of a factorisation.
+* scikit-sparse (CHOLMOD supernodal on OpenBLAS) is several times faster on big systems and
+  can re-factor numerically with a fixed symbolic analysis, but it needs Debian's
+  ``libsuitesparse-dev`` to build; it is used when importable, never required.
+
+Because a factorisation costs ~100 solves, the matrix is *not* re-factored for every NRICP
+iteration.  :class:`ReusedFactorSolver` keeps the factor of a recent matrix and solves the
+current one by preconditioned conjugate gradients (PCG) warm-started from the previous
+solution.  Successive NRICP matrices differ by a smaller stiffness and a few changed
+correspondence weights, so the preconditioned spectrum stays near 1 and PCG converges in a
+handful of iterations; when PCG gets expensive (its cost approaches that of a fresh
+factorisation) the current matrix is factored instead.  The result is exact up to the PCG
+tolerance, whichever path was taken.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import scipy.sparse as sp
+
+
+def available_backends() -> list[str]:
+    out = []
+    try:
+        import sksparse.cholmod  # noqa: F401
+
+        out.append("cholmod")
+    except Exception:  # pragma: no cover - optional
+        pass
+    try:
+        import cholespy  # noqa: F401
+
+        out.append("cholespy")
+    except Exception:  # pragma: no cover - always installed
+        pass
+    out.append("splu")
+    return out
+
+
+class Factor:
+    """A factorisation of one SPD matrix; ``solve(B)`` for ``(N,)`` or ``(N, k)`` ``B``."""
+
+    def __init__(self, K: sp.csr_matrix, backend: str, symbolic=None):
+        self.backend = backend
+        self.n = K.shape[0]
+        if backend == "cholmod":
+            from sksparse.cholmod import analyze
+
+            Kc = K.tocsc()
+            if symbolic is None:
+                symbolic = analyze(Kc, mode="supernodal")
+            self._f = symbolic.cholesky(Kc)
+            self.symbolic = symbolic
+        elif backend == "cholespy":
+            from cholespy import CholeskySolverD, MatrixType
+
+            K = K.tocsr()
+            self._f = CholeskySolverD(
+                self.n, K.indptr.astype(np.int32), K.indices.astype(np.int32),
+                np.ascontiguousarray(K.data, dtype=np.float64), MatrixType.CSR)
+            self.symbolic = None
+        else:
+            from scipy.sparse.linalg import splu
+
+            self._f = splu(K.tocsc(), permc_spec="MMD_AT_PLUS_A")
+            self.symbolic = None
+
+    def solve(self, B: np.ndarray) -> np.ndarray:
+        B = np.ascontiguousarray(B, dtype=np.float64)
+        if self.backend == "cholespy":
+            X = np.zeros_like(B)
+            self._f.solve(B, X)
+            return X
+        if self.backend == "cholmod":
+            return np.asarray(self._f(B))
+        return self._f.solve(B)
+
+
+class ReusedFactorSolver:
+    """Solve a sequence of SPD systems ``K_t X = B_t`` that share one sparsity pattern.
+
+    ``solve(K, B, X0)`` runs PCG (one independent CG per column of ``B``, vectorised)
+    preconditioned by the factor of an earlier ``K`` and warm-started at ``X0``, until the
+    residual is below ``rtol |B|`` or ``reduction`` times the warm start's residual (the
+    NRICP inner loop iterates anyway, so each solve only has to be accurate relative to the
+    change it makes).  It re-factors, ski-rental style, once the PCG time spent since the
+    last factorisation exceeds ``refactor_ratio`` times that factorisation's cost (so the
+    total is within a small factor of the better of "always factor" and "never factor"),
+    and whenever PCG fails to converge in ``max_iter``.
+
+    Counters ``factorizations``, ``pcg_iterations`` and timings are kept for reports.
+    """
+
+    def __init__(self, backend: str | None = None, rtol: float = 1e-8, reduction: float = 0.1,
+                 max_iter: int = 40, refactor_ratio: float = 1.0):
+        self.backend = backend or available_backends()[0]
+        self.rtol = rtol
+        self.reduction = reduction
+        self._pcg_time = 0.0
+        self.max_iter = max_iter
+        self.refactor_ratio = refactor_ratio
+        self._factor: Factor | None = None
+        self._symbolic = None
+        self._stale = True
+        self.factorizations = 0
+        self.pcg_iterations = 0
+        self.solves = 0
+        self.t_factor = 0.0
+        self.t_total = 0.0
+
+    def invalidate(self) -> None:
+        """Force a fresh factorisation at the next solve."""
+        self._stale = True
+
+    def _refactor(self, K: sp.csr_matrix) -> float:
+        t = time.perf_counter()
+        self._factor = Factor(K, self.backend, self._symbolic)
+        self._symbolic = self._factor.symbolic
+        dt = time.perf_counter() - t
+        self.factorizations += 1
+        self.t_factor = dt
+        self._stale = False
+        self._pcg_time = 0.0
+        return dt
+
+    def solve(self, K: sp.csr_matrix, B: np.ndarray, X0: np.ndarray | None = None) -> np.ndarray:
+        t0 = time.perf_counter()
+        self.solves += 1
+        fresh = self._factor is None or self._stale
+        if fresh:
+            self._refactor(K)
+        X, its, ok = self._pcg(K, B, X0)
+        if not ok and not fresh:  # the old factor is too far from K: factor K itself
+            self._refactor(K)
+            X, its2, ok = self._pcg(K, B, X)
+            its += its2
+        self._pcg_time += time.perf_counter() - t0 - (self.t_factor if fresh else 0.0)
+        if self._pcg_time > self.refactor_ratio * self.t_factor:
+            self._stale = True
+        self.t_total += time.perf_counter() - t0
+        return X
+
+    def _pcg(self, K, B, X0):
+        """Column-wise preconditioned CG; returns ``(X, iterations, converged)``."""
+        f = self._factor
+        B = np.asarray(B, dtype=np.float64)
+        bnorm = np.linalg.norm(B, axis=0)
+        bnorm[bnorm == 0] = 1.0
+        if X0 is None:
+            X = f.solve(B)
+            R = B - K @ X
+        else:
+            X = np.array(X0, dtype=np.float64, copy=True)
+            R = B - K @ X
+        its = 0
+        goal = np.maximum(self.rtol * bnorm, self.reduction * np.linalg.norm(R, axis=0))
+        if (np.linalg.norm(R, axis=0) <= goal).all():
+            return X, its, True
+        Z = f.solve(R)
+        P = Z.copy()
+        rz = np.einsum("ij,ij->j", R, Z)
+        while its < self.max_iter:
+            its += 1
+            KP = K @ P
+            pkp = np.einsum("ij,ij->j", P, KP)
+            a = np.divide(rz, pkp, out=np.zeros_like(rz), where=pkp > 0)
+            X += P * a
+            R -= KP * a
+            if (np.linalg.norm(R, axis=0) <= goal).all():
+                self.pcg_iterations += its
+                return X, its, True
+            Z = f.solve(R)
+            rz_new = np.einsum("ij,ij->j", R, Z)
+            beta = np.divide(rz_new, rz, out=np.zeros_like(rz), where=rz > 0)
+            P = Z + P * beta
+            rz = rz_new
+        self.pcg_iterations += its
+        return X, its, False

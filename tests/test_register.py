@@ -1,0 +1,250 @@
+"""Registration (issue 3): Procrustes alignment, Amberg NRICP, local stiffness, solver, CLI.
+
+Geometric facts only: a known smooth deformation of a re-meshed sphere is recovered, a rotated
+and shifted target registers as well as the original, pinned landmarks land on their targets,
+uniform local stiffness equals a scaled global schedule, and bad input gives one error line.
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from estopmotion.metrics import correspondence_error
+from estopmotion.register import NricpOptions, register, similarity_transform
+from estopmotion.register.nricp import _TargetSurface
+from estopmotion.register.rigid import apply_transform
+
+
+def bend(X: np.ndarray, amp: float = 0.25) -> np.ndarray:
+    """A smooth non-rigid map: taper, shear-free bend and a ripple."""
+    x, y, z = X.T
+    return np.c_[x * (1 + amp * 0.3 * z), y * (1 - amp * 0.2 * x), z + amp * 0.35 * x ** 2 + amp * 0.1 * np.sin(2 * y)]
+
+
+def fps(V: np.ndarray, k: int, seed: int = 0) -> np.ndarray:
+    """Farthest-point sample of ``k`` vertex ids (deterministic)."""
+    rng = np.random.default_rng(seed)
+    idx = [int(rng.integers(len(V)))]
+    d = np.linalg.norm(V - V[idx[0]], axis=1)
+    for _ in range(k - 1):
+        i = int(np.argmax(d))
+        idx.append(i)
+        d = np.minimum(d, np.linalg.norm(V - V[i], axis=1))
+    return np.array(idx)
+
+
+@pytest.fixture(scope="module")
+def sphere_case():
+    """Icosphere template; target = the bent *UV sphere* (another tessellation)."""
+    src = trimesh.creation.icosphere(3)
+    tgt = trimesh.creation.uv_sphere(count=[40, 40])
+    Vs, Fs = np.asarray(src.vertices), np.asarray(src.faces)
+    Vt, Ft = bend(np.asarray(tgt.vertices)), np.asarray(tgt.faces)
+    gt = bend(Vs)  # where every template vertex belongs on the target surface
+    li = fps(Vs, 12)
+    return Vs, Fs, Vt, Ft, gt, li
+
+
+def test_similarity_transform_recovers_rotation_scale_translation():
+    rng = np.random.default_rng(3)
+    P = rng.standard_normal((10, 3))
+    R = Rotation.from_euler("xyz", [120, -35, 70], degrees=True).as_matrix()
+    Q = 2.5 * P @ R.T + [4.0, -1.0, 7.0]
+    T = similarity_transform(P, Q)
+    assert np.allclose(apply_transform(T, P), Q, atol=1e-10)
+    assert np.isclose(np.linalg.det(T[:3, :3]), 2.5 ** 3)
+
+
+def test_smooth_deformation_of_remeshed_sphere_recovered(sphere_case):
+    Vs, Fs, Vt, Ft, gt, li = sphere_case
+    res = register(Vs, Fs, Vt, Ft, li, gt[li])
+    err = correspondence_error(res.V, gt)
+    init = correspondence_error(apply_transform(res.alignment, Vs), gt)
+    assert err["mean"] < 0.01  # under 1 % of the bounding-box diagonal
+    assert err["mean"] < 0.6 * init["mean"]  # NRICP does the work, not the alignment
+    assert res.hausdorff < 0.01 and res.chamfer < 0.003
+    assert len(res.history) == len(NricpOptions().stiffness) and res.iterations == len(res.energies)
+    assert all(h.shape == Vs.shape for h in res.history)
+
+
+def test_rotated_and_translated_target_registers_as_well(sphere_case):
+    Vs, Fs, Vt, Ft, gt, li = sphere_case
+    R = Rotation.from_euler("zyx", [120, 40, -25], degrees=True).as_matrix()
+    shift = np.array([30.0, -12.0, 5.0])
+    base = register(Vs, Fs, Vt, Ft, li, gt[li], compute_metrics=False)
+    rot = register(Vs, Fs, Vt @ R.T + shift, Ft, li, gt[li] @ R.T + shift, compute_metrics=False)
+    e0 = correspondence_error(base.V, gt)["mean"]
+    e1 = correspondence_error(rot.V, gt @ R.T + shift)["mean"]
+    assert e1 < 0.01 and abs(e1 - e0) < 0.1 * e0
+    # and the result really is in the rotated target's coordinates
+    assert np.allclose((rot.V - shift) @ R, base.V, atol=0.01 * np.ptp(Vt, axis=0).max())
+
+
+def test_high_final_landmark_weight_pins_landmarks(sphere_case):
+    Vs, Fs, Vt, Ft, gt, li = sphere_case
+    # landmark targets off the true answer: only the landmark term pulls them there
+    tgt = gt[li] * 1.02
+    free = register(Vs, Fs, Vt, Ft, li, tgt, options=NricpOptions(final_landmark_weight=0.0), compute_metrics=False)
+    pinned = register(Vs, Fs, Vt, Ft, li, tgt, options=NricpOptions(final_landmark_weight=1000.0),
+                      compute_metrics=False)
+    assert pinned.landmark_residual < 1e-3
+    assert pinned.landmark_residual < 0.2 * free.landmark_residual
+
+
+def test_uniform_local_stiffness_equals_scaled_global_schedule(sphere_case):
+    Vs, Fs, Vt, Ft, gt, li = sphere_case
+    opts = NricpOptions(stiffness=(20.0, 5.0, 1.0), landmark_weight=(20.0, 5.0, 1.0))
+    a = register(Vs, Fs, Vt, Ft, li, gt[li], options=opts, vertex_stiffness=np.full(len(Vs), 2.0),
+                 compute_metrics=False)
+    b = register(Vs, Fs, Vt, Ft, li, gt[li], options=NricpOptions(stiffness=(40.0, 10.0, 2.0),
+                 landmark_weight=(20.0, 5.0, 1.0)), compute_metrics=False)
+    c = register(Vs, Fs, Vt, Ft, li, gt[li], options=opts, compute_metrics=False)
+    # equal up to the inexact inner solves (PCG stops at a 10x residual reduction per iteration)
+    assert np.abs(a.V - b.V).max() < 1e-3 < np.abs(a.V - c.V).max()
+
+
+def test_stiff_region_keeps_its_shape(sphere_case):
+    """Enhancement 2: a 20x stiffer cap deforms less (closer to affine) than with global alpha."""
+    Vs, Fs, Vt, Ft, gt, li = sphere_case
+    cap = Vs[:, 0] > 0.5
+    ks = np.where(cap, 20.0, 1.0)
+    glob = register(Vs, Fs, Vt, Ft, li, gt[li], compute_metrics=False)
+    loc = register(Vs, Fs, Vt, Ft, li, gt[li], vertex_stiffness=ks, compute_metrics=False)
+
+    def affine_misfit(V):  # how far the cap's motion is from one affine map
+        A = np.c_[Vs[cap], np.ones(cap.sum())]
+        X, *_ = np.linalg.lstsq(A, V[cap], rcond=None)
+        return np.linalg.norm(A @ X - V[cap], axis=1).mean()
+
+    assert affine_misfit(loc.V) < 0.7 * affine_misfit(glob.V)
+
+
+def test_boundary_points_are_detected(meshes):
+    V, F = meshes.grid(6)
+    surf = _TargetSurface(V, F)
+    inside = np.array([[0.5, 0.5, 0.3], [0.31, 0.62, -0.2]])
+    outside = np.array([[1.4, 0.5, 0.0], [-0.3, -0.3, 0.1], [0.5, 1.2, 0.4]])
+    cp_in, _ = surf.query(inside)
+    cp_out, _ = surf.query(outside)
+    assert not surf.on_boundary(cp_in.faces, cp_in.barycentric).any()
+    assert surf.on_boundary(cp_out.faces, cp_out.barycentric).all()
+
+
+def test_open_target_boundary_rejection_keeps_overhang_smooth(meshes):
+    """A template larger than an open target: rejected overhang is carried by stiffness only."""
+    Vs, Fs = meshes.grid(15, size=1.4)
+    Vs = Vs - [0.2, 0.2, 0]
+    Vt, Ft = meshes.grid(12)
+    Vt = Vt.copy()
+    Vt[:, 2] = 0.1 * np.sin(3 * Vt[:, 0])
+    inside = (Vs[:, 0] > 0.05) & (Vs[:, 0] < 0.95) & (Vs[:, 1] > 0.05) & (Vs[:, 1] < 0.95)
+    li = np.flatnonzero(inside)[fps(Vs[inside], 6)]
+    gt_pts = np.c_[Vs[li, :2], 0.1 * np.sin(3 * Vs[li, 0])]
+    on = register(Vs, Fs, Vt, Ft, li, gt_pts, compute_metrics=False)
+    off = register(Vs, Fs, Vt, Ft, li, gt_pts, options=NricpOptions(reject_boundary=False), compute_metrics=False)
+    outside = ~((Vs[:, 0] >= -1e-9) & (Vs[:, 0] <= 1 + 1e-9) & (Vs[:, 1] >= -1e-9) & (Vs[:, 1] <= 1 + 1e-9))
+
+    def squashed(V):  # overhang vertices pulled onto the target's border edge
+        return np.mean(np.abs(V[outside, :2] - np.clip(V[outside, :2], 0, 1)).max(axis=1) < 0.02)
+
+    assert squashed(off.V) > 0.5 and squashed(on.V) < 0.2
+
+
+def test_reused_factor_solver_matches_direct_solve():
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as sla
+
+    from estopmotion.register.solve import ReusedFactorSolver, available_backends
+
+    rng = np.random.default_rng(0)
+    n = 300
+    A = sp.random(n, n, density=0.02, random_state=1)
+    base = (A @ A.T + sp.eye(n)).tocsr()
+    for backend in available_backends():
+        s = ReusedFactorSolver(backend, rtol=1e-12, reduction=1e-12)
+        X = None
+        for k in range(4):  # a drifting sequence of SPD matrices, as in the NRICP levels
+            K = (base * (1.0 / (k + 1)) + sp.diags(rng.random(n))).tocsr()
+            B = rng.standard_normal((n, 3))
+            X = s.solve(K, B, X)
+            assert np.allclose(X, sla.spsolve(K.tocsc(), B), atol=1e-8), backend
+
+
+# ---------------------------------------------------------------------------------------
+# CLI
+
+
+@pytest.fixture
+def cli_files(tmp_path, sphere_case):
+    from estopmotion.landmarks import save_landmarks
+    from estopmotion.mesh import Mesh, save_mesh
+
+    Vs, Fs, Vt, Ft, gt, li = sphere_case
+    save_mesh(Mesh(Vs, Fs), tmp_path / "template.obj")
+    save_mesh(Mesh(Vt * 10.0 + 3.0, Ft), tmp_path / "scan.obj")  # other units and offset
+    save_landmarks(tmp_path / "pairs.json", li, target_point=gt[li] * 10.0 + 3.0)
+    return tmp_path, gt * 10.0 + 3.0
+
+
+def _run(args, capsys):
+    from estopmotion.cli import main
+
+    code = main(args)
+    return code, capsys.readouterr().err
+
+
+def test_cli_register_writes_mesh_and_report(cli_files, capsys):
+    from estopmotion.mesh import load_mesh
+
+    d, gt = cli_files
+    code, err = _run(["register", str(d / "template.obj"), str(d / "scan.obj"), "--landmarks",
+                      str(d / "pairs.json"), "--out", str(d / "out.obj"), "--report", str(d / "rep.json"),
+                      "--quiet"], capsys)
+    assert code == 0, err
+    out = load_mesh(d / "out.obj")
+    tpl = load_mesh(d / "template.obj")
+    assert np.array_equal(out.F, tpl.F) and out.V.shape == tpl.V.shape
+    assert correspondence_error(out.V, gt)["mean"] < 0.01  # placed on the scan, in its units
+    rep = json.loads((d / "rep.json").read_text())
+    for key in ("hausdorff", "chamfer", "landmark_residual", "seconds", "iterations", "energies"):
+        assert key in rep
+    assert len(rep["energies"]) == rep["iterations"] and rep["hausdorff"] < 0.01
+
+
+def _error_case(capsys, d, args):
+    code, err = _run(["register", *args, "--out", str(d / "bad.obj"), "--quiet"], capsys)
+    lines = [ln for ln in err.strip().splitlines() if ln]
+    assert code == 2 and len(lines) == 1 and lines[0].startswith("error:"), err
+    assert not (d / "bad.obj").exists()
+    return lines[0]
+
+
+@pytest.mark.parametrize("pairs,needle", [
+    ({"pairs": [{"source_vertex": 0, "target_point": [0, 0, 0]}, {"source_vertex": 1, "target_point": [1, 0, 0]}]},
+     "at least 3"),
+    ({"pairs": [{"source_vertex": i, "target_point": [float(i), 0, 0]} for i in range(4)]}, "collinear"),
+    ({"pairs": [{"source_vertex": i, "target_point": [float(i), float(i * i), 1.0]} for i in (0, 1, 99999)]},
+     "out of range"),
+])
+def test_cli_rejects_bad_landmarks(cli_files, capsys, pairs, needle):
+    d, _ = cli_files
+    (d / "bad.json").write_text(json.dumps({"format": "estopmotion.landmarks/1", **pairs}))
+    line = _error_case(capsys, d, [str(d / "template.obj"), str(d / "scan.obj"), "--landmarks", str(d / "bad.json")])
+    assert needle in line and "bad.json" in line
+
+
+def test_cli_rejects_empty_target_and_bad_options(cli_files, capsys):
+    d, _ = cli_files
+    (d / "empty.obj").write_text("")
+    line = _error_case(capsys, d, [str(d / "template.obj"), str(d / "empty.obj"), "--landmarks", str(d / "pairs.json")])
+    assert "empty.obj" in line
+    line = _error_case(capsys, d, [str(d / "template.obj"), str(d / "scan.obj"), "--landmarks", str(d / "pairs.json"),
+                                   "--stiffness-schedule", "1,5,abc"])
+    assert "stiffness" in line
+    line = _error_case(capsys, d, [str(d / "template.obj"), str(d / "scan.obj"), "--landmarks", str(d / "pairs.json"),
+                                   "--stiffness-schedule", "1,5,10"])
+    assert "increase" in line
