@@ -298,6 +298,16 @@ def test_in_memory_texture_written_as_png(tmp_path):
     assert Image.open(back.material.texture).getpixel((0, 0)) == (200, 10, 10)
 
 
+def test_obj_frames_share_one_material_file(tmp_path, shared_data):
+    src = load_mesh(shared_data / "trimesh-models" / "fuze.obj")
+    save_mesh(src, tmp_path / "f0.obj", mtl_name="shared.mtl")
+    save_mesh(src.with_vertices(src.V + 1.0), tmp_path / "f1.obj", mtl_name="shared.mtl", write_material=False)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f0.obj", "f1.obj", "fuze uv.jpg", "shared.mtl"]
+    f1 = load_mesh(tmp_path / "f1.obj")
+    assert f1.material.texture == (tmp_path / "fuze uv.jpg").resolve()
+    assert np.allclose(f1.V, src.V + 1.0) and np.array_equal(f1.UV[f1.FUV], src.UV[src.FUV])
+
+
 def test_unwritable_format_rejected_and_nothing_written(tmp_path):
     V, F = cube()
     with pytest.raises(MeshError, match="cannot write format"):
