@@ -344,9 +344,8 @@ def test_clean_stage_runs_and_landmarks_follow_the_cleaned_template(tmp_path):
     assert anim.template.has_uv  # the texture was carried over
     assert len(anim.frames) == 3 and anim.frames.shape[1] == anim.template.n_vertices
     assert "clean" in anim.timings and set(anim.clean_reports) == {"template", "straight", "tail_right_squash"}
-    diag = float(np.linalg.norm(template.V.max(0) - template.V.min(0)))
-    for p in anim.poses:  # the cleaned template still lands on every scan
-        assert p.hausdorff is not None and p.hausdorff < 0.05 * diag, (p.name, p.hausdorff)
+    for p in anim.poses:  # the cleaned template still lands on every scan (unit-box distances)
+        assert p.hausdorff is not None and p.hausdorff < 0.05, (p.name, p.hausdorff)
     r = read_glb_animation(out / "blub.glb")
     assert r["morph_targets"] == 3 and r["extras"]["template_vertices"] == anim.template.n_vertices
     html = (out / "report.html").read_text()
@@ -371,3 +370,25 @@ def test_landmark_fit_check_accepts_a_strong_articulation_and_rejects_shuffled_t
     bad = LandmarkPairs(src, V[perm], perm)
     with pytest.raises(LandmarkError, match="another scan"):
         _check_landmarks_fit(bad, t, folded, Path("bad.landmarks.json"))
+
+
+@pytest.mark.slow
+def test_deform_init_single_pose_reaches_ground_truth(tmp_path):
+    """[register] init = "deform" (virtual clay first, thesis Algorithm 3) on one key pose."""
+    reg = pytest.importorskip("estopmotion.register")
+    dfm = pytest.importorskip("estopmotion.deform")
+    if not (hasattr(reg, "register_meshes") and hasattr(dfm, "deform")):
+        pytest.skip("registration / deformation stages not installed yet")
+    from estopmotion import pipeline
+
+    toml = _copy_demo(tmp_path / "p", formats='["glb"]')
+    text = toml.read_text().replace("[register]", '[register]\ninit = "deform"').replace("preview = true", "")
+    head, *poses = text.split("[[poses]]")
+    rest = poses[-1].split("\n[", 1)
+    toml.write_text(head + "[[poses]]" + poses[0] + "\n[" + rest[1])  # only the first pose (tail left)
+    anim, _ = pipeline.run(toml, tmp_path / "out")
+    assert len(anim.frames) == 1 and len(anim.poses) == 1
+    gt = np.load(demo_dir() / "pose_0.gt.npy")
+    diag = float(np.linalg.norm(gt.max(0) - gt.min(0)))
+    err = np.linalg.norm(anim.frames[0] - gt, axis=1) / diag
+    assert err.mean() < 0.01, err.mean()

@@ -205,9 +205,14 @@ def prepare(project: Project | str | Path) -> Inputs:
         raise ProjectError("the registration stage (estopmotion.register) is not installed", str(project.path))
     if project.register_init == "deform":
         clay = _optional_module("estopmotion.clayreg")
-        if clay is None or not hasattr(clay, "deform_then_register"):
-            raise ProjectError("[register] init = \"deform\" needs estopmotion.clayreg, which is not installed",
-                               str(project.path))
+        deform_mod = _optional_module("estopmotion.deform")
+        if not (clay is not None and hasattr(clay, "deform_then_register")) and not hasattr(deform_mod, "deform"):
+            raise ProjectError("[register] init = \"deform\" needs the virtual-clay stage (estopmotion.deform), "
+                               "which is not installed", str(project.path))
+        missing = [p.name for p in project.poses if p.landmarks is None]
+        if missing:
+            raise ProjectError(f"[register] init = \"deform\" needs a landmark file for every pose; "
+                               f"'{missing[0]}' has none", str(project.path))
     if project.clean is not None and _optional_module("estopmotion.cleanup") is None:
         raise ProjectError("[clean] needs estopmotion.cleanup, which is not installed", str(project.path))
     digests = {}
@@ -444,16 +449,42 @@ def _register_all(inputs, template, scans, pairs, cache, bars, timings, cached):
 
 def _register_one(proj, template, scan, lp, reg_opts, deform_opts, cb):
     if proj.register_init == "deform":
-        clayreg = importlib.import_module("estopmotion.clayreg")
-        kw = {}
-        if deform_opts is not None:
-            kw["deform_options"] = deform_opts
-        if reg_opts is not None:
-            kw["register_options"] = reg_opts
-        return _call(clayreg.deform_then_register, template, scan, lp, progress=cb, **kw)
+        clayreg = _optional_module("estopmotion.clayreg")
+        if clayreg is not None and hasattr(clayreg, "deform_then_register"):
+            kw = {}
+            if deform_opts is not None:
+                kw["deform_options"] = deform_opts
+            if reg_opts is not None:
+                kw["register_options"] = reg_opts
+            return _call(clayreg.deform_then_register, template, scan, lp, progress=cb, **kw)
+        return _deform_then_register(template, scan, lp, reg_opts, deform_opts, cb)
     register = importlib.import_module("estopmotion.register")
     kw = {"options": reg_opts} if reg_opts is not None else {}
     return _call(register.register_meshes, template, scan, lp, progress=cb, **kw)
+
+
+def _deform_then_register(template, scan, lp, reg_opts, deform_opts, cb):
+    """Thesis Algorithm 3 in its simplest form (used when estopmotion.clayreg is absent).
+
+    The landmark targets are brought into the template's frame by the similarity of the
+    landmark pairs (Umeyama), the template is deformed like clay so its landmark vertices
+    reach them (:func:`estopmotion.deform.deform`, thesis 4.4), the result is mapped to the
+    scan's frame and starts the non-rigid ICP (``V_init``) instead of the rigid alignment.
+    Algorithm 3's early stop on the Hausdorff distance is left to ``estopmotion.clayreg``.
+    """
+    from .deform import deform
+    from .register import register_meshes
+    from .register.rigid import apply_transform, similarity_transform
+
+    if lp is None:
+        raise ProjectError("[register] init = \"deform\" needs a landmark file for every pose", None)
+    T = similarity_transform(template.V[lp.source_vertex], lp.target_point)
+    targets_src = apply_transform(np.linalg.inv(T), lp.target_point)
+    kw = {"options": deform_opts} if deform_opts is not None else {}
+    d = deform(template.V, template.F, lp.source_vertex, targets_src, progress=cb, **kw)
+    V_init = apply_transform(T, d.V)
+    rkw = {"options": reg_opts} if reg_opts is not None else {}
+    return register_meshes(template, scan, lp, V_init=V_init, progress=cb, **rkw)
 
 
 def similarity_fit(A: np.ndarray, B: np.ndarray, scale: bool = True) -> tuple[float, np.ndarray, np.ndarray]:

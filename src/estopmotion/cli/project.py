@@ -79,7 +79,7 @@ def run_project(project: Path, out: Path, *, fresh: bool = False, quiet: bool = 
         for p in anim.poses:
             h = "–" if p.hausdorff is None else f"{p.hausdorff:.4g}"
             lr = "–" if p.landmark_residual is None else f"{p.landmark_residual:.4g}"
-            click.echo(f"  {p.name}: Hausdorff {h}, landmark residual {lr}")
+            click.echo(f"  {p.name}: Hausdorff {h}, landmark residual {lr} (unit box)")
         for w in list(anim.warnings) + list(manifest.get("warnings", [])):
             click.echo(f"  warning: {w}")
         shown = [f for f in manifest["files"] if not f.startswith("obj/")]

@@ -230,9 +230,11 @@ def write_report(
                      _fmt(p.alignment.get("scale")), _fmt(p.alignment.get("rms"))])
     parts.append(_table(["pose", "scan V / F", "Hausdorff", "Chamfer", "landmark residual", "iterations", "seconds",
                          "align scale", "align rms"], rows))
-    parts.append("<p class='note'>Distances between the registered template and its scan as reported by the "
-                 "registration stage; align rms: residual of the alignment onto the first pose (shape change "
-                 "between the poses, not an error).</p>")
+    parts.append("<p class='note'>Hausdorff and Chamfer: point-to-surface distances between the registered template "
+                 "and its scan; landmark residual: mean distance of the landmark vertices to their targets; all three "
+                 "in the scan's unit box (fractions of its longest bounding-box side, as the thesis reports them). "
+                 "align rms: residual of the alignment onto the first pose in scan units (the shape change between "
+                 "the poses, not an error).</p>")
     ep = energy_plot(anim.poses)
     if ep:
         parts.append(f"<p>{_img(ep, 'image/png', 'energy per iteration')}</p>")
