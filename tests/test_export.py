@@ -6,7 +6,6 @@ expected value below comes from the construction, not from the code under test.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -244,3 +243,36 @@ def test_usd_passes_usd_core_validators(tmp_path):
     m = uv_sphere()
     write_usd(m, squash_frames(m.V, 3), tmp_path / "c.usda", fps=24, hold=1)
     assert validate_usd(tmp_path / "c.usda") == []
+
+
+# ----------------------------------------------------------------------------------------
+# previews
+
+
+def test_render_of_a_sphere_is_a_disc_of_the_right_size(meshes):
+    from estopmotion.export.preview import BACKGROUND, render
+
+    V, F = meshes.icosphere(4)
+    img = render(V, F, size=200)
+    covered = (np.abs(img.astype(int) - np.array(BACKGROUND)).sum(axis=2) > 30).mean()
+    # camera half-width = 0.9 x half the bounding-box diagonal; the sphere is a disc of radius 1
+    half = 0.9 * np.linalg.norm(V.max(0) - V.min(0)) / 2
+    expected = np.pi / (2 * half) ** 2
+    assert covered == pytest.approx(expected, rel=0.05)  # polygon outlines and resampling add ~1 px
+
+
+def test_playback_gif_holds_each_frame_hold_over_fps(tmp_path):
+    from estopmotion.export.preview import write_previews
+
+    m = uv_sphere()
+    k = 4
+    paths = write_previews(m.F, squash_frames(m.V, k), [0, k - 1], tmp_path, fps=12, hold=2, size=64)
+    gif = Image.open(paths["playback_gif"])
+    assert gif.n_frames == k
+    assert gif.info["duration"] == pytest.approx(1000 * 2 / 12, abs=10)  # GIF counts centiseconds
+    sheet = Image.open(paths["contact_sheet"])
+    assert sheet.width > 2 * 64 and sheet.height > 64
+    if "playback_mp4" in paths:
+        import imageio.v3 as iio
+
+        assert len(iio.imread(paths["playback_mp4"], plugin="FFMPEG")) == k * 2  # each frame `hold` times

@@ -58,7 +58,7 @@ StageProgress = Callable[[str], "contextlib.AbstractContextManager[ProgressFn]"]
 # source modules whose code goes into each stage's cache key
 _STAGE_CODE = {
     "clean": ["estopmotion.cleanup", "estopmotion.mesh"],
-    "register": ["estopmotion.register", "estopmotion.clayreg", "estopmotion.deform", "estopmotion.stiffness",
+    "register": ["estopmotion.register", "estopmotion.clayreg", "estopmotion.pipeline", "estopmotion.deform", "estopmotion.stiffness",
                  "estopmotion.closest", "estopmotion.landmarks", "estopmotion.metrics"],
     "interpolate": ["estopmotion.interpolate", "estopmotion.pipeline"],
     "export": ["estopmotion.export", "estopmotion.mesh"],

@@ -39,8 +39,8 @@ def render(
     F: np.ndarray,
     *,
     size: int = 320,
-    elev: float = 15.0,
-    azim: float = 30.0,
+    elev: float = 55.0,
+    azim: float = 25.0,
     bounds: tuple[np.ndarray, float] | None = None,
     color: np.ndarray = CLAY,
     face_colors: np.ndarray | None = None,
@@ -53,10 +53,6 @@ def render(
     ``face_colors`` ``(m, 3)`` in [0, 1] (e.g. from :func:`texture_face_colors`) replaces the
     plain clay colour.
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.collections import PolyCollection
-    from matplotlib.figure import Figure
-
     R = view_matrix(elev, azim)
     if bounds is None:
         lo, hi = V.min(0), V.max(0)
