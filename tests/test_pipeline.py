@@ -144,6 +144,13 @@ def test_reconstruct_landmarks_for_the_wrong_mesh_fail(tmp_path, capsys):
                    "template_to_pose_0.landmarks.json")
 
 
+def test_reconstruct_pose_without_landmarks_fails(tmp_path, capsys):
+    toml = _copy_demo(tmp_path / "p")
+    toml.write_text(toml.read_text().replace('landmarks = "template_to_pose_1.landmarks.json"\n', ""))
+    _cli_fails(["reconstruct", str(toml), "--out", str(tmp_path / "out")], capsys, tmp_path / "out",
+               "character.toml", "'straight' has no landmarks")
+
+
 def test_reconstruct_landmark_index_out_of_range_fails(tmp_path, capsys):
     toml = _copy_demo(tmp_path / "p")
     f = tmp_path / "p" / "template_to_pose_1.landmarks.json"

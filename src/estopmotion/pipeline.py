@@ -195,8 +195,9 @@ def prepare(project: Project | str | Path) -> Inputs:
         scan = load_mesh(pose.scan)
         scans.append(scan)
         if pose.landmarks is None:
-            pairs.append(None)
-            continue
+            raise ProjectError(
+                f"pose '{pose.name}' has no landmarks: add landmarks = \"template_to_{pose.scan.stem}.landmarks.json\" "
+                "(at least 3 template -> scan pairs; see docs/tutorial.md)", str(project.path))
         lp = load_landmarks(pose.landmarks, template.n_vertices, scan.V)
         _check_landmarks_fit(lp, template, scan, pose.landmarks)
         pairs.append(lp)
