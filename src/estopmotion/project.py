@@ -372,7 +372,7 @@ def project_text(
         if lm is not None:
             L.append(f"landmarks = {_toml_str(_rel(lm, directory))}")
         else:
-            L.append(f"# landmarks = \"template_to_{pose.stem}.landmarks.json\"   # recommended")
+            L.append(f"# landmarks = \"template_to_{pose.stem}.landmarks.json\"   # needed before reconstruct")
         L.append("")
     L += [
         "# [clean]                  # uncomment to repair scans first (holes, non-manifold, remesh)",

@@ -35,8 +35,8 @@ def init(directory: Path, template: Path, poses: tuple[Path, ...], more_poses: t
     click.echo(f"wrote {dest}: template {proj.template.name}, {len(proj.poses)} key poses")
     missing = [p.name for p in proj.poses if p.landmarks is None]
     if missing:
-        click.echo(f"note: no landmark file for {', '.join(missing)}: registration works best with 6-15 landmark "
-                   "pairs per pose (see docs/tutorial.md)")
+        click.echo(f"note: no landmark file yet for {', '.join(missing)}: reconstruct needs one per pose "
+                   "(6-15 template -> scan pairs work best; see docs/tutorial.md)")
     click.echo(f"next: estopmotion reconstruct {dest} --out {directory / 'out'}")
     return 0
 
