@@ -276,3 +276,15 @@ def test_playback_gif_holds_each_frame_hold_over_fps(tmp_path):
         import imageio.v3 as iio
 
         assert len(iio.imread(paths["playback_mp4"], plugin="FFMPEG")) == k * 2  # each frame `hold` times
+
+
+def test_turntable_playback_turns_the_camera(tmp_path):
+    from estopmotion.export.preview import render_frames
+
+    m = uv_sphere()
+    V = m.V * np.array([2.0, 1.0, 0.5])  # an ellipsoid: its silhouette changes as the camera turns
+    frames = np.stack([V] * 4)
+    still = render_frames(m.F, frames, size=64)
+    turn = render_frames(m.F, frames, size=64, turntable=True)
+    assert all(np.array_equal(still[0], im) for im in still[1:])
+    assert not np.array_equal(turn[0], turn[1]) and np.array_equal(turn[0], still[0])
