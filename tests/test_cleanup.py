@@ -68,14 +68,105 @@ def _assert_clean(mesh: Mesh, out: Mesh, rep, faces: int | None):
 # done-when inputs
 
 
-@pytest.mark.parametrize("name", ["Rob_Obj_TPose_LowRes.obj", "Rob_Obj_Frame2_LowRes.obj"])
-def test_rob_scans_come_out_clean_and_keep_their_uvs(name):
-    mesh = load_mesh(_need(f"thesis-scans/{name}"))
+ROB = ("Rob_Obj_TPose_LowRes.obj", "Rob_Obj_Frame2_LowRes.obj")
+
+
+@pytest.fixture(scope="module")
+def clean_robs():
+    """Both raw Rob scans cleaned at 2000 faces: {name: (raw, clean, report)}."""
+    out = {}
+    for name in ROB:
+        raw = load_mesh(_need(f"thesis-scans/{name}"))
+        clean, rep = clean_mesh(raw, CleanOptions(faces=2000))
+        out[name] = (raw, clean, rep)
+    return out
+
+
+@pytest.mark.parametrize("name", ROB)
+def test_rob_scans_come_out_clean_and_keep_their_uvs(name, clean_robs):
+    mesh, out, rep = clean_robs[name]
     assert diagnose(mesh)["boundary_edges"] > 0  # really raw: holes
-    out, rep = clean_mesh(mesh, CleanOptions(faces=2000))
     _assert_clean(mesh, out, rep, 2000)
     assert out.has_uv and rep.textured
     assert out.FUV.shape == out.F.shape and np.isfinite(out.UV).all()
+
+
+def _pca_frame(V):
+    c = V.mean(axis=0)
+    _, _, Vt = np.linalg.svd(V - c, full_matrices=False)
+    return c, Vt
+
+
+def _auto_landmarks(src: Mesh, tgt: Mesh, k: int = 20):
+    """Landmark pairs between two poses of one character, made automatically (none ship).
+
+    Both meshes are put in their principal-axes frames (centroid, PCA, RMS radius); each of
+    the 4 proper sign choices of the axes is refined by 30 steps of similarity ICP and the
+    one with the smallest Chamfer distance is kept.  ``k`` well-spread source vertices
+    (farthest-point sampling from the extreme along the first axis, so limb ends come first)
+    are paired with the nearest target vertex in that alignment.  Coarse (the poses differ),
+    but NRICP only needs a similarity start and a rough pull from them.
+    """
+    from scipy.spatial import cKDTree
+
+    S = (src.V - src.V.mean(0)) @ _pca_frame(src.V)[1].T
+    T = (tgt.V - tgt.V.mean(0)) @ _pca_frame(tgt.V)[1].T
+    S *= np.sqrt((T ** 2).sum(1).mean() / (S ** 2).sum(1).mean())
+    tree = cKDTree(T)
+
+    def icp(X):
+        for _ in range(30):
+            Y = T[tree.query(X)[1]]
+            mx, my = X.mean(0), Y.mean(0)
+            U, sv, Wt = np.linalg.svd((X - mx).T @ (Y - my))
+            D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Wt.T @ U.T))])
+            R = Wt.T @ D @ U.T
+            X = (sv * np.diag(D)).sum() / ((X - mx) ** 2).sum() * (X - mx) @ R.T + my
+        return X
+
+    cands = [icp(S * np.array(sg)) for sg in ([1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1])]
+    X = min(cands, key=lambda X: tree.query(X)[0].mean() + cKDTree(X).query(T)[0].mean())
+    picks = [int(np.argmax(X[:, 0]))]
+    d = np.linalg.norm(X - X[picks[0]], axis=1)
+    for _ in range(k - 1):
+        picks.append(int(np.argmax(d)))
+        d = np.minimum(d, np.linalg.norm(X - X[picks[-1]], axis=1))
+    return np.array(picks), tree.query(X[picks])[1]
+
+
+def test_cleaned_rob_template_registers_onto_cleaned_second_pose(clean_robs, tmp_path, capsys):
+    """Done-when: the cleaned Rob template registers onto the cleaned second pose with the
+    registration command (exit 0, template connectivity kept, close to the target)."""
+    from estopmotion.landmarks import save_landmarks
+    from estopmotion.mesh import save_mesh
+    from estopmotion.metrics import one_sided_distances
+
+    try:
+        import estopmotion.cli.register  # noqa: F401
+    except ImportError:
+        pytest.skip("registration command not available yet")
+    _, tmpl, _ = clean_robs[ROB[0]]
+    _, pose, _ = clean_robs[ROB[1]]
+    src = save_mesh(tmpl, tmp_path / "rob_template.obj")
+    tgt = save_mesh(pose, tmp_path / "rob_frame2.obj")
+    sv, tv = _auto_landmarks(tmpl, pose)
+    save_landmarks(tmp_path / "pairs.json", sv, target_vertex=tv)
+    out = tmp_path / "registered.obj"
+    code, _, se = _run(["register", str(src), str(tgt), "--landmarks", str(tmp_path / "pairs.json"),
+                        "--out", str(out), "--quiet"], capsys)
+    assert code == 0, se
+    reg = load_mesh(out)
+    assert reg.n_vertices == tmpl.n_vertices and np.array_equal(reg.F, tmpl.F)
+    assert reg.has_uv  # the template's UVs ride along
+    # mean distances both ways in the target's unit box.  The max (Hausdorff, ~15 %) sits on
+    # the rim of the second pose's biggest filled hole (a flat cap over 32 % of the diagonal
+    # where the scan is open) which the template's own, differently shaped cap does not
+    # follow: that is the scans, not the cleanup or the registration.
+    s = g.UnitBox.of(pose.V).scale
+    to_t = one_sided_distances(reg.V, reg.F, pose.V, pose.F) * s
+    to_r = one_sided_distances(pose.V, pose.F, reg.V, reg.F) * s
+    assert to_t.mean() < 0.03 and to_r.mean() < 0.03, (to_t.mean(), to_r.mean())
+    assert np.quantile(to_t, 0.9) < 0.05, np.quantile(to_t, 0.9)
 
 
 @pytest.mark.parametrize("rel, faces", [
