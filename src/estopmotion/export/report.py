@@ -153,6 +153,23 @@ def _fmt(x, digits: int = 4) -> str:
     return f"{x:.{digits}g}"
 
 
+def _landmark_counts(project) -> str:
+    """Landmark pairs per pose, from the files (e.g. ``14``, or ``12-14`` when they differ)."""
+    import json
+
+    if project is None:
+        return "–"
+    n = []
+    for p in project.poses:
+        try:
+            n.append(len(json.loads(Path(p.landmarks).read_text())["pairs"]))
+        except (OSError, ValueError, KeyError, TypeError):
+            pass
+    if not n:
+        return "–"
+    return str(n[0]) if min(n) == max(n) else f"{min(n)}-{max(n)}"
+
+
 def _table(head: list[str], rows: list[list]) -> str:
     th = "".join(f"<th>{html.escape(h)}</th>" for h in head)
     body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in rows)
@@ -245,11 +262,28 @@ def write_report(
     parts.append(f"<p>{_img(per_frame, 'image/png', 'distortion per frame')}</p>")
     parts.append(f"<p>{_img(hist, 'image/png', 'distortion distribution')}</p>")
     keys = set(int(i) for i in anim.key_index)
+    inb = [i for i in range(k) if i not in keys]
+    if inb:
+        a_all = np.concatenate([A[i] for i in inb])
+        v_all = np.concatenate([Vd[i] for i in inb])
+        parts.append("<p>All in-betweens (as thesis Tables 3.1/3.2):</p>")
+        parts.append(_table(
+            ["character", "faces", "landmarks", "method", "area distortion", "σ", "volume distortion", "σ"],
+            [[html.escape(anim.name), str(anim.template.n_faces), _landmark_counts(project), html.escape(str(anim.method)),
+              _fmt(np.nanmean(a_all)), _fmt(np.nanstd(a_all)), _fmt(np.nanmean(v_all)), _fmt(np.nanstd(v_all))]]))
+    vols = [st.get("volume") if isinstance(st, dict) else None for st in (anim.stats or [])]
+    have_vol = len(vols) == k and vols[0] not in (None, 0) and all(v is not None for v in vols)
     rows = []
     for i in range(k):
-        rows.append([f"{i}{' (key)' if i in keys else ''}", _fmt(np.nanmean(A[i])), _fmt(np.nanstd(A[i])),
-                     _fmt(np.nanmean(Vd[i])), _fmt(np.nanstd(Vd[i]))])
-    parts.append(_table(["frame", "area mean", "area σ", "volume mean", "volume σ"], rows))
+        row = [f"{i}{' (key)' if i in keys else ''}", _fmt(np.nanmean(A[i])), _fmt(np.nanstd(A[i])),
+               _fmt(np.nanmean(Vd[i])), _fmt(np.nanstd(Vd[i]))]
+        if have_vol:
+            row.append(_fmt(vols[i] / vols[0] - 1.0))
+        rows.append(row)
+    head = ["frame", "area mean", "area σ", "volume mean", "volume σ"]
+    if have_vol:
+        head.append("enclosed volume vs frame 0")
+    parts.append(_table(head, rows))
     parts.append("<p class='note'>Relative distortion (thesis eq. 3.6) per triangle (area) and per surface "
                  "tetrahedron (volume, eq. 3.1) of every frame against the key pose that starts its segment; "
                  "averages are unweighted over faces, as in thesis Tables 3.1/3.2.</p>")
