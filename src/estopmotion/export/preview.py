@@ -144,7 +144,7 @@ def contact_sheet(
     max_tiles: int = 48,
 ):
     """A PIL image tiling the frames; key poses get a red border and their name."""
-    from PIL import Image, ImageDraw
+    from PIL import Image, ImageDraw, ImageFont
 
     k = len(images)
     keys = set(int(i) for i in key_index)
@@ -156,7 +156,11 @@ def contact_sheet(
     cols = columns or int(np.ceil(np.sqrt(n * 1.5)))
     rows = int(np.ceil(n / cols))
     h, w = images[0].shape[:2]
-    pad, lab = 6, 16
+    pad, lab = 6, 20
+    try:
+        font = ImageFont.load_default(size=14)
+    except TypeError:  # Pillow < 10.1: fixed-size bitmap font
+        font = ImageFont.load_default()
     sheet = Image.new("RGB", (cols * (w + pad) + pad, rows * (h + pad + lab) + pad), (255, 255, 255))
     draw = ImageDraw.Draw(sheet)
     for t, i in enumerate(idx):
@@ -167,7 +171,7 @@ def contact_sheet(
         if i in keys:
             draw.rectangle((x - 3, y + lab - 3, x + w + 2, y + lab + h + 2), outline=KEY_BORDER, width=3)
             text = f"key {text}"
-        draw.text((x + 2, y + 2), text, fill=KEY_BORDER if i in keys else (60, 60, 60))
+        draw.text((x + 2, y + 1), text, fill=KEY_BORDER if i in keys else (60, 60, 60), font=font)
     return sheet
 
 

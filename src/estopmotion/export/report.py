@@ -170,10 +170,11 @@ def _landmark_counts(project) -> str:
     return str(n[0]) if min(n) == max(n) else f"{min(n)}-{max(n)}"
 
 
-def _table(head: list[str], rows: list[list]) -> str:
+def _table(head: list[str], rows: list[list], cls: str | None = None) -> str:
     th = "".join(f"<th>{html.escape(h)}</th>" for h in head)
     body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in rows)
-    return f"<table><thead><tr>{th}</tr></thead><tbody>{body}</tbody></table>"
+    attr = f' class="{cls}"' if cls else ""
+    return f"<table{attr}><thead><tr>{th}</tr></thead><tbody>{body}</tbody></table>"
 
 
 CSS = """
@@ -181,7 +182,7 @@ body{font:14px/1.45 system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:2e
 h1{font-size:1.6em;margin-bottom:.2em}h2{margin-top:1.6em;border-bottom:1px solid #ddd;padding-bottom:.2em}
 table{border-collapse:collapse;margin:.6em 0}td,th{border:1px solid #ddd;padding:.25em .6em;text-align:right}
 th{background:#f4f1ec}td:first-child,th:first-child{text-align:left}img{max-width:100%;border:1px solid #eee}
-.note{color:#555;font-size:.92em}.warn{color:#a33}
+.note{color:#555;font-size:.92em}.warn{color:#a33}table.text td{text-align:left}
 """
 
 
@@ -298,7 +299,7 @@ def write_report(
         rows = [["template", html.escape(str(project.template))]]
         for p in project.poses:
             rows.append([html.escape(p.name), html.escape(f"{p.scan}  |  landmarks: {p.landmarks}")])
-        parts.append(_table(["role", "file"], rows))
+        parts.append(_table(["role", "file"], rows, cls="text"))
     parts.append("<p class='note'>Written by estopmotion.</p></body></html>\n")
     write_text_atomic(path, "\n".join(parts))
     return path
