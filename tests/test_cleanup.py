@@ -227,8 +227,8 @@ def _colours(img, UV):
     return a[y, x]
 
 
-def test_textured_scan_stays_textured_with_the_right_colours():
-    from estopmotion.mesh import texture_image
+def test_textured_scan_stays_textured_with_the_right_colours(tmp_path):
+    from estopmotion.mesh import save_mesh, texture_image
 
     spot, holed = _punched_spot()
     assert diagnose(holed)["holes"] >= 3
@@ -257,6 +257,12 @@ def test_textured_scan_stays_textured_with_the_right_colours():
     under = SurfaceIndex(spot.V, spot.F).query(g.face_centroids(out.V, out.F)).faces
     rel = stretch(out.UV, out.FUV, out.V, out.F) / stretch(spot.UV, spot.FUV, spot.V, spot.F)[under]
     assert rel.max() < 10, rel.max()
+    # written as OBJ it comes back textured: MTL + texture copied beside it
+    save_mesh(out, tmp_path / "clean.obj")
+    back = load_mesh(tmp_path / "clean.obj")
+    assert back.has_uv and back.material is not None and back.material.texture is not None
+    assert (tmp_path / Path(back.material.texture).name).exists()
+    assert np.abs(back.UV[back.FUV] - out.UV[out.FUV]).max() < 1e-6
 
 
 def test_uv_transfer_on_the_same_mesh_is_exact():
@@ -264,17 +270,6 @@ def test_uv_transfer_on_the_same_mesh_is_exact():
     UV, FUV = transfer_uvs(spot, spot.V, spot.F)
     assert np.abs(UV[FUV] - spot.UV[spot.FUV]).max() < 1e-6
     assert len(np.unique(uv_charts(spot.F, spot.FUV, len(spot.UV)))) >= 1
-
-
-def test_saved_clean_obj_is_textured(tmp_path):
-    from estopmotion.mesh import save_mesh
-
-    _, holed = _punched_spot()
-    out, _ = clean_mesh(holed, CleanOptions(faces=3000))
-    save_mesh(out, tmp_path / "clean.obj")
-    back = load_mesh(tmp_path / "clean.obj")
-    assert back.has_uv and back.material is not None and back.material.texture is not None
-    assert (tmp_path / Path(back.material.texture).name).exists()
 
 
 # ----------------------------------------------------------------------------------------
@@ -309,17 +304,19 @@ def _run(argv, capsys):
     return code, cap.out, cap.err
 
 
-def test_cli_clean_writes_mesh_and_report_and_leaves_input_alone(tmp_path, capsys):
+def test_cli_clean_writes_mesh_and_report_and_leaves_input_alone(tmp_path, capsys, meshes):
     import json
+
+    from estopmotion.mesh import save_mesh
 
     scan = _need("thesis-scans/Rob_Obj_Frame2_LowRes.obj")
     before = (scan.read_bytes(), os.stat(scan).st_mtime_ns)
     out = tmp_path / "rob_clean.obj"
     rep = tmp_path / "rob.json"
-    code, so, se = _run(["clean", str(scan), "--out", str(out), "--faces", "1500", "--report", str(rep), "--quiet"], capsys)
+    code, so, se = _run(["clean", str(scan), "--out", str(out), "--faces", "1500", "--report", str(rep)], capsys)
     assert code == 0, se
     assert (scan.read_bytes(), os.stat(scan).st_mtime_ns) == before
-    assert so == ""  # --quiet
+    assert "holes" in so and "Hausdorff" in so  # the table of steps
     m = load_mesh(out)
     assert not diagnose(m)["problems"]
     assert abs(m.n_faces - 1500) <= 150 and m.has_uv
@@ -328,9 +325,11 @@ def test_cli_clean_writes_mesh_and_report_and_leaves_input_alone(tmp_path, capsy
     # `check` agrees: the raw scan has problems (exit 1), the clean one none (exit 0)
     assert _run(["check", str(scan)], capsys)[0] == 1
     assert _run(["check", str(out)], capsys)[0] == 0
-    # without --quiet a table of steps is printed
-    code, so, _ = _run(["clean", str(scan), "--out", str(tmp_path / "b.ply"), "--faces", "1500"], capsys)
-    assert code == 0 and "holes" in so and "Hausdorff" in so
+    # --quiet prints nothing; PLY output
+    V, F = meshes.icosphere(2)
+    small = save_mesh(Mesh(V, F), tmp_path / "ball.obj")
+    code, so, se = _run(["clean", str(small), "--out", str(tmp_path / "b.ply"), "--quiet"], capsys)
+    assert code == 0 and so == "" and (tmp_path / "b.ply").exists(), se
 
 
 @pytest.mark.parametrize("content, msg", [

@@ -625,9 +625,9 @@ def _to_budget(V, F, target: int, opts: CleanOptions):
     """Isotropic remeshing (and/or decimation) to ``target`` faces within the tolerance."""
     tol = opts.face_tolerance
     detail: dict = {"target_faces": int(target)}
-    # a much denser input is first decimated to twice the budget: remeshing is then cheaper
+    # a much denser input is first decimated to 1.5x the budget: remeshing is then cheaper
     if len(F) > 3 * target:
-        V, F = _decimate(V, F, 2 * target)
+        V, F = _decimate(V, F, int(1.5 * target))
         detail["pre_decimated_to"] = int(len(F))
     if not opts.remesh:
         if len(F) > target * (1 + tol):
@@ -639,7 +639,9 @@ def _to_budget(V, F, target: int, opts: CleanOptions):
     attempts = []
 
     def series(smooth: bool):
-        length = target_edge_length(area, target)
+        # the remesher lands ~10-30 % above the equilateral count (its triangles are not all
+        # equilateral and it keeps feature edges): start a little longer
+        length = 1.08 * target_edge_length(area, target)
         best = best_key = None
         for _ in range(5):
             V2, F2 = _remesh_once(V, F, length, opts.remesh_iterations, opts.max_surface_distance * length, smooth)
