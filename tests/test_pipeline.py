@@ -236,8 +236,14 @@ def test_demo_outputs_exist_and_glb_reads_back(demo_run):
     assert r["vertices"] == len(split_at_seams(template)[3])
     assert r["duration"] == pytest.approx(k / FPS * HOLD, rel=1e-6)
     assert r["textured"]
-    for f in ("contact_sheet.png", "playback.gif", "report.html", "manifest.json", "blub.usd"):
+    for f in ("contact_sheet.png", "playback.gif", "report.html", "manifest.json"):
         assert (out / f).is_file(), f
+    from estopmotion.export.usd import usd_available
+
+    if usd_available():  # usd-core is an optional extra
+        assert (out / "blub.usd").is_file()
+    else:
+        assert "USD skipped" in " ".join(json.loads((out / "manifest.json").read_text())["warnings"])
     assert not [p for p in out.rglob("*.part*")], "no temporary files may be left"
 
 
