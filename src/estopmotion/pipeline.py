@@ -701,6 +701,10 @@ def write_outputs(inputs: Inputs, anim: Animation, out_dir: str | Path, *, progr
             cb(i, len(steps), step)
             st = state.get(step)
             fresh = st is not None and _files_ok(out, st.get("files", {}))
+            if fresh and step == "usd" and st.get("warning"):  # skipped before: retry once usd-core is there
+                from .export.usd import usd_available
+
+                fresh = not usd_available()
             if fresh and (step != "report" or not ran_any):
                 continue
             if step == "report":
