@@ -325,6 +325,9 @@ def test_cli_clean_writes_mesh_and_report_and_leaves_input_alone(tmp_path, capsy
     # `check` agrees: the raw scan has problems (exit 1), the clean one none (exit 0)
     assert _run(["check", str(scan)], capsys)[0] == 1
     assert _run(["check", str(out)], capsys)[0] == 0
+    code, so, _ = _run(["check", "--json", str(scan)], capsys)
+    raw = json.loads(so)
+    assert code == 1 and raw["boundary_edges"] > 0 and raw["self_intersecting_faces"] > 0
     # --quiet prints nothing; PLY output
     V, F = meshes.icosphere(2)
     small = save_mesh(Mesh(V, F), tmp_path / "ball.obj")

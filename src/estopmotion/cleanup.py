@@ -42,7 +42,7 @@ from .progress import ProgressFn, report
 
 __all__ = [
     "CleanOptions", "CleanStep", "CleanReport", "Counts", "clean_mesh", "transfer_uvs", "target_edge_length",
-    "uv_charts",
+    "uv_charts", "count_self_intersections",
 ]
 
 
@@ -192,7 +192,8 @@ def _components(V: np.ndarray, F: np.ndarray) -> tuple[int, np.ndarray]:
     return n, lab[F[:, 0]]
 
 
-def _self_intersections(V: np.ndarray, F: np.ndarray) -> int:
+def count_self_intersections(V: np.ndarray, F: np.ndarray) -> int:
+    """Number of faces that intersect another face of the mesh (pymeshlab)."""
     ms = _ms_from(V, F)
     ms.compute_selection_by_self_intersections_per_face()
     n = int(ms.current_mesh().selected_face_number())
@@ -579,7 +580,7 @@ def _resolve_intersections(V, F, target: int, opts: CleanOptions):
     0.5 % of the diagonal (unit box: 0.5 % of ~1.7) of the remeshed surface; otherwise the
     self-intersections are reported and left.
     """
-    n = _self_intersections(V, F)
+    n = count_self_intersections(V, F)
     if n == 0:
         return V, F, {"found": 0, "left": 0}
     detail = {"found": n}
@@ -593,7 +594,7 @@ def _resolve_intersections(V, F, target: int, opts: CleanOptions):
         detail["meshfix_distance_rel"] = float(d / diag)
     if ok:
         F2, _ = _orient_outward(V2, F2)
-        left = _self_intersections(V2, F2)
+        left = count_self_intersections(V2, F2)
         if left < n:
             detail.update(left=left, resolved_by="pymeshfix")
             return V2, F2, detail
@@ -772,7 +773,7 @@ def clean_mesh(mesh: Mesh, options: CleanOptions = CleanOptions(),
         probs.append(f"{_components(V, F)[0]} separate components")
     if probs:
         raise MeshError("cleanup could not produce a closed 2-manifold outward surface: " + "; ".join(probs), mesh.path)
-    nsi = _self_intersections(V, F)
+    nsi = count_self_intersections(V, F)
 
     # Hausdorff (unit box, converted back): the input's kept part -> clean, and clean -> the
     # kept part leaving out what projects onto its open boundary (the filled holes)

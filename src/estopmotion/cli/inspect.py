@@ -21,6 +21,7 @@ def check(mesh: Path, as_json: bool) -> int:
     """
     m = load_mesh(mesh)
     d = diagnose(m)
+    d["self_intersecting_faces"] = _self_intersections(m)
     if as_json:
         click.echo(json.dumps({"file": str(mesh), **d}, indent=2))
     else:
@@ -28,9 +29,22 @@ def check(mesh: Path, as_json: bool) -> int:
                    + (f", genus {d['genus']}" if d["genus"] is not None else ""))
         for p in d["problems"]:
             click.echo(f"  problem: {p}")
+        if d["self_intersecting_faces"]:
+            click.echo(f"  note: {d['self_intersecting_faces']} self-intersecting faces (later stages accept them; "
+                       "'estopmotion clean' removes them where MeshFix keeps the shape)")
         if not d["problems"]:
             click.echo("  ok: closed, 2-manifold, single component, consistently outward")
     return 1 if d["problems"] else 0
+
+
+def _self_intersections(m) -> int | None:
+    """Faces that intersect another face (pymeshlab), or None if it cannot tell."""
+    try:
+        from ..cleanup import count_self_intersections as count
+
+        return count(m.V, m.F)
+    except Exception:  # informational only: never turn a check into a crash
+        return None
 
 
 @click.command()
