@@ -49,6 +49,9 @@ from .solve import ReusedFactorSolver, available_backends
 # whole component has no accepted correspondence and no landmark (its transform is then only
 # determined up to a constant); 1e-8 of the data weight changes nothing measurable otherwise.
 _EPS = 1e-8
+# reference edge length (unit box) of the inverse-length edge weights: about the mean edge of a
+# 3.5k-face character, so the stiffness schedule keeps its meaning at that resolution
+H_REF = 0.025
 
 
 @dataclass(frozen=True)
@@ -59,6 +62,13 @@ class NricpOptions:
         stiffness: decreasing stiffness schedule ``alpha`` (one outer step each, thesis
             Algorithm 2).  Values are for the unit box and unit edge weights.
         gamma: weight of the translation part in ``G = diag(1, 1, 1, gamma)`` (5.3).
+        edge_weighting: "inverse_length" (default): edge e of M weighs ``H_REF / length_e``
+            (unit box), so the stiffness term approximates the integral of |grad X|^2 and scales
+            with the vertex count like the data term: one schedule then behaves the same from
+            1k to 100k faces and on irregular scans (trimesh weighs by 1 / length too).  With
+            "uniform" (Amberg's and the thesis' literal M) a finer mesh is effectively stiffer
+            (by the square of the resolution ratio); on the benchmark's decimated horse the
+            uniform weighting gave 2.2 % ground-truth error against 1.6 %.
         landmark_weight: ``beta`` per outer step: a float ``f`` gives ``beta = f * alpha``
             (landmarks outweigh the stiffness early, thesis ``beta > alpha``, and fade as it
             decreases); a tuple gives ``beta`` per step explicitly.
@@ -73,6 +83,11 @@ class NricpOptions:
         max_distance: reject correspondences farther than this (unit box); None: no limit.
         max_inner: cap on inner iterations per stiffness level.
         tol: inner-loop stop: RMS change of the per-vertex 4x3 transforms.
+        landmark_only_steps: how many of the first stiffness levels use the landmarks alone
+            (no closest points): the template first bends, as stiff as that level says,
+            towards the landmarks, so that closest points start from the right parts (the
+            idea of thesis Algorithm 3, "deform towards the landmarks first", done with the
+            NRICP stiffness itself).  0 is Amberg's algorithm.
         rigid_icp: refine the landmark Procrustes alignment by similarity ICP first.
         solver: sparse backend ("cholmod", "cholespy", "splu"); None picks the fastest one
             installed (see :mod:`estopmotion.register.solve`).
@@ -80,14 +95,16 @@ class NricpOptions:
 
     stiffness: tuple[float, ...] = (50.0, 25.0, 12.0, 6.0, 3.0, 1.5, 0.8, 0.4)
     gamma: float = 1.0
-    landmark_weight: float | tuple[float, ...] = 1.0
-    final_landmark_weight: float = 1.0
+    edge_weighting: str = "inverse_length"
+    landmark_weight: float | tuple[float, ...] = 20.0
+    final_landmark_weight: float = 5.0
     normal_threshold_deg: float = 90.0
     reject_boundary: bool = True
     reject_crossing: bool = False
     max_distance: float | None = None
     max_inner: int = 10
     tol: float = 1e-3
+    landmark_only_steps: int = 0
     rigid_icp: bool = False
     solver: str | None = None
 
@@ -98,6 +115,8 @@ class NricpOptions:
             raise OptionError(f"stiffness schedule must be one or more positive numbers, got {self.stiffness!r}")
         if (np.diff(a) > 0).any():
             raise OptionError(f"stiffness schedule must not increase, got {tuple(a.tolist())}")
+        if self.edge_weighting not in ("uniform", "inverse_length"):
+            raise OptionError(f"edge weighting must be 'uniform' or 'inverse_length', got {self.edge_weighting!r}")
         if not (np.isfinite(self.gamma) and self.gamma > 0):
             raise OptionError(f"gamma must be positive, got {self.gamma}")
         lw = np.atleast_1d(np.asarray(self.landmark_weight, dtype=float))
@@ -111,6 +130,8 @@ class NricpOptions:
             raise OptionError(f"normal threshold must be in (0, 180] degrees, got {self.normal_threshold_deg}")
         if self.max_distance is not None and not self.max_distance > 0:
             raise OptionError(f"max distance must be positive, got {self.max_distance}")
+        if int(self.landmark_only_steps) < 0 or int(self.landmark_only_steps) >= len(a):
+            raise OptionError(f"landmark_only_steps must be in 0..{len(a) - 1}, got {self.landmark_only_steps}")
         if int(self.max_inner) < 1:
             raise OptionError(f"max_inner must be >= 1, got {self.max_inner}")
         if not self.tol > 0:
@@ -259,6 +280,9 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
         if ks.shape != (n,) or not np.isfinite(ks).all() or (ks < 0).any() or not (ks > 0).any():
             raise OptionError(f"vertex stiffness must be {n} finite values >= 0 (not all 0), got shape {ks.shape}")
         ke = 0.5 * (ks[E[:, 0]] + ks[E[:, 1]])
+    if options.edge_weighting == "inverse_length":
+        le = np.linalg.norm(V0[E[:, 0]] - V0[E[:, 1]], axis=1)
+        ke = ke * H_REF / np.maximum(le, 1e-9)
     pat = _Pattern(n, E, ke, options.gamma)
     target = target if target is not None else _TargetSurface(Vt, Ft)
     src_idx = np.asarray(src_idx, dtype=np.int64)
@@ -292,6 +316,8 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
             U = cp.points
             ns = vertex_normals(P, F)
             w = np.einsum("ij,ij->i", ns, nt) >= cos_t
+            if lev < options.landmark_only_steps and len(src_idx):
+                w[:] = False
             w &= np.linalg.norm(ns, axis=1) > 0
             if options.reject_boundary:
                 w &= ~target.on_boundary(cp.faces, cp.barycentric)

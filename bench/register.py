@@ -1,0 +1,263 @@
+"""Registration benchmark: estopmotion NRICP against trimesh's nricp_amberg / nricp_sumner.
+
+Run from the repository root::
+
+    .venv/bin/python bench/register.py            # all cases
+    .venv/bin/python bench/register.py --quick    # skip the 100k-face case
+    .venv/bin/python bench/register.py --cases pcow-3.5k,tosca-horse
+
+Cases (the meshes come from ``<repo>/../shared/data``, never copied into the repo):
+
+* ``hellidropter``: the thesis scans Hellidropter1 -> Hellidropter2 (no ground truth, no
+  landmarks shipped: 10 landmarks by farthest-point sampling on the template, target point =
+  closest target point; the two scans share a frame).  Compared with thesis Table 5.4.
+* ``tosca-<shape>``: TOSCA 5k remeshes (each pose its own connectivity), ground truth from the
+  ``.vts`` files (line k of A.vts corresponds to line k of B.vts, 1-based ids).
+* ``pcow-<size>``: the elastic cow, pose 1 -> pose 50 (same connectivity, so vertex i <-> i is
+  ground truth).  The template is pose 1 decimated / subdivided to about 1k, 3.5k, 20k and 100k
+  faces (ground truth of a resampled vertex: its barycentric position on pose 1 carried to
+  pose 50); the target is pose 50 isotropically re-meshed, so connectivities differ.
+
+Every method gets the same inputs and landmarks (15 farthest-point-sampled template vertices
+with their ground-truth target positions) in the same run; trimesh gets the template already
+aligned by the same landmark similarity (it has no initial alignment of its own) and its
+default steps.  Peak memory is the process' peak RSS (VmHWM, reset before each method through
+/proc/self/clear_refs), so it includes the Python process and loaded libraries.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "src"))
+DATA = REPO.parent / "shared" / "data"
+
+from estopmotion.closest import SurfaceIndex  # noqa: E402
+from estopmotion.geometry import UnitBox  # noqa: E402
+from estopmotion.mesh import load_mesh  # noqa: E402
+from estopmotion.metrics import correspondence_error, surface_distance_report  # noqa: E402
+from estopmotion.register import NricpOptions, register  # noqa: E402
+from estopmotion.register.rigid import apply_transform, similarity_transform  # noqa: E402
+
+TRIMESH_MAX_FACES = 25000  # trimesh's SuperLU solve makes larger cases take many minutes
+POSE = os.environ.get("PCOW_POSE", "25")  # pcow target pose
+N_LANDMARKS = int(os.environ.get("N_LANDMARKS", "20"))
+HORSE = ("cragl-hyperspectral-skinning/horse-gallop/0001.obj", "cragl-hyperspectral-skinning/horse-gallop/0005.obj")
+
+
+def fps(V: np.ndarray, k: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    idx = [int(rng.integers(len(V)))]
+    d = np.linalg.norm(V - V[idx[0]], axis=1)
+    for _ in range(k - 1):
+        i = int(np.argmax(d))
+        idx.append(i)
+        d = np.minimum(d, np.linalg.norm(V - V[i], axis=1))
+    return np.array(idx)
+
+
+def peak_reset() -> None:
+    try:
+        with open("/proc/self/clear_refs", "w") as fh:
+            fh.write("5")
+    except OSError:
+        pass
+
+
+def peak_mb() -> float:
+    try:
+        for line in open("/proc/self/status"):
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+# ---------------------------------------------------------------------------------------
+# cases: each returns dict(Vs, Fs, Vt, Ft, li, lt, gt_idx, gt)
+
+
+def _remesh(V, F, faces: int):
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(V, F))
+    area = float(ms.get_geometric_measures()["surface_area"])
+    edge = np.sqrt(4 * area / (np.sqrt(3) * faces))
+    ms.meshing_isotropic_explicit_remeshing(iterations=6, targetlen=pymeshlab.PureValue(edge))
+    m = ms.current_mesh()
+    return np.asarray(m.vertex_matrix(), dtype=np.float64), np.asarray(m.face_matrix(), dtype=np.int64)
+
+
+def _resample(V, F, faces: int):
+    """Decimate or midpoint-subdivide (then decimate) to about ``faces`` triangles."""
+    import fast_simplification
+    import trimesh
+
+    V, F = np.asarray(V), np.asarray(F)
+    while len(F) < faces:
+        V, F = trimesh.remesh.subdivide(V, F)
+    if len(F) > 1.02 * faces:
+        V, F = fast_simplification.simplify(V, F, target_reduction=1.0 - faces / len(F))
+    return np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
+
+
+def case_pair(a_path: str, b_path: str, faces: int) -> dict:
+    a = load_mesh(DATA / a_path)
+    b = load_mesh(DATA / b_path)
+    Vs, Fs = _resample(a.V, a.F, faces)
+    cp = SurfaceIndex(a.V, a.F).query(Vs)  # ground truth: same barycentric spot on pose 50
+    gt = (b.V[a.F[cp.faces]] * cp.barycentric[:, :, None]).sum(axis=1)
+    Vt, Ft = _remesh(b.V, b.F, min(max(faces, 3000), 30000))
+    li = fps(Vs, N_LANDMARKS)
+    return dict(Vs=Vs, Fs=Fs, Vt=Vt, Ft=Ft, li=li, lt=gt[li], gt_idx=np.arange(len(Vs)), gt=gt)
+
+
+def case_tosca(shape: str, a: str, b: str) -> dict:
+    base = DATA / "tosca-bcicp-remeshed/vtx_5k"
+    A, B = load_mesh(base / f"{a}.off"), load_mesh(base / f"{b}.off")
+    ia = np.loadtxt(base / "corres" / f"{a}.vts", dtype=np.int64) - 1
+    ib = np.loadtxt(base / "corres" / f"{b}.vts", dtype=np.int64) - 1
+    ia_u, first = np.unique(ia, return_index=True)  # a template vertex may repeat: keep its first line
+    gt_idx, gt = ia_u, B.V[ib[first]]
+    li = gt_idx[fps(A.V[gt_idx], N_LANDMARKS)]
+    lt = B.V[ib[first]][np.searchsorted(gt_idx, li)]
+    return dict(Vs=A.V, Fs=A.F, Vt=B.V, Ft=B.F, li=li, lt=lt, gt_idx=gt_idx, gt=gt)
+
+
+def case_hellidropter() -> dict:
+    a = load_mesh(DATA / "thesis-scans/Hellidropter1.obj")
+    b = load_mesh(DATA / "thesis-scans/Hellidropter2.obj")
+    li = fps(a.V, 10)
+    lt = SurfaceIndex(b.V, b.F).query(a.V[li]).points
+    return dict(Vs=a.V, Fs=a.F, Vt=b.V, Ft=b.F, li=li, lt=lt, gt_idx=None, gt=None)
+
+
+CASES = {
+    "hellidropter": case_hellidropter,
+    "tosca-horse": lambda: case_tosca("horse", "horse0", "horse7"),
+    "tosca-cat": lambda: case_tosca("cat", "cat0", "cat2"),
+    "tosca-centaur": lambda: case_tosca("centaur", "centaur0", "centaur2"),
+    "pcow-3.5k": lambda: case_pair("cragl-hyperspectral-skinning/pcow/1.obj",
+                                   f"cragl-hyperspectral-skinning/pcow/{POSE}.obj", 3500),
+    "horse-1k": lambda: case_pair(*HORSE, 1000),
+    "horse-3.5k": lambda: case_pair(*HORSE, 3500),
+    "horse-20k": lambda: case_pair(*HORSE, 20000),
+    "horse-100k": lambda: case_pair(*HORSE, 100000),
+}
+
+
+# ---------------------------------------------------------------------------------------
+# methods
+
+
+OPTIONS: dict = {}
+
+
+def run_ours(c: dict):
+    res = register(c["Vs"], c["Fs"], c["Vt"], c["Ft"], c["li"], c["lt"], options=NricpOptions(**OPTIONS),
+                   compute_metrics=False)
+    return res.V, res.seconds, res
+
+
+def run_trimesh(c: dict, which: str):
+    import trimesh
+    from trimesh import registration
+
+    T = similarity_transform(c["Vs"][c["li"]], c["lt"])
+    src = trimesh.Trimesh(apply_transform(T, c["Vs"]), c["Fs"], process=False)
+    tgt = trimesh.Trimesh(c["Vt"], c["Ft"], process=False)
+    fn = registration.nricp_amberg if which == "amberg" else registration.nricp_sumner
+    t = time.perf_counter()
+    V = fn(src, tgt, source_landmarks=c["li"], target_positions=c["lt"])
+    return np.asarray(V, dtype=np.float64), time.perf_counter() - t, None
+
+
+def measure(c: dict, V: np.ndarray) -> dict:
+    box = UnitBox.of(c["Vt"])
+    d = surface_distance_report(V, c["Fs"], c["Vt"], c["Ft"], unit=box)
+    out = {"hausdorff": d["hausdorff"], "chamfer": d["chamfer"],
+           "landmark": float(np.linalg.norm(box.to_unit(V[c["li"]]) - box.to_unit(c["lt"]), axis=1).mean())}
+    if c["gt"] is not None:
+        e = correspondence_error(V[c["gt_idx"]], c["gt"])
+        out["gt_mean"], out["gt_p95"] = e["mean"], e["p95"]
+    return out
+
+
+def machine() -> str:
+    cpu = "?"
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    la = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
+    from estopmotion.register.solve import available_backends
+
+    return (f"{platform.machine()}, {os.cpu_count()} cores ({cpu}), Python {platform.python_version()}, "
+            f"sparse backend {available_backends()[0]}; load average at start {la[0]:.1f}")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", default=None, help="comma-separated case names (default: all)")
+    ap.add_argument("--quick", action="store_true", help="skip the 100k-face case")
+    ap.add_argument("--no-trimesh", action="store_true")
+    ap.add_argument("--options", default="{}", help="NricpOptions fields as JSON, e.g. '{\"tol\": 1e-4}'")
+    args = ap.parse_args(argv)
+    import json
+
+    OPTIONS.update(json.loads(args.options))
+    if not DATA.is_dir():
+        print(f"shared data not found at {DATA}", file=sys.stderr)
+        return 1
+    names = args.cases.split(",") if args.cases else list(CASES)
+    if args.quick:
+        names = [n for n in names if not n.endswith("100k")]
+    print(machine())
+    hdr = ("| case | faces (template/target) | method | seconds | GT error mean % diag | GT p95 % | "
+           "Hausdorff (unit box) | landmark residual | peak RSS MB | trimesh time / ours |")
+    print(hdr)
+    print("|" + "---|" * 10)
+    for name in names:
+        c = CASES[name]()
+        methods = ["ours"]
+        if not args.no_trimesh:
+            if len(c["Fs"]) <= TRIMESH_MAX_FACES:
+                methods += ["amberg", "sumner"]
+        t_ours = None
+        for m in methods:
+            peak_reset()
+            if m == "ours":
+                V, sec, res = run_ours(c)
+                t_ours = sec
+            else:
+                V, sec, res = run_trimesh(c, m)
+            mem = peak_mb()
+            r = measure(c, V)
+            gt = f"{100 * r['gt_mean']:.2f}" if "gt_mean" in r else "n/a"
+            gt95 = f"{100 * r['gt_p95']:.2f}" if "gt_p95" in r else "n/a"
+            ratio = "1" if m == "ours" else f"{sec / t_ours:.1f}x"
+            label = "estopmotion" if m == "ours" else f"trimesh nricp_{m}"
+            print(f"| {name} | {len(c['Fs'])}/{len(c['Ft'])} | {label} | {sec:.2f} | {gt} | {gt95} | "
+                  f"{r['hausdorff']:.4f} | {r['landmark']:.4f} | {mem:.0f} | {ratio} |", flush=True)
+        if len(c["Fs"]) > TRIMESH_MAX_FACES and not args.no_trimesh:
+            print(f"| {name} | {len(c['Fs'])}/{len(c['Ft'])} | trimesh (both) | skipped: > {TRIMESH_MAX_FACES} "
+                  f"faces would take many minutes | | | | | | |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
