@@ -203,21 +203,87 @@ def _rows_of_numbers(rows: list[str], width: int) -> np.ndarray | None:
     return a.reshape(len(rows), k + 1)[:, :width].copy()
 
 
-_INDEX = r"-?[1-9][0-9]*"
-_CORNER = {  # corner form -> (regex of one corner, numbers per corner, has texture index)
-    "v": (_INDEX, 1, False),
-    "v/vt": (rf"{_INDEX}/{_INDEX}", 2, True),
-    "v//vn": (rf"{_INDEX}//{_INDEX}", 2, False),
-    "v/vt/vn": (rf"{_INDEX}/{_INDEX}/{_INDEX}", 3, True),
-}
+# byte classes for validating face corners in bulk (see _face_corners)
+_INVALID, _DIGIT, _SLASH, _MINUS, _SPACE, _NEWLINE = range(6)
+_CLASS = np.zeros(256, dtype=np.uint8)
+_CLASS[ord("0"): ord("9") + 1] = _DIGIT
+_CLASS[ord("/")] = _SLASH
+_CLASS[ord("-")] = _MINUS
+_CLASS[ord(" ")] = _SPACE
+_CLASS[ord("\n")] = _NEWLINE
+
+
+def _face_corners(f_rows: list[str]):
+    """Corner indices of ``f`` rows (text after ``f ``) when all corners share one form.
+
+    Returns ``(nums, kc, has_uv)``: ``nums`` ``(corners, per)`` raw 1-based/negative OBJ
+    indices (``per`` = 1 for ``v``, 2 for ``v/vt`` and ``v//vn``, 3 for ``v/vt/vn``; the
+    normal index is dropped by the caller), ``kc`` corners per row; or None when anything is
+    irregular.  Validation is vectorised over the bytes: only digits, ``-``, ``/``, spaces
+    and newlines; every token has the first token's number of slashes; a slash sits between
+    digits (or inside ``//``); a minus starts a number; tokens end in a digit; every row has
+    at least three corners; no index is 0.
+    """
+    joined = "\n".join(f_rows)
+    try:
+        b = np.frombuffer(joined.encode("ascii"), dtype=np.uint8)
+    except UnicodeEncodeError:
+        return None
+    if len(b) == 0:
+        return None
+    cls = _CLASS[b]
+    if (cls == _INVALID).any():
+        return None
+    ws = cls >= _SPACE
+    st = np.flatnonzero(~ws & np.concatenate([[True], ws[:-1]]))  # token starts
+    en = np.flatnonzero(~ws & np.concatenate([ws[1:], [True]]))  # token ends
+    if len(st) == 0 or (cls[en] != _DIGIT).any():
+        return None
+    sp = np.flatnonzero(cls == _SLASH)
+    per_tok = np.bincount(np.searchsorted(st, sp, side="right") - 1, minlength=len(st))
+    slashes = int(per_tok[0])
+    if slashes > 2 or (per_tok != slashes).any():
+        return None
+    double = joined.count("//")
+    if slashes == 2 and double not in (0, len(st)):
+        return None
+    dbl = slashes == 2 and double > 0
+    if len(sp):
+        if sp[0] == 0:
+            return None
+        before, after = cls[sp - 1], cls[sp + 1]  # a slash never ends a token: sp + 1 exists
+        ok_before = (before == _DIGIT) | (dbl & (before == _SLASH))
+        ok_after = (after == _DIGIT) | (after == _MINUS) | (dbl & (after == _SLASH))
+        if not (ok_before & ok_after).all():
+            return None
+    mp = np.flatnonzero(cls == _MINUS)
+    if len(mp):
+        if (cls[mp + 1] != _DIGIT).any():  # a minus never ends a token either
+            return None
+        prev = cls[mp - 1]
+        if not (((prev >= _SPACE) | (prev == _SLASH)) | (mp == 0)).all():
+            return None
+    nl = np.flatnonzero(cls == _NEWLINE)
+    kc = np.bincount(np.searchsorted(nl, st), minlength=len(f_rows))  # corners per row
+    if kc.min() < 3:
+        return None
+    per = {0: 1, 1: 2, 2: 2 if dbl else 3}[slashes]
+    try:
+        nums = np.fromstring(joined.replace("/", " "), dtype=np.int64, sep=" ")
+    except ValueError:
+        return None
+    if nums.size != per * len(st) or (nums == 0).any():
+        return None
+    return nums.reshape(-1, per), kc, slashes >= 1 and not dbl
 
 
 def _parse_obj_fast(text: str):
     """Vectorised OBJ parser for the regular case (several times faster than line by line).
 
-    Lines are sorted by tag with list comprehensions and their numbers parsed by numpy in
-    bulk.  Handles polygons (fan-triangulated), negative (relative) indices and the ``v``,
-    ``v/vt``, ``v//vn``, ``v/vt/vn`` corner forms (one form per file).  Returns None for
+    Lines are sorted by tag with list comprehensions, validated and parsed by numpy in bulk
+    (:func:`_face_corners`).  Handles polygons (fan-triangulated), negative (relative)
+    indices and the ``v``, ``v/vt``, ``v//vn``, ``v/vt/vn`` corner forms (one form per
+    file).  Returns None for
     anything irregular (mixed forms, short or non-numeric lines, index 0, comments after
     data) so that :func:`_parse_obj_lines` handles it and reports the exact error.
     """
@@ -229,8 +295,9 @@ def _parse_obj_fast(text: str):
     v_rows = [ln[2:] for ln in lines if ln[:2] == "v "]
     vt_rows = [ln[3:] for ln in lines if ln[:3] == "vt "]
     f_rows = [ln[2:] for ln in lines if ln[:2] == "f "]
-    if any(ln in ("v", "vt", "f") for ln in lines):
-        return None  # a tag without data: the line parser names the line
+    for tag in ("v", "vt", "f"):  # a tag without data: the line parser names the line
+        if f"\n{tag}\n" in text or text.startswith(f"{tag}\n") or text.endswith(f"\n{tag}") or text == tag:
+            return None
     mtllib = usemtl = None
     if "mtllib" in text:
         mt = re.search(r"^mtllib +([^\n]*\S)", text, re.M)
@@ -244,22 +311,10 @@ def _parse_obj_fast(text: str):
         return None
     if not f_rows:
         return V, UV, np.zeros((0, 3), dtype=np.int64), None, mtllib, usemtl
-    first = f_rows[0].split()
-    if not first:
+    corners_ = _face_corners(f_rows)
+    if corners_ is None:
         return None
-    form = {0: "v", 1: "v/vt", 2: "v//vn" if "//" in first[0] else "v/vt/vn"}.get(first[0].count("/"))
-    if form is None:
-        return None
-    corner, per, has_uv = _CORNER[form]
-    # every row: at least three corners of this one form and nothing else
-    row = rf"[ \t]*{corner}(?:[ \t]+{corner}){{2,}}[ \t]*"
-    if re.fullmatch(rf"{row}(?:\n{row})*", "\n".join(f_rows)) is None:
-        return None
-    # row ends marked by 0 (no valid index is 0); numbers per row give the corner counts
-    nums = np.fromstring(" 0 ".join(f_rows).replace("/", " ") + " 0", dtype=np.float64, sep=" ")
-    ends = np.flatnonzero(nums == 0)
-    kc = (np.diff(np.concatenate([[-1], ends])) - 1) // per  # corners per face
-    nums = np.delete(nums, ends).astype(np.int64).reshape(-1, per)
+    nums, kc, has_uv = corners_
 
     def absolute(idx: np.ndarray, prefix: str) -> np.ndarray:
         if (idx > 0).all():
