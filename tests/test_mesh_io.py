@@ -173,6 +173,16 @@ def test_irregular_obj_falls_back_to_line_parser(write_text):
         assert _parse_obj_fast(text) is None
     m = load_mesh(write_text("c.obj", "v 0 0 0 # c\nv 1 0 0\n\tv 0 1 0\nf 1 2 3 # tri\n"))
     assert m.n_vertices == 3 and m.F.tolist() == [[0, 1, 2]]
+    tri = "v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvn 0 0 1\n"
+    for faces in ("f 1/ 2/ 3/\n", "f 1//1 2/1/1 3//1\n", "f +1 2 3\n", "f 1 2 3\nf\n"):
+        assert _parse_obj_fast(tri + faces) is None, faces
+    # the line parser then gives the answer or the precise error
+    assert not load_mesh(write_text("t.obj", tri + "f 1/ 2/ 3/\n")).has_uv
+    assert load_mesh(write_text("p.obj", tri + "f +1 2 3\n")).F.tolist() == [[0, 1, 2]]
+    with pytest.raises(MeshError, match="line 6: malformed face 'f 1-2 2 3'"):
+        load_mesh(write_text("d.obj", tri + "f 1-2 2 3\n"))
+    with pytest.raises(MeshError, match="line 7: face with fewer than 3 vertices"):
+        load_mesh(write_text("e.obj", tri + "f 1 2 3\nf\n"))
 
 
 # ----------------------------------------------------------------------------------------
