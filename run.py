@@ -2,7 +2,7 @@
 """One entry point for a fresh machine: `python3 run.py demo` or `python3 run.py test`.
 
 Creates `.venv` in the repository root on first use (and again whenever pyproject.toml
-changes), installs E-StopMotion into it in editable mode with its test extra, then runs
+changes), installs E-StopMotion into it in editable mode with its test and USD extras, then runs
 the demo reconstruction or the test suite inside it.  Needs nothing but Python >= 3.11.
 """
 from __future__ import annotations
@@ -39,7 +39,7 @@ def ensure_venv() -> None:
         return
     _say("installing estopmotion and its pinned dependencies (first run takes a minute or two)")
     subprocess.check_call([str(PY), "-m", "pip", "install", "-q", "--upgrade", "pip"])
-    subprocess.check_call([str(PY), "-m", "pip", "install", "-q", "-e", f"{ROOT}[test]"])
+    subprocess.check_call([str(PY), "-m", "pip", "install", "-q", "-e", f"{ROOT}[test,usd]"])
     STAMP.write_text(_wanted_stamp())
 
 
