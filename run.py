@@ -25,8 +25,12 @@ def _say(msg: str) -> None:
     print(f"[run.py] {msg}", flush=True)
 
 
+EXTRAS = "test,usd"
+
+
 def _wanted_stamp() -> str:
-    return hashlib.sha256((ROOT / "pyproject.toml").read_bytes()).hexdigest()
+    # reinstall whenever the pinned dependencies or the extras we ask for change
+    return hashlib.sha256((ROOT / "pyproject.toml").read_bytes() + EXTRAS.encode()).hexdigest()
 
 
 def ensure_venv() -> None:
@@ -39,7 +43,7 @@ def ensure_venv() -> None:
         return
     _say("installing estopmotion and its pinned dependencies (first run takes a minute or two)")
     subprocess.check_call([str(PY), "-m", "pip", "install", "-q", "--upgrade", "pip"])
-    subprocess.check_call([str(PY), "-m", "pip", "install", "-q", "-e", f"{ROOT}[test,usd]"])
+    subprocess.check_call([str(PY), "-m", "pip", "install", "-q", "-e", f"{ROOT}[{EXTRAS}]"])
     STAMP.write_text(_wanted_stamp())
 
 
