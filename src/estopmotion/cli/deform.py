@@ -1,0 +1,120 @@
+"""`estopmotion deform`: deform SOURCE like clay so its landmarks reach their targets."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from ..errors import OptionError
+from ..mesh import WRITE_FORMATS, save_mesh
+from ._common import OUT_DIR, PATH, check_output_path, load_checked, progress_bar, quiet_option, write_report
+
+
+@click.command()
+@click.argument("source", type=PATH)
+@click.option("--landmarks", "landmarks", type=PATH, required=True,
+              help="Landmark pairs (estopmotion.landmarks/1): source vertex -> target vertex/point.")
+@click.option("--target", "target", type=PATH, default=None,
+              help="Scan the landmark targets refer to (target_vertex indices, its coordinates).")
+@click.option("--out", "out", type=PATH, required=True, help="Deformed mesh (.obj keeps UVs and texture; .ply, .glb).")
+@click.option("--report", "report_path", type=PATH, default=None, help="JSON report: per-step volume, residuals, time.")
+@click.option("--stiffness", type=click.Choice(["global", "idw", "gauss"]), default="global", show_default=True,
+              help="Global lambda/mu, or local stiffness with inverse-distance (4.58) / Gaussian (4.59) weights.")
+@click.option("--propagation", type=click.Choice(["global", "radial"]), default="global", show_default=True,
+              help="Local stiffness from all landmarks (Shepard, 4.57) or only nearby ones (Algorithm 1).")
+@click.option("--distance", type=click.Choice(["geodesic", "euclidean"]), default="geodesic", show_default=True,
+              help="Distances used to propagate the local stiffness.")
+@click.option("--material", type=click.Choice(["thesis", "plasticine"]), default="thesis", show_default=True,
+              help="Ludwik constants (E, sigma0, alpha, m) of the local stiffness.")
+@click.option("--steps", type=int, default=5, show_default=True, help="Split the landmark displacements over K steps.")
+@click.option("--stretch", type=float, default=10.0, show_default=True, help="Global stretch stiffness lambda.")
+@click.option("--bend", type=float, default=10.0, show_default=True, help="Global bend stiffness mu.")
+@click.option("--volume", type=float, default=1000.0, show_default=True, help="Volume weight nu.")
+@click.option("--volume-mode", type=click.Choice(["faces", "global", "both", "none"]), default="both",
+              show_default=True, help="Per-face tetrahedra (4.63), whole-mesh volume, or both.")
+@click.option("--free-volume", is_flag=True, help="Do not hold the enclosed volume fixed (closed meshes).")
+@click.option("--landmark-factor", type=float, default=100.0, show_default=True,
+              help="Landmark weight = factor x max stiffness (4.64).")
+@click.option("--hard-handles", is_flag=True, help="Put the landmark vertices exactly on their targets.")
+@click.option("--save-steps", "save_steps", type=OUT_DIR, default=None,
+              help="Write every pose to DIR/step_0000.obj (the start) ... step_000K.obj.")
+@quiet_option
+def deform(source: Path, landmarks: Path, target: Path | None, out: Path, report_path: Path | None, stiffness: str,
+           propagation: str, distance: str, material: str, steps: int, stretch: float, bend: float, volume: float,
+           volume_mode: str, free_volume: bool, landmark_factor: float, hard_handles: bool,
+           save_steps: Path | None, quiet: bool) -> int:
+    """Deform SOURCE like virtual clay so its landmark vertices travel to their targets.
+
+    A thin-shell energy (stretch, bend, per-face volume, landmarks; thesis 4.60-4.64) is
+    minimised over K steps, each pulling the landmarks a K-th of the way, with global or
+    local (IDW / Gauss) stiffness recomputed at every step.
+
+    Without --target the landmark targets are points in SOURCE's coordinates and OUT is in
+    SOURCE's coordinates.  With --target they refer to TARGET (its vertices or points), are
+    brought into SOURCE's frame by the similarity of the landmark pairs for the deformation,
+    and OUT (and --save-steps) is written in TARGET's coordinates and units.  OUT always keeps
+    SOURCE's vertices (count and order), faces, UVs and texture.
+    """
+    import numpy as np
+
+    from ..deform import DeformOptions
+    from ..deform import deform as run_deform
+    from ..fileio import atomic_dir
+    from ..landmarks import load_landmarks
+    from ..stiffness import material_preset
+
+    check_output_path(out, WRITE_FORMATS)
+    if report_path is not None and report_path.suffix.lower() != ".json":
+        raise OptionError("the report must be a .json file", str(report_path))
+    for inp in (source, target, landmarks):
+        if inp is not None and out.resolve() == inp.resolve():
+            raise OptionError("--out must not overwrite an input file", str(out))
+    if steps < 1:
+        raise OptionError(f"--steps must be at least 1, got {steps}")
+    opts = DeformOptions(steps=steps, stretch=stretch, bend=bend, volume=volume, volume_mode=volume_mode,
+                         keep_volume=not free_volume, landmark_factor=landmark_factor, hard_handles=hard_handles,
+                         stiffness=stiffness, propagation=propagation, distance=distance,
+                         material=material_preset(material))
+    src = load_checked(source, manifold=True)
+    tgt = load_checked(target) if target is not None else None
+    pairs = load_landmarks(landmarks, src.n_vertices, tgt.V if tgt is not None else src.V)
+    idx = pairs.source_vertex
+    if tgt is not None:
+        from ..register.rigid import apply_transform, similarity_transform
+
+        T = similarity_transform(src.V[idx], pairs.target_point, scale=True)
+        goals = apply_transform(np.linalg.inv(T), pairs.target_point)
+    else:
+        T = np.eye(4)
+        goals = pairs.target_point
+
+    def to_out(V):
+        return V @ T[:3, :3].T + T[:3, 3]
+
+    with progress_bar("deform", quiet) as cb:
+        res = run_deform(src.V, src.F, idx, goals, options=opts, progress=cb)
+    if save_steps is not None:
+        with atomic_dir(save_steps) as tmp:
+            for k, V in enumerate([src.V] + list(res.history)):
+                save_mesh(src.with_vertices(to_out(V)), tmp / f"step_{k:04d}.obj")
+    save_mesh(src.with_vertices(to_out(res.V), path=str(out)), out)
+    write_report(report_path, {
+        "source": str(source), "target": str(target) if target else None, "landmarks": str(landmarks),
+        "output": str(out), "frame": "target" if target else "source",
+        "options": {"steps": steps, "stiffness": stiffness, "propagation": propagation, "distance": distance,
+                    "material": material, "stretch": stretch, "bend": bend, "volume": volume,
+                    "volume_mode": volume_mode, "keep_volume": not free_volume, "landmark_factor": landmark_factor,
+                    "hard_handles": hard_handles},
+        "seconds": res.seconds,
+        "steps": [{"step": s.step, "iterations": s.iterations, "volume_change": s.volume_change,
+                   "landmark_residual": s.landmark_residual, "min_area_ratio": s.min_area_ratio,
+                   "collapsed_faces": s.collapsed_faces, "folded_edges": s.folded_edges, "seconds": s.seconds,
+                   "energy": s.energies[-1]}
+                  for s in res.steps],
+        "units": "landmark_residual in SOURCE's units; volume_change relative to SOURCE's volume",
+    })
+    if not quiet:
+        last = res.steps[-1]
+        click.echo(f"{out}: {res.steps_done} steps in {res.seconds:.2f} s; volume {100 * last.volume_change:+.2f} %, "
+                   f"landmarks within {last.landmark_residual:.4g} (source units)")
+    return 0

@@ -1,0 +1,275 @@
+"""Virtual clay: thin-shell deformation toward landmarks with local stiffness (thesis 4.4).
+
+``deform(V, F, handles, targets)`` splits the landmark displacements over ``steps`` (thesis: 5),
+and at every step recomputes the stiffness map (global constants, or local IDW / Gauss from
+the remaining landmark strains, :mod:`estopmotion.stiffness`) and minimises the energy
+(4.60)-(4.64) of :mod:`estopmotion.deform.thinshell` by Levenberg-Marquardt.  Internally the
+mesh lives in its unit box; every returned pose is in the input's coordinates.
+"""
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import LandmarkError, MeshError, OptionError
+from ..geometry import UnitBox, edge_topology, face_areas
+from ..progress import ProgressFn, report
+from ..stiffness import THESIS, Material, StiffnessOptions, edge_stiffness, landmark_distances, vertex_stiffness
+from . import thinshell
+from .thinshell import VOLUME_MODES, EnergyWeights, ShellModel, minimize, shell_model
+
+STIFFNESS_MODES = ("global", "idw", "gauss")
+
+__all__ = ["DeformOptions", "DeformResult", "StepReport", "deform", "STIFFNESS_MODES", "VOLUME_MODES"]
+
+
+@dataclass(frozen=True)
+class DeformOptions:
+    """Options of the virtual-clay deformation (thesis 4.4.1 and 4.4.2).
+
+    Attributes:
+        steps: the landmark displacements are split over this many steps (thesis: 5).
+        stretch, bend: global stiffnesses lambda and mu (thesis' choice: 10 and 10); with local
+            stiffness they are replaced by the per-edge map (values in ``[k_min, k_max]``).
+        volume: nu (thesis: 1000).
+        volume_mode: ``faces`` (4.63: per-face tetrahedra about one global point), ``global``
+            (Fröhlich & Botsch's whole-mesh volume), ``both`` (default: the thesis' per-face
+            term plus the global one, which is what keeps the enclosed volume within 1 %),
+            ``none``.
+        landmark_factor: landmark weight = factor x max stiffness (4.64; thesis tried 1-1000).
+        keep_volume: hold the enclosed volume of a closed mesh fixed as a hard constraint (a
+            projection after every Gauss-Newton step); ignored for open meshes.
+        landmark_spread: soft landmarks pull the vertices within this many mean edge lengths of
+            the landmark along with it (weight falling off as ``(1 - (d / r)^2)^2``), so that a
+            strong single-vertex pull does not raise a spike (the thesis' "spike effects" and
+            its neighbour-averaging fix); 0 gives the plain single-vertex term of (4.64).
+        hard_handles: keep the handles exactly on their (per-step) targets instead of the soft
+            landmark term (modelling benchmarks; the thesis uses soft landmarks).
+        stiffness: ``global`` (lambda, mu everywhere), ``idw`` (4.58) or ``gauss`` (4.59).
+        propagation: ``global`` (Shepard, 4.57) or ``radial`` (Algorithm 1).
+        distance: ``geodesic`` (heat method) or ``euclidean``.
+        stiffness_version: 1 (4.51) or 2 (4.56).
+        material: Ludwik constants (E, sigma0, alpha, m); see :mod:`estopmotion.stiffness`.
+        k_min, k_max: landmark stiffness range (thesis 1 and 100).
+        weight_exponent: q of the IDW / Gauss weights (thesis 2).
+        gauss_scale: the Gaussian's length in unit-box units (the thesis has none: 1).
+        max_iterations, tolerance: Levenberg-Marquardt limits per step.
+    """
+
+    steps: int = 5
+    stretch: float = 10.0
+    bend: float = 10.0
+    volume: float = 1000.0
+    volume_mode: str = "both"
+    landmark_factor: float = 100.0
+    hard_handles: bool = False
+    landmark_spread: float = 1.5
+    keep_volume: bool = True
+    stiffness: str = "global"
+    propagation: str = "global"
+    distance: str = "geodesic"
+    stiffness_version: int = 2
+    material: Material = THESIS
+    k_min: float = 1.0
+    k_max: float = 100.0
+    weight_exponent: float = 2.0
+    gauss_scale: float = 1.0
+    max_iterations: int = 30
+    tolerance: float = 1e-5
+
+    def __post_init__(self):
+        if not (isinstance(self.steps, (int, np.integer)) and self.steps >= 1):
+            raise OptionError(f"steps must be a positive integer, got {self.steps!r}")
+        for name in ("stretch", "bend", "volume", "landmark_factor", "landmark_spread"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise OptionError(f"{name} must be a non-negative number, got {v!r}")
+        if self.stretch <= 0:
+            raise OptionError(f"stretch must be positive, got {self.stretch!r}")
+        if self.volume_mode not in VOLUME_MODES:
+            raise OptionError(f"unknown volume mode {self.volume_mode!r} (use one of {', '.join(VOLUME_MODES)})")
+        if self.stiffness not in STIFFNESS_MODES:
+            raise OptionError(f"unknown stiffness {self.stiffness!r} (use one of {', '.join(STIFFNESS_MODES)})")
+        if not (isinstance(self.max_iterations, (int, np.integer)) and self.max_iterations >= 1):
+            raise OptionError(f"max_iterations must be a positive integer, got {self.max_iterations!r}")
+        self.stiffness_options()  # validates the rest
+
+    def stiffness_options(self) -> StiffnessOptions:
+        return StiffnessOptions(weights="gauss" if self.stiffness == "gauss" else "idw", propagation=self.propagation,
+                                distance=self.distance, version=self.stiffness_version, material=self.material,
+                                k_min=self.k_min, k_max=self.k_max, q=self.weight_exponent,
+                                gauss_scale=self.gauss_scale)
+
+    @property
+    def max_stiffness(self) -> float:
+        return max(self.stretch, self.bend) if self.stiffness == "global" else self.k_max
+
+
+@dataclass(frozen=True)
+class StepReport:
+    """What one deformation step did (lengths in the input's units)."""
+
+    step: int
+    iterations: int
+    factorisations: int
+    energies: list
+    terms: dict
+    volume_change: float  # (v - V0) / V0 of the whole mesh after the step
+    landmark_residual: float  # largest distance of a handle to its final target
+    step_residual: float  # largest distance of a handle to this step's target
+    min_area_ratio: float  # smallest face area / rest area
+    collapsed_faces: int  # faces whose area fell below 1 % of the rest area
+    folded_edges: int  # hinges that folded over (|angle| > 150 deg where the rest was < 90 deg)
+    seconds: float
+
+
+@dataclass(frozen=True)
+class DeformResult:
+    """Final pose, the in-between poses and per-step diagnostics.
+
+    ``history[k]`` is the pose after step ``k + 1`` (``history[-1]`` is ``V``); ``stiffness[k]``
+    the vertex stiffness used in that step (constant ``max(stretch, bend)`` for global);
+    ``energies[k]`` the energy after each Levenberg-Marquardt iteration of that step.
+    """
+
+    V: np.ndarray
+    history: list
+    energies: list
+    stiffness: list
+    volume_change: list
+    steps: list = field(default_factory=list)
+    seconds: float = 0.0
+    stopped_early: bool = False
+
+    @property
+    def steps_done(self) -> int:
+        return len(self.history)
+
+
+def _landmark_regions(X: np.ndarray, h: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vertices within ``radius`` of a landmark: (vertex, owning landmark, falloff weight).
+
+    A vertex near several landmarks belongs to the nearest; landmarks themselves have weight 1.
+    """
+    if radius <= 0:
+        return h, np.arange(len(h)), np.ones(len(h))
+    from scipy.spatial import cKDTree
+
+    d, owner = cKDTree(X[h]).query(X, k=1, distance_upper_bound=radius)
+    inside = np.isfinite(d)
+    inside[h] = True
+    d[h] = 0.0
+    owner[h] = np.arange(len(h))
+    region = np.flatnonzero(inside)
+    fall = (1.0 - (d[region] / radius) ** 2) ** 2
+    return region, owner[region].astype(np.int64), fall
+
+
+def _check_inputs(V, F, handles, targets):
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    if V.ndim != 2 or V.shape[1] != 3 or len(V) < 4:
+        raise MeshError(f"expected (n, 3) vertices with n >= 4, got shape {V.shape}")
+    if not np.isfinite(V).all():
+        raise MeshError("vertex coordinates contain NaN or infinity")
+    if F.ndim != 2 or F.shape[1] != 3 or len(F) == 0 or F.min() < 0 or F.max() >= len(V):
+        raise MeshError("faces must be an (m, 3) array of valid vertex indices")
+    h = np.asarray(handles)
+    if h.ndim != 1 or len(h) == 0 or not np.issubdtype(h.dtype, np.integer):
+        raise LandmarkError("handles must be a non-empty 1-D array of vertex indices")
+    h = h.astype(np.int64)
+    if h.min() < 0 or h.max() >= len(V):
+        raise LandmarkError(f"handle vertex indices must lie in 0..{len(V) - 1}")
+    if len(np.unique(h)) != len(h):
+        raise LandmarkError("a handle vertex is listed twice")
+    t = np.asarray(targets, dtype=np.float64)
+    if t.shape != (len(h), 3) or not np.isfinite(t).all():
+        raise LandmarkError(f"handle targets must be {len(h)} finite 3-D points")
+    return V, F, h, t
+
+
+def deform(
+    V: np.ndarray,
+    F: np.ndarray,
+    handle_idx: np.ndarray,
+    handle_targets: np.ndarray,
+    *,
+    options: DeformOptions = DeformOptions(),
+    progress: ProgressFn | None = None,
+    stop: Callable[[int, np.ndarray], bool] | None = None,
+) -> DeformResult:
+    """Deform ``(V, F)`` like clay so that vertices ``handle_idx`` travel to ``handle_targets``.
+
+    The displacement ``t - p0`` of every handle is split into ``options.steps`` equal parts;
+    step ``s`` pulls the handles toward ``p0 + s / K (t - p0)``.  Before each step the stiffness
+    map is recomputed from the current pose (for local stiffness: each landmark's remaining
+    displacement in this step is its strain, eq. 4.56 / 4.51, propagated by 4.57-4.59 /
+    Algorithm 1 over geodesic distances on the current surface).  ``stop(step, V_step)`` may end
+    the sequence early (deform-then-register uses it for the Hausdorff test of Algorithm 3).
+
+    ``V`` and the targets are in the same (the source's) frame; the result too.
+    """
+    t_start = time.perf_counter()
+    V, F, h, t = _check_inputs(V, F, handle_idx, handle_targets)
+    box = UnitBox.of(V)
+    X0 = box.to_unit(V)
+    T = box.to_unit(t)
+    model: ShellModel = shell_model(X0, F)
+    E = len(model.edges)
+    rest_area = face_areas(X0, F)
+    rest_fold = np.abs(model.Theta) < np.pi / 2
+    closed = bool((edge_topology(F).edge_face_count == 2).all())  # a volume to keep
+    K = int(options.steps)
+    P0 = X0[h].copy()
+    sopt = options.stiffness_options() if options.stiffness != "global" else None
+    gamma = options.landmark_factor * options.max_stiffness
+    region, owner, falloff = _landmark_regions(X0, h, options.landmark_spread * float(model.L.mean()))
+    if options.hard_handles:
+        region, owner, falloff = h, np.arange(len(h)), np.ones(len(h))
+
+    X = X0.copy()
+    history, energies, stiff, vol, steps = [], [], [], [], []
+    stopped = False
+    for s in range(1, K + 1):
+        t_step = time.perf_counter()
+        report(progress, s - 1, K, f"step {s}/{K}: stiffness")
+        goal = P0 + (s / K) * (T - P0)
+        if sopt is None:
+            k_v = np.full(len(X), options.max_stiffness)
+            ks, kb = np.full(E, options.stretch), np.full(E, options.bend)
+        else:
+            elong = np.linalg.norm(goal - X[h], axis=1)
+            k_v = vertex_stiffness(X, F, h, elong, sopt)
+            ks = kb = edge_stiffness(k_v, model.edges)
+        report(progress, s - 1, K, f"step {s}/{K}: minimising")
+        w = EnergyWeights(k_stretch=ks, k_bend=kb, nu=options.volume, landmark=gamma * falloff,
+                          volume_mode=options.volume_mode)
+        region_goal = X[region] + (goal - X[h])[owner]
+        X, info = minimize(model, X, w, region, region_goal, hard=options.hard_handles, max_iterations=options.max_iterations,
+                           tolerance=options.tolerance, keep_volume=options.keep_volume and closed)
+        # diagnostics
+        vt = float(thinshell.tet_volumes(X, F, model.origin).sum())
+        dv = (vt - model.V) / model.V if model.V != 0 else 0.0
+        ar = face_areas(X, F) / np.where(rest_area > 0, rest_area, 1.0)
+        th = thinshell.dihedral(X, model.hinges)
+        folded = int(np.count_nonzero((np.abs(th) > np.radians(150.0)) & rest_fold))
+        Vs = box.from_unit(X)
+        pose_res = float(box.length_from_unit(np.linalg.norm(X[h] - T, axis=1).max()))
+        step_res = float(box.length_from_unit(np.linalg.norm(X[h] - goal, axis=1).max()))
+        history.append(Vs)
+        energies.append(info.energies)
+        stiff.append(k_v)
+        vol.append(dv)
+        steps.append(StepReport(step=s, iterations=info.iterations, factorisations=info.factorisations, energies=info.energies, terms=info.terms,
+                                volume_change=dv, landmark_residual=pose_res, step_residual=step_res,
+                                min_area_ratio=float(ar.min()), collapsed_faces=int(np.count_nonzero(ar < 0.01)),
+                                folded_edges=folded, seconds=time.perf_counter() - t_step))
+        report(progress, s, K, f"step {s}/{K}: volume {100 * dv:+.2f} %, landmarks within {pose_res:.3g}")
+        if stop is not None and s < K and stop(s, Vs):
+            stopped = True
+            break
+    return DeformResult(V=history[-1], history=history, energies=energies, stiffness=stiff, volume_change=vol,
+                        steps=steps, seconds=time.perf_counter() - t_start, stopped_early=stopped)

@@ -1,0 +1,454 @@
+"""Discrete thin-shell energy of virtual clay and its Gauss-Newton / Levenberg-Marquardt solver.
+
+Thesis equations (4.60)-(4.64), after Fröhlich & Botsch 2011 ("Example-driven deformations based
+on discrete shells"), written as a sum of squared residuals ``E = 1/2 |r(x)|^2`` so that the
+Jacobian ``J = dr/dx`` (sparse, assembled vectorised in COO form) gives the Gauss-Newton system
+``(J^T J + mu D) dx = -J^T r``:
+
+* stretch (4.61), per edge: ``r_e = sqrt(K_e) (l_e - L_e) / L_e``
+* bend (4.62), per interior edge: ``r_e = sqrt(K_e L_e^2 / A_e) (theta_e - Theta_e)`` with
+  ``A_e`` the summed rest area of the two faces (the thesis' form; Grinspun et al. 2003 and
+  Fröhlich & Botsch use ``3 L_e^2 / A_e``, a constant factor 3 that only rescales ``mu``)
+* volume (4.63), per face: ``r_f = sqrt(nu) (v_f - V_f) / V`` with ``v_f`` the signed volume of
+  the tetrahedron (o, face) about one fixed global point ``o`` (the rest centroid; the thesis
+  found global coordinates more stable than local frames) and ``V`` the rest volume of the
+  whole mesh; optionally (``volume_mode="global"`` or ``"both"``) Fröhlich & Botsch's global
+  term ``r = sqrt(nu) (v - V) / V``
+* landmarks (4.64): ``r_i = sqrt(gamma) (x_i - t_i)``, ``gamma = factor * max stiffness``; or
+  hard positional constraints (the handles' unknowns are then eliminated), as in the
+  modelling benchmarks of Botsch & Sorkine 2008.
+
+Gradients: ``dl/dx1 = -dl/dx0 = e / l``; the dihedral angle uses the closed form of Bridson et
+al. 2003 / Wardetzky et al. 2007 (``dtheta/dx_opp = -n / h`` and barycentric combinations for
+the edge vertices); ``dv_f/da = (b - o) x (c - o) / 6`` and cyclic.  All are checked against
+finite differences in ``tests/test_deform.py``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..geometry import edge_topology, face_areas
+
+VOLUME_MODES = ("faces", "global", "both", "none")
+
+
+@dataclass(frozen=True)
+class ShellModel:
+    """Rest-state quantities of a triangle mesh for the thin-shell energy.
+
+    ``edges (E, 2)``, rest lengths ``L``; hinges ``(H, 4)`` = (edge start, edge end, opposite
+    vertex in the face where the edge runs start->end, opposite vertex in the other face),
+    ``hinge_edge`` their edge index, rest angles ``Theta``, summed face areas ``A_e``; rest tet
+    volumes ``Vf`` about ``origin`` and rest total volume ``V``.
+    """
+
+    F: np.ndarray
+    n: int
+    edges: np.ndarray
+    L: np.ndarray
+    hinges: np.ndarray
+    hinge_edge: np.ndarray
+    Theta: np.ndarray
+    A_e: np.ndarray
+    origin: np.ndarray
+    Vf: np.ndarray
+    V: float
+
+
+def hinges_of(F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Interior-edge hinges ``(H, 4)``, their edge indices and the edge list.
+
+    Slot 0 -> 1 runs forward in the first face (whose third vertex is slot 2); slot 3 is the
+    opposite vertex of the second face.  Assumes consistently oriented faces.
+    """
+    topo = edge_topology(F)
+    inner = topo.interior
+    f0, f1 = topo.edge_faces[inner, 0], topo.edge_faces[inner, 1]
+    a, b = topo.edges[inner, 0], topo.edges[inner, 1]
+    ka = np.argmax(F[f0] == a[:, None], axis=1)
+    forward = F[f0, (ka + 1) % 3] == b
+    i0 = np.where(forward, a, b)
+    i1 = np.where(forward, b, a)
+    # opposite vertex: the one that is neither i0 nor i1
+    def opposite(face):
+        P = F[face]
+        mask = (P != i0[:, None]) & (P != i1[:, None])
+        return P[np.arange(len(face)), np.argmax(mask, axis=1)]
+    H = np.stack([i0, i1, opposite(f0), opposite(f1)], axis=1).astype(np.int64)
+    return H, inner.astype(np.int64), topo.edges
+
+
+def dihedral(X: np.ndarray, H: np.ndarray) -> np.ndarray:
+    """Signed hinge angles (0 flat, positive convex for outward normals), ``(H,)``."""
+    x0, x1, x2, x3 = (X[H[:, k]] for k in range(4))
+    e = x1 - x0
+    n0 = np.cross(e, x2 - x0)  # face (x0, x1, x2)
+    n1 = np.cross(x3 - x0, e)  # face (x1, x0, x3)
+    le = np.linalg.norm(e, axis=1)
+    s = np.einsum("ij,ij->i", np.cross(n0, n1), e) / np.where(le > 0, le, 1.0)
+    c = np.einsum("ij,ij->i", n0, n1)
+    return np.arctan2(s, c)
+
+
+def dihedral_gradient(X: np.ndarray, H: np.ndarray) -> np.ndarray:
+    """``d theta / d x`` for the four hinge vertices, ``(H, 4, 3)`` (Bridson et al. 2003)."""
+    x0, x1, x2, x3 = (X[H[:, k]] for k in range(4))
+    e = x1 - x0
+    le2 = np.einsum("ij,ij->i", e, e)
+    le = np.sqrt(le2)
+    n0 = np.cross(e, x2 - x0)
+    n1 = np.cross(x3 - x0, e)
+    a0 = np.einsum("ij,ij->i", n0, n0)  # (2 A0)^2
+    a1 = np.einsum("ij,ij->i", n1, n1)
+    # -n/h = -(n_hat) |e| / (2A) = -n_unnorm |e| / (2A)^2
+    g2 = -(le / np.maximum(a0, 1e-300))[:, None] * n0
+    g3 = -(le / np.maximum(a1, 1e-300))[:, None] * n1
+    s0 = (np.einsum("ij,ij->i", x2 - x0, e) / le2)[:, None]  # projection parameter of x2 on the edge
+    s1 = (np.einsum("ij,ij->i", x3 - x0, e) / le2)[:, None]
+    g0 = -(1.0 - s0) * g2 - (1.0 - s1) * g3
+    g1 = -s0 * g2 - s1 * g3
+    return np.stack([g0, g1, g2, g3], axis=1)
+
+
+def tet_volumes(X: np.ndarray, F: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    a, b, c = X[F[:, 0]] - origin, X[F[:, 1]] - origin, X[F[:, 2]] - origin
+    return np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0
+
+
+def tet_volume_gradient(X: np.ndarray, F: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """``d v_f / d x`` for the three face vertices, ``(m, 3, 3)``."""
+    a, b, c = X[F[:, 0]] - origin, X[F[:, 1]] - origin, X[F[:, 2]] - origin
+    return np.stack([np.cross(b, c), np.cross(c, a), np.cross(a, b)], axis=1) / 6.0
+
+
+def shell_model(V0: np.ndarray, F: np.ndarray, origin: np.ndarray | None = None) -> ShellModel:
+    """Precompute the rest state (``V0`` ideally in unit-box coordinates)."""
+    V0 = np.asarray(V0, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    H, he, edges = hinges_of(F)
+    L = np.linalg.norm(V0[edges[:, 1]] - V0[edges[:, 0]], axis=1)
+    # hinges folded nearly flat onto themselves at rest (|Theta| > 150 deg: slivers of scans or
+    # decimation) have an unstable normal; a tiny move flips them through 180 deg.  They carry
+    # no meaningful bending and are left out of the bending term.
+    keep = np.abs(dihedral(V0, H)) < np.radians(150.0)
+    H, he = H[keep], he[keep]
+    topo_faces = edge_topology(F)
+    fa = face_areas(V0, F)
+    ef = topo_faces.edge_faces[he]
+    A_e = fa[ef[:, 0]] + fa[ef[:, 1]]
+    # L^2 / A_e explodes on sliver triangles (scans, decimated meshes) and makes the bending
+    # term dominate there; bound it at 5x its median (all equal on a regular mesh).
+    lh = L[he]
+    if len(A_e):
+        ratio = lh ** 2 / np.maximum(A_e, 1e-300)
+        cap = 5.0 * float(np.median(ratio))
+        A_e = np.maximum(A_e, lh ** 2 / cap)
+    o = V0.mean(axis=0) if origin is None else np.asarray(origin, dtype=np.float64)
+    Vf = tet_volumes(V0, F, o)
+    Vtot = float(Vf.sum())
+    return ShellModel(F=F, n=len(V0), edges=edges, L=L, hinges=H, hinge_edge=he, Theta=dihedral(V0, H),
+                      A_e=A_e, origin=o, Vf=Vf, V=Vtot)
+
+
+@dataclass(frozen=True)
+class EnergyWeights:
+    """Per-step weights: per-edge stretch and bend stiffness, volume weight, landmark weight."""
+
+    k_stretch: np.ndarray  # (E,)
+    k_bend: np.ndarray  # (E,), indexed by edge (hinges pick their edge)
+    nu: float
+    landmark: float | np.ndarray  # scalar or one weight per handle
+    volume_mode: str = "faces"
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def residuals(model: ShellModel, X: np.ndarray, w: EnergyWeights, handles: np.ndarray, targets: np.ndarray,
+              *, jacobian: bool = True, hard: bool = False) -> tuple[np.ndarray, sp.csr_matrix | None, dict]:
+    """Residual vector ``r`` (``E = |r|^2 / 2``), its Jacobian over all ``3 n`` coordinates and
+    the energy of each term.
+
+    The global-volume residual (if any) is the last row of ``J`` and is dense; ``terms``
+    then holds ``"dense_row"`` so that the solver can treat it as a rank-one update instead of
+    filling ``J^T J``.
+
+    Coordinates are ordered ``x0, y0, z0, x1, ...``.  With ``hard=True`` the landmark
+    residuals are omitted (the caller keeps the handles at their targets).
+    """
+    F, E, Hg = model.F, model.edges, model.hinges
+    parts_r, rows, cols, vals = [], [], [], []
+    off = 0
+    terms = {}
+
+    # stretch (4.61)
+    d = X[E[:, 1]] - X[E[:, 0]]
+    l = np.linalg.norm(d, axis=1)
+    cs = np.sqrt(w.k_stretch) / model.L
+    r = cs * (l - model.L)
+    parts_r.append(r)
+    terms["stretch"] = 0.5 * float(r @ r)
+    if jacobian:
+        u = (cs / np.where(l > 0, l, 1.0))[:, None] * d
+        for end, sgn in ((0, -1.0), (1, 1.0)):
+            rows.append(np.repeat(off + np.arange(len(E)), 3))
+            cols.append((3 * E[:, end][:, None] + np.arange(3)).ravel())
+            vals.append((sgn * u).ravel())
+    off += len(E)
+
+    # bend (4.62)
+    if len(Hg):
+        th = dihedral(X, Hg)
+        cb = np.sqrt(w.k_bend[model.hinge_edge] * model.L[model.hinge_edge] ** 2 / model.A_e)
+        r = cb * _wrap(th - model.Theta)
+        parts_r.append(r)
+        terms["bend"] = 0.5 * float(r @ r)
+        if jacobian:
+            G = dihedral_gradient(X, Hg) * cb[:, None, None]
+            for k in range(4):
+                rows.append(np.repeat(off + np.arange(len(Hg)), 3))
+                cols.append((3 * Hg[:, k][:, None] + np.arange(3)).ravel())
+                vals.append(G[:, k].ravel())
+        off += len(Hg)
+
+    # volume (4.63) per face tetrahedron, and/or global
+    mode = w.volume_mode
+    if mode != "none" and w.nu > 0:
+        vf = tet_volumes(X, F, model.origin)
+        Vabs = abs(model.V) if model.V != 0 else 1.0
+        cv = np.sqrt(w.nu) / Vabs
+        Gv = tet_volume_gradient(X, F, model.origin) if jacobian else None
+        if mode in ("faces", "both"):
+            r = cv * (vf - model.Vf)
+            parts_r.append(r)
+            terms["volume_faces"] = 0.5 * float(r @ r)
+            if jacobian:
+                for k in range(3):
+                    rows.append(np.repeat(off + np.arange(len(F)), 3))
+                    cols.append((3 * F[:, k][:, None] + np.arange(3)).ravel())
+                    vals.append((cv * Gv[:, k]).ravel())
+            off += len(F)
+        if mode in ("global", "both"):
+            r = np.array([cv * (vf.sum() - model.V)])
+            parts_r.append(r)
+            terms["volume_global"] = 0.5 * float(r @ r)
+            if jacobian:
+                gv = np.zeros((model.n, 3))
+                for k in range(3):
+                    np.add.at(gv, F[:, k], Gv[:, k])
+                rows.append(np.full(3 * model.n, off))
+                cols.append(np.arange(3 * model.n))
+                vals.append(cv * gv.ravel())
+            terms["dense_row"] = off
+            off += 1
+
+    # landmarks (4.64)
+    if not hard and len(handles):
+        cl = np.sqrt(np.broadcast_to(np.asarray(w.landmark, dtype=np.float64), (len(handles),)))
+        r = (cl[:, None] * (X[handles] - targets)).ravel()
+        parts_r.append(r)
+        terms["landmarks"] = 0.5 * float(r @ r)
+        if jacobian:
+            rows.append(off + np.arange(3 * len(handles)))
+            cols.append((3 * handles[:, None] + np.arange(3)).ravel())
+            vals.append(np.repeat(cl, 3))
+        off += 3 * len(handles)
+
+    rvec = np.concatenate(parts_r)
+    J = None
+    if jacobian:
+        J = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(off, 3 * model.n))
+    return rvec, J, terms
+
+
+def energy(model: ShellModel, X: np.ndarray, w: EnergyWeights, handles: np.ndarray, targets: np.ndarray,
+           hard: bool = False) -> float:
+    r, _, _ = residuals(model, X, w, handles, targets, jacobian=False, hard=hard)
+    return 0.5 * float(r @ r)
+
+
+class SPDFactor:
+    """Sparse Cholesky factor of an SPD matrix (CHOLMOD via cholespy; SuperLU as a fallback)."""
+
+    def __init__(self, A: sp.spmatrix):
+        A = sp.csr_matrix(A)
+        A.sort_indices()
+        self.n = A.shape[0]
+        self._chol = None
+        try:
+            from cholespy import CholeskySolverD, MatrixType
+
+            self._chol = CholeskySolverD(self.n, A.indptr.astype(np.int32), A.indices.astype(np.int32),
+                                         A.data.astype(np.float64), MatrixType.CSR)
+        except (ImportError, ValueError, RuntimeError):
+            from scipy.sparse.linalg import splu
+
+            self._lu = splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A")
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        b = np.ascontiguousarray(b, dtype=np.float64)
+        if self._chol is None:
+            return self._lu.solve(b)
+        x = np.zeros_like(b)
+        self._chol.solve(b, x)
+        return x
+
+
+class StepSolver:
+    """Solves the damped Gauss-Newton systems ``(A + c c^T + mu D) dx = b`` of one step.
+
+    Factorising ``J^T J`` costs far more than the rest of an iteration (the bending stencil
+    couples two rings of vertices), while the matrix changes little between iterations of one
+    step.  So it is factorised once and then used as the preconditioner of conjugate gradients
+    on the current matrix (``c`` is the dense global-volume row, applied as a rank-one
+    product); when CG needs more than ``max_cg`` iterations the current matrix is factorised
+    anew.  The first solve after a factorisation is exact up to the rank-one term.
+    """
+
+    def __init__(self, rtol: float = 1e-4, max_cg: int = 30):
+        self.factor: SPDFactor | None = None
+        self.rtol = rtol
+        self.max_cg = max_cg
+        self.factorisations = 0
+        self.cg_iterations = 0
+
+    def solve(self, A: sp.csr_matrix, c: np.ndarray | None, b: np.ndarray) -> np.ndarray:
+        from scipy.sparse.linalg import LinearOperator, cg
+
+        n = A.shape[0]
+        if c is None:
+            op = A
+        else:
+            op = LinearOperator((n, n), matvec=lambda x: A @ x + c * (c @ x), dtype=np.float64)
+        for attempt in range(2):
+            if self.factor is None:
+                self.factor = SPDFactor(A)
+                self.factorisations += 1
+            M = LinearOperator((n, n), matvec=self.factor.solve, dtype=np.float64)
+            count = [0]
+
+            def cb(_):
+                count[0] += 1
+
+            x0 = self.factor.solve(b)
+            x, info = cg(op, b, x0=x0, rtol=self.rtol, atol=0.0, maxiter=self.max_cg, M=M, callback=cb)
+            self.cg_iterations += count[0]
+            if info == 0 and np.isfinite(x).all():
+                return x
+            self.factor = None  # stale preconditioner: factorise the current matrix
+        return x
+
+
+@dataclass(frozen=True)
+class SolveInfo:
+    energies: list  # energy after each accepted iteration (first entry: start)
+    iterations: int
+    factorisations: int
+    cg_iterations: int
+    converged: bool
+    terms: dict  # final energy per term
+
+
+def _volume_gradient(model: ShellModel, X: np.ndarray) -> np.ndarray:
+    """Gradient of the enclosed volume, flattened ``(3 n,)``."""
+    Gv = tet_volume_gradient(X, model.F, model.origin)
+    gv = np.zeros((model.n, 3))
+    for k in range(3):
+        np.add.at(gv, model.F[:, k], Gv[:, k])
+    return gv.reshape(-1)
+
+
+def minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.ndarray, targets: np.ndarray, *,
+             hard: bool = False, max_iterations: int = 30, tolerance: float = 1e-5, step_tolerance: float = 1e-6,
+             damping: float = 1e-4, solver: StepSolver | None = None,
+             keep_volume: bool = False, volume_tolerance: float = 1e-4) -> tuple[np.ndarray, SolveInfo]:
+    """Levenberg-Marquardt on ``E = |r|^2 / 2`` from ``X0``.
+
+    Each iteration solves ``(J^T J + mu diag(J^T J)) dx = -J^T r`` (Marquardt's scaling) by
+    sparse Cholesky; a step that does not lower the energy is rejected and ``mu`` raised ten
+    times, an accepted one lowers ``mu`` three times.  Stops when the relative energy decrease
+    falls below ``tolerance`` or the largest vertex move below ``step_tolerance`` (the thesis'
+    "difference in deformation" threshold).  With ``hard=True`` the handles are fixed at
+    ``targets`` and only the other vertices are unknowns.
+
+    ``keep_volume`` adds the enclosed volume as a hard constraint (for closed meshes): every
+    step solves the linearised KKT system (the Gauss-Newton step plus the least-cost correction
+    ``A^-1 grad v`` that keeps ``grad v . dx = V - v``) and the nonlinear remainder is removed
+    along the same direction until ``|v - V| <= volume_tolerance |V|``.
+    The soft terms (4.63) alone let the volume drift by several percent when the landmark
+    weight is large.
+    """
+    X = np.array(X0, dtype=np.float64, copy=True)
+    handles = np.asarray(handles, dtype=np.int64)
+    if hard and len(handles):
+        X[handles] = targets
+        free_v = np.setdiff1d(np.arange(model.n), handles)
+    else:
+        free_v = np.arange(model.n)
+    free = (3 * free_v[:, None] + np.arange(3)).ravel()
+    r, J, terms = residuals(model, X, w, handles, targets, hard=hard)
+    Ecur = 0.5 * float(r @ r)
+    energies = [Ecur]
+    mu = damping
+    solver = solver or StepSolver()
+    converged = False
+    it = 0
+    while it < max_iterations:
+        it += 1
+        Jf = J[:, free].tocsr()
+        g = Jf.T @ r
+        dense = terms.get("dense_row")
+        if dense is not None:  # J^T J = Js^T Js + c c^T: keep the dense rank-one part aside
+            c = Jf[dense].toarray().ravel()
+            keep = np.ones(Jf.shape[0], dtype=bool)
+            keep[dense] = False
+            Js = Jf[keep]
+        else:
+            c, Js = None, Jf
+        A = (Js.T @ Js).tocsr()
+        diag = A.diagonal() + (c * c if c is not None else 0.0)
+        dscale = np.maximum(diag, 1e-12 * max(diag.max(), 1e-300))
+        accepted = False
+        if keep_volume:
+            vgrad = _volume_gradient(model, X)[free]
+            vgap = model.V - float(tet_volumes(X, model.F, model.origin).sum())
+        for _ in range(12):
+            Ad = (A + sp.diags(mu * dscale)).tocsr()
+            dx = solver.solve(Ad, c, -g)
+            if keep_volume:  # linearised KKT step: the least-cost correction that keeps v(x) = V
+                y = solver.solve(Ad, c, vgrad)
+                dx = dx + y * (vgap - vgrad @ dx) / float(vgrad @ y)
+            Xn = X.copy()
+            Xn.reshape(-1)[free] += dx
+            if keep_volume:
+                for _k in range(3):  # nonlinear remainder, along the same direction
+                    vn = float(tet_volumes(Xn, model.F, model.origin).sum())
+                    if abs(vn - model.V) <= volume_tolerance * abs(model.V):
+                        break
+                    gn = _volume_gradient(model, Xn)[free]
+                    Xn.reshape(-1)[free] += y * (model.V - vn) / float(gn @ y)
+            rn, _, _ = residuals(model, Xn, w, handles, targets, jacobian=False, hard=hard)
+            En = 0.5 * float(rn @ rn)
+            if np.isfinite(En) and En <= Ecur:
+                accepted = True
+                break
+            mu *= 10.0
+        if not accepted:
+            converged = True  # no descent possible at this damping: a (local) minimum
+            break
+        mu = max(mu / 3.0, 1e-9)
+        step = float(np.abs(dx).max()) if len(dx) else 0.0
+        decrease = Ecur - En
+        X = Xn
+        r, J, terms = residuals(model, X, w, handles, targets, hard=hard)
+        Ecur = 0.5 * float(r @ r)
+        energies.append(Ecur)
+        if decrease <= tolerance * max(energies[-2], 1e-300) or step < step_tolerance:
+            converged = True
+            break
+    return X, SolveInfo(energies=energies, iterations=it, factorisations=solver.factorisations,
+                        cg_iterations=solver.cg_iterations, converged=converged, terms=terms)
