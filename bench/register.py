@@ -9,8 +9,9 @@ Run from the repository root::
 Cases (the meshes come from ``<repo>/../shared/data``, never copied into the repo):
 
 * ``hellidropter``: the thesis scans Hellidropter1 -> Hellidropter2 (no ground truth, no
-  landmarks shipped: 10 landmarks by farthest-point sampling on the template, target point =
-  closest target point; the two scans share a frame).  Compared with thesis Table 5.4.
+  landmarks shipped: 10 farthest-point samples on the template paired with their closest
+  target points stand in for the thesis' 10 hand-picked ones; they are approximate, so this
+  case runs with ``final_landmark_weight=0``).  Compared with thesis Table 5.4 (Hausdorff 0.0353).
 * ``tosca-<shape>``: TOSCA 5k remeshes (each pose its own connectivity), ground truth from the
   ``.vts`` files (line k of A.vts corresponds to line k of B.vts, 1-based ids).
 * ``pcow-<size>``: the elastic cow, pose 1 -> pose 50 (same connectivity, so vertex i <-> i is
@@ -138,9 +139,13 @@ def case_tosca(shape: str, a: str, b: str) -> dict:
 def case_hellidropter() -> dict:
     a = load_mesh(DATA / "thesis-scans/Hellidropter1.obj")
     b = load_mesh(DATA / "thesis-scans/Hellidropter2.obj")
+    # stand-in for the thesis' 10 hand-picked landmarks: farthest-point samples on the template,
+    # each paired with its closest target point (the scans share a frame).  Where the pose moved a
+    # part (the rotated blades) such a pair is wrong, so the landmark weight fades to 0 here.
     li = fps(a.V, 10)
     lt = SurfaceIndex(b.V, b.F).query(a.V[li]).points
-    return dict(Vs=a.V, Fs=a.F, Vt=b.V, Ft=b.F, li=li, lt=lt, gt_idx=None, gt=None)
+    return dict(Vs=a.V, Fs=a.F, Vt=b.V, Ft=b.F, li=li, lt=lt, gt_idx=None, gt=None,
+                options={"final_landmark_weight": 0.0, "landmark_weight": 1.0})
 
 
 CASES = {
@@ -165,7 +170,8 @@ OPTIONS: dict = {}
 
 
 def run_ours(c: dict):
-    res = register(c["Vs"], c["Fs"], c["Vt"], c["Ft"], c["li"], c["lt"], options=NricpOptions(**OPTIONS),
+    opts = {**c.get("options", {}), **OPTIONS}
+    res = register(c["Vs"], c["Fs"], c["Vt"], c["Ft"], c["li"], c["lt"], options=NricpOptions(**opts),
                    compute_metrics=False)
     return res.V, res.seconds, res
 

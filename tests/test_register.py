@@ -69,6 +69,23 @@ def test_smooth_deformation_of_remeshed_sphere_recovered(sphere_case):
     assert res.hausdorff < 0.01 and res.chamfer < 0.003
     assert len(res.history) == len(NricpOptions().stiffness) and res.iterations == len(res.energies)
     assert all(h.shape == Vs.shape for h in res.history)
+    again = register(Vs, Fs, Vt, Ft, li, gt[li], compute_metrics=False)
+    assert np.array_equal(again.V, res.V)  # deterministic, bit for bit
+
+
+def test_coarse_to_fine_matches_full_resolution():
+    src = trimesh.creation.icosphere(4)  # 5120 faces
+    tgt = trimesh.creation.uv_sphere(count=[48, 48])
+    Vs, Fs = np.asarray(src.vertices), np.asarray(src.faces)
+    Vt, Ft = bend(np.asarray(tgt.vertices)), np.asarray(tgt.faces)
+    gt = bend(Vs)
+    li = fps(Vs, 12)
+    full = register(Vs, Fs, Vt, Ft, li, gt[li], options=NricpOptions(coarse_faces=None), compute_metrics=False)
+    fast = register(Vs, Fs, Vt, Ft, li, gt[li], options=NricpOptions(coarse_faces=1200), compute_metrics=False)
+    e_full = correspondence_error(full.V, gt)["mean"]
+    e_fast = correspondence_error(fast.V, gt)["mean"]
+    assert fast.solver["coarse_faces"] <= 1300 and len(fast.history) == len(NricpOptions().stiffness)
+    assert e_fast < 0.01 and e_fast < 1.2 * e_full
 
 
 def test_rotated_and_translated_target_registers_as_well(sphere_case):

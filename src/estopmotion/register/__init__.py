@@ -22,7 +22,7 @@ import numpy as np
 from ..errors import LandmarkError, MeshError, OptionError
 from ..geometry import UnitBox
 from ..progress import ProgressFn
-from .nricp import NricpOptions, NricpTrace, _TargetSurface, nricp
+from .nricp import NricpOptions, NricpTrace, _TargetSurface, multires_nricp
 from .rigid import apply_transform, rigid_icp, similarity_transform
 
 __all__ = ["NricpOptions", "RegistrationResult", "register", "register_meshes", "similarity_transform",
@@ -36,13 +36,15 @@ class RegistrationResult:
     Attributes:
         V: ``(n, 3)`` registered source vertices.
         history: pose after every outer (stiffness) step: the thesis' in-between poses.
-        energies: NRICP energy (5.5) after every inner iteration (unit box).
-        iterations: total inner iterations.
+        energies: NRICP energy (5.5) after every inner iteration (unit box); with the
+            coarse-to-fine pass, the coarse run's energies come first.
+        iterations: total inner iterations (coarse + full resolution).
         seconds: wall-clock time of alignment + NRICP (metrics excluded).
         landmark_residual: mean landmark distance, target unit box.
         hausdorff, chamfer: symmetric surface distances to the target, target unit box.
         alignment: 4x4 similarity applied to the source before NRICP (identity with V_init).
-        level_iterations: inner iterations per stiffness level.
+        level_iterations: inner iterations per stiffness level (coarse levels, then the
+            full-resolution ones when ``coarse_faces`` applied).
         accepted_fraction: share of vertices with an accepted correspondence, per level.
         solver: sparse-solver statistics (backend, factorizations, PCG iterations).
     """
@@ -150,7 +152,7 @@ def register(source_V, source_F, target_V, target_F, src_idx, tgt_points, *,
             raise OptionError(f"V_init must be {Vs.shape} finite positions, got {V_start.shape}")
         T = np.eye(4)
     box = UnitBox.of(Vt)
-    tr: NricpTrace = nricp(box.to_unit(V_start), Fs, box.to_unit(Vt), Ft, src_idx, box.to_unit(tgt_points),
+    tr: NricpTrace = multires_nricp(box.to_unit(V_start), Fs, box.to_unit(Vt), Ft, src_idx, box.to_unit(tgt_points),
                            options, vertex_stiffness=vertex_stiffness, progress=progress)
     V = box.from_unit(tr.V)
     seconds = time.perf_counter() - t0

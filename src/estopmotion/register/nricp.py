@@ -33,7 +33,6 @@ mapping from and to scan units.
 """
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -89,6 +88,14 @@ class NricpOptions:
             idea of thesis Algorithm 3, "deform towards the landmarks first", done with the
             NRICP stiffness itself).  0 is Amberg's algorithm.
         rigid_icp: refine the landmark Procrustes alignment by similarity ICP first.
+        coarse_faces: speed-up for big templates (not in Amberg/the thesis): when the template
+            has more than twice this many faces, the whole schedule first runs on a copy
+            decimated to ``coarse_faces`` faces; its displacement field is carried to the full
+            template (barycentric interpolation) and only the last ``fine_steps`` stiffness
+            levels run at full resolution, starting from there.  The stiff levels only move
+            the template smoothly, which a coarse copy represents well; the inverse-length
+            edge weights keep the stiffness' meaning across resolutions.  None: always full.
+        fine_steps: stiffness levels re-run on the full template after the coarse pass.
         solver: sparse backend ("cholmod", "cholespy", "splu"); None picks the fastest one
             installed (see :mod:`estopmotion.register.solve`).
     """
@@ -106,6 +113,8 @@ class NricpOptions:
     tol: float = 1e-3
     landmark_only_steps: int = 0
     rigid_icp: bool = False
+    coarse_faces: int | None = 8000
+    fine_steps: int = 2
     solver: str | None = None
 
     def validate(self) -> None:
@@ -136,6 +145,10 @@ class NricpOptions:
             raise OptionError(f"max_inner must be >= 1, got {self.max_inner}")
         if not self.tol > 0:
             raise OptionError(f"tol must be positive, got {self.tol}")
+        if self.coarse_faces is not None and int(self.coarse_faces) < 100:
+            raise OptionError(f"coarse_faces must be at least 100 (or None), got {self.coarse_faces}")
+        if not 1 <= int(self.fine_steps) <= len(a):
+            raise OptionError(f"fine_steps must be in 1..{len(a)}, got {self.fine_steps}")
         if self.solver is not None and self.solver not in available_backends():
             raise OptionError(f"solver {self.solver!r} is not available (have {', '.join(available_backends())})")
 
@@ -356,3 +369,64 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
              "pcg_iterations": solver.pcg_iterations, "solves": solver.solves,
              "solve_seconds": round(solver.t_total, 4)}
     return NricpTrace(P, history, energies, total, level_its, accepted, stats)
+
+
+def multires_nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
+                   src_idx: np.ndarray, tgt_points: np.ndarray, options: NricpOptions = NricpOptions(), *,
+                   vertex_stiffness: np.ndarray | None = None, progress: ProgressFn | None = None) -> NricpTrace:
+    """:func:`nricp`, coarse-to-fine when the template is big (see ``NricpOptions.coarse_faces``).
+
+    Same inputs and output as :func:`nricp`; small templates go straight to it.
+    """
+    import dataclasses
+
+    options.validate()
+    if options.coarse_faces is None or len(F) <= 2 * int(options.coarse_faces):
+        return nricp(V0, F, Vt, Ft, src_idx, tgt_points, options, vertex_stiffness=vertex_stiffness,
+                     progress=progress)
+    import fast_simplification
+    from scipy.spatial import cKDTree
+
+    V0 = np.ascontiguousarray(V0, dtype=np.float64)
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    src_idx = np.asarray(src_idx, dtype=np.int64)
+    tgt_points = np.asarray(tgt_points, dtype=np.float64)
+    Vc, Fc = fast_simplification.simplify(V0, F, target_reduction=1.0 - int(options.coarse_faces) / len(F))
+    Vc, Fc = np.ascontiguousarray(Vc, dtype=np.float64), np.ascontiguousarray(Fc, dtype=np.int64)
+    _, lc = cKDTree(Vc).query(V0[src_idx])  # landmark -> nearest coarse vertex (first one wins)
+    lc_u, first = np.unique(lc, return_index=True)
+    ks_c = None
+    if vertex_stiffness is not None:
+        ks_c = np.asarray(vertex_stiffness, dtype=np.float64)[cKDTree(V0).query(Vc)[1]]
+    target = _TargetSurface(Vt, Ft)
+    k = int(options.fine_steps)
+    L = len(options.stiffness)
+
+    def coarse_progress(done, total, msg):
+        report(progress, done, L + k, f"coarse ({len(Fc)} faces) {msg}")
+
+    # the coarse vertex sits a little off the landmark vertex: shift its target by that offset
+    tgt_c = tgt_points[first] + (Vc[lc_u] - V0[src_idx[first]])
+    trc = nricp(Vc, Fc, Vt, Ft, lc_u, tgt_c, dataclasses.replace(options, coarse_faces=None),
+                vertex_stiffness=ks_c, progress=coarse_progress, target=target)
+    cp = SurfaceIndex(Vc, Fc).query(V0)  # each full vertex on the coarse template
+
+    def transfer(Pc: np.ndarray) -> np.ndarray:
+        disp = (Pc - Vc)[Fc[cp.faces]]
+        return V0 + (disp * cp.barycentric[:, :, None]).sum(axis=1)
+
+    betas = options.landmark_schedule()
+    fine = dataclasses.replace(options, stiffness=tuple(options.stiffness[L - k:]),
+                               landmark_weight=tuple(float(b) for b in betas[L - k:]),
+                               landmark_only_steps=0, coarse_faces=None)
+
+    def fine_progress(done, total, msg):
+        report(progress, L + done, L + k, f"full ({len(F)} faces) {msg}")
+
+    trf = nricp(transfer(trc.V), F, Vt, Ft, src_idx, tgt_points, fine, vertex_stiffness=vertex_stiffness,
+                progress=fine_progress, target=target)
+    history = [transfer(h) for h in trc.history[: L - k]] + list(trf.history)
+    return NricpTrace(trf.V, history, list(trc.energies) + list(trf.energies), trc.iterations + trf.iterations,
+                      list(trc.level_iterations) + list(trf.level_iterations),
+                      list(trc.accepted_fraction[: L - k]) + list(trf.accepted_fraction),
+                      {"coarse_faces": int(len(Fc)), "coarse": trc.solver, "full": trf.solver})

@@ -100,22 +100,26 @@ class ReusedFactorSolver:
     preconditioned by the factor of an earlier ``K`` and warm-started at ``X0``, until the
     residual is below ``rtol |B|`` or ``reduction`` times the warm start's residual (the
     NRICP inner loop iterates anyway, so each solve only has to be accurate relative to the
-    change it makes).  It re-factors, ski-rental style, once the PCG time spent since the
-    last factorisation exceeds ``refactor_ratio`` times that factorisation's cost (so the
-    total is within a small factor of the better of "always factor" and "never factor"),
-    and whenever PCG fails to converge in ``max_iter``.
+    change it makes).  It re-factors, ski-rental style, once the PCG iterations since the
+    last factorisation exceed what one factorisation costs in solves (``refactor_after``,
+    measured: ~10 solves for CHOLMOD supernodal, ~40 for cholespy), so the total stays within
+    a small factor of the better of "always factor" and "never factor"; and whenever PCG fails
+    to converge in ``max_iter``.  The policy counts iterations, not seconds, so results are
+    deterministic.
 
     Counters ``factorizations``, ``pcg_iterations`` and timings are kept for reports.
     """
 
+    REFACTOR_AFTER = {"cholmod": 10, "cholespy": 40, "splu": 20}
+
     def __init__(self, backend: str | None = None, rtol: float = 1e-8, reduction: float = 0.1,
-                 max_iter: int = 40, refactor_ratio: float = 1.0):
+                 max_iter: int = 40, refactor_after: int | None = None):
         self.backend = backend or available_backends()[0]
         self.rtol = rtol
         self.reduction = reduction
-        self._pcg_time = 0.0
+        self._pcg_its = 0
         self.max_iter = max_iter
-        self.refactor_ratio = refactor_ratio
+        self.refactor_after = refactor_after or self.REFACTOR_AFTER.get(self.backend, 20)
         self._factor: Factor | None = None
         self._symbolic = None
         self._stale = True
@@ -137,7 +141,7 @@ class ReusedFactorSolver:
         self.factorizations += 1
         self.t_factor = dt
         self._stale = False
-        self._pcg_time = 0.0
+        self._pcg_its = 0
         return dt
 
     def solve(self, K: sp.csr_matrix, B: np.ndarray, X0: np.ndarray | None = None) -> np.ndarray:
@@ -151,8 +155,8 @@ class ReusedFactorSolver:
             self._refactor(K)
             X, its2, ok = self._pcg(K, B, X)
             its += its2
-        self._pcg_time += time.perf_counter() - t0 - (self.t_factor if fresh else 0.0)
-        if self._pcg_time > self.refactor_ratio * self.t_factor:
+        self._pcg_its += its
+        if self._pcg_its > self.refactor_after:
             self._stale = True
         self.t_total += time.perf_counter() - t0
         return X
