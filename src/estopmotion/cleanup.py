@@ -372,7 +372,7 @@ def _basic(V, F):
     # faces repeating a vertex (pymeshlab's null-face test is by area only)
     ok = (F2[:, 0] != F2[:, 1]) & (F2[:, 1] != F2[:, 2]) & (F2[:, 0] != F2[:, 2])
     V2, F2 = _compact(V2, F2[ok])
-    return V2, F2, {"duplicate_vertices_merged": len(V) - len(V2) if len(V) >= len(V2) else 0}
+    return V2, F2, {"vertices_removed": int(len(V) - len(V2)), "faces_removed": int(len(F) - len(F2))}
 
 
 def _select_components(V, F, keep: str, min_faces: int):
@@ -709,15 +709,19 @@ def clean_mesh(mesh: Mesh, options: CleanOptions = CleanOptions(),
                progress: ProgressFn | None = None) -> tuple[Mesh, CleanReport]:
     """Repair, fill, orient and remesh a scan; carry its texture over.
 
-    Steps (each a :class:`CleanStep`): ``basic`` (duplicates, unreferenced, degenerate),
-    ``components`` (keep the largest or all above a size), ``non-manifold``, ``holes``,
-    ``orientation`` (coherent, then outward), ``repair`` (MeshFix on what is still not
-    watertight/manifold or self-intersects), ``remesh`` (isotropic to the face budget, or
-    decimation), ``verify`` (repair again if the remesher broke something), ``texture``.
+    Steps (each a :class:`CleanStep` with counts before/after and seconds): ``basic``
+    (duplicate/unreferenced vertices, duplicate and degenerate faces), ``components`` (keep
+    the largest by area, or all above ``min_component_faces``), then up to three rounds of
+    ``non-manifold`` / ``components`` / ``orientation`` (coherent, then outward) / ``holes``,
+    ``repair`` (MeshFix on a component the rounds left open or non-manifold), ``remesh``
+    (isotropic to the face budget; or ``decimate`` without remeshing), a light repair round
+    if the remesher pinched an edge, ``verify`` (slivers, MeshFix as the last resort),
+    ``self-intersections`` (MeshFix where it keeps the shape), ``texture``.
 
-    Returns the clean mesh (input coordinates; the input's material; per-corner UVs when the
-    input had them) and the report.  Raises :class:`MeshError` if the result is still not a
-    closed, 2-manifold, consistently outward surface, saying what is wrong.
+    Returns the clean mesh (input coordinates and units; the input's material; per-corner UVs
+    when the input had them) and the report.  The input mesh is not modified.  Raises
+    :class:`MeshError` if the result is still not a closed, 2-manifold, consistently outward
+    surface (single component with ``keep="largest"``), saying what is wrong.
     """
     options.validate()
     check_basic(mesh)
@@ -776,7 +780,7 @@ def clean_mesh(mesh: Mesh, options: CleanOptions = CleanOptions(),
     nsi = count_self_intersections(V, F)
 
     # Hausdorff (unit box, converted back): the input's kept part -> clean, and clean -> the
-    # kept part leaving out what projects onto its open boundary (the filled holes)
+    # kept part leaving out the hole fills
     d_kc = float(one_sided_distances(kept_V, kept_F, V, F).max())
     d_ci = _clean_to_input_off_fills(V, F, repaired_V, repaired_F, kept_V, kept_F)
     d_all = float(one_sided_distances(V, F, kept_V, kept_F).max())
