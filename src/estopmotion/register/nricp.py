@@ -109,7 +109,7 @@ class NricpOptions:
     reject_boundary: bool = True
     reject_crossing: bool = False
     max_distance: float | None = None
-    max_inner: int = 10
+    max_inner: int = 5
     tol: float = 1e-3
     landmark_only_steps: int = 0
     rigid_icp: bool = False
@@ -295,7 +295,9 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
         ke = 0.5 * (ks[E[:, 0]] + ks[E[:, 1]])
     if options.edge_weighting == "inverse_length":
         le = np.linalg.norm(V0[E[:, 0]] - V0[E[:, 1]], axis=1)
-        ke = ke * H_REF / np.maximum(le, 1e-9)
+        # near-zero edges (decimation, coincident scan vertices) would get huge weights and
+        # ruin the conditioning: no edge counts more than a fifth of the median length
+        ke = ke * H_REF / np.maximum(le, 0.2 * max(float(np.median(le)), 1e-12))
     pat = _Pattern(n, E, ke, options.gamma)
     target = target if target is not None else _TargetSurface(Vt, Ft)
     src_idx = np.asarray(src_idx, dtype=np.int64)

@@ -135,7 +135,14 @@ class ReusedFactorSolver:
 
     def _refactor(self, K: sp.csr_matrix) -> float:
         t = time.perf_counter()
-        self._factor = Factor(K, self.backend, self._symbolic)
+        try:
+            self._factor = Factor(K, self.backend, self._symbolic)
+        except Exception:  # CHOLMOD's supernodal pivot test is stricter: fall back to cholespy
+            if self.backend != "cholmod":
+                raise
+            self.backend, self._symbolic = "cholespy", None
+            self.refactor_after = self.REFACTOR_AFTER["cholespy"]
+            self._factor = Factor(K, self.backend)
         self._symbolic = self._factor.symbolic
         dt = time.perf_counter() - t
         self.factorizations += 1
