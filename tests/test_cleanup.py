@@ -284,6 +284,12 @@ def test_bad_options_are_rejected(kw, meshes):
         clean_mesh(Mesh(V, F), CleanOptions(**kw))
 
 
+def test_mesh_of_only_degenerate_faces_is_rejected():
+    V = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0.0]])
+    with pytest.raises(MeshError, match="non-degenerate faces"):
+        clean_mesh(Mesh(V, np.array([[0, 1, 2], [1, 2, 3], [0, 0, 1]]), path="flat.obj"))
+
+
 def test_nan_mesh_is_rejected(meshes):
     V, F = meshes.icosphere(1)
     V = V.copy()

@@ -345,16 +345,26 @@ def transfer_uvs(source: Mesh, V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray
 
 
 class _Recorder:
-    def __init__(self, progress: ProgressFn | None, total: int):
+    def __init__(self, progress: ProgressFn | None, total: int, path: str | None = None):
         self.steps: list[CleanStep] = []
         self.progress = progress
         self.total = total
+        self.path = path
 
     def run(self, name: str, tool: str, V, F, fn):
         report(self.progress, len(self.steps), self.total, name)
+        if len(F) == 0:
+            raise MeshError(f"no faces left before the cleanup step '{name}' (everything was degenerate, "
+                            "duplicate or junk)", self.path)
         before = Counts.of(V, F)
         t = time.perf_counter()
-        out = fn(V, F)
+        try:
+            out = fn(V, F)
+        except (MeshError, OptionError):
+            raise
+        except Exception as exc:  # a library refusing this input: one clear line, not a traceback
+            msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise MeshError(f"cleanup step '{name}' ({tool}) failed on this mesh: {msg}", self.path) from None
         V2, F2 = out[0], out[1]
         detail = out[2] if len(out) > 2 else {}
         self.steps.append(CleanStep(name, tool, before, Counts.of(V2, F2), round(time.perf_counter() - t, 4), detail))
@@ -728,10 +738,12 @@ def clean_mesh(mesh: Mesh, options: CleanOptions = CleanOptions(),
     t0 = time.perf_counter()
     box = g.UnitBox.of(mesh.V)
     V, F = box.to_unit(mesh.V), mesh.F.copy()
-    rec = _Recorder(progress, 14)
+    rec = _Recorder(progress, 14, mesh.path)
     keep, minf = options.keep, options.min_component_faces
 
     V, F = rec.run("basic", "pymeshlab remove duplicate/unreferenced/null", V, F, _basic)
+    if len(F) < 4:
+        raise MeshError(f"only {len(F)} non-degenerate faces: too little surface to make a closed mesh of", mesh.path)
     basic_V, basic_F = V, F
     V, F = rec.run("components", "numpy", V, F, lambda V, F: _select_components(V, F, keep, minf))
     V, F = _repair_chain(rec, V, F, keep, minf)
