@@ -148,8 +148,29 @@ def case_hellidropter() -> dict:
                 options={"final_landmark_weight": 0.0, "landmark_weight": 1.0})
 
 
+THESIS_LANDMARKS: list = []  # folder with the thesis prototype's landmark logs, if given
+
+
+def case_hellidropter_thesis() -> dict:
+    """Hellidropter1 -> Hellidropter2 with the thesis prototype's own 23 landmark pairs.
+
+    The prototype (anamariaciucanu/StopMotion3D-NRICP-v1.0, ``logs/landmarks_template.txt`` and
+    ``logs/landmarks_target.txt``, 0-based) registered Hellidropter2 (its "template", ids < 297)
+    onto Hellidropter1; the pairs are used here the other way round.  That repository carries no
+    licence, so the files are not copied into this one: pass their folder with
+    ``--thesis-landmarks DIR``.
+    """
+    a = load_mesh(DATA / "thesis-scans/Hellidropter1.obj")
+    b = load_mesh(DATA / "thesis-scans/Hellidropter2.obj")
+    d = Path(THESIS_LANDMARKS[0])
+    on_b = np.loadtxt(d / "landmarks_template.txt", dtype=np.int64)
+    on_a = np.loadtxt(d / "landmarks_target.txt", dtype=np.int64)
+    return dict(Vs=a.V, Fs=a.F, Vt=b.V, Ft=b.F, li=on_a, lt=b.V[on_b], gt_idx=None, gt=None)
+
+
 CASES = {
     "hellidropter": case_hellidropter,
+    "hellidropter-thesis-landmarks": case_hellidropter_thesis,
     "tosca-horse": lambda: case_tosca("horse", "horse0", "horse7"),
     "tosca-cat": lambda: case_tosca("cat", "cat0", "cat2"),
     "tosca-centaur": lambda: case_tosca("centaur", "centaur0", "centaur2"),
@@ -192,7 +213,7 @@ def run_trimesh(c: dict, which: str):
 def measure(c: dict, V: np.ndarray) -> dict:
     box = UnitBox.of(c["Vt"])
     d = surface_distance_report(V, c["Fs"], c["Vt"], c["Ft"], unit=box)
-    out = {"hausdorff": d["hausdorff"], "chamfer": d["chamfer"],
+    out = {"hausdorff": d["hausdorff"], "chamfer": d["chamfer"], "h_ab": d["a_to_b_max_units"] * d["unit_scale"],
            "landmark": float(np.linalg.norm(box.to_unit(V[c["li"]]) - box.to_unit(c["lt"]), axis=1).mean())}
     if c["gt"] is not None:
         e = correspondence_error(V[c["gt_idx"]], c["gt"])
@@ -221,6 +242,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cases", default=None, help="comma-separated case names (default: all)")
     ap.add_argument("--quick", action="store_true", help="skip the 100k-face case")
     ap.add_argument("--no-trimesh", action="store_true")
+    ap.add_argument("--thesis-landmarks", default=None,
+                    help="folder with the thesis prototype's landmarks_template.txt / landmarks_target.txt")
     ap.add_argument("--options", default="{}", help="NricpOptions fields as JSON, e.g. '{\"tol\": 1e-4}'")
     args = ap.parse_args(argv)
     import json
@@ -229,17 +252,26 @@ def main(argv=None) -> int:
     if not DATA.is_dir():
         print(f"shared data not found at {DATA}", file=sys.stderr)
         return 1
-    names = args.cases.split(",") if args.cases else list(CASES)
+    if args.thesis_landmarks:
+        THESIS_LANDMARKS.append(args.thesis_landmarks)
+    names = args.cases.split(",") if args.cases else [n for n in CASES if n != "hellidropter-thesis-landmarks"
+                                                       or args.thesis_landmarks]
     if args.quick:
         names = [n for n in names if not n.endswith("100k")]
     print(machine())
     hdr = ("| case | faces (template/target) | method | seconds | GT error mean % diag | GT p95 % | "
-           "Hausdorff (unit box) | landmark residual | peak RSS MB | trimesh time / ours |")
+           "Hausdorff (unit box; one-sided result->target) | landmark residual | peak RSS MB | trimesh time / ours |")
     print(hdr)
     print("|" + "---|" * 10)
     for name in names:
         c = CASES[name]()
         methods = ["ours"]
+        try:
+            import rtree  # noqa: F401  (trimesh's closest points on faces need it)
+        except ImportError:
+            if not args.no_trimesh:
+                print("trimesh comparison skipped: pip install rtree (the 'bench' extra)", file=sys.stderr)
+            args.no_trimesh = True
         if not args.no_trimesh:
             if len(c["Fs"]) <= TRIMESH_MAX_FACES:
                 methods += ["amberg", "sumner"]
@@ -258,7 +290,7 @@ def main(argv=None) -> int:
             ratio = "1" if m == "ours" else f"{sec / t_ours:.1f}x"
             label = "estopmotion" if m == "ours" else f"trimesh nricp_{m}"
             print(f"| {name} | {len(c['Fs'])}/{len(c['Ft'])} | {label} | {sec:.2f} | {gt} | {gt95} | "
-                  f"{r['hausdorff']:.4f} | {r['landmark']:.4f} | {mem:.0f} | {ratio} |", flush=True)
+                  f"{r['hausdorff']:.4f} ({r['h_ab']:.4f}) | {r['landmark']:.4f} | {mem:.0f} | {ratio} |", flush=True)
         if len(c["Fs"]) > TRIMESH_MAX_FACES and not args.no_trimesh:
             print(f"| {name} | {len(c['Fs'])}/{len(c['Ft'])} | trimesh (both) | skipped: > {TRIMESH_MAX_FACES} "
                   f"faces would take many minutes | | | | | | |", flush=True)
