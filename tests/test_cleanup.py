@@ -91,6 +91,18 @@ def test_rob_scans_come_out_clean_and_keep_their_uvs(name, clean_robs):
     assert out.FUV.shape == out.F.shape and np.isfinite(out.UV).all()
 
 
+def test_volume_method_removes_self_intersections_and_most_handles(clean_robs):
+    raw, surf, surf_rep = clean_robs[ROB[0]]
+    out, rep = clean_mesh(raw, CleanOptions(faces=2000, method="volume", voxel=0.01))
+    d = diagnose(out)
+    assert not d["problems"] and d["components"] == 1 and d["volume"] > 0
+    assert abs(out.n_faces - 2000) <= 200
+    assert rep.self_intersections == 0 and surf_rep.self_intersections > 100
+    assert d["genus"] <= 3 < surf_rep.diagnosis["genus"]
+    assert rep.hausdorff["kept_to_clean_rel"] < 0.025  # flaps inside the solid are dropped
+    assert out.has_uv and "volume" in [s.name for s in rep.steps]
+
+
 def _pca_frame(V):
     c = V.mean(axis=0)
     _, _, Vt = np.linalg.svd(V - c, full_matrices=False)
@@ -277,7 +289,7 @@ def test_uv_transfer_on_the_same_mesh_is_exact():
 
 
 @pytest.mark.parametrize("kw", [{"faces": 5}, {"faces": -100}, {"keep": "some"}, {"min_component_faces": 0},
-                                {"face_tolerance": 0.9}])
+                                {"face_tolerance": 0.9}, {"method": "voxels"}, {"voxel": 0.5}])
 def test_bad_options_are_rejected(kw, meshes):
     V, F = meshes.icosphere(1)
     with pytest.raises(OptionError):

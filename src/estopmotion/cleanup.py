@@ -17,6 +17,8 @@ Which library does what:
 - **pymeshfix** (MeshFix, Attene 2010): the robust fallback that guarantees a watertight,
   self-intersection-free single component when the filters above leave something broken
   (it keeps only the largest component, so it runs per component with ``keep="all"``).
+- **libigl** (optional ``method="volume"``): fast generalised winding number on a grid and
+  marching cubes, rebuilding a folded scan as the boundary of its solid.
 - **numpy / estopmotion.geometry**: component selection by area, outward check (signed
   volume > 0, else every face is flipped), final verification with :func:`mesh.diagnose`.
 - **estopmotion.closest** (libigl AABB): the texture transfer (:func:`transfer_uvs`);
@@ -64,6 +66,14 @@ class CleanOptions:
         max_surface_distance: remesher's reprojection tolerance as a fraction of the target
             edge length (keeps the result on the scan's surface).
         transfer_texture: carry per-corner UVs (and the material) over when the input has them.
+        method: ``"surface"`` repairs the scan's own triangles (closest to the input);
+            ``"volume"`` rebuilds the repaired surface as the boundary of its solid
+            (generalised winding number on a grid, marching cubes; Jacobson et al. 2013):
+            no self-intersections and the handles and flaps of folded scans mostly gone
+            (Rob T-pose at 2000 faces: genus 21 -> 1, 261 -> 0 intersecting faces), but flaps
+            inside the solid are dropped, so it lies farther from the raw scan (Rob: 1.4-2.7 %
+            of the diagonal against 0.5-0.7 % for "surface"; beetle: 0.9-1.1 %).
+        voxel: grid spacing of ``method="volume"`` as a fraction of the diagonal.
     """
 
     faces: int | None = None
@@ -74,6 +84,8 @@ class CleanOptions:
     face_tolerance: float = 0.05
     max_surface_distance: float = 0.15
     transfer_texture: bool = True
+    method: Literal["surface", "volume"] = "surface"
+    voxel: float = 0.01
 
     def validate(self) -> None:
         if self.faces is not None and (not isinstance(self.faces, (int, np.integer)) or self.faces < 20):
@@ -86,6 +98,10 @@ class CleanOptions:
             raise OptionError(f"face_tolerance must be in (0, 0.5), got {self.face_tolerance}")
         if self.remesh_iterations < 1:
             raise OptionError(f"remesh_iterations must be at least 1, got {self.remesh_iterations}")
+        if self.method not in ("surface", "volume"):
+            raise OptionError(f"method must be 'surface' or 'volume', got {self.method!r}")
+        if not 0.002 <= self.voxel <= 0.05:
+            raise OptionError(f"voxel must be between 0.002 and 0.05 (fraction of the diagonal), got {self.voxel}")
         if not self.max_surface_distance > 0:
             raise OptionError(f"max_surface_distance must be positive, got {self.max_surface_distance}")
 
@@ -693,6 +709,30 @@ def _to_budget(V, F, target: int, opts: CleanOptions):
     return V2, F2, detail
 
 
+def _volumetric(V: np.ndarray, F: np.ndarray, voxel: float):
+    """The boundary of the solid the closed, oriented surface ``(V, F)`` encloses.
+
+    The generalised winding number (libigl's fast approximation, Barill et al. 2018) is 1
+    inside and 0 outside even where the surface folds through itself; marching cubes on
+    ``0.5 - w`` over a grid of spacing ``voxel * diagonal`` gives a watertight, manifold,
+    self-intersection-free surface; the largest component is kept (bubbles and flaps go).
+    """
+    import igl
+
+    h = voxel * g.bounding_box_diagonal(V)
+    lo, hi = V.min(axis=0) - 2 * h, V.max(axis=0) + 2 * h
+    n = np.ceil((hi - lo) / h).astype(int) + 1
+    xs = [lo[i] + h * np.arange(n[i]) for i in range(3)]
+    Z, Y, X = np.meshgrid(xs[2], xs[1], xs[0], indexing="ij")  # x fastest, as igl expects
+    GV = np.stack([X.ravel(), Y.ravel(), Z.ravel()], axis=1)
+    w = igl.fast_winding_number(V, F, GV)
+    MV, MF, _ = igl.marching_cubes(0.5 - w, GV, int(n[0]), int(n[1]), int(n[2]), 0.0)
+    MV, MF, _ = _basic(np.asarray(MV, dtype=np.float64), np.asarray(MF, dtype=np.int64))
+    MV, MF, _ = _select_components(MV, MF, "largest", 1)
+    MF, _ = _orient_outward(MV, MF)
+    return MV, MF, {"grid": [int(x) for x in n], "voxel": float(h)}
+
+
 def _repair_chain(rec: "_Recorder", V, F, keep: str, minf: int, rounds: int = 3, tag: str = "",
                   nm_method: str = "Remove Faces"):
     """non-manifold -> components -> orientation -> holes, repeated while something is left.
@@ -761,6 +801,9 @@ def clean_mesh(mesh: Mesh, options: CleanOptions = CleanOptions(),
     basic_area = g.face_areas(basic_V, basic_F)
     kept_area_fraction = float(basic_area[keep_mask].sum() / basic_area.sum())
     target = int(options.faces) if options.faces is not None else int(len(kept_F))
+    if options.method == "volume":
+        V, F = rec.run("volume", "libigl fast winding number + marching cubes", V, F,
+                       lambda V, F: _volumetric(V, F, options.voxel))
     V, F = rec.run("remesh" if options.remesh else "decimate",
                    "pymeshlab isotropic remeshing / quadric decimation", V, F,
                    lambda V, F: _to_budget(V, F, target, options))

@@ -19,10 +19,15 @@ from ._common import PATH, check_output_path, load_checked, progress_bar, quiet_
 @click.option("--min-component-faces", type=int, default=20, show_default=True,
               help="With --keep-all, drop components with fewer faces.")
 @click.option("--no-remesh", is_flag=True, help="Repair only; reduce to --faces by decimation, no isotropic remeshing.")
+@click.option("--volume", is_flag=True,
+              help="Rebuild the repaired scan as the boundary of its solid (winding number + marching cubes): "
+                   "no self-intersections, fewer handles, a little farther from the scan.")
+@click.option("--voxel", type=float, default=0.01, show_default=True,
+              help="Grid spacing for --volume, as a fraction of the bounding-box diagonal.")
 @click.option("--report", "report_path", type=PATH, default=None, help="Write the step report as JSON.")
 @quiet_option
 def clean(scan: Path, out: Path, faces: int | None, keep_largest: bool, min_component_faces: int,
-          no_remesh: bool, report_path: Path | None, quiet: bool) -> int:
+          no_remesh: bool, volume: bool, voxel: float, report_path: Path | None, quiet: bool) -> int:
     """Clean SCAN into a closed, 2-manifold, outward, single-component mesh.
 
     Removes duplicate/unreferenced/degenerate elements and junk components, repairs
@@ -38,7 +43,8 @@ def clean(scan: Path, out: Path, faces: int | None, keep_largest: bool, min_comp
     if out.resolve() == scan.resolve():
         raise OptionError("--out must not overwrite the input scan", str(out))
     opts = CleanOptions(faces=faces, keep="largest" if keep_largest else "all",
-                        min_component_faces=min_component_faces, remesh=not no_remesh)
+                        min_component_faces=min_component_faces, remesh=not no_remesh,
+                        method="volume" if volume else "surface", voxel=voxel)
     opts.validate()
     mesh = load_checked(scan)
     with progress_bar("clean", quiet) as cb:
