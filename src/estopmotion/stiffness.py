@@ -280,7 +280,7 @@ class StiffnessOptions:
     k_min: float = 1.0
     k_max: float = 100.0
     q: float = 2.0
-    gauss_scale: float = 1.0
+    gauss_scale: float = 0.2
     threshold_in: float = 0.4
     threshold_out: float = 0.1
     radial_exponent: float = 2.0

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import LandmarkError, MeshError, OptionError
-from ..geometry import UnitBox, edge_topology, face_areas
+from ..geometry import UnitBox, boundary_loops, edge_topology, face_areas
 from ..progress import ProgressFn, report
 from ..stiffness import THESIS, Material, StiffnessOptions, edge_stiffness, landmark_distances, vertex_stiffness
 from . import thinshell
@@ -40,8 +40,9 @@ class DeformOptions:
             term plus the global one, which is what keeps the enclosed volume within 1 %),
             ``none``.
         landmark_factor: landmark weight = factor x max stiffness (4.64; thesis tried 1-1000).
-        keep_volume: hold the enclosed volume of a closed mesh fixed as a hard constraint (a
-            projection after every Gauss-Newton step); ignored for open meshes.
+        keep_volume: hold the enclosed volume fixed as a hard constraint (a KKT step in every
+            Gauss-Newton iteration); for closed meshes and meshes with small holes (at most 1 %
+            of the edges on a boundary), ignored for open surfaces.
         landmark_spread: soft landmarks pull the vertices within this many mean edge lengths of
             the landmark along with it (weight falling off as ``(1 - (d / r)^2)^2``), so that a
             strong single-vertex pull does not raise a spike (the thesis' "spike effects" and
@@ -55,7 +56,10 @@ class DeformOptions:
         material: Ludwik constants (E, sigma0, alpha, m); see :mod:`estopmotion.stiffness`.
         k_min, k_max: landmark stiffness range (thesis 1 and 100).
         weight_exponent: q of the IDW / Gauss weights (thesis 2).
-        gauss_scale: the Gaussian's length in unit-box units (the thesis has none: 1).
+        gauss_scale: the Gaussian's length in unit-box units.  The thesis writes (4.59) without
+            one, i.e. 1 unit-box side, over which exp(-d^2) is nearly flat and "local" Gauss
+            stiffness is almost global (its Tables 4.5/4.6 are close to the global ones); 0.2
+            by default.
         max_iterations, tolerance: Levenberg-Marquardt limits per step.
     """
 
@@ -76,7 +80,7 @@ class DeformOptions:
     k_min: float = 1.0
     k_max: float = 100.0
     weight_exponent: float = 2.0
-    gauss_scale: float = 1.0
+    gauss_scale: float = 0.2
     max_iterations: int = 30
     tolerance: float = 1e-5
 
@@ -147,6 +151,47 @@ class DeformResult:
     @property
     def steps_done(self) -> int:
         return len(self.history)
+
+
+def _cap_volume(X: np.ndarray, loops: list, origin: np.ndarray) -> float:
+    """Signed volume (about ``origin``) of fan caps closing the boundary loops."""
+    total = 0.0
+    for lp in loops:
+        c = X[lp].mean(axis=0)
+        a, b = X[np.roll(lp, -1)] - origin, X[lp] - origin  # reversed boundary direction
+        total += float(np.einsum("ij,ij->i", np.broadcast_to(c - origin, a.shape), np.cross(a, b)).sum() / 6.0)
+    return total
+
+
+def _biharmonic_spread(X0: np.ndarray, F: np.ndarray, h: np.ndarray):
+    """``u_h -> u`` (n, 3): handle displacements extended by the rest-pose biharmonic field.
+
+    Used as the first guess of every step with hard handles, so that Gauss-Newton does not
+    start from handles that jumped away from their neighbours.  Factorised once.
+    """
+    import scipy.sparse as sp
+
+    from ..geometry import cotangent_laplacian, mass_matrix
+    from .thinshell import SPDFactor
+
+    n = len(X0)
+    L = -cotangent_laplacian(X0, F)
+    Mi = sp.diags(1.0 / np.maximum(mass_matrix(X0, F).diagonal(), 1e-300))
+    Q = (L.T @ Mi @ L).tocsr()
+    free = np.setdiff1d(np.arange(n), h)
+    if len(free) == 0:
+        return None
+    Qff = Q[free][:, free]
+    Qfh = Q[free][:, h]
+    fac = SPDFactor(Qff + sp.identity(len(free)) * 1e-10 * float(np.abs(Qff.diagonal()).max()))
+
+    def spread(u_h: np.ndarray) -> np.ndarray:
+        u = np.zeros((n, 3))
+        u[h] = u_h
+        u[free] = fac.solve(-(Qfh @ u_h))
+        return u
+
+    return spread
 
 
 def _landmark_regions(X: np.ndarray, h: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -221,7 +266,21 @@ def deform(
     E = len(model.edges)
     rest_area = face_areas(X0, F)
     rest_fold = np.abs(model.Theta) < np.pi / 2
-    closed = bool((edge_topology(F).edge_face_count == 2).all())  # a volume to keep
+    # a volume to keep: closed, or with small holes (< 1 % of the edges on a boundary), where the
+    # volume about the centroid is still that of the capped surface up to the holes' caps
+    counts = edge_topology(F).edge_face_count
+    closed = bool((counts <= 2).all() and np.count_nonzero(counts == 1) <= 0.01 * len(counts))
+    # open meshes whose whole boundary is held by hard handles (the survey bar's open, fixed
+    # end): the volume closed by caps over the boundary loops is kept, the caps following the
+    # handles
+    loops = boundary_loops(F) if (counts == 1).any() else []
+    capped = bool(loops) and options.hard_handles and bool(np.isin(np.concatenate(loops), h).all())
+    volume_mode = options.volume_mode
+    if capped:
+        closed = False
+        if volume_mode in ("global", "both"):
+            volume_mode = "faces"  # the global term is replaced by the capped hard constraint
+        V_capped0 = model.V + _cap_volume(X0, loops, model.origin)
     K = int(options.steps)
     P0 = X0[h].copy()
     sopt = options.stiffness_options() if options.stiffness != "global" else None
@@ -230,6 +289,7 @@ def deform(
     if options.hard_handles:
         region, owner, falloff = h, np.arange(len(h)), np.ones(len(h))
 
+    warm = _biharmonic_spread(X0, F, h) if options.hard_handles else None
     X = X0.copy()
     history, energies, stiff, vol, steps = [], [], [], [], []
     stopped = False
@@ -246,13 +306,25 @@ def deform(
             ks = kb = edge_stiffness(k_v, model.edges)
         report(progress, s - 1, K, f"step {s}/{K}: minimising")
         w = EnergyWeights(k_stretch=ks, k_bend=kb, nu=options.volume, landmark=gamma * falloff,
-                          volume_mode=options.volume_mode)
+                          volume_mode=volume_mode)
+        vtarget = None
+        if capped:
+            Xg = X.copy()
+            Xg[h] = goal
+            vtarget = V_capped0 - _cap_volume(Xg, loops, model.origin)
         region_goal = X[region] + (goal - X[h])[owner]
+        if warm is not None:  # smooth first guess: the handles' step displacement spread biharmonically
+            X = X + warm(goal - X[h])
         X, info = minimize(model, X, w, region, region_goal, hard=options.hard_handles, max_iterations=options.max_iterations,
-                           tolerance=options.tolerance, keep_volume=options.keep_volume and closed)
+                           tolerance=options.tolerance, keep_volume=options.keep_volume and (closed or capped),
+                           volume_target=vtarget)
         # diagnostics
         vt = float(thinshell.tet_volumes(X, F, model.origin).sum())
-        dv = (vt - model.V) / model.V if model.V != 0 else 0.0
+        if capped:
+            vt += _cap_volume(X, loops, model.origin)
+            dv = (vt - V_capped0) / V_capped0 if V_capped0 != 0 else 0.0
+        else:
+            dv = (vt - model.V) / model.V if model.V != 0 else 0.0
         ar = face_areas(X, F) / np.where(rest_area > 0, rest_area, 1.0)
         th = thinshell.dihedral(X, model.hinges)
         folded = int(np.count_nonzero((np.abs(th) > np.radians(150.0)) & rest_fold))

@@ -365,7 +365,8 @@ def _volume_gradient(model: ShellModel, X: np.ndarray) -> np.ndarray:
 def minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.ndarray, targets: np.ndarray, *,
              hard: bool = False, max_iterations: int = 30, tolerance: float = 1e-5, step_tolerance: float = 1e-6,
              damping: float = 1e-4, solver: StepSolver | None = None,
-             keep_volume: bool = False, volume_tolerance: float = 1e-4) -> tuple[np.ndarray, SolveInfo]:
+             keep_volume: bool = False, volume_tolerance: float = 1e-4,
+             volume_target: float | None = None) -> tuple[np.ndarray, SolveInfo]:
     """Levenberg-Marquardt on ``E = |r|^2 / 2`` from ``X0``.
 
     Each iteration solves ``(J^T J + mu diag(J^T J)) dx = -J^T r`` (Marquardt's scaling) by
@@ -378,7 +379,9 @@ def minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.nd
     ``keep_volume`` adds the enclosed volume as a hard constraint (for closed meshes): every
     step solves the linearised KKT system (the Gauss-Newton step plus the least-cost correction
     ``A^-1 grad v`` that keeps ``grad v . dx = V - v``) and the nonlinear remainder is removed
-    along the same direction until ``|v - V| <= volume_tolerance |V|``.
+    along the same direction until ``|v - V| <= volume_tolerance |V|``.  ``volume_target``
+    replaces ``V`` (open meshes whose boundary is held by hard handles: the rest volume minus
+    the volume of the caps over the moved boundary).
     The soft terms (4.63) alone let the volume drift by several percent when the landmark
     weight is large.
     """
@@ -390,6 +393,14 @@ def minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.nd
     else:
         free_v = np.arange(model.n)
     free = (3 * free_v[:, None] + np.arange(3)).ravel()
+    Vgoal = model.V if volume_target is None else float(volume_target)
+    if keep_volume:  # start feasible: a first guess (warm start) may have changed the volume
+        for _ in range(5):
+            vol = float(tet_volumes(X, model.F, model.origin).sum())
+            if abs(vol - Vgoal) <= volume_tolerance * abs(Vgoal):
+                break
+            gv = _volume_gradient(model, X)[free]
+            X.reshape(-1)[free] += gv * (Vgoal - vol) / float(gv @ gv)
     r, J, terms = residuals(model, X, w, handles, targets, hard=hard)
     Ecur = 0.5 * float(r @ r)
     energies = [Ecur]
@@ -415,7 +426,7 @@ def minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.nd
         accepted = False
         if keep_volume:
             vgrad = _volume_gradient(model, X)[free]
-            vgap = model.V - float(tet_volumes(X, model.F, model.origin).sum())
+            vgap = Vgoal - float(tet_volumes(X, model.F, model.origin).sum())
         for _ in range(12):
             Ad = (A + sp.diags(mu * dscale)).tocsr()
             dx = solver.solve(Ad, c, -g)
@@ -427,10 +438,10 @@ def minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.nd
             if keep_volume:
                 for _k in range(3):  # nonlinear remainder, along the same direction
                     vn = float(tet_volumes(Xn, model.F, model.origin).sum())
-                    if abs(vn - model.V) <= volume_tolerance * abs(model.V):
+                    if abs(vn - Vgoal) <= volume_tolerance * abs(Vgoal):
                         break
                     gn = _volume_gradient(model, Xn)[free]
-                    Xn.reshape(-1)[free] += y * (model.V - vn) / float(gn @ y)
+                    Xn.reshape(-1)[free] += y * (Vgoal - vn) / float(gn @ y)
             rn, _, _ = residuals(model, Xn, w, handles, targets, jacobian=False, hard=hard)
             En = 0.5 * float(rn @ rn)
             if np.isfinite(En) and En <= Ecur:

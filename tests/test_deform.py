@@ -1,0 +1,188 @@
+"""Virtual clay (thesis 4.4): derivatives, volume keeping, locality of local stiffness, CLI."""
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from estopmotion.deform import DeformOptions, deform
+from estopmotion.deform import thinshell as ts
+from estopmotion.errors import LandmarkError, OptionError
+from estopmotion.geometry import signed_volume
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+SURVEY = DATA / "deformation-survey"
+
+
+def test_jacobian_matches_finite_differences():
+    m = trimesh.creation.icosphere(1)
+    V0, F = m.vertices.copy(), m.faces.astype(np.int64)
+    rng = np.random.default_rng(0)
+    model = ts.shell_model(V0, F)
+    X = V0 + 0.05 * rng.standard_normal(V0.shape)
+    E = len(model.edges)
+    w = ts.EnergyWeights(k_stretch=rng.uniform(1, 100, E), k_bend=rng.uniform(1, 100, E), nu=1000.0,
+                         landmark=rng.uniform(10, 100, 3), volume_mode="both")
+    h = np.array([0, 5, 9])
+    t = V0[h] + 0.1
+    r, J, _ = ts.residuals(model, X, w, h, t)
+    J = J.toarray()
+    eps = 1e-6
+    x = X.ravel()
+    Jfd = np.empty_like(J)
+    for j in range(len(x)):
+        xp, xm = x.copy(), x.copy()
+        xp[j] += eps
+        xm[j] -= eps
+        rp = ts.residuals(model, xp.reshape(-1, 3), w, h, t, jacobian=False)[0]
+        rm = ts.residuals(model, xm.reshape(-1, 3), w, h, t, jacobian=False)[0]
+        Jfd[:, j] = (rp - rm) / (2 * eps)
+    assert np.abs(J - Jfd).max() <= 1e-6 * np.abs(Jfd).max()
+    # each block separately (stretch, bend, volume, landmarks) relative to its own scale
+    nE, nH = E, len(model.hinges)
+    for lo, hi in ((0, nE), (nE, nE + nH), (nE + nH, len(r))):
+        assert np.abs(J[lo:hi] - Jfd[lo:hi]).max() <= 1e-6 * np.abs(Jfd[lo:hi]).max()
+
+
+def test_dihedral_angles_agree_with_geometry_kernel():
+    from estopmotion.geometry import dihedral_angles, edge_topology
+
+    m = trimesh.creation.icosphere(2)
+    V, F = m.vertices * [1.0, 0.7, 1.3], m.faces.astype(np.int64)
+    model = ts.shell_model(V, F)
+    ref = dihedral_angles(V, F)
+    topo = edge_topology(F)
+    pos = {e: i for i, e in enumerate(topo.interior.tolist())}
+    ref_h = ref[[pos[e] for e in model.hinge_edge.tolist()]]
+    assert np.allclose(model.Theta, ref_h, atol=1e-10)
+    assert (model.Theta > 0).all()  # convex everywhere
+
+
+def _sphere_pull(options):
+    m = trimesh.creation.icosphere(3)
+    V, F = m.vertices.copy(), m.faces.astype(np.int64)
+    top = np.flatnonzero(V[:, 2] > 0.9)
+    bot = np.flatnonzero(V[:, 2] < -0.5)
+    h = np.concatenate([top, bot])
+    pull = 0.6
+    t = V[h].copy()
+    t[: len(top), 2] += pull
+    r = deform(V, F, h, t, options=options)
+    move = np.linalg.norm(r.V - V, axis=1) / pull
+    far = V[:, 2] < 0
+    return r, V, F, top, move, far
+
+
+def test_sphere_pulled_at_its_top_deforms_locally_with_local_stiffness():
+    base = dict(landmark_factor=100.0, distance="euclidean")
+    r_g, V, F, top, mv_g, far = _sphere_pull(DeformOptions(stiffness="global", **base))
+    r_l, _, _, _, mv_l, _ = _sphere_pull(DeformOptions(stiffness="gauss", **base))
+    # the landmarks are (nearly) reached in both
+    for r in (r_g, r_l):
+        assert np.mean(r.V[top, 2] - V[top, 2]) > 0.9 * 0.6
+        assert max(abs(v) for v in r.volume_change) < 0.01  # volume within 1 % at every step
+        assert all(s.folded_edges == 0 and s.collapsed_faces == 0 for s in r.steps)
+        assert len(r.history) == 5 and np.allclose(r.history[-1], r.V)
+    # local stiffness: the far half moves less than 5 % of the pull (on average), global more
+    assert mv_l[far].mean() < 0.05
+    assert mv_g[far].mean() > 2 * mv_l[far].mean()
+    assert mv_g[far].max() > 0.2
+    # the stiffness map is soft at the pulled top and stiff at the fixed bottom
+    k = r_l.stiffness[0]
+    assert k[top].mean() < 5 and k[V[:, 2] < -0.5].mean() > 95
+
+
+def _survey(name, pct):
+    pymeshlab = pytest.importorskip("pymeshlab")
+    if not SURVEY.exists():
+        pytest.skip("shared deformation-survey data not available")
+    from scipy.spatial import cKDTree
+
+    from estopmotion.mesh import load_mesh
+
+    m = load_mesh(SURVEY / f"{name}.off")
+    sel = np.array([int(s) for s in (SURVEY / f"{name}.sel").read_text().split("\n") if s.strip() and not s.startswith("#")])
+    M = np.array([[float(x) for x in s.split()] for s in (SURVEY / f"{name}.def").read_text().split("\n")
+                  if s.strip() and not s.startswith("#")])
+    # the benchmark meshes have 10-12k faces; an isotropic remesh keeps the tests quick and the
+    # .sel statuses transfer by nearest original vertex
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(m.V, m.F))
+    ms.meshing_isotropic_explicit_remeshing(targetlen=pymeshlab.PercentageValue(pct), iterations=6)
+    V = ms.current_mesh().vertex_matrix()
+    F = ms.current_mesh().face_matrix().astype(np.int64)
+    status = sel[cKDTree(m.V).query(V)[1]]
+    fixed, handle = np.flatnonzero(status == 0), np.flatnonzero(status == 2)
+    h = np.concatenate([fixed, handle])
+    t = V[h].copy()
+    t[len(fixed):] = V[handle] @ M[:3, :3].T + M[:3, 3]
+    return V, F, h, t, fixed, handle
+
+
+@pytest.mark.parametrize("name", ["cylinder", "bar"])
+def test_survey_benchmarks_run_and_keep_volume(name):
+    V, F, h, t, fixed, handle = _survey(name, 4.0)
+    r = deform(V, F, h, t, options=DeformOptions(hard_handles=True))
+    assert np.allclose(r.V[h], t, atol=1e-9)  # hard handles sit on the transformed selection
+    assert max(abs(v) for v in r.volume_change) < 0.01  # volume within 1 % at every step
+    assert all(s.folded_edges == 0 for s in r.steps)
+    # the free region really bent / twisted: its centroid moved a good part of the handle's way
+    free = np.setdiff1d(np.arange(len(V)), h)
+    d_handle = np.linalg.norm(t[len(fixed):] - V[handle], axis=1).mean()
+    assert np.linalg.norm(r.V[free] - V[free], axis=1).mean() > 0.2 * d_handle
+    # edge lengths stay close to the rest lengths (thin shell, not a collapse)
+    model = ts.shell_model(V, F)
+    lr = np.linalg.norm(r.V[model.edges[:, 1]] - r.V[model.edges[:, 0]], axis=1) / model.L
+    assert np.median(np.abs(lr - 1)) < 0.1
+
+
+def test_bad_inputs_are_rejected():
+    m = trimesh.creation.icosphere(1)
+    V, F = m.vertices, m.faces
+    with pytest.raises(LandmarkError):
+        deform(V, F, np.array([0, 999]), np.zeros((2, 3)))
+    with pytest.raises(LandmarkError):
+        deform(V, F, np.array([0, 0]), np.zeros((2, 3)))
+    with pytest.raises(LandmarkError):
+        deform(V, F, np.array([0, 1]), np.full((2, 3), np.nan))
+    with pytest.raises(OptionError):
+        DeformOptions(steps=0)
+    with pytest.raises(OptionError):
+        DeformOptions(stiffness="elastic")
+
+
+def test_cli_deform_writes_output_steps_and_report(tmp_path, capsys):
+    from estopmotion.cli import main
+    from estopmotion.landmarks import save_landmarks
+    from estopmotion.mesh import Mesh, load_mesh, save_mesh
+
+    m = trimesh.creation.icosphere(2)
+    V, F = m.vertices.copy(), m.faces.astype(np.int64)
+    src = tmp_path / "ball.obj"
+    save_mesh(Mesh(V=V, F=F), src)
+    top = np.flatnonzero(V[:, 2] > 0.9)
+    bot = np.flatnonzero(V[:, 2] < -0.9)
+    pts = np.concatenate([V[top] + [0, 0, 0.3], V[bot]])
+    lm = tmp_path / "pull.landmarks.json"
+    save_landmarks(lm, np.concatenate([top, bot]), target_point=pts)
+    out = tmp_path / "out.obj"
+    code = main(["deform", str(src), "--landmarks", str(lm), "--out", str(out), "--report", str(tmp_path / "r.json"),
+                 "--steps", "3", "--save-steps", str(tmp_path / "steps"), "--quiet"])
+    assert code == 0
+    res = load_mesh(out)
+    assert res.n_vertices == len(V) and np.array_equal(res.F, F)
+    assert res.V[top, 2].mean() - V[top, 2].mean() > 0.2
+    assert abs(signed_volume(res.V, res.F) / signed_volume(V, F) - 1) < 0.01
+    assert sorted(p.name for p in (tmp_path / "steps").iterdir()) == [f"step_{k:04d}.obj" for k in range(4)]
+    rep = json.loads((tmp_path / "r.json").read_text())
+    assert len(rep["steps"]) == 3 and rep["frame"] == "source"
+    # a bad option value: one error line, exit 2, no output
+    bad = tmp_path / "bad.obj"
+    code = main(["deform", str(src), "--landmarks", str(lm), "--out", str(bad), "--steps", "0"])
+    assert code == 2 and not bad.exists()
+    assert "error:" in capsys.readouterr().err
+    # landmarks out of range
+    save_landmarks(tmp_path / "oor.json", [0, 1, 10_000], target_point=np.zeros((3, 3)) + np.eye(3))
+    code = main(["deform", str(src), "--landmarks", str(tmp_path / "oor.json"), "--out", str(bad)])
+    assert code == 2 and not bad.exists()
