@@ -760,10 +760,11 @@ def split_at_seams(mesh: Mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray | Non
     """
     if not mesh.has_uv:
         return mesh.V, mesh.F, None, np.arange(mesh.n_vertices)
-    pairs = np.stack([mesh.F.ravel(), mesh.FUV.ravel()], axis=1)
-    uniq, inv = np.unique(pairs, axis=0, return_inverse=True)
-    vmap = uniq[:, 0]
-    return mesh.V[vmap], inv.reshape(-1, 3).astype(np.int64), mesh.UV[uniq[:, 1]], vmap
+    k = np.int64(max(len(mesh.UV), 1))
+    keys = mesh.F.ravel().astype(np.int64) * k + mesh.FUV.ravel()  # (vertex, uv) as one int64:
+    uniq, inv = np.unique(keys, return_inverse=True)  # same order as rows, ~10x faster
+    vmap, uv_of = uniq // k, uniq % k
+    return mesh.V[vmap], inv.reshape(-1, 3).astype(np.int64), mesh.UV[uv_of], vmap
 
 
 def _glb_bytes(mesh: Mesh) -> bytes:
