@@ -794,7 +794,9 @@ def diagnose(mesh: Mesh) -> dict:
     topo = g.edge_topology(F)
     used = np.zeros(len(V), dtype=bool)
     used[F.ravel()] = True
-    dup = len(F) - len(np.unique(np.sort(F, axis=1), axis=0))
+    S = np.sort(F, axis=1)
+    S = S[np.lexsort((S[:, 2], S[:, 1], S[:, 0]))]  # rows sorted: duplicates are neighbours
+    dup = int((S[1:] == S[:-1]).all(axis=1).sum()) if len(S) else 0
     deg = degenerate_faces(V, F)
     nbnd = int((topo.edge_face_count == 1).sum())
     nnm = int((topo.edge_face_count > 2).sum())
