@@ -432,6 +432,8 @@ def test_diagnose_reports_problems():
     assert d["problems"] == [] and d["genus"] == 0 and d["volume"] == pytest.approx(1.0)
     d = diagnose(as_mesh(V, F[:, ::-1]))
     assert d["inverted"] and any("inwards" in p for p in d["problems"])
+    dupl = np.concatenate([F, F[:2], F[5:6, ::-1]])  # two copies and one reversed copy
+    assert diagnose(as_mesh(V, dupl))["duplicate_faces"] == 3
     Fw = F.copy()
     Fw[0] = Fw[0, ::-1]
     assert diagnose(as_mesh(V, Fw))["inconsistent_winding"] == 3
