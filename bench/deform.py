@@ -1,0 +1,173 @@
+"""Virtual clay benchmark: global vs local stiffness, alone and as NRICP initialisation.
+
+Ground-truth pairs from ``../shared/data`` (same character, two poses, shared connectivity in
+the originals): the source pose is isotropically remeshed to about ``--faces`` faces (so the
+template and the scan have different triangles, as real scans do), its vertices' ground truth
+in the target pose is the same (face, barycentric) point of the original connectivity.  The
+landmarks are ``--landmarks`` farthest-point samples of the template with their ground-truth
+target points (the thesis used 10-13 hand-picked ones).
+
+Methods: plain NRICP (thesis Table 5.4), clay deformation alone with global stiffness
+(lambda = mu = 10, nu = 1000), local IDW and local Gauss (Tables 4.11-4.14), and each of
+those followed by NRICP (Algorithm 3; Tables 5.5/5.6).  Columns: Hausdorff (target unit box),
+correspondence error (mean, fraction of the bounding-box diagonal), mean relative face
+area / volume distortion (3.6) against the template, seconds.
+
+    .venv/bin/python bench/deform.py [--faces 3500] [--pairs pcow,cheburashka] [--survey]
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
+DATA = ROOT.parent / "shared" / "data"
+
+PAIRS = {
+    "pcow": ("cragl-hyperspectral-skinning/pcow/1.obj", "cragl-hyperspectral-skinning/pcow/50.obj"),
+    "cheburashka": ("cragl-hyperspectral-skinning/cheburashka/cheburashka-01.obj",
+                    "cragl-hyperspectral-skinning/cheburashka/cheburashka-11.obj"),
+    "horse": ("cragl-hyperspectral-skinning/horse-gallop/0001.obj",
+              "cragl-hyperspectral-skinning/horse-gallop/0009.obj"),
+}
+
+THESIS = """Thesis, for scale (Blob Fish 3482 faces / Party Onion 3600 / Tick 2750 / Hellidropter 1454; unit box):
+  Table 4.11 global deformation Hausdorff min 0.103 / 0.180 / 0.302 / 0.088, 92-172 s
+  Table 4.12 local IDW deformation Hausdorff min 0.084 / 0.161 / 0.275 / 0.086, 12-441 s
+  Table 4.13 global area / volume distortion 0.258 / 0.326 / 0.326 / 0.103 ; 0.618 / 0.796 / 0.796 / 0.218
+  Table 4.14 local IDW area / volume distortion 0.147 / 0.320 / 0.305 / 0.102 ; 0.326 / 0.780 / 0.752 / 0.215
+  Table 5.4 NRICP Hausdorff 0.062 / 0.066 / 0.119 / 0.035, 44-356 s
+  Table 5.5 local IDW deformation + NRICP 0.024 / 0.034 / 0.104 / 0.022, 53-379 s
+  Table 5.6 global deformation + NRICP 0.019 / 0.032 / 0.110 / 0.022, 51-360 s"""
+
+
+def remesh(V, F, faces):
+    import pymeshlab
+
+    from estopmotion.geometry import face_areas
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(V, F))
+    area = face_areas(V, F).sum()
+    L = float(np.sqrt(4.0 * area / (np.sqrt(3.0) * faces)))
+    ms.meshing_isotropic_explicit_remeshing(targetlen=pymeshlab.PureValue(L), iterations=8)
+    return ms.current_mesh().vertex_matrix(), ms.current_mesh().face_matrix().astype(np.int64)
+
+
+def fps(V, k, seed=0):
+    idx = [int(np.random.default_rng(seed).integers(len(V)))]
+    d = np.linalg.norm(V - V[idx[0]], axis=1)
+    for _ in range(k - 1):
+        j = int(np.argmax(d))
+        idx.append(j)
+        d = np.minimum(d, np.linalg.norm(V - V[j], axis=1))
+    return np.array(idx, dtype=np.int64)
+
+
+def make_pair(name, faces, n_landmarks):
+    from estopmotion.closest import SurfaceIndex
+    from estopmotion.mesh import Mesh, load_mesh
+
+    a, b = (load_mesh(DATA / p) for p in PAIRS[name])
+    Vs, Fs = remesh(a.V, a.F, faces)
+    cp = SurfaceIndex(a.V, a.F).query(Vs)
+    gt = np.einsum("ij,ijk->ik", cp.barycentric, b.V[a.F[cp.faces]])
+    lm = fps(Vs, n_landmarks)
+    return Mesh(V=Vs, F=Fs), b, lm, gt
+
+
+def run_pair(name, faces, n_landmarks, methods):
+    from estopmotion.clayreg import deform_then_register
+    from estopmotion.deform import DeformOptions, deform
+    from estopmotion.geometry import UnitBox
+    from estopmotion.landmarks import LandmarkPairs
+    from estopmotion.metrics import correspondence_error, distortion_stats, surface_distance_report
+    from estopmotion.register import register
+    from estopmotion.register.rigid import apply_transform, similarity_transform
+
+    src, tgt, lm, gt = make_pair(name, faces, n_landmarks)
+    pairs = LandmarkPairs(lm, gt[lm], np.full(len(lm), -1), None)
+    box = UnitBox.of(tgt.V)
+    T = similarity_transform(src.V[lm], gt[lm])
+    rows = []
+
+    def metrics(V, sec):
+        d = surface_distance_report(V, src.F, tgt.V, tgt.F, unit=box, samples=10000)
+        ce = correspondence_error(V, gt)["mean"]
+        ds = distortion_stats(apply_transform(T, src.V), V, src.F)
+        return dict(hausdorff=d["hausdorff"], corr=ce, area=ds["area_abs_mean"], volume=ds["volume_abs_mean"], seconds=sec)
+
+    opts = {"global": DeformOptions(stiffness="global"), "idw": DeformOptions(stiffness="idw"),
+            "gauss": DeformOptions(stiffness="gauss")}
+    for m in methods:
+        t0 = time.perf_counter()
+        if m == "rigid":
+            V = apply_transform(T, src.V)
+            rows.append((m, metrics(V, time.perf_counter() - t0)))
+        elif m == "nricp":
+            res = register(src.V, src.F, tgt.V, tgt.F, lm, gt[lm])
+            rows.append((m, metrics(res.V, time.perf_counter() - t0)))
+        elif m.startswith("clay-"):
+            o = opts[m[5:]]
+            r = deform(src.V, src.F, lm, apply_transform(np.linalg.inv(T), gt[lm]), options=o)
+            rows.append((m, metrics(apply_transform(T, r.V), time.perf_counter() - t0)))
+        elif m.startswith("clay+nricp-"):
+            o = opts[m[11:]]
+            _, res = deform_then_register(src, tgt, pairs, deform_options=o, hausdorff_threshold=0.0)
+            rows.append((m, metrics(res.V, time.perf_counter() - t0)))
+    return src, rows
+
+
+def survey(names=("bar", "cylinder")):
+    from estopmotion.deform import DeformOptions, deform
+    from estopmotion.mesh import load_mesh
+
+    root = DATA / "deformation-survey"
+    out = []
+    for name in names:
+        m = load_mesh(root / f"{name}.off")
+        sel = np.array([int(s) for s in (root / f"{name}.sel").read_text().split("\n") if s.strip() and not s.startswith("#")])
+        M = np.array([[float(x) for x in s.split()] for s in (root / f"{name}.def").read_text().split("\n")
+                      if s.strip() and not s.startswith("#")])
+        fixed, handle = np.flatnonzero(sel == 0), np.flatnonzero(sel == 2)
+        h = np.concatenate([fixed, handle])
+        t = m.V[h].copy()
+        t[len(fixed):] = m.V[handle] @ M[:3, :3].T + M[:3, 3]
+        r = deform(m.V, m.F, h, t, options=DeformOptions(hard_handles=True))
+        out.append((name, len(m.F), max(abs(v) for v in r.volume_change), max(s.folded_edges for s in r.steps),
+                    min(s.min_area_ratio for s in r.steps), r.seconds))
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--faces", type=int, default=3500)
+    ap.add_argument("--landmarks", type=int, default=12)
+    ap.add_argument("--pairs", default="pcow,cheburashka")
+    ap.add_argument("--methods", default="rigid,nricp,clay-global,clay-idw,clay-gauss,clay+nricp-global,clay+nricp-idw,clay+nricp-gauss")
+    ap.add_argument("--survey", action="store_true", help="also the full-resolution bar / cylinder benchmarks")
+    a = ap.parse_args()
+    if not DATA.exists():
+        print(f"no data at {DATA}")
+        return 1
+    print(f"{'pair':12s} {'method':20s} {'Hausdorff':>9s} {'corr.err':>9s} {'area':>7s} {'volume':>7s} {'s':>7s}")
+    for name in a.pairs.split(","):
+        src, rows = run_pair(name, a.faces, a.landmarks, a.methods.split(","))
+        for m, r in rows:
+            print(f"{name + ' ' + str(len(src.F)):12s} {m:20s} {r['hausdorff']:9.4f} {r['corr']:9.4f} {r['area']:7.3f} "
+                  f"{r['volume']:7.3f} {r['seconds']:7.2f}", flush=True)
+    if a.survey:
+        print("\nsurvey (hard handles, 5 steps): mesh faces max|dV| folded min-area-ratio seconds")
+        for row in survey():
+            print(f"  {row[0]:9s} {row[1]:6d} {100 * row[2]:6.3f} % {row[3]:4d} {row[4]:6.3f} {row[5]:7.1f}")
+    print("\n" + THESIS)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
