@@ -282,7 +282,12 @@ def main(argv=None) -> int:
                 V, sec, res = run_ours(c)
                 t_ours = sec
             else:
-                V, sec, res = run_trimesh(c, m)
+                try:
+                    V, sec, res = run_trimesh(c, m)
+                except Exception as exc:  # e.g. sumner's tetrahedra on a degenerate sliver
+                    print(f"| {name} | {len(c['Fs'])}/{len(c['Ft'])} | trimesh nricp_{m} | failed: "
+                          f"{type(exc).__name__}: {exc} | | | | | | |", flush=True)
+                    continue
             mem = peak_mb()
             r = measure(c, V)
             gt = f"{100 * r['gt_mean']:.2f}" if "gt_mean" in r else "n/a"
