@@ -274,28 +274,30 @@ def energy(model: ShellModel, X: np.ndarray, w: EnergyWeights, handles: np.ndarr
 class SPDFactor:
     """Sparse Cholesky factor of an SPD matrix (CHOLMOD via cholespy; SuperLU as a fallback)."""
 
-    def __init__(self, A: sp.spmatrix):
+    def __init__(self, A: sp.spmatrix, single: bool = False):
         A = sp.csr_matrix(A)
         A.sort_indices()
         self.n = A.shape[0]
         self._chol = None
+        self._dtype = np.float32 if single else np.float64
         try:
-            from cholespy import CholeskySolverD, MatrixType
+            from cholespy import CholeskySolverD, CholeskySolverF, MatrixType
 
-            self._chol = CholeskySolverD(self.n, A.indptr.astype(np.int32), A.indices.astype(np.int32),
-                                         A.data.astype(np.float64), MatrixType.CSR)
+            cls = CholeskySolverF if single else CholeskySolverD
+            self._chol = cls(self.n, A.indptr.astype(np.int32), A.indices.astype(np.int32),
+                             A.data.astype(self._dtype), MatrixType.CSR)
         except (ImportError, ValueError, RuntimeError):
             from scipy.sparse.linalg import splu
 
             self._lu = splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A")
 
     def solve(self, b: np.ndarray) -> np.ndarray:
-        b = np.ascontiguousarray(b, dtype=np.float64)
         if self._chol is None:
-            return self._lu.solve(b)
+            return self._lu.solve(np.ascontiguousarray(b, dtype=np.float64))
+        b = np.ascontiguousarray(b, dtype=self._dtype)
         x = np.zeros_like(b)
         self._chol.solve(b, x)
-        return x
+        return x.astype(np.float64)
 
 
 class StepSolver:
@@ -309,8 +311,9 @@ class StepSolver:
     anew.  The first solve after a factorisation is exact up to the rank-one term.
     """
 
-    def __init__(self, rtol: float = 1e-4, max_cg: int = 30):
+    def __init__(self, rtol: float = 1e-4, max_cg: int = 30, single: bool = True):
         self.factor: SPDFactor | None = None
+        self.single = single
         self.rtol = rtol
         self.max_cg = max_cg
         self.factorisations = 0
@@ -326,7 +329,7 @@ class StepSolver:
             op = LinearOperator((n, n), matvec=lambda x: A @ x + c * (c @ x), dtype=np.float64)
         for attempt in range(2):
             if self.factor is None:
-                self.factor = SPDFactor(A)
+                self.factor = SPDFactor(A, single=self.single)
                 self.factorisations += 1
             M = LinearOperator((n, n), matvec=self.factor.solve, dtype=np.float64)
             count = [0]
