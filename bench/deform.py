@@ -73,12 +73,21 @@ def make_pair(name, faces, n_landmarks):
     from estopmotion.closest import SurfaceIndex
     from estopmotion.mesh import Mesh, load_mesh
 
+    if name == "hellidropter":
+        # the thesis scans: no ground truth and no landmarks shipped; 10 farthest-point samples
+        # of the template paired with their closest target points stand in for the thesis' 10
+        # hand-picked ones (as in bench/register.py); they are approximate where the pose moved
+        a = load_mesh(DATA / "thesis-scans/Hellidropter1.obj")
+        b = load_mesh(DATA / "thesis-scans/Hellidropter2.obj")
+        lm = fps(a.V, 10)
+        return Mesh(V=a.V, F=a.F), b, lm, SurfaceIndex(b.V, b.F).query(a.V[lm]).points, None
+
     a, b = (load_mesh(DATA / p) for p in PAIRS[name])
     Vs, Fs = remesh(a.V, a.F, faces)
     cp = SurfaceIndex(a.V, a.F).query(Vs)
     gt = np.einsum("ij,ijk->ik", cp.barycentric, b.V[a.F[cp.faces]])
     lm = fps(Vs, n_landmarks)
-    return Mesh(V=Vs, F=Fs), b, lm, gt
+    return Mesh(V=Vs, F=Fs), b, lm, gt[lm], gt
 
 
 def run_pair(name, faces, n_landmarks, methods):
@@ -90,15 +99,18 @@ def run_pair(name, faces, n_landmarks, methods):
     from estopmotion.register import register
     from estopmotion.register.rigid import apply_transform, similarity_transform
 
-    src, tgt, lm, gt = make_pair(name, faces, n_landmarks)
-    pairs = LandmarkPairs(lm, gt[lm], np.full(len(lm), -1), None)
+    from estopmotion.register import NricpOptions
+
+    src, tgt, lm, lt, gt = make_pair(name, faces, n_landmarks)
+    ropt = NricpOptions(final_landmark_weight=0.0, landmark_weight=1.0) if gt is None else NricpOptions()
+    pairs = LandmarkPairs(lm, lt, np.full(len(lm), -1), None)
     box = UnitBox.of(tgt.V)
-    T = similarity_transform(src.V[lm], gt[lm])
+    T = similarity_transform(src.V[lm], lt)
     rows = []
 
     def metrics(V, sec):
         d = surface_distance_report(V, src.F, tgt.V, tgt.F, unit=box, samples=10000)
-        ce = correspondence_error(V, gt)["mean"]
+        ce = correspondence_error(V, gt)["mean"] if gt is not None else float("nan")
         ds = distortion_stats(apply_transform(T, src.V), V, src.F)
         return dict(hausdorff=d["hausdorff"], corr=ce, area=ds["area_abs_mean"], volume=ds["volume_abs_mean"], seconds=sec)
 
@@ -110,15 +122,16 @@ def run_pair(name, faces, n_landmarks, methods):
             V = apply_transform(T, src.V)
             rows.append((m, metrics(V, time.perf_counter() - t0)))
         elif m == "nricp":
-            res = register(src.V, src.F, tgt.V, tgt.F, lm, gt[lm])
+            res = register(src.V, src.F, tgt.V, tgt.F, lm, lt, options=ropt)
             rows.append((m, metrics(res.V, time.perf_counter() - t0)))
         elif m.startswith("clay-"):
             o = opts[m[5:]]
-            r = deform(src.V, src.F, lm, apply_transform(np.linalg.inv(T), gt[lm]), options=o)
+            r = deform(src.V, src.F, lm, apply_transform(np.linalg.inv(T), lt), options=o)
             rows.append((m, metrics(apply_transform(T, r.V), time.perf_counter() - t0)))
         elif m.startswith("clay+nricp-"):
             o = opts[m[11:]]
-            _, res = deform_then_register(src, tgt, pairs, deform_options=o, hausdorff_threshold=0.0)
+            _, res = deform_then_register(src, tgt, pairs, deform_options=o, register_options=ropt,
+                                          hausdorff_threshold=0.0)
             rows.append((m, metrics(res.V, time.perf_counter() - t0)))
     return src, rows
 
@@ -148,7 +161,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--faces", type=int, default=3500)
     ap.add_argument("--landmarks", type=int, default=12)
-    ap.add_argument("--pairs", default="pcow,cheburashka")
+    ap.add_argument("--pairs", default="hellidropter,pcow,cheburashka")
     ap.add_argument("--methods", default="rigid,nricp,clay-global,clay-idw,clay-gauss,clay+nricp-global,clay+nricp-idw,clay+nricp-gauss")
     ap.add_argument("--survey", action="store_true", help="also the full-resolution bar / cylinder benchmarks")
     a = ap.parse_args()

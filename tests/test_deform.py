@@ -186,3 +186,51 @@ def test_cli_deform_writes_output_steps_and_report(tmp_path, capsys):
     save_landmarks(tmp_path / "oor.json", [0, 1, 10_000], target_point=np.zeros((3, 3)) + np.eye(3))
     code = main(["deform", str(src), "--landmarks", str(tmp_path / "oor.json"), "--out", str(bad)])
     assert code == 2 and not bad.exists()
+
+
+def test_deform_then_register_keeps_both_phases_and_lands_on_the_target():
+    from estopmotion.clayreg import deform_then_register
+    from estopmotion.landmarks import LandmarkPairs
+    from estopmotion.mesh import Mesh
+    from estopmotion.metrics import correspondence_error
+    from estopmotion.register import register
+
+    def bulge(P):  # a clay-like pose change: the top half drawn up and narrowed
+        z = P[:, 2]
+        up = np.clip(z, 0, None)
+        Q = P.copy()
+        Q[:, 2] = z + 0.6 * up ** 2
+        Q[:, :2] *= (1.0 - 0.25 * up ** 2)[:, None]
+        return Q
+
+    # the target is in another frame (scale 2, rotated, moved) and has other triangles
+    c, s = np.cos(0.7), np.sin(0.7)
+    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+    def frame(P):
+        return 2.0 * P @ R.T + [3.0, -1.0, 0.5]
+
+    src_t = trimesh.creation.icosphere(3)
+    tgt_t = trimesh.creation.icosphere(4)
+    source = Mesh(V=src_t.vertices.copy(), F=src_t.faces.astype(np.int64))
+    target = Mesh(V=frame(bulge(tgt_t.vertices)), F=tgt_t.faces.astype(np.int64))
+    gt = frame(bulge(source.V))
+    rng = np.random.default_rng(1)
+    lm = np.sort(rng.choice(len(source.V), 12, replace=False))
+    pairs = LandmarkPairs(lm, gt[lm], np.full(len(lm), -1), None)
+    mesh, res = deform_then_register(source, target, pairs, deform_options=DeformOptions(steps=3),
+                                     hausdorff_threshold=0.0)
+    clay = res.solver["clay"]
+    assert clay["steps"] == 3 and len(clay["hausdorff"]) == 3
+    assert max(abs(v) for v in clay["volume_change"]) < 0.01
+    # the history holds the clay steps (in the target's frame) and then the NRICP steps
+    assert len(res.history) > 3
+    assert np.allclose(res.history[-1], res.V)
+    hd0 = clay["hausdorff"][0]
+    assert clay["hausdorff"][-1] < hd0  # the clay steps approach the target
+    assert mesh.n_vertices == len(source.V) and np.array_equal(mesh.F, source.F)
+    assert res.hausdorff < 0.03
+    err = correspondence_error(res.V, gt)["mean"]
+    plain = register(source.V, source.F, target.V, target.F, lm, gt[lm])
+    assert err < 0.03
+    assert err <= 1.1 * correspondence_error(plain.V, gt)["mean"]
