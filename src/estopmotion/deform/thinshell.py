@@ -413,7 +413,7 @@ def minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.nd
     it = 0
     while it < max_iterations:
         it += 1
-        Jf = J[:, free].tocsr()
+        Jf = J if len(free) == J.shape[1] else J[:, free].tocsr()
         g = Jf.T @ r
         dense = terms.get("dense_row")
         if dense is not None:  # J^T J = Js^T Js + c c^T: keep the dense rank-one part aside
