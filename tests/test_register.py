@@ -73,6 +73,15 @@ def test_smooth_deformation_of_remeshed_sphere_recovered(sphere_case):
     assert np.array_equal(again.V, res.V)  # deterministic, bit for bit
 
 
+def test_prebend_starts_at_the_landmarks(sphere_case):
+    Vs, Fs, Vt, Ft, gt, li = sphere_case
+    res = register(Vs, Fs, Vt, Ft, li, gt[li], options=NricpOptions(prebend=1.0), compute_metrics=False)
+    assert correspondence_error(res.V, gt)["mean"] < 0.01
+    # the first in-between pose already has the landmarks (nearly) on their targets
+    first = np.linalg.norm(res.history[0][li] - gt[li], axis=1).mean() / np.ptp(gt, axis=0).max()
+    assert first < 0.005
+
+
 def test_coarse_to_fine_matches_full_resolution():
     src = trimesh.creation.icosphere(4)  # 5120 faces
     tgt = trimesh.creation.uv_sphere(count=[48, 48])

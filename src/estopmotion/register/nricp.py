@@ -88,6 +88,10 @@ class NricpOptions:
             idea of thesis Algorithm 3, "deform towards the landmarks first", done with the
             NRICP stiffness itself).  0 is Amberg's algorithm.
         rigid_icp: refine the landmark Procrustes alignment by similarity ICP first.
+        prebend: if set, a stiffness ``alpha``: before the schedule, the template is bent
+            towards the landmarks alone (one NRICP solve with no closest points at this
+            stiffness and the first level's landmark weight), and the schedule starts from that
+            pose (as ``V_init`` would).  A cheap stand-in for thesis Algorithm 3's clay step.
         coarse_faces: speed-up for big templates (not in Amberg/the thesis): when the template
             has more than twice this many faces, the whole schedule first runs on a copy
             decimated to ``coarse_faces`` faces; its displacement field is carried to the full
@@ -113,6 +117,7 @@ class NricpOptions:
     tol: float = 1e-3
     landmark_only_steps: int = 0
     rigid_icp: bool = False
+    prebend: float | None = None
     coarse_faces: int | None = 8000
     fine_steps: int = 2
     solver: str | None = None
@@ -145,6 +150,8 @@ class NricpOptions:
             raise OptionError(f"max_inner must be >= 1, got {self.max_inner}")
         if not self.tol > 0:
             raise OptionError(f"tol must be positive, got {self.tol}")
+        if self.prebend is not None and not (np.isfinite(self.prebend) and self.prebend > 0):
+            raise OptionError(f"prebend must be a positive stiffness, got {self.prebend}")
         if self.coarse_faces is not None and int(self.coarse_faces) < 100:
             raise OptionError(f"coarse_faces must be at least 100 (or None), got {self.coarse_faces}")
         if not 1 <= int(self.fine_steps) <= len(a):
@@ -383,6 +390,12 @@ def multires_nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray
     import dataclasses
 
     options.validate()
+    if options.prebend is not None and len(src_idx):
+        beta0 = float(options.landmark_schedule()[0])
+        pre = dataclasses.replace(options, stiffness=(options.prebend, options.prebend), landmark_only_steps=1,
+                                  landmark_weight=(beta0, beta0), max_inner=2, coarse_faces=None, prebend=None)
+        V0 = nricp(V0, F, Vt, Ft, src_idx, tgt_points, pre, vertex_stiffness=vertex_stiffness).history[0]
+        options = dataclasses.replace(options, prebend=None)
     if options.coarse_faces is None or len(F) <= 2 * int(options.coarse_faces):
         return nricp(V0, F, Vt, Ft, src_idx, tgt_points, options, vertex_stiffness=vertex_stiffness,
                      progress=progress)
