@@ -150,6 +150,11 @@ def test_bad_inputs_are_rejected():
         DeformOptions(steps=0)
     with pytest.raises(OptionError):
         DeformOptions(stiffness="elastic")
+    with pytest.raises(OptionError):
+        DeformOptions(material="clay")
+    # character.toml gives the material as a preset name or a table of constants
+    assert DeformOptions(material="plasticine").material.m == 5.0
+    assert DeformOptions(material={"E": 2.0, "sigma0": 1.0, "alpha": 1.0, "m": 4.0}).material.n == 0.25
 
 
 def test_cli_deform_writes_output_steps_and_report(tmp_path, capsys):

@@ -17,7 +17,7 @@ import numpy as np
 from ..errors import LandmarkError, MeshError, OptionError
 from ..geometry import UnitBox, boundary_loops, edge_topology, face_areas
 from ..progress import ProgressFn, report
-from ..stiffness import THESIS, Material, StiffnessOptions, edge_stiffness, landmark_distances, vertex_stiffness
+from ..stiffness import THESIS, Material, StiffnessOptions, edge_stiffness, material_preset, vertex_stiffness
 from . import thinshell
 from .thinshell import VOLUME_MODES, EnergyWeights, ShellModel, minimize, shell_model
 
@@ -53,7 +53,8 @@ class DeformOptions:
         propagation: ``global`` (Shepard, 4.57) or ``radial`` (Algorithm 1).
         distance: ``geodesic`` (heat method) or ``euclidean``.
         stiffness_version: 1 (4.51) or 2 (4.56).
-        material: Ludwik constants (E, sigma0, alpha, m); see :mod:`estopmotion.stiffness`.
+        material: Ludwik constants (E, sigma0, alpha, m), a preset name (``"thesis"``,
+            ``"plasticine"``) or a dict of the four; see :mod:`estopmotion.stiffness`.
         k_min, k_max: landmark stiffness range (thesis 1 and 100).
         weight_exponent: q of the IDW / Gauss weights (thesis 2).
         gauss_scale: the Gaussian's length in unit-box units.  The thesis writes (4.59) without
@@ -85,6 +86,16 @@ class DeformOptions:
     tolerance: float = 1e-5
 
     def __post_init__(self):
+        # a preset name ("thesis", "plasticine") or a table of constants (character.toml)
+        if isinstance(self.material, str):
+            object.__setattr__(self, "material", material_preset(self.material))
+        elif isinstance(self.material, dict):
+            try:
+                object.__setattr__(self, "material", Material(**self.material))
+            except TypeError:
+                raise OptionError(f"material needs the constants E, sigma0, alpha, m, got {sorted(self.material)}") from None
+        elif not isinstance(self.material, Material):
+            raise OptionError(f"material must be a preset name or Material, got {self.material!r}")
         if not (isinstance(self.steps, (int, np.integer)) and self.steps >= 1):
             raise OptionError(f"steps must be a positive integer, got {self.steps!r}")
         for name in ("stretch", "bend", "volume", "landmark_factor", "landmark_spread"):
