@@ -180,6 +180,23 @@ def test_open_target_boundary_rejection_keeps_overhang_smooth(meshes):
     assert squashed(off.V) > 0.5 and squashed(on.V) < 0.2
 
 
+def test_crossing_segments_are_detected(meshes):
+    from estopmotion.register.nricp import _crossing
+
+    Vg, Fg = meshes.grid(6)
+    P = np.concatenate([Vg, Vg + [0, 0, 1.0]])  # two parallel sheets, z = 0 and z = 1
+    F = np.concatenate([Fg, Fg + len(Vg)])
+    upper = np.arange(len(Vg), 2 * len(Vg))
+    inner = upper[(np.abs(P[upper, 0] - 0.5) < 0.3) & (np.abs(P[upper, 1] - 0.5) < 0.3)]
+    U = P.copy()
+    U[inner, 2] = -1.0  # through the lower sheet
+    ok = np.zeros(len(P), dtype=bool)
+    ok[inner] = True
+    assert _crossing(P, F, U, ok)[inner].all()
+    U[inner, 2] = 2.0  # away from it
+    assert not _crossing(P, F, U, ok).any()
+
+
 def test_reused_factor_solver_matches_direct_solve():
     import scipy.sparse as sp
     import scipy.sparse.linalg as sla
