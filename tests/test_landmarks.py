@@ -8,7 +8,7 @@ import pytest
 
 from conftest import icosphere
 from estopmotion.errors import LandmarkError
-from estopmotion.landmarks import FORMAT, load_landmarks, save_landmarks
+from estopmotion.landmarks import FORMAT, load_landmarks, resolve_landmarks, save_landmarks
 
 
 @pytest.fixture(scope="module")
@@ -112,8 +112,8 @@ def test_bad_json_and_structure(tmp_path, target):
     expect(pairs_file(tmp_path, [{"source_vertex": 1}] * 3), 10, target, "exactly one of")
     expect(pairs_file(tmp_path, [{"source_vertex": 1, "target_vertex": 2, "target_point": [0, 0, 0]}] * 3),
            10, target, "exactly one of")
-    expect(pairs_file(tmp_path, [{"source_vertex": 1.5, "target_vertex": 2}] * 3), 10, target, "integers")
-    expect(pairs_file(tmp_path, [{"source_vertex": "a", "target_vertex": 2}] * 3), 10, target, "integers")
+    expect(pairs_file(tmp_path, [{"source_vertex": 1.5, "target_vertex": 2}] * 3), 10, target, "integer")
+    expect(pairs_file(tmp_path, [{"source_vertex": "a", "target_vertex": 2}] * 3), 10, target, "integer")
     expect(pairs_file(tmp_path, [{"source_vertex": i, "target_point": [0, 1]} for i in range(3)]),
            10, target, "three finite numbers")
     expect(pairs_file(tmp_path, [{"source_vertex": i, "target_point": [0, float("nan"), 1]} for i in range(3)]),
@@ -121,3 +121,13 @@ def test_bad_json_and_structure(tmp_path, target):
     expect(tmp_path / "missing.json", 10, target, "not found")
     (tmp_path / "bin.json").write_bytes(b"\xff\xfe\x00garbage")
     expect(tmp_path / "bin.json", 10, target, "cannot read")
+
+
+@pytest.mark.parametrize("bad", [True, 3.7, "2", None])
+def test_non_integer_target_vertex_is_rejected(bad):
+    """Booleans and non-integral numbers must not be silently truncated to an index."""
+    V = np.random.default_rng(0).random((10, 3))
+    pairs = [{"source_vertex": 0, "target_vertex": bad}, {"source_vertex": 1, "target_vertex": 1},
+             {"source_vertex": 2, "target_vertex": 5}]
+    with pytest.raises(LandmarkError, match="target_vertex must be an integer"):
+        resolve_landmarks(pairs, 10, V, "x.json")

@@ -58,6 +58,13 @@ def parse_landmarks(data: dict, path: str | None = None) -> list[dict]:
     return pairs
 
 
+def _as_index(value, what: str, path: str | None) -> int:
+    """An integer index; rejects booleans and non-integral numbers such as 3.7."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer)) or float(value) != int(value):
+        raise LandmarkError(f"{what} must be an integer, got {value!r}", path)
+    return int(value)
+
+
 def resolve_landmarks(
     pairs: list[dict], n_source: int, target_V: np.ndarray, path: str | None = None
 ) -> LandmarkPairs:
@@ -67,12 +74,8 @@ def resolve_landmarks(
     used twice, non-finite target points, and target positions that are (nearly) collinear
     (a similarity is then undetermined).
     """
-    try:
-        src = np.array([int(p["source_vertex"]) for p in pairs], dtype=np.int64)
-        if any(isinstance(p["source_vertex"], bool) or float(p["source_vertex"]) != int(p["source_vertex"]) for p in pairs):
-            raise ValueError
-    except (TypeError, ValueError):
-        raise LandmarkError("source_vertex values must be integers", path) from None
+    src = np.array([_as_index(p["source_vertex"], f"pair {i}: source_vertex", path) for i, p in enumerate(pairs)],
+                   dtype=np.int64)
     if len(src) < MIN_PAIRS:
         raise LandmarkError(f"{len(src)} landmark pairs given, at least {MIN_PAIRS} are needed", path)
     bad = np.flatnonzero((src < 0) | (src >= n_source))
@@ -88,10 +91,7 @@ def resolve_landmarks(
     pts = np.zeros((len(src), 3))
     for i, p in enumerate(pairs):  # k is tens of pairs: parsing, not a hot path
         if "target_vertex" in p:
-            try:
-                j = int(p["target_vertex"])
-            except (TypeError, ValueError):
-                raise LandmarkError(f"pair {i}: target_vertex must be an integer", path) from None
+            j = _as_index(p["target_vertex"], f"pair {i}: target_vertex", path)
             if not 0 <= j < n_t:
                 raise LandmarkError(
                     f"pair {i}: target_vertex {j} out of range 0..{n_t - 1}; is this landmark file for another mesh?", path)

@@ -13,7 +13,7 @@ from ..fileio import write_json_atomic
 from ..mesh import Mesh, load_mesh, require
 
 # Reusable click types: existence is checked by our loader so the message names the file.
-PATH = click.Path(dir_okay=False, path_type=Path)
+PATH = click.Path(path_type=Path)  # no click-side checks: the loaders name the file and the problem
 OUT_DIR = click.Path(file_okay=False, path_type=Path)
 
 quiet_option = click.option("--quiet", "-q", is_flag=True, help="No progress output (for scripts).")
