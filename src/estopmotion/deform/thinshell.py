@@ -319,6 +319,14 @@ class StepSolver:
         self.factorisations = 0
         self.cg_iterations = 0
 
+    def precondition(self, A: sp.csr_matrix, b: np.ndarray) -> np.ndarray:
+        """``P^-1 b`` with the current factor (factorising ``A`` if there is none): an
+        approximate ``A^-1 b`` for directions that need not be exact (the volume correction)."""
+        if self.factor is None:
+            self.factor = SPDFactor(A, single=self.single)
+            self.factorisations += 1
+        return self.factor.solve(b)
+
     def solve(self, A: sp.csr_matrix, c: np.ndarray | None, b: np.ndarray) -> np.ndarray:
         from scipy.sparse.linalg import LinearOperator, cg
 
@@ -381,7 +389,8 @@ def minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.nd
 
     ``keep_volume`` adds the enclosed volume as a hard constraint (for closed meshes): every
     step solves the linearised KKT system (the Gauss-Newton step plus the least-cost correction
-    ``A^-1 grad v`` that keeps ``grad v . dx = V - v``) and the nonlinear remainder is removed
+    ``A^-1 grad v`` that keeps ``grad v . dx = V - v``; ``A^-1`` applied through the step's
+    Cholesky factor, a close approximation) and the nonlinear remainder is removed
     along the same direction until ``|v - V| <= volume_tolerance |V|``.  ``volume_target``
     replaces ``V`` (open meshes whose boundary is held by hard handles: the rest volume minus
     the volume of the caps over the moved boundary).
@@ -434,7 +443,7 @@ def minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.nd
             Ad = (A + sp.diags(mu * dscale)).tocsr()
             dx = solver.solve(Ad, c, -g)
             if keep_volume:  # linearised KKT step: the least-cost correction that keeps v(x) = V
-                y = solver.solve(Ad, c, vgrad)
+                y = solver.precondition(Ad, vgrad)
                 dx = dx + y * (vgap - vgrad @ dx) / float(vgrad @ y)
             Xn = X.copy()
             Xn.reshape(-1)[free] += dx
