@@ -108,11 +108,12 @@ def run_pair(name, faces, n_landmarks, methods):
     T = similarity_transform(src.V[lm], lt)
     rows = []
 
-    def metrics(V, sec):
+    def metrics(V, sec, bad=None):
         d = surface_distance_report(V, src.F, tgt.V, tgt.F, unit=box, samples=10000)
         ce = correspondence_error(V, gt)["mean"] if gt is not None else float("nan")
         ds = distortion_stats(apply_transform(T, src.V), V, src.F)
-        return dict(hausdorff=d["hausdorff"], corr=ce, area=ds["area_abs_mean"], volume=ds["volume_abs_mean"], seconds=sec)
+        return dict(hausdorff=d["hausdorff"], corr=ce, area=ds["area_abs_mean"], volume=ds["volume_abs_mean"], seconds=sec,
+                    bad=bad)
 
     opts = {"global": DeformOptions(stiffness="global"), "idw": DeformOptions(stiffness="idw"),
             "gauss": DeformOptions(stiffness="gauss")}
@@ -127,12 +128,16 @@ def run_pair(name, faces, n_landmarks, methods):
         elif m.startswith("clay-"):
             o = opts[m[5:]]
             r = deform(src.V, src.F, lm, apply_transform(np.linalg.inv(T), lt), options=o)
-            rows.append((m, metrics(apply_transform(T, r.V), time.perf_counter() - t0)))
+            bad = (max(s.folded_edges for s in r.steps), max(s.collapsed_faces for s in r.steps),
+                   max(abs(v) for v in r.volume_change))
+            rows.append((m, metrics(apply_transform(T, r.V), time.perf_counter() - t0, bad)))
         elif m.startswith("clay+nricp-"):
             o = opts[m[11:]]
             _, res = deform_then_register(src, tgt, pairs, deform_options=o, register_options=ropt,
                                           hausdorff_threshold=0.0)
-            rows.append((m, metrics(res.V, time.perf_counter() - t0)))
+            c = res.solver["clay"]
+            bad = (max(c["folded_edges"]), max(c["collapsed_faces"]), max(abs(v) for v in c["volume_change"]))
+            rows.append((m, metrics(res.V, time.perf_counter() - t0, bad)))
     return src, rows
 
 
@@ -168,12 +173,14 @@ def main():
     if not DATA.exists():
         print(f"no data at {DATA}")
         return 1
-    print(f"{'pair':12s} {'method':20s} {'Hausdorff':>9s} {'corr.err':>9s} {'area':>7s} {'volume':>7s} {'s':>7s}")
+    print(f"{'pair':12s} {'method':20s} {'Hausdorff':>9s} {'corr.err':>9s} {'area':>7s} {'volume':>7s} {'s':>7s}"
+          "  clay: folds collapsed max|dV|")
     for name in a.pairs.split(","):
         src, rows = run_pair(name, a.faces, a.landmarks, a.methods.split(","))
         for m, r in rows:
             print(f"{name + ' ' + str(len(src.F)):12s} {m:20s} {r['hausdorff']:9.4f} {r['corr']:9.4f} {r['area']:7.3f} "
-                  f"{r['volume']:7.3f} {r['seconds']:7.2f}", flush=True)
+                  f"{r['volume']:7.3f} {r['seconds']:7.2f}"
+                  + (f"  {r['bad'][0]:5d} {r['bad'][1]:9d} {100 * r['bad'][2]:.4f} %" if r["bad"] else ""), flush=True)
     if a.survey:
         print("\nsurvey (hard handles, 5 steps): mesh faces max|dV| folded min-area-ratio seconds")
         for row in survey():

@@ -78,6 +78,7 @@ def deform_then_register(source: Mesh, target: Mesh, pairs: LandmarkPairs, *,
                    progress=rprog)
     history = [apply_transform(T, h) for h in d.history] + list(res.history)
     clay = {"steps": d.steps_done, "hausdorff": hd_steps, "volume_change": [float(v) for v in d.volume_change],
+            "folded_edges": [s.folded_edges for s in d.steps], "collapsed_faces": [s.collapsed_faces for s in d.steps],
             "seconds": d.seconds, "stopped_early": d.stopped_early, "threshold": hausdorff_threshold}
     res = dataclasses.replace(res, history=history, seconds=res.seconds + d.seconds,
                               alignment=T, solver={**res.solver, "clay": clay})
