@@ -39,7 +39,10 @@ class DeformOptions:
             (Fröhlich & Botsch's whole-mesh volume), ``both`` (default: the thesis' per-face
             term plus the global one, which is what keeps the enclosed volume within 1 %),
             ``none``.
-        landmark_factor: landmark weight = factor x max stiffness (4.64; thesis tried 1-1000).
+        landmark_factor: landmark weight = factor x max stiffness (4.64).  The thesis tried 1-1000
+            and kept 1, noting that its landmarks were not reached; with the energies here
+            (unit box, stretch and bend per edge) factor 1 moves 12 landmarks by a few percent
+            of the way only, 100 reaches them to within ~5 % without spikes (default).
         keep_volume: hold the enclosed volume fixed as a hard constraint (a KKT step in every
             Gauss-Newton iteration); for closed meshes and meshes with small holes (at most 1 %
             of the edges on a boundary), ignored for open surfaces.
