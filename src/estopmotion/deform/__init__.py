@@ -41,8 +41,10 @@ class DeformOptions:
             ``none``.
         landmark_factor: landmark weight = factor x max stiffness (4.64).  The thesis tried 1-1000
             and kept 1, noting that its landmarks were not reached; with the energies here
-            (unit box, stretch and bend per edge) factor 1 moves 12 landmarks by a few percent
-            of the way only, 100 reaches them to within ~5 % without spikes (default).
+            (unit box, stretch and bend per edge) factor 1 hardly moves them (at most a quarter of
+            the way for 12 landmarks on a 3.6k-face cheburashka), 100 (default) takes them
+            40-95 % of the way there and 93-100 % on a pulled sphere; ``hard_handles`` reaches
+            them exactly.
         keep_volume: hold the enclosed volume fixed as a hard constraint (a KKT step in every
             Gauss-Newton iteration); for closed meshes and meshes with small holes (at most 1 %
             of the edges on a boundary), ignored for open surfaces.
