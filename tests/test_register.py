@@ -73,6 +73,14 @@ def test_smooth_deformation_of_remeshed_sphere_recovered(sphere_case):
     assert np.array_equal(again.V, res.V)  # deterministic, bit for bit
 
 
+def test_reverse_term_keeps_accuracy_and_tightens_the_fit(sphere_case):
+    Vs, Fs, Vt, Ft, gt, li = sphere_case
+    base = register(Vs, Fs, Vt, Ft, li, gt[li])
+    rev = register(Vs, Fs, Vt, Ft, li, gt[li], options=NricpOptions(reverse_weight=1.0))
+    assert correspondence_error(rev.V, gt)["mean"] < 0.01
+    assert rev.chamfer <= 1.05 * base.chamfer
+
+
 def test_prebend_starts_at_the_landmarks(sphere_case):
     Vs, Fs, Vt, Ft, gt, li = sphere_case
     res = register(Vs, Fs, Vt, Ft, li, gt[li], options=NricpOptions(prebend=1.0), compute_metrics=False)

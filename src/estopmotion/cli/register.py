@@ -38,6 +38,8 @@ def _schedule(text: str | None) -> tuple[float, ...] | None:
 @click.option("--gamma", type=float, default=None, help="Translation weight in G = diag(1,1,1,gamma).")
 @click.option("--normal-threshold", type=float, default=None,
               help="Reject correspondences whose normals differ by more degrees than this (default 90).")
+@click.option("--reverse-weight", type=float, default=None,
+              help="Also pull the template towards every target vertex (0: off, Amberg; 1: closer fit, ~3x slower).")
 @click.option("--rigid-icp", is_flag=True, help="Refine the landmark alignment by similarity ICP first.")
 @click.option("--reject-crossing", is_flag=True,
               help="Also reject correspondences whose segment crosses the template (slower).")
@@ -46,7 +48,7 @@ def _schedule(text: str | None) -> tuple[float, ...] | None:
 @quiet_option
 def register(source: Path, target: Path, landmarks: Path, out: Path, report_path: Path | None,
              final_landmark_weight: float | None, stiffness_schedule: str | None, gamma: float | None,
-             normal_threshold: float | None, rigid_icp: bool, reject_crossing: bool, init: str,
+             normal_threshold: float | None, reverse_weight: float | None, rigid_icp: bool, reject_crossing: bool, init: str,
              quiet: bool) -> int:
     """Register SOURCE (the template) onto TARGET (a scan) with landmark-guided NRICP.
 
@@ -74,6 +76,8 @@ def register(source: Path, target: Path, landmarks: Path, out: Path, report_path
         kw["gamma"] = gamma
     if normal_threshold is not None:
         kw["normal_threshold_deg"] = normal_threshold
+    if reverse_weight is not None:
+        kw["reverse_weight"] = reverse_weight
     opts = NricpOptions(rigid_icp=rigid_icp, reject_crossing=reject_crossing, **kw)
     opts.validate()
     src = load_checked(source, manifold=True)

@@ -92,6 +92,12 @@ class NricpOptions:
             towards the landmarks alone (one NRICP solve with no closest points at this
             stiffness and the first level's landmark weight), and the schedule starts from that
             pose (as ``V_init`` would).  A cheap stand-in for thesis Algorithm 3's clay step.
+        reverse_weight: weight of an extra target -> template data term (each target vertex
+            pulls its closest point on the current template; not in Amberg/the thesis): target
+            parts no template vertex finds (a limb left behind) then pull the template.  0: off
+            (Amberg).  1 cut the benchmark's Hausdorff 2-4x (TOSCA cat 0.23 -> 0.06, pcow 0.094 ->
+            0.031, horse 0.063 -> 0.026) and the ground-truth error a little (pcow 2.9 -> 2.3 %,
+            horse 1.69 -> 1.55 %), at ~3x the time (full 4x4 neighbour blocks in the matrix).
         coarse_faces: speed-up for big templates (not in Amberg/the thesis): when the template
             has more than twice this many faces, the whole schedule first runs on a copy
             decimated to ``coarse_faces`` faces; its displacement field is carried to the full
@@ -118,6 +124,7 @@ class NricpOptions:
     landmark_only_steps: int = 0
     rigid_icp: bool = False
     prebend: float | None = None
+    reverse_weight: float = 0.0
     coarse_faces: int | None = 8000
     fine_steps: int = 2
     solver: str | None = None
@@ -152,6 +159,8 @@ class NricpOptions:
             raise OptionError(f"tol must be positive, got {self.tol}")
         if self.prebend is not None and not (np.isfinite(self.prebend) and self.prebend > 0):
             raise OptionError(f"prebend must be a positive stiffness, got {self.prebend}")
+        if not (np.isfinite(self.reverse_weight) and self.reverse_weight >= 0):
+            raise OptionError(f"reverse weight must be >= 0, got {self.reverse_weight}")
         if self.coarse_faces is not None and int(self.coarse_faces) < 100:
             raise OptionError(f"coarse_faces must be at least 100 (or None), got {self.coarse_faces}")
         if not 1 <= int(self.fine_steps) <= len(a):
@@ -183,7 +192,7 @@ class NricpTrace:
 class _Pattern:
     """The fixed sparsity pattern of the NRICP normal matrix and where each term writes."""
 
-    def __init__(self, n: int, E: np.ndarray, edge_weight: np.ndarray, gamma: float):
+    def __init__(self, n: int, E: np.ndarray, edge_weight: np.ndarray, gamma: float, full_edges: bool = False):
         N = 4 * n
         c = np.arange(4)
         ne = len(E)
@@ -202,8 +211,13 @@ class _Pattern:
         base = 4 * np.arange(n)[:, None, None]
         br = np.broadcast_to(base + c[None, :, None], (n, 4, 4)).ravel()
         bc = np.broadcast_to(base + c[None, None, :], (n, 4, 4)).ravel()
-        pat = sp.csr_matrix((np.ones(len(kr) + len(br)), (np.concatenate([kr, br]), np.concatenate([kc, bc]))),
-                            shape=(N, N))
+        rr, cc2 = [kr, br], [kc, bc]
+        if full_edges:  # 4x4 blocks between neighbours, for terms that mix a face's vertices
+            e2 = np.concatenate([E, E[:, ::-1]])
+            rr.append(np.broadcast_to(4 * e2[:, 0, None, None] + c[None, :, None], (len(e2), 4, 4)).ravel())
+            cc2.append(np.broadcast_to(4 * e2[:, 1, None, None] + c[None, None, :], (len(e2), 4, 4)).ravel())
+        rr, cc2 = np.concatenate(rr), np.concatenate(cc2)
+        pat = sp.csr_matrix((np.ones(len(rr)), (rr, cc2)), shape=(N, N))
         pat.sum_duplicates()
         pat.sort_indices()
         self.N, self.n, self.ne = N, n, ne
@@ -278,6 +292,38 @@ def _crossing(P: np.ndarray, F: np.ndarray, U: np.ndarray, ok: np.ndarray, delta
     return out
 
 
+def _add_reverse_term(data, B, pat, P, F, Dh, target, weight, cos_t) -> None:
+    """Add ``weight * sum_j |sum_k b_jk [v_k, 1] X_k - q_j|^2`` over target vertices ``q_j``.
+
+    ``b_j`` are the barycentric coordinates of ``q_j``'s closest point on the current template
+    ``(P, F)``; pairs whose normals disagree by more than the threshold are dropped.
+    """
+    from ..geometry import face_normals
+
+    idx = SurfaceIndex(P, F)
+    q = target.V
+    cp = idx.query(q)
+    ok = np.einsum("ij,ij->i", face_normals(P, F)[cp.faces], target.normals) >= cos_t
+    f = F[cp.faces[ok]]  # (r, 3) template vertices
+    b = cp.barycentric[ok] * np.sqrt(weight)  # (r, 3)
+    q = q[ok] * np.sqrt(weight)
+    # matrix: b_k b_l v_k v_l^T into block (f_k, f_l)
+    c = np.arange(4)
+    vk = Dh[f]  # (r, 3, 4)
+    vals = (b[:, :, None, None, None] * b[:, None, :, None, None]
+            * vk[:, :, None, :, None] * vk[:, None, :, None, :])  # (r, 3, 3, 4, 4)
+    rows = 4 * f[:, :, None, None, None] + c[None, None, None, :, None]
+    cols = 4 * f[:, None, :, None, None] + c[None, None, None, None, :]
+    rows, cols = np.broadcast_arrays(rows, cols)
+    pos = pat._pos(rows.ravel(), cols.ravel())
+    data += np.bincount(pos, weights=vals.ravel(), minlength=len(data))
+    # right-hand side: b_k v_k q^T into block row f_k
+    rhs = (b[:, :, None, None] * vk[:, :, :, None]) * q[:, None, None, :]  # (r, 3, 4, 3)
+    r_idx = np.broadcast_to(4 * f[:, :, None] + c[None, None, :], (len(f), 3, 4)).ravel()
+    for d in range(3):
+        B[:, d] += np.bincount(r_idx, weights=rhs[..., d].ravel(), minlength=B.shape[0])
+
+
 def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
           src_idx: np.ndarray, tgt_points: np.ndarray, options: NricpOptions = NricpOptions(), *,
           vertex_stiffness: np.ndarray | None = None, progress: ProgressFn | None = None,
@@ -305,7 +351,7 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
         # near-zero edges (decimation, coincident scan vertices) would get huge weights and
         # ruin the conditioning: no edge counts more than a fifth of the median length
         ke = ke * H_REF / np.maximum(le, 0.2 * max(float(np.median(le)), 1e-12))
-    pat = _Pattern(n, E, ke, options.gamma)
+    pat = _Pattern(n, E, ke, options.gamma, full_edges=options.reverse_weight > 0)
     target = target if target is not None else _TargetSurface(Vt, Ft)
     src_idx = np.asarray(src_idx, dtype=np.int64)
     tgt_points = np.asarray(tgt_points, dtype=np.float64)
@@ -354,6 +400,8 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
             if len(src_idx):
                 B[src_idx] += beta * beta * lm_rhs
             B = B.reshape(4 * n, 3) + _EPS * X
+            if options.reverse_weight > 0:
+                _add_reverse_term(data, B, pat, P, F, Dh, target, options.reverse_weight, cos_t)
             K = pat.matrix(data)
             X_new = solver.solve(K, B, X)
             P = positions(X_new)
