@@ -39,7 +39,7 @@ def _schedule(text: str | None) -> tuple[float, ...] | None:
 @click.option("--normal-threshold", type=float, default=None,
               help="Reject correspondences whose normals differ by more degrees than this (default 90).")
 @click.option("--reverse-weight", type=float, default=None,
-              help="Also pull the template towards every target vertex (0: off, Amberg; 1: closer fit, ~3x slower).")
+              help="Weight of the target -> template pull (default 1; 0: Amberg's algorithm alone, ~30 % faster).")
 @click.option("--rigid-icp", is_flag=True, help="Refine the landmark alignment by similarity ICP first.")
 @click.option("--reject-crossing", is_flag=True,
               help="Also reject correspondences whose segment crosses the template (slower).")

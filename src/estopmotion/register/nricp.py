@@ -51,6 +51,9 @@ _EPS = 1e-8
 # reference edge length (unit box) of the inverse-length edge weights: about the mean edge of a
 # 3.5k-face character, so the stiffness schedule keeps its meaning at that resolution
 H_REF = 0.025
+# the reverse term only acts once the stiffness has dropped to this: the stiff first levels move
+# the template little, and target-driven pulls there only cost closest-point queries
+REVERSE_MAX_STIFFNESS = 3.0
 
 
 @dataclass(frozen=True)
@@ -94,10 +97,12 @@ class NricpOptions:
             pose (as ``V_init`` would).  A cheap stand-in for thesis Algorithm 3's clay step.
         reverse_weight: weight of an extra target -> template data term (each target vertex
             pulls its closest point on the current template; not in Amberg/the thesis): target
-            parts no template vertex finds (a limb left behind) then pull the template.  0: off
-            (Amberg).  1 cut the benchmark's Hausdorff 2-4x (TOSCA cat 0.23 -> 0.06, pcow 0.094 ->
-            0.031, horse 0.063 -> 0.026) and the ground-truth error a little (pcow 2.9 -> 2.3 %,
-            horse 1.69 -> 1.55 %), at ~3x the time (full 4x4 neighbour blocks in the matrix).
+            parts no template vertex finds (a limb left behind) then pull the template; active
+            from stiffness ``REVERSE_MAX_STIFFNESS`` down.  0: off (Amberg's algorithm).  The
+            default 1 cut the benchmark's Hausdorff 2-4x (TOSCA cat 0.23 -> 0.06, pcow 0.094 ->
+            0.036, horse 0.063 -> 0.033, Hellidropter 0.092 -> 0.040) and the ground-truth error
+            (TOSCA horse 1.83 -> 1.42 %, pcow 2.90 -> 2.43 %, horse 1.69 -> 1.57 %) for ~40 %
+            more time (one more closest-point query per iteration).
         coarse_faces: speed-up for big templates (not in Amberg/the thesis): when the template
             has more than twice this many faces, the whole schedule first runs on a copy
             decimated to ``coarse_faces`` faces; its displacement field is carried to the full
@@ -124,7 +129,7 @@ class NricpOptions:
     landmark_only_steps: int = 0
     rigid_icp: bool = False
     prebend: float | None = None
-    reverse_weight: float = 0.0
+    reverse_weight: float = 1.0
     coarse_faces: int | None = 8000
     fine_steps: int = 2
     solver: str | None = None
@@ -293,35 +298,34 @@ def _crossing(P: np.ndarray, F: np.ndarray, U: np.ndarray, ok: np.ndarray, delta
 
 
 def _add_reverse_term(data, B, pat, P, F, Dh, target, weight, cos_t) -> None:
-    """Add ``weight * sum_j |sum_k b_jk [v_k, 1] X_k - q_j|^2`` over target vertices ``q_j``.
+    """Add the reverse data term: every target vertex ``q_j`` pulls its closest template point.
 
-    ``b_j`` are the barycentric coordinates of ``q_j``'s closest point on the current template
-    ``(P, F)``; pairs whose normals disagree by more than the threshold are dropped.
+    ``c_j = sum_k b_jk p_k`` is ``q_j``'s closest point on the current template ``(P, F)``.  The
+    exact term ``|sum_k b_jk [v_k, 1] X_k - q_j|^2`` couples a face's three vertices (full 4x4
+    blocks between neighbours: ~3x the factorisation cost); we use its convex-combination upper
+    bound (Jensen) ``sum_k b_jk |[v_k, 1] X_k - (p_k + q_j - c_j)|^2``: each corner is pulled by
+    the same displacement ``q_j - c_j``, weighted by its barycentric coordinate, which only
+    touches the diagonal blocks.  Pairs whose normals disagree by more than the threshold are
+    dropped.
     """
     from ..geometry import face_normals
 
-    idx = SurfaceIndex(P, F)
-    q = target.V
-    cp = idx.query(q)
-    ok = np.einsum("ij,ij->i", face_normals(P, F)[cp.faces], target.normals) >= cos_t
-    f = F[cp.faces[ok]]  # (r, 3) template vertices
-    b = cp.barycentric[ok] * np.sqrt(weight)  # (r, 3)
-    q = q[ok] * np.sqrt(weight)
-    # matrix: b_k b_l v_k v_l^T into block (f_k, f_l)
-    c = np.arange(4)
-    vk = Dh[f]  # (r, 3, 4)
-    vals = (b[:, :, None, None, None] * b[:, None, :, None, None]
-            * vk[:, :, None, :, None] * vk[:, None, :, None, :])  # (r, 3, 3, 4, 4)
-    rows = 4 * f[:, :, None, None, None] + c[None, None, None, :, None]
-    cols = 4 * f[:, None, :, None, None] + c[None, None, None, None, :]
-    rows, cols = np.broadcast_arrays(rows, cols)
-    pos = pat._pos(rows.ravel(), cols.ravel())
-    data += np.bincount(pos, weights=vals.ravel(), minlength=len(data))
-    # right-hand side: b_k v_k q^T into block row f_k
-    rhs = (b[:, :, None, None] * vk[:, :, :, None]) * q[:, None, None, :]  # (r, 3, 4, 3)
-    r_idx = np.broadcast_to(4 * f[:, :, None] + c[None, None, :], (len(f), 3, 4)).ravel()
-    for d in range(3):
-        B[:, d] += np.bincount(r_idx, weights=rhs[..., d].ravel(), minlength=B.shape[0])
+    # a coverage term needs no more pulls than the template has vertices: a regular subset of
+    # at most half as many target vertices (deterministic), weighted up to keep the total
+    step = max(1, int(np.ceil(len(target.V) / max(500, len(P) // 2))))
+    Q, NQ = target.V[::step], target.normals[::step]
+    weight = weight * len(target.V) / len(Q)
+    cp = SurfaceIndex(P, F).query(Q)
+    ok = np.einsum("ij,ij->i", face_normals(P, F)[cp.faces], NQ) >= cos_t
+    f = F[cp.faces[ok]].ravel()  # (3 r,) template corners
+    b = (cp.barycentric[ok] * weight).ravel()
+    goal = (P[F[cp.faces[ok]]] + (Q[ok] - cp.points[ok])[:, None, :]).reshape(-1, 3)
+    n = len(P)
+    wsum = np.bincount(f, weights=b, minlength=n)
+    outer = (Dh[:, :, None] * Dh[:, None, :]).reshape(n, 16)
+    data[pat.block] += wsum[:, None] * outer
+    rhs = np.stack([np.bincount(f, weights=b * goal[:, d], minlength=n) for d in range(3)], axis=1)  # (n, 3)
+    B += (Dh[:, :, None] * rhs[:, None, :]).reshape(4 * n, 3)
 
 
 def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
@@ -351,7 +355,7 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
         # near-zero edges (decimation, coincident scan vertices) would get huge weights and
         # ruin the conditioning: no edge counts more than a fifth of the median length
         ke = ke * H_REF / np.maximum(le, 0.2 * max(float(np.median(le)), 1e-12))
-    pat = _Pattern(n, E, ke, options.gamma, full_edges=options.reverse_weight > 0)
+    pat = _Pattern(n, E, ke, options.gamma)
     target = target if target is not None else _TargetSurface(Vt, Ft)
     src_idx = np.asarray(src_idx, dtype=np.int64)
     tgt_points = np.asarray(tgt_points, dtype=np.float64)
@@ -400,7 +404,7 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
             if len(src_idx):
                 B[src_idx] += beta * beta * lm_rhs
             B = B.reshape(4 * n, 3) + _EPS * X
-            if options.reverse_weight > 0:
+            if options.reverse_weight > 0 and alpha <= REVERSE_MAX_STIFFNESS:
                 _add_reverse_term(data, B, pat, P, F, Dh, target, options.reverse_weight, cos_t)
             K = pat.matrix(data)
             X_new = solver.solve(K, B, X)
