@@ -45,6 +45,50 @@ def test_jacobian_matches_finite_differences():
         assert np.abs(J[lo:hi] - Jfd[lo:hi]).max() <= 1e-6 * np.abs(Jfd[lo:hi]).max()
 
 
+@pytest.mark.parametrize("hard", [False, True])
+def test_fixed_pattern_normal_matrix_equals_sparse_product(hard):
+    """GNPattern fills J^T J (free columns, dense global-volume row kept apart) exactly like the
+    sparse product it replaces."""
+    m = trimesh.creation.icosphere(2)
+    V0, F = m.vertices.copy(), m.faces.astype(np.int64)
+    rng = np.random.default_rng(1)
+    model = ts.shell_model(V0, F)
+    E = len(model.edges)
+    w = ts.EnergyWeights(k_stretch=rng.uniform(1, 100, E), k_bend=rng.uniform(1, 100, E), nu=1000.0,
+                         landmark=50.0, volume_mode="both")
+    h = np.array([0, 7, 30])
+    X = V0 + 0.02 * rng.standard_normal(V0.shape)
+    r, (rows, cols, vals, shape), terms = ts.residuals_coo(model, X, w, h, V0[h] + 0.1, hard=hard)
+    free_v = np.setdiff1d(np.arange(len(V0)), h) if hard else np.arange(len(V0))
+    free = (3 * free_v[:, None] + np.arange(3)).ravel()
+    pat = ts.GNPattern(rows, cols, shape[1], free, terms["dense_row"])
+    data, c = pat.normal_matrix(vals)
+    J = ts.residuals(model, X, w, h, V0[h] + 0.1, hard=hard)[1][:, free].toarray()
+    keep = np.ones(len(J), dtype=bool)
+    keep[terms["dense_row"]] = False
+    A = J[keep].T @ J[keep]
+    assert np.allclose(pat.csr(data).toarray(), A, rtol=0, atol=1e-12 * np.abs(A).max())
+    assert np.allclose(c, J[terms["dense_row"]])
+    assert np.allclose(pat.gradient(rows, cols, vals, r), J.T @ r)
+
+
+def test_solver_without_scikit_sparse_gives_the_same_pose(monkeypatch):
+    """A fresh machine has cholespy but not scikit-sparse: the fallback solver reaches the same
+    minimum and keeps the volume."""
+    m = trimesh.creation.icosphere(3)
+    V, F = m.vertices.copy(), m.faces.astype(np.int64)
+    h = np.flatnonzero(V[:, 2] > 0.9)
+    t = V[h] + [0.0, 0.0, 0.3]
+    opts = DeformOptions(steps=2)
+    r_fast = deform(V, F, h, t, options=opts)
+    monkeypatch.setattr(ts, "_cholmod", lambda: None)
+    r_fb = deform(V, F, h, t, options=opts)
+    vol0 = signed_volume(V, F)
+    for r in (r_fast, r_fb):
+        assert abs(signed_volume(r.V, F) / vol0 - 1.0) < 1e-3
+    assert np.abs(r_fast.V - r_fb.V).max() < 5e-3 * np.ptp(V, axis=0).max()
+
+
 def test_dihedral_angles_agree_with_geometry_kernel():
     from estopmotion.geometry import dihedral_angles, edge_topology
 

@@ -308,6 +308,7 @@ def deform(
     warm = _biharmonic_spread(X0, F, h) if options.hard_handles else None
     X = X0.copy()
     history, energies, stiff, vol, steps = [], [], [], [], []
+    gn_cache: dict = {}  # the Gauss-Newton sparsity pattern and its symbolic factorisation, shared by all steps
     stopped = False
     for s in range(1, K + 1):
         t_step = time.perf_counter()
@@ -331,7 +332,7 @@ def deform(
         region_goal = X[region] + (goal - X[h])[owner]
         if warm is not None:  # smooth first guess: the handles' step displacement spread biharmonically
             X = X + warm(goal - X[h])
-        X, info = minimize(model, X, w, region, region_goal, hard=options.hard_handles, max_iterations=options.max_iterations,
+        X, info = minimize(model, X, w, region, region_goal, hard=options.hard_handles, max_iterations=options.max_iterations, cache=gn_cache,
                            tolerance=options.tolerance, keep_volume=options.keep_volume and (closed or capped),
                            volume_target=vtarget)
         # diagnostics

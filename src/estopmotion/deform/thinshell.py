@@ -168,17 +168,12 @@ def _wrap(a: np.ndarray) -> np.ndarray:
     return (a + np.pi) % (2.0 * np.pi) - np.pi
 
 
-def residuals(model: ShellModel, X: np.ndarray, w: EnergyWeights, handles: np.ndarray, targets: np.ndarray,
-              *, jacobian: bool = True, hard: bool = False) -> tuple[np.ndarray, sp.csr_matrix | None, dict]:
-    """Residual vector ``r`` (``E = |r|^2 / 2``), its Jacobian over all ``3 n`` coordinates and
-    the energy of each term.
+def residuals_coo(model: ShellModel, X: np.ndarray, w: EnergyWeights, handles: np.ndarray, targets: np.ndarray,
+                  *, jacobian: bool = True, hard: bool = False):
+    """:func:`residuals` with the Jacobian as COO triplets ``(rows, cols, vals, shape)`` (or None).
 
-    The global-volume residual (if any) is the last row of ``J`` and is dense; ``terms``
-    then holds ``"dense_row"`` so that the solver can treat it as a rank-one update instead of
-    filling ``J^T J``.
-
-    Coordinates are ordered ``x0, y0, z0, x1, ...``.  With ``hard=True`` the landmark
-    residuals are omitted (the caller keeps the handles at their targets).
+    The triplets' order and ``(rows, cols)`` depend only on the mesh, the handles and the terms,
+    never on ``X``: the solver builds the sparsity of ``J^T J`` from them once (:class:`GNPattern`).
     """
     F, E, Hg = model.F, model.edges, model.hinges
     parts_r, rows, cols, vals = [], [], [], []
@@ -237,12 +232,10 @@ def residuals(model: ShellModel, X: np.ndarray, w: EnergyWeights, handles: np.nd
             parts_r.append(r)
             terms["volume_global"] = 0.5 * float(r @ r)
             if jacobian:
-                gv = np.zeros((model.n, 3))
-                for k in range(3):
-                    np.add.at(gv, F[:, k], Gv[:, k])
+                gv = np.bincount((3 * F[:, :, None] + np.arange(3)).ravel(), weights=Gv.ravel(), minlength=3 * model.n)
                 rows.append(np.full(3 * model.n, off))
                 cols.append(np.arange(3 * model.n))
-                vals.append(cv * gv.ravel())
+                vals.append(cv * gv)
             terms["dense_row"] = off
             off += 1
 
@@ -259,9 +252,29 @@ def residuals(model: ShellModel, X: np.ndarray, w: EnergyWeights, handles: np.nd
         off += 3 * len(handles)
 
     rvec = np.concatenate(parts_r)
-    J = None
+    coo = None
     if jacobian:
-        J = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(off, 3 * model.n))
+        coo = (np.concatenate(rows), np.concatenate(cols), np.concatenate(vals), (off, 3 * model.n))
+    return rvec, coo, terms
+
+
+def residuals(model: ShellModel, X: np.ndarray, w: EnergyWeights, handles: np.ndarray, targets: np.ndarray,
+              *, jacobian: bool = True, hard: bool = False) -> tuple[np.ndarray, sp.csr_matrix | None, dict]:
+    """Residual vector ``r`` (``E = |r|^2 / 2``), its Jacobian over all ``3 n`` coordinates and
+    the energy of each term.
+
+    The global-volume residual (if any) is the last row of ``J`` and is dense; ``terms``
+    then holds ``"dense_row"`` so that the solver can treat it as a rank-one update instead of
+    filling ``J^T J``.
+
+    Coordinates are ordered ``x0, y0, z0, x1, ...``.  With ``hard=True`` the landmark
+    residuals are omitted (the caller keeps the handles at their targets).
+    """
+    rvec, coo, terms = residuals_coo(model, X, w, handles, targets, jacobian=jacobian, hard=hard)
+    J = None
+    if coo is not None:
+        rows, cols, vals, shape = coo
+        J = sp.csr_matrix((vals, (rows, cols)), shape=shape)
     return rvec, J, terms
 
 
@@ -354,6 +367,180 @@ class StepSolver:
         return x
 
 
+class single_threaded:
+    """Context manager: the system OpenBLAS and OpenMP (used by CHOLMOD) run one thread inside.
+
+    The systems here are small (a few thousand unknowns): a multi-threaded supernodal factor or
+    triangular solve spends more time synchronising than computing, and far more on a loaded
+    machine (cheburashka, 3.5k faces, 5 steps: 4.4 s with the default threads against 2.1 s
+    with one, load 2-3 on 2 cores).  Like threadpoolctl (not a dependency) it calls the
+    libraries' own ``*_set_num_threads`` through ctypes on the copies already loaded into the
+    process and restores the previous counts on exit; it does nothing where they are absent.
+    """
+
+    @staticmethod
+    def _find() -> list:
+        # rescanned every time (well under a millisecond): the libraries load lazily
+        if True:
+            import ctypes
+
+            libs = []
+            try:
+                with open("/proc/self/maps") as fh:
+                    paths = {ln.split()[-1] for ln in fh if ".so" in ln}
+            except OSError:
+                paths = set()
+            for path in sorted(paths):
+                name = path.rsplit("/", 1)[-1]
+                if "openblas" in name:  # the system's (CHOLMOD) and numpy's / scipy's own copies
+                    pairs = [("openblas_get_num_threads", "openblas_set_num_threads"),
+                             ("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
+                             ("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads")]
+                elif name.startswith("libgomp"):
+                    pairs = [("omp_get_max_threads", "omp_set_num_threads")]
+                else:
+                    continue
+                try:
+                    lib = ctypes.CDLL(path)
+                except OSError:
+                    continue
+                for get, set_ in pairs:
+                    if hasattr(lib, get) and hasattr(lib, set_):
+                        libs.append((getattr(lib, get), getattr(lib, set_)))
+                        break
+        return libs
+
+    def __enter__(self):
+        self._saved = []
+        for get, set_ in self._find():
+            n = int(get())
+            self._saved.append((set_, n))
+            set_(1)
+        return self
+
+    def __exit__(self, *exc):
+        for set_, n in self._saved:
+            set_(n)
+        return False
+
+
+class GNPattern:
+    """Fixed sparsity of the Gauss-Newton matrix ``J^T J`` over the free coordinates.
+
+    The Jacobian's triplets (:func:`residuals_coo`) have the same ``(rows, cols)`` at every
+    iterate, so the products ``J_ri J_rj`` of every residual row and the slot of ``A = J^T J``
+    (CSR, diagonal included) that each one adds to are found once per mesh / handle set; an
+    iteration then only fills ``A.data`` with one ``bincount`` (no COO -> CSR conversion, no
+    sparse matrix product, no ``sp.diags`` sum).  The dense global-volume row is kept apart
+    as the vector ``c`` (``J^T J = A + c c^T``).
+    """
+
+    def __init__(self, rows: np.ndarray, cols: np.ndarray, ncols: int, free: np.ndarray, dense_row: int | None):
+        self.rows, self.cols = rows, cols
+        self.ncols = ncols
+        self.free = free
+        self.nf = nf = len(free)
+        colmap = np.full(ncols, -1, dtype=np.int64)
+        colmap[free] = np.arange(nf)
+        fc = colmap[cols]
+        is_dense = rows == dense_row if dense_row is not None else np.zeros(len(rows), dtype=bool)
+        sel = np.flatnonzero((fc >= 0) & ~is_dense)
+        order = sel[np.argsort(rows[sel], kind="stable")]
+        r_s, c_s = rows[order], fc[order]
+        # all ordered pairs (p, q) of entries of one row
+        _, start, count = np.unique(r_s, return_index=True, return_counts=True)
+        per = np.repeat(count, count)  # entries in the row of each entry
+        p = np.repeat(np.arange(len(r_s)), per)
+        first = np.repeat(np.repeat(start, count), per)
+        within = np.arange(len(p)) - np.repeat(np.cumsum(per) - per, per)
+        q = first + within
+        key = c_s[p] * nf + c_s[q]
+        diag = np.arange(nf, dtype=np.int64) * (nf + 1)
+        ukeys, inv = np.unique(np.concatenate([key, diag]), return_inverse=True)
+        self.slot = inv[: len(key)].astype(np.int64)
+        self.diag_slot = inv[len(key):].astype(np.int64)
+        self.p, self.q = order[p], order[q]  # entries of the full triplet list
+        self.indices = (ukeys % nf).astype(np.int32)
+        self.indptr = np.searchsorted(ukeys // nf, np.arange(nf + 1)).astype(np.int32)
+        self.nnz = len(ukeys)
+        dsel = np.flatnonzero(is_dense & (fc >= 0))
+        self.dense_entries, self.dense_cols = dsel, fc[dsel]
+        self.has_dense = dense_row is not None
+
+    def matches(self, rows: np.ndarray, cols: np.ndarray, free: np.ndarray) -> bool:
+        return (len(rows) == len(self.rows) and len(free) == self.nf and np.array_equal(rows, self.rows)
+                and np.array_equal(cols, self.cols) and np.array_equal(free, self.free))
+
+    def normal_matrix(self, vals: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """``A.data`` (CSR on :attr:`indptr`, :attr:`indices`) and the dense vector ``c``."""
+        data = np.bincount(self.slot, weights=vals[self.p] * vals[self.q], minlength=self.nnz)
+        c = None
+        if self.has_dense:
+            c = np.zeros(self.nf)
+            c[self.dense_cols] = vals[self.dense_entries]
+        return data, c
+
+    def gradient(self, rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """``J^T r`` over the free coordinates."""
+        return np.bincount(cols, weights=vals * r[rows], minlength=self.ncols)[self.free]
+
+    def csr(self, data: np.ndarray) -> sp.csr_matrix:
+        return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.nf, self.nf))
+
+
+def _cholmod():
+    try:
+        from sksparse.cholmod import analyze  # scikit-sparse: not on every machine
+
+        return analyze
+    except ImportError:
+        return None
+
+
+class CholmodStepSolver:
+    """Exact damped Gauss-Newton solves with CHOLMOD (scikit-sparse): the symbolic analysis of
+    the fixed pattern (:class:`GNPattern`) is done once and every iteration only refactorises
+    numerically (about 50 ms for 3.5k faces, against 20-27 conjugate-gradient iterations with
+    a stale factor).  ``(A + c c^T)^-1`` by Sherman-Morrison."""
+
+    def __init__(self, pattern: GNPattern, analyze):
+        self.pattern = pattern
+        A0 = sp.csc_matrix((np.ones(pattern.nnz), pattern.indices, pattern.indptr), shape=(pattern.nf, pattern.nf))
+        # the pattern is symmetric: CSR arrays read as CSC give the same matrix
+        self.factor = analyze(A0, mode="supernodal")
+        self.factorisations = 0
+        self.cg_iterations = 0
+
+    def factorise(self, data: np.ndarray) -> None:
+        p = self.pattern
+        self.factor.cholesky_inplace(sp.csc_matrix((data, p.indices, p.indptr), shape=(p.nf, p.nf)))
+        self.factorisations += 1
+
+    def pcg(self, A: sp.csr_matrix, c: np.ndarray | None, b: np.ndarray, rtol: float, maxiter: int) -> np.ndarray | None:
+        """Conjugate gradients on ``A + c c^T`` preconditioned by the current factor; None when
+        it does not reach ``rtol`` within ``maxiter`` iterations."""
+        from scipy.sparse.linalg import LinearOperator, cg
+
+        n = A.shape[0]
+        op = A if c is None else LinearOperator((n, n), matvec=lambda x: A @ x + c * (c @ x), dtype=np.float64)
+        M = LinearOperator((n, n), matvec=lambda v: self.solve(v, c), dtype=np.float64)
+        count = [0]
+
+        def cb(_):
+            count[0] += 1
+
+        x, info = cg(op, b, x0=self.solve(b, c), rtol=rtol, atol=0.0, maxiter=maxiter, M=M, callback=cb)
+        self.cg_iterations += count[0]
+        return x if info == 0 and np.isfinite(x).all() else None
+
+    def solve(self, b: np.ndarray, c: np.ndarray | None = None) -> np.ndarray:
+        x = self.factor(b)
+        if c is not None:
+            y = self.factor(c)
+            x = x - y * (c @ x) / (1.0 + c @ y)
+        return x
+
+
 @dataclass(frozen=True)
 class SolveInfo:
     energies: list  # energy after each accepted iteration (first entry: start)
@@ -367,17 +554,29 @@ class SolveInfo:
 def _volume_gradient(model: ShellModel, X: np.ndarray) -> np.ndarray:
     """Gradient of the enclosed volume, flattened ``(3 n,)``."""
     Gv = tet_volume_gradient(X, model.F, model.origin)
-    gv = np.zeros((model.n, 3))
-    for k in range(3):
-        np.add.at(gv, model.F[:, k], Gv[:, k])
-    return gv.reshape(-1)
+    idx = (3 * model.F[:, :, None] + np.arange(3)).ravel()
+    return np.bincount(idx, weights=Gv.ravel(), minlength=3 * model.n)
 
 
-def minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.ndarray, targets: np.ndarray, *,
+def minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.ndarray, targets: np.ndarray,
+             **kw) -> tuple[np.ndarray, SolveInfo]:
+    """Levenberg-Marquardt on ``E = |r|^2 / 2`` from ``X0`` (see :func:`_minimize` for the
+    options), with the sparse Cholesky libraries held to one thread (:class:`single_threaded`)."""
+    _cholmod()
+    try:
+        import cholespy  # noqa: F401  (loads its libraries before the thread counts are set)
+    except ImportError:
+        pass
+    with single_threaded():
+        return _minimize(model, X0, w, handles, targets, **kw)
+
+
+def _minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.ndarray, targets: np.ndarray, *,
              hard: bool = False, max_iterations: int = 30, tolerance: float = 1e-5, step_tolerance: float = 1e-6,
              damping: float = 1e-4, solver: StepSolver | None = None,
              keep_volume: bool = False, volume_tolerance: float = 1e-4,
-             volume_target: float | None = None) -> tuple[np.ndarray, SolveInfo]:
+             volume_target: float | None = None, cache: dict | None = None, reuse_factor: bool = True,
+             cg_rtol: float = 1e-2, max_cg: int = 10) -> tuple[np.ndarray, SolveInfo]:
     """Levenberg-Marquardt on ``E = |r|^2 / 2`` from ``X0``.
 
     Each iteration solves ``(J^T J + mu diag(J^T J)) dx = -J^T r`` (Marquardt's scaling) by
@@ -396,6 +595,17 @@ def minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.nd
     the volume of the caps over the moved boundary).
     The soft terms (4.63) alone let the volume drift by several percent when the landmark
     weight is large.
+
+    Linear algebra: ``J^T J`` is filled into a sparsity pattern built once (:class:`GNPattern`;
+    pass the same ``cache`` dict to every step of a sequence to build it once per mesh).  With
+    scikit-sparse (CHOLMOD; :class:`CholmodStepSolver`) the symbolic analysis is done once, the
+    first system of each call is factorised and later ones are solved by conjugate gradients
+    preconditioned with that factor to ``cg_rtol`` (an inexact Gauss-Newton step; a fresh
+    numeric factorisation when CG needs more than ``max_cg`` iterations, every system with
+    ``reuse_factor=False``); without it (a fresh machine: cholespy only) the previous scheme,
+    :class:`StepSolver`.  With the hard volume constraint the dense global-volume
+    row ``c`` is parallel to the constraint gradient, so it is constant on the constraint's
+    tangent space and drops out of the KKT step (the exact solver leaves it out).
     """
     X = np.array(X0, dtype=np.float64, copy=True)
     handles = np.asarray(handles, dtype=np.int64)
@@ -413,38 +623,58 @@ def minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.nd
                 break
             gv = _volume_gradient(model, X)[free]
             X.reshape(-1)[free] += gv * (Vgoal - vol) / float(gv @ gv)
-    r, J, terms = residuals(model, X, w, handles, targets, hard=hard)
+    cache = {} if cache is None else cache
+    r, coo, terms = residuals_coo(model, X, w, handles, targets, hard=hard)
+    rows, cols, vals, shape = coo
+    dense = terms.get("dense_row")
+    pat = cache.get("pattern")
+    if pat is None or not pat.matches(rows, cols, free):
+        pat = GNPattern(rows, cols, shape[1], free, dense)
+        cache.clear()
+        cache["pattern"] = pat
+    analyze = _cholmod() if solver is None else None
+    if analyze is not None:
+        exact = cache.get("cholmod")
+        if exact is None:
+            exact = cache["cholmod"] = CholmodStepSolver(pat, analyze)
+        f0 = exact.factorisations
+    else:
+        exact = None
+        solver = solver or StepSolver()
     Ecur = 0.5 * float(r @ r)
     energies = [Ecur]
     mu = damping
-    solver = solver or StepSolver()
     converged = False
     it = 0
     while it < max_iterations:
         it += 1
-        Jf = J if len(free) == J.shape[1] else J[:, free].tocsr()
-        g = Jf.T @ r
-        dense = terms.get("dense_row")
-        if dense is not None:  # J^T J = Js^T Js + c c^T: keep the dense rank-one part aside
-            c = Jf[dense].toarray().ravel()
-            keep = np.ones(Jf.shape[0], dtype=bool)
-            keep[dense] = False
-            Js = Jf[keep]
-        else:
-            c, Js = None, Jf
-        A = (Js.T @ Js).tocsr()
-        diag = A.diagonal() + (c * c if c is not None else 0.0)
+        g = pat.gradient(rows, cols, vals, r)
+        data, c = pat.normal_matrix(vals)
+        diag = data[pat.diag_slot] + (c * c if c is not None else 0.0)
         dscale = np.maximum(diag, 1e-12 * max(diag.max(), 1e-300))
         accepted = False
         if keep_volume:
             vgrad = _volume_gradient(model, X)[free]
             vgap = Vgoal - float(tet_volumes(X, model.F, model.origin).sum())
         for _ in range(12):
-            Ad = (A + sp.diags(mu * dscale)).tocsr()
-            dx = solver.solve(Ad, c, -g)
-            if keep_volume:  # linearised KKT step: the least-cost correction that keeps v(x) = V
-                y = solver.precondition(Ad, vgrad)
-                dx = dx + y * (vgap - vgrad @ dx) / float(vgrad @ y)
+            dd = data.copy()
+            dd[pat.diag_slot] += mu * dscale
+            if exact is not None:
+                dx = None
+                if it > 1 and reuse_factor:
+                    dx = exact.pcg(pat.csr(dd), None if keep_volume else c, -g, cg_rtol, max_cg)
+                if dx is None:
+                    exact.factorise(dd)
+                    dx = exact.solve(-g, None if keep_volume else c)
+                if keep_volume:  # KKT step; c (parallel to vgrad) drops out
+                    y = exact.solve(vgrad)
+                    dx = dx + y * (vgap - vgrad @ dx) / float(vgrad @ y)
+            else:
+                Ad = pat.csr(dd)
+                dx = solver.solve(Ad, c, -g)
+                if keep_volume:  # linearised KKT step: the least-cost correction that keeps v(x) = V
+                    y = solver.precondition(Ad, vgrad)
+                    dx = dx + y * (vgap - vgrad @ dx) / float(vgrad @ y)
             Xn = X.copy()
             Xn.reshape(-1)[free] += dx
             if keep_volume:
@@ -454,7 +684,7 @@ def minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.nd
                         break
                     gn = _volume_gradient(model, Xn)[free]
                     Xn.reshape(-1)[free] += y * (Vgoal - vn) / float(gn @ y)
-            rn, _, _ = residuals(model, Xn, w, handles, targets, jacobian=False, hard=hard)
+            rn, _, _ = residuals_coo(model, Xn, w, handles, targets, jacobian=False, hard=hard)
             En = 0.5 * float(rn @ rn)
             if np.isfinite(En) and En <= Ecur:
                 accepted = True
@@ -467,11 +697,16 @@ def minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.nd
         step = float(np.abs(dx).max()) if len(dx) else 0.0
         decrease = Ecur - En
         X = Xn
-        r, J, terms = residuals(model, X, w, handles, targets, hard=hard)
+        r, coo, terms = residuals_coo(model, X, w, handles, targets, hard=hard)
+        vals = coo[2]
         Ecur = 0.5 * float(r @ r)
         energies.append(Ecur)
         if decrease <= tolerance * max(energies[-2], 1e-300) or step < step_tolerance:
             converged = True
             break
-    return X, SolveInfo(energies=energies, iterations=it, factorisations=solver.factorisations,
-                        cg_iterations=solver.cg_iterations, converged=converged, terms=terms)
+    if exact is not None:
+        nfact, ncg = exact.factorisations - f0, exact.cg_iterations
+    else:
+        nfact, ncg = solver.factorisations, solver.cg_iterations
+    return X, SolveInfo(energies=energies, iterations=it, factorisations=nfact,
+                        cg_iterations=ncg, converged=converged, terms=terms)
