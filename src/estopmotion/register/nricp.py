@@ -18,6 +18,13 @@ one fixed sparsity pattern (4x4 blocks on the source's vertex adjacency), assemb
 iteration only its values change (``alpha``, ``beta``, ``W``), by vectorised writes into the
 pattern's data array.  Solves go through :class:`.solve.ReusedFactorSolver`.
 
+Stiffness term (``NricpOptions.smoothness``): by default not Amberg's entry-wise
+``|G (X_i - X_j)|^2`` but the embedded-deformation regulariser of Sumner, Schmid & Pauly 2007,
+``|[v_j, 1] (X_i - X_j)|^2 + |[v_i, 1] (X_i - X_j)|^2`` per edge (plus a small fraction
+``affine_mix`` of Amberg's term): it couples neighbouring 4x4 blocks, still one fixed pattern
+(``M^T S^2 M (x) G^2`` above becomes a constant block matrix), and halves the ground-truth error
+on the benchmark's articulated pairs (see the option's docstring for the numbers).
+
 Correspondences are the closest points on the target *surface* (libigl AABB built once), not
 only target vertices.  A pair is rejected (``w_i = 0``) when the normals disagree by more than
 ``normal_threshold_deg`` (thesis: 90 degrees), when the closest point lies on the target's open
@@ -83,7 +90,10 @@ class NricpOptions:
         reject_crossing: reject a correspondence whose segment crosses the current template
             (slower: one ray cast per vertex and iteration).
         max_distance: reject correspondences farther than this (unit box); None: no limit.
-        max_inner: cap on inner iterations per stiffness level.
+        max_inner: cap on inner iterations per stiffness level.  3 (was 5 with Amberg's
+            smoothness): with the embedded smoothness most levels run to the cap, and 5 -> 3
+            cost little accuracy for ~30 % less time (GT error horse 3.5k 1.08 -> 1.13 %, pcow
+            1.02 -> 1.12 %, TOSCA cat 2.05 -> 2.22 %; 4: 1.10 / 1.07 / 2.12 %).
         tol: inner-loop stop: RMS change of the per-vertex 4x3 transforms.
         landmark_only_steps: how many of the first stiffness levels use the landmarks alone
             (no closest points): the template first bends, as stiff as that level says,
@@ -103,6 +113,33 @@ class NricpOptions:
             0.036, horse 0.063 -> 0.033, Hellidropter 0.092 -> 0.040) and the ground-truth error
             (TOSCA horse 1.83 -> 1.42 %, pcow 2.90 -> 2.43 %, horse 1.69 -> 1.57 %) for ~40 %
             more time (one more closest-point query per iteration).
+        smoothness: form of the stiffness term.  "amberg": Amberg's / the thesis' (5.3)
+            ``sum_e |G (X_i - X_j)|^2``, which compares the two 4x3 affines entry by entry; a
+            vertex's affine is then tied to how its neighbourhood actually moves only through
+            the one data row ``[v_i, 1] X_i``, so a limb can bend onto the wrong limb with
+            smoothly varying, arbitrarily sheared affines at little cost.  "embedded" (default,
+            not in Amberg/the thesis): the regulariser of Sumner, Schmid & Pauly 2007
+            ("Embedded deformation", E_reg) ``sum_e |[v_j, 1] (X_i - X_j)|^2 +
+            |[v_i, 1] (X_i - X_j)|^2``: vertex i's affine must carry its neighbour j where j's own
+            affine puts it, so ``A_i`` is the local deformation gradient and the term measures
+            how far the deformation departs from locally affine (position differences, in
+            scene units, rather than raw matrix entries).  Same 4x4 blocks between neighbours
+            as any node-graph term: the pattern gets full neighbour blocks (~1.3x the
+            factorisation cost).  Measured (benchmark, GT error % diag, default otherwise,
+            "amberg" -> "embedded"): TOSCA cat 5.19 -> 2.05, centaur 2.92 -> 1.4, pcow 3.5k 2.43
+            -> 1.02, TOSCA horse 1.42 -> 1.2, horse 3.5k 1.57 -> 1.08, at about the same time
+            (more inner iterations, see ``affine_mix``).  Tried and dropped: an ARAP-style term
+            ``|A_i - R_i|^2`` towards the nearest rotation (batched SVD per iteration,
+            local/global): with Amberg smoothness cat 5.19 -> 4.6; on top of "embedded" it made
+            every case worse (cat 2.54 -> 2.8-3.4 for weights 0.03-1, constant or fading with
+            alpha) except centaur.
+        affine_mix: with "embedded", this fraction of Amberg's term is kept (the rest is the
+            embedded term): on a flat neighbourhood the embedded term does not see the
+            normal column of ``A_i``, which then drifts and keeps the inner loop from
+            converging (pure embedded: 5 iterations on every level, horse 3.5k 1.6 s instead
+            of 1.0 s).  Measured 1e-2 / 3e-3 / 1e-3 / 3e-4 / 1e-4: cat 3.07 / 2.52 / 2.12 /
+            2.05 / 2.08 %, pcow 1.44 / 1.20 / 1.09 / 1.02 / 0.97 %; 3e-4 kept (iterations
+            31 -> 37 from 1e-2 to 1e-4).
         coarse_faces: speed-up for big templates (not in Amberg/the thesis): when the template
             has more than twice this many faces, the whole schedule first runs on a copy
             decimated to ``coarse_faces`` faces; its displacement field is carried to the full
@@ -124,12 +161,14 @@ class NricpOptions:
     reject_boundary: bool = True
     reject_crossing: bool = False
     max_distance: float | None = None
-    max_inner: int = 5
+    max_inner: int = 3
     tol: float = 1e-3
     landmark_only_steps: int = 0
     rigid_icp: bool = False
     prebend: float | None = None
     reverse_weight: float = 1.0
+    smoothness: str = "embedded"
+    affine_mix: float = 3e-4
     coarse_faces: int | None = 8000
     fine_steps: int = 2
     solver: str | None = None
@@ -141,6 +180,10 @@ class NricpOptions:
             raise OptionError(f"stiffness schedule must be one or more positive numbers, got {self.stiffness!r}")
         if (np.diff(a) > 0).any():
             raise OptionError(f"stiffness schedule must not increase, got {tuple(a.tolist())}")
+        if self.smoothness not in ("embedded", "amberg"):
+            raise OptionError(f"smoothness must be 'embedded' or 'amberg', got {self.smoothness!r}")
+        if not (np.isfinite(self.affine_mix) and 0 <= self.affine_mix <= 1):
+            raise OptionError(f"affine_mix must be in [0, 1], got {self.affine_mix}")
         if self.edge_weighting not in ("uniform", "inverse_length"):
             raise OptionError(f"edge weighting must be 'uniform' or 'inverse_length', got {self.edge_weighting!r}")
         if not (np.isfinite(self.gamma) and self.gamma > 0):
@@ -234,6 +277,28 @@ class _Pattern:
         self.L[self._pos(kr, kc)] = kv
         self.block = self._pos(br, bc).reshape(n, 16)
         self.diag = self._pos(np.arange(N), np.arange(N))
+        if full_edges:
+            r0 = (4 * E[:, 0, None, None] + c[None, :, None]).repeat(4, axis=2)
+            c1 = (4 * E[:, 1, None, None] + c[None, None, :]).repeat(4, axis=1)
+            self.eblock_ij = self._pos(r0.ravel(), c1.ravel()).reshape(ne, 16)
+            r1 = (4 * E[:, 1, None, None] + c[None, :, None]).repeat(4, axis=2)
+            c0 = (4 * E[:, 0, None, None] + c[None, None, :]).repeat(4, axis=1)
+            self.eblock_ji = self._pos(r1.ravel(), c0.ravel()).reshape(ne, 16)
+
+    def embedded_laplacian(self, E: np.ndarray, edge_weight: np.ndarray, Dh: np.ndarray) -> np.ndarray:
+        """Data vector of the embedded-deformation smoothness (Sumner, Schmid & Pauly 2007)
+        ``sum_e w_e^2 (|[v_j, 1](X_i - X_j)|^2 + |[v_i, 1](X_i - X_j)|^2)`` in this pattern."""
+        n = self.n
+        O = (Dh[E[:, 0], :, None] * Dh[E[:, 0], None, :] + Dh[E[:, 1], :, None] * Dh[E[:, 1], None, :])
+        O = (O.reshape(-1, 16) * (edge_weight ** 2)[:, None])
+        out = np.zeros(len(self._keys))
+        diag = np.zeros((n, 16))
+        np.add.at(diag, E[:, 0], O)
+        np.add.at(diag, E[:, 1], O)
+        out[self.block] += diag
+        np.add.at(out, self.eblock_ij, -O)
+        np.add.at(out, self.eblock_ji, -O)
+        return out
 
     def _pos(self, r, c) -> np.ndarray:
         return np.searchsorted(self._keys, np.asarray(r, dtype=np.int64) * self.N + np.asarray(c, dtype=np.int64))
@@ -355,12 +420,16 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
         # near-zero edges (decimation, coincident scan vertices) would get huge weights and
         # ruin the conditioning: no edge counts more than a fifth of the median length
         ke = ke * H_REF / np.maximum(le, 0.2 * max(float(np.median(le)), 1e-12))
-    pat = _Pattern(n, E, ke, options.gamma)
+    Dh = np.concatenate([V0, np.ones((n, 1))], axis=1)  # rows of D (5.5)
+    embedded = options.smoothness == "embedded"
+    pat = _Pattern(n, E, ke, options.gamma, full_edges=embedded)
+    if embedded:  # see NricpOptions.smoothness
+        mix = float(options.affine_mix)
+        pat.L = mix * pat.L + (1.0 - mix) * pat.embedded_laplacian(E, ke, Dh)
     target = target if target is not None else _TargetSurface(Vt, Ft)
     src_idx = np.asarray(src_idx, dtype=np.int64)
     tgt_points = np.asarray(tgt_points, dtype=np.float64)
 
-    Dh = np.concatenate([V0, np.ones((n, 1))], axis=1)  # rows of D (5.5)
     outer = (Dh[:, :, None] * Dh[:, None, :]).reshape(n, 16)
     lm_outer = outer[src_idx]
     lm_rhs = Dh[src_idx][:, :, None] * tgt_points[:, None, :]  # D_L^T U_L per landmark (k, 4, 3)
