@@ -14,6 +14,7 @@ correspondence error (mean, fraction of the bounding-box diagonal), mean relativ
 area / volume distortion (3.6) against the template, seconds.
 
     .venv/bin/python bench/deform.py [--faces 3500] [--pairs pcow,cheburashka] [--survey]
+    .venv/bin/python bench/deform.py --timing [--repeats 3]   # seconds per stiffness mode only
 """
 from __future__ import annotations
 
@@ -162,6 +163,31 @@ def survey(names=("bar", "cylinder")):
     return out
 
 
+def timing(names, faces, n_landmarks, steps, repeats):
+    """Seconds of ``deform`` alone per stiffness mode on each pair's remeshed template (the best
+    of ``repeats`` runs, imports and the first call's warm-up excluded)."""
+    import scipy.spatial  # noqa: F401  (import time out of the first measurement)
+
+    from estopmotion.deform import DeformOptions, deform
+    from estopmotion.register.rigid import apply_transform, similarity_transform
+
+    rows = []
+    for name in names:
+        src, tgt, lm, lt, gt = make_pair(name, faces, n_landmarks)
+        T = similarity_transform(src.V[lm], lt)
+        t_src = apply_transform(np.linalg.inv(T), lt)
+        deform(src.V, src.F, lm, t_src, options=DeformOptions(steps=1, max_iterations=1))  # warm-up
+        for mode in ("global", "idw", "gauss"):
+            best, r = float("inf"), None
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                r = deform(src.V, src.F, lm, t_src, options=DeformOptions(stiffness=mode, steps=steps))
+                best = min(best, time.perf_counter() - t0)
+            rows.append((name, len(src.F), steps, mode, best, sum(s.iterations for s in r.steps),
+                         sum(s.factorisations for s in r.steps), max(abs(v) for v in r.volume_change)))
+    return rows
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--faces", type=int, default=3500)
@@ -169,10 +195,23 @@ def main():
     ap.add_argument("--pairs", default="hellidropter,pcow,cheburashka")
     ap.add_argument("--methods", default="rigid,nricp,clay-global,clay-idw,clay-gauss,clay+nricp-global,clay+nricp-idw,clay+nricp-gauss")
     ap.add_argument("--survey", action="store_true", help="also the full-resolution bar / cylinder benchmarks")
+    ap.add_argument("--timing", action="store_true",
+                    help="only the timing table: deform() seconds per stiffness mode (faces, steps, seconds)")
+    ap.add_argument("--steps", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=1)
     a = ap.parse_args()
     if not DATA.exists():
         print(f"no data at {DATA}")
         return 1
+    if a.timing:
+        import os
+
+        load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+        print(f"deform() timing, best of {a.repeats}, machine load {load:.2f}")
+        print(f"{'pair':12s} {'faces':>6s} {'steps':>5s} {'stiffness':9s} {'seconds':>8s} {'LM it':>6s} {'factor':>6s} {'max|dV|':>9s}")
+        for name, nf, st, mode, sec, it, fa, dv in timing(a.pairs.split(","), a.faces, a.landmarks, a.steps, a.repeats):
+            print(f"{name:12s} {nf:6d} {st:5d} {mode:9s} {sec:8.2f} {it:6d} {fa:6d} {100 * dv:8.5f}%", flush=True)
+        return 0
     print(f"{'pair':12s} {'method':20s} {'Hausdorff':>9s} {'corr.err':>9s} {'area':>7s} {'volume':>7s} {'s':>7s}"
           "  clay: folds collapsed max|dV|")
     for name in a.pairs.split(","):

@@ -454,15 +454,28 @@ class GNPattern:
         first = np.repeat(np.repeat(start, count), per)
         within = np.arange(len(p)) - np.repeat(np.cumsum(per) - per, per)
         q = first + within
+        # A is symmetric: only the products with column(p) <= column(q) are summed (half the
+        # work), into the upper triangle's slots, which are then mirrored
+        up = c_s[p] <= c_s[q]
+        p, q = p[up], q[up]
         key = c_s[p] * nf + c_s[q]
         diag = np.arange(nf, dtype=np.int64) * (nf + 1)
-        ukeys, inv = np.unique(np.concatenate([key, diag]), return_inverse=True)
+        ukeys, inv = np.unique(np.concatenate([key, diag]), return_inverse=True)  # upper triangle
         self.slot = inv[: len(key)].astype(np.int64)
-        self.diag_slot = inv[len(key):].astype(np.int64)
         self.p, self.q = order[p], order[q]  # entries of the full triplet list
-        self.indices = (ukeys % nf).astype(np.int32)
-        self.indptr = np.searchsorted(ukeys // nf, np.arange(nf + 1)).astype(np.int32)
-        self.nnz = len(ukeys)
+        self.n_upper = len(ukeys)
+        ri, ci = ukeys // nf, ukeys % nf
+        off = ri != ci
+        fr = np.concatenate([ri, ci[off]])  # full pattern: upper slots and their mirror images
+        fc2 = np.concatenate([ci, ri[off]])
+        src = np.concatenate([np.arange(len(ukeys)), np.flatnonzero(off)])
+        o = np.lexsort((fc2, fr))
+        self.mirror = src[o]  # full CSR slot -> upper slot
+        fr, fc2 = fr[o], fc2[o]
+        self.diag_slot = np.flatnonzero(fr == fc2)
+        self.indices = fc2.astype(np.int32)
+        self.indptr = np.searchsorted(fr, np.arange(nf + 1)).astype(np.int32)
+        self.nnz = len(fr)
         dsel = np.flatnonzero(is_dense & (fc >= 0))
         self.dense_entries, self.dense_cols = dsel, fc[dsel]
         self.has_dense = dense_row is not None
@@ -473,7 +486,7 @@ class GNPattern:
 
     def normal_matrix(self, vals: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """``A.data`` (CSR on :attr:`indptr`, :attr:`indices`) and the dense vector ``c``."""
-        data = np.bincount(self.slot, weights=vals[self.p] * vals[self.q], minlength=self.nnz)
+        data = np.bincount(self.slot, weights=vals[self.p] * vals[self.q], minlength=self.n_upper)[self.mirror]
         c = None
         if self.has_dense:
             c = np.zeros(self.nf)
@@ -576,7 +589,7 @@ def _minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.n
              damping: float = 1e-4, solver: StepSolver | None = None,
              keep_volume: bool = False, volume_tolerance: float = 1e-4,
              volume_target: float | None = None, cache: dict | None = None, reuse_factor: bool = True,
-             cg_rtol: float = 1e-2, max_cg: int = 10) -> tuple[np.ndarray, SolveInfo]:
+             cg_rtol: float = 1e-2, max_cg: int = 20) -> tuple[np.ndarray, SolveInfo]:
     """Levenberg-Marquardt on ``E = |r|^2 / 2`` from ``X0``.
 
     Each iteration solves ``(J^T J + mu diag(J^T J)) dx = -J^T r`` (Marquardt's scaling) by
@@ -601,7 +614,8 @@ def _minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.n
     scikit-sparse (CHOLMOD; :class:`CholmodStepSolver`) the symbolic analysis is done once, the
     first system of each call is factorised and later ones are solved by conjugate gradients
     preconditioned with that factor to ``cg_rtol`` (an inexact Gauss-Newton step; a fresh
-    numeric factorisation when CG needs more than ``max_cg`` iterations, every system with
+    numeric factorisation when CG needs more than ``max_cg`` iterations (20: about the cost
+    of one factorisation at 3.5k faces), every system with
     ``reuse_factor=False``); without it (a fresh machine: cholespy only) the previous scheme,
     :class:`StepSolver`.  With the hard volume constraint the dense global-volume
     row ``c`` is parallel to the constraint gradient, so it is constant on the constraint's
