@@ -75,7 +75,7 @@ def test_smooth_deformation_of_remeshed_sphere_recovered(sphere_case):
 
 def test_reverse_term_keeps_accuracy_and_tightens_the_fit(sphere_case):
     Vs, Fs, Vt, Ft, gt, li = sphere_case
-    base = register(Vs, Fs, Vt, Ft, li, gt[li], options=NricpOptions(reverse_weight=0.0))  # Amberg alone
+    base = register(Vs, Fs, Vt, Ft, li, gt[li], options=NricpOptions(reverse_weight=0.0))  # no reverse term
     rev = register(Vs, Fs, Vt, Ft, li, gt[li])  # default: with the reverse term
     assert correspondence_error(rev.V, gt)["mean"] < 0.01
     assert rev.chamfer <= 1.05 * base.chamfer
