@@ -125,7 +125,7 @@ class NricpOptions:
             how far the deformation departs from locally affine (position differences, in
             scene units, rather than raw matrix entries).  Same 4x4 blocks between neighbours
             as any node-graph term: the pattern gets full neighbour blocks (~1.3x the
-            factorisation cost).  Measured (benchmark, GT error % diag, default otherwise,
+            factorisation cost).  Measured (benchmark, GT error % diag, max_inner 5,
             "amberg" -> "embedded"): TOSCA cat 5.19 -> 2.05, centaur 2.92 -> 1.4, pcow 3.5k 2.43
             -> 1.02, TOSCA horse 1.42 -> 1.2, horse 3.5k 1.57 -> 1.08, at about the same time
             (more inner iterations, see ``affine_mix``).  Tried and dropped: an ARAP-style term
