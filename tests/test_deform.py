@@ -282,4 +282,7 @@ def test_deform_then_register_keeps_both_phases_and_lands_on_the_target():
     err = correspondence_error(res.V, gt)["mean"]
     plain = register(source.V, source.F, target.V, target.F, lm, gt[lm])
     assert err < 0.03
-    assert err <= 1.1 * correspondence_error(plain.V, gt)["mean"]
+    # on this small, smooth bulge plain NRICP is as good as clay + NRICP; since NRICP's embedded-
+    # deformation regulariser (8c1e20f) it is ~25 % better here (0.0105 vs 0.0131, the same with
+    # the thin-shell solver before the fixed-pattern / CHOLMOD rewrite), so the bound is loose
+    assert err <= 1.35 * correspondence_error(plain.V, gt)["mean"]
