@@ -34,7 +34,7 @@ def _schedule(text: str | None) -> tuple[float, ...] | None:
 @click.option("--final-landmark-weight", type=float, default=None,
               help="Landmark weight kept at the end (0: thesis, landmarks released; 100: pinned).")
 @click.option("--stiffness-schedule", type=str, default=None,
-              help="Decreasing stiffness per outer step, e.g. '50,25,12,6,3,1.5,0.8,0.4'.")
+              help="Decreasing stiffness per outer step, e.g. '50,20,8,3,1.2,0.4' (the default).")
 @click.option("--gamma", type=float, default=None, help="Translation weight in G = diag(1,1,1,gamma).")
 @click.option("--normal-threshold", type=float, default=None,
               help="Reject correspondences whose normals differ by more degrees than this (default 90).")

@@ -69,7 +69,10 @@ class NricpOptions:
 
     Attributes:
         stiffness: decreasing stiffness schedule ``alpha`` (one outer step each, thesis
-            Algorithm 2).  Values are for the unit box and unit edge weights.
+            Algorithm 2).  Values are for the unit box and unit edge weights.  Default: 50 ->
+            0.4 in 6 steps of ~2.5x (was 8 halvings): with the embedded smoothness the coarser
+            schedule cost ~0.05-0.1 % GT error for ~35 % less time (horse 3.5k 1.13 -> 1.17 %,
+            1.12 -> 0.66 s; pcow 1.12 -> 1.18 %; TOSCA cat 2.22 -> 2.31 %).
         gamma: weight of the translation part in ``G = diag(1, 1, 1, gamma)`` (5.3).
         edge_weighting: "inverse_length" (default): edge e of M weighs ``H_REF / length_e``
             (unit box), so the stiffness term approximates the integral of |grad X|^2 and scales
@@ -152,7 +155,7 @@ class NricpOptions:
             installed (see :mod:`estopmotion.register.solve`).
     """
 
-    stiffness: tuple[float, ...] = (50.0, 25.0, 12.0, 6.0, 3.0, 1.5, 0.8, 0.4)
+    stiffness: tuple[float, ...] = (50.0, 20.0, 8.0, 3.0, 1.2, 0.4)
     gamma: float = 1.0
     edge_weighting: str = "inverse_length"
     landmark_weight: float | tuple[float, ...] = 20.0
