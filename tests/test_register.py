@@ -103,7 +103,7 @@ def test_coarse_to_fine_matches_full_resolution():
     e_fast = correspondence_error(fast.V, gt)["mean"]
     assert fast.solver["coarse_faces"] <= 1300 and len(fast.history) == len(NricpOptions().stiffness)
     # within 20 % of full resolution, or 0.05 % of the diagonal: with the embedded smoothness
-    # both are near 0.1 % (measured 0.133 vs 0.110 %; Amberg's: 0.46 vs 0.48 %)
+    # both are near 0.1 % (measured 0.134 vs 0.115 %; Amberg stiffness: 0.46 vs 0.48 %)
     assert e_fast < 0.01 and e_fast < 1.2 * e_full + 5e-4
 
 
