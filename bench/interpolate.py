@@ -31,13 +31,13 @@ DATA = REPO.parent / "shared" / "data"
 from estopmotion.geometry import signed_volume  # noqa: E402
 from estopmotion.interpolate import (  # noqa: E402
     ArapInterpolator,
-    _Factor,
     interpolate_sequence,
     linear_frames,
     rig_rotate,
     smooth_weights,
 )
 from estopmotion.mesh import load_mesh  # noqa: E402
+from estopmotion.sparse import SPDFactor  # noqa: E402
 
 FRAMES = 10
 
@@ -160,7 +160,7 @@ def main() -> int:
         row = []
         for be in ("cholespy", "superlu"):
             c0 = time.perf_counter()
-            fac = _Factor(A, be)
+            fac = SPDFactor(A, be)
             c1 = time.perf_counter()
             for _ in range(5):
                 fac.solve(B)

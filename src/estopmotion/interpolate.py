@@ -47,6 +47,7 @@ import scipy.sparse as sp
 
 from .errors import MeshError, OptionError
 from .progress import ProgressFn, report
+from .sparse import SPDFactor
 
 METHODS = ("arap", "linear")
 EASINGS = ("linear", "ease")
@@ -246,51 +247,6 @@ def consistent_rotation_vectors(rotvec: np.ndarray, graph: sp.csr_matrix) -> np.
 
 
 # ----------------------------------------------------------------------------------------
-# sparse SPD solver, factorised once
-
-
-class _Factor:
-    """Cholesky (cholespy, CHOLMOD-based) or SuperLU factor of an SPD CSR matrix.
-
-    ``solve(B)`` accepts ``(n,)`` or ``(n, k)`` right-hand sides.  cholespy is preferred when
-    importable: its factorisation is about as fast as SuperLU in symmetric mode and its
-    three-column solves about 1.7x faster at 50k unknowns (bench/interpolate.py).
-    """
-
-    def __init__(self, A: sp.csr_matrix, backend: str = "auto"):
-        self.n = A.shape[0]
-        self.backend = None
-        if backend in ("auto", "cholespy"):
-            try:
-                from cholespy import CholeskySolverD, MatrixType
-
-                C = A.tocoo()
-                self._chol = CholeskySolverD(self.n, C.row.astype(np.int32), C.col.astype(np.int32),
-                                             C.data.astype(np.float64), MatrixType.COO)
-                self.backend = "cholespy"
-            except ImportError:
-                if backend == "cholespy":
-                    raise
-        if self.backend is None:
-            from scipy.sparse.linalg import splu
-
-            # symmetric mode (diagonal pivots, ordering of A + A^T): on these SPD matrices it
-            # is about as fast as cholespy to factor (measured, bench/interpolate.py) and
-            # several times faster than SuperLU's default partial pivoting
-            self._lu = splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                            options={"SymmetricMode": True})
-            self.backend = "superlu"
-
-    def solve(self, B: np.ndarray) -> np.ndarray:
-        B = np.ascontiguousarray(B, dtype=np.float64)
-        if self.backend == "cholespy":
-            X = np.empty_like(B)
-            self._chol.solve(B, X)
-            return X
-        return self._lu.solve(B)
-
-
-# ----------------------------------------------------------------------------------------
 # ARAP
 
 
@@ -434,7 +390,7 @@ class ArapInterpolator:
         self._C = sp.diags(1.0 / self._wsum) @ self._C
         self._L = L
         Lk = L[self._keep][:, self._keep].tocsr()
-        self._factor = _Factor(Lk, backend) if len(self._keep) else None
+        self._factor = SPDFactor(Lk, backend) if len(self._keep) else None
         self.backend = self._factor.backend if self._factor else "none"
         self.centroid0 = self.centroids(V0)
         self._graph = face_adjacency_graph(F)

@@ -188,7 +188,7 @@ def _biharmonic_spread(X0: np.ndarray, F: np.ndarray, h: np.ndarray):
     import scipy.sparse as sp
 
     from ..geometry import cotangent_laplacian, mass_matrix
-    from .thinshell import SPDFactor
+    from ..sparse import SPDFactor
 
     n = len(X0)
     L = -cotangent_laplacian(X0, F)

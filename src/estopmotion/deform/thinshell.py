@@ -31,6 +31,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..geometry import edge_topology, face_areas
+from ..sparse import SPDFactor
 
 VOLUME_MODES = ("faces", "global", "both", "none")
 
@@ -282,35 +283,6 @@ def energy(model: ShellModel, X: np.ndarray, w: EnergyWeights, handles: np.ndarr
            hard: bool = False) -> float:
     r, _, _ = residuals(model, X, w, handles, targets, jacobian=False, hard=hard)
     return 0.5 * float(r @ r)
-
-
-class SPDFactor:
-    """Sparse Cholesky factor of an SPD matrix (CHOLMOD via cholespy; SuperLU as a fallback)."""
-
-    def __init__(self, A: sp.spmatrix, single: bool = False):
-        A = sp.csr_matrix(A)
-        A.sort_indices()
-        self.n = A.shape[0]
-        self._chol = None
-        self._dtype = np.float32 if single else np.float64
-        try:
-            from cholespy import CholeskySolverD, CholeskySolverF, MatrixType
-
-            cls = CholeskySolverF if single else CholeskySolverD
-            self._chol = cls(self.n, A.indptr.astype(np.int32), A.indices.astype(np.int32),
-                             A.data.astype(self._dtype), MatrixType.CSR)
-        except (ImportError, ValueError, RuntimeError):
-            from scipy.sparse.linalg import splu
-
-            self._lu = splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A")
-
-    def solve(self, b: np.ndarray) -> np.ndarray:
-        if self._chol is None:
-            return self._lu.solve(np.ascontiguousarray(b, dtype=np.float64))
-        b = np.ascontiguousarray(b, dtype=self._dtype)
-        x = np.zeros_like(b)
-        self._chol.solve(b, x)
-        return x.astype(np.float64)
 
 
 class StepSolver:

@@ -41,62 +41,10 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
-
-def available_backends() -> list[str]:
-    out = []
-    try:
-        import sksparse.cholmod  # noqa: F401
-
-        out.append("cholmod")
-    except Exception:  # pragma: no cover - optional
-        pass
-    try:
-        import cholespy  # noqa: F401
-
-        out.append("cholespy")
-    except Exception:  # pragma: no cover - always installed
-        pass
-    out.append("splu")
-    return out
+from ..sparse import SPDFactor, available_backends  # noqa: F401  (re-exported)
 
 
-class Factor:
-    """A factorisation of one SPD matrix; ``solve(B)`` for ``(N,)`` or ``(N, k)`` ``B``."""
-
-    def __init__(self, K: sp.csr_matrix, backend: str, symbolic=None):
-        self.backend = backend
-        self.n = K.shape[0]
-        if backend == "cholmod":
-            from sksparse.cholmod import analyze
-
-            Kc = K.tocsc()
-            if symbolic is None:
-                symbolic = analyze(Kc, mode="supernodal")
-            self._f = symbolic.cholesky(Kc)
-            self.symbolic = symbolic
-        elif backend == "cholespy":
-            from cholespy import CholeskySolverD, MatrixType
-
-            K = K.tocsr()
-            self._f = CholeskySolverD(
-                self.n, K.indptr.astype(np.int32), K.indices.astype(np.int32),
-                np.ascontiguousarray(K.data, dtype=np.float64), MatrixType.CSR)
-            self.symbolic = None
-        else:
-            from scipy.sparse.linalg import splu
-
-            self._f = splu(K.tocsc(), permc_spec="MMD_AT_PLUS_A")
-            self.symbolic = None
-
-    def solve(self, B: np.ndarray) -> np.ndarray:
-        B = np.ascontiguousarray(B, dtype=np.float64)
-        if self.backend == "cholespy":
-            X = np.zeros_like(B)
-            self._f.solve(B, X)
-            return X
-        if self.backend == "cholmod":
-            return np.asarray(self._f(B))
-        return self._f.solve(B)
+# the factorisation itself is shared by every stage: estopmotion.sparse.SPDFactor
 
 
 class ReusedFactorSolver:
@@ -126,7 +74,7 @@ class ReusedFactorSolver:
         self._pcg_its = 0
         self.max_iter = max_iter
         self.refactor_after = refactor_after or self.REFACTOR_AFTER.get(self.backend, 20)
-        self._factor: Factor | None = None
+        self._factor: SPDFactor | None = None
         self._symbolic = None
         self._stale = True
         self.factorizations = 0
@@ -142,13 +90,13 @@ class ReusedFactorSolver:
     def _refactor(self, K: sp.csr_matrix) -> float:
         t = time.perf_counter()
         try:
-            self._factor = Factor(K, self.backend, self._symbolic)
+            self._factor = SPDFactor(K, self.backend, symbolic=self._symbolic)
         except Exception:  # CHOLMOD's supernodal pivot test is stricter: fall back to cholespy
             if self.backend != "cholmod":
                 raise
             self.backend, self._symbolic = "cholespy", None
             self.refactor_after = self.REFACTOR_AFTER["cholespy"]
-            self._factor = Factor(K, self.backend)
+            self._factor = SPDFactor(K, self.backend)
         self._symbolic = self._factor.symbolic
         dt = time.perf_counter() - t
         self.factorizations += 1
