@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 import subprocess
 import sys
 import venv
@@ -44,7 +45,39 @@ def ensure_venv() -> None:
     _say("installing estopmotion and its pinned dependencies (first run takes a minute or two)")
     subprocess.check_call([str(PY), "-m", "pip", "install", "-q", "--upgrade", "pip"])
     subprocess.check_call([str(PY), "-m", "pip", "install", "-q", "-e", f"{ROOT}[{EXTRAS}]"])
+    _try_fast_solver()
     STAMP.write_text(_wanted_stamp())
+
+
+def _try_fast_solver() -> None:
+    """Best effort: CHOLMOD supernodal (scikit-sparse, the `fast` extra) for faster solves.
+
+    It builds only against Debian's libsuitesparse-dev, which we install when we are root on
+    an apt system.  Any failure leaves the pure-wheel setup (cholespy) in place, which every
+    stage supports; set ESTOPMOTION_NO_FAST=1 to skip this step.
+    """
+    if os.environ.get("ESTOPMOTION_NO_FAST"):
+        return
+    try:
+        if subprocess.call([str(PY), "-c", "import sksparse.cholmod"], stderr=subprocess.DEVNULL) == 0:
+            return
+        have_dev = shutil.which("dpkg") and subprocess.call(
+            ["dpkg", "-s", "libsuitesparse-dev"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) == 0
+        if not have_dev:
+            if not (hasattr(os, "geteuid") and os.geteuid() == 0 and shutil.which("apt-get")):
+                _say("optional fast solver skipped (needs libsuitesparse-dev); using cholespy")
+                return
+            _say("installing libsuitesparse-dev for the optional fast sparse solver")
+            env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
+            subprocess.run(["apt-get", "update", "-qq"], check=True, env=env, timeout=600,
+                           stdout=subprocess.DEVNULL)
+            subprocess.run(["apt-get", "install", "-y", "-qq", "libsuitesparse-dev", "libopenblas0-pthread"],
+                           check=True, env=env, timeout=900, stdout=subprocess.DEVNULL)
+        _say("building scikit-sparse (optional fast sparse solver)")
+        subprocess.run([str(PY), "-m", "pip", "install", "-q", "-e", f"{ROOT}[{EXTRAS},fast]"],
+                       check=True, timeout=900)
+    except (subprocess.SubprocessError, OSError) as exc:
+        _say(f"optional fast solver not installed ({type(exc).__name__}); using cholespy")
 
 
 def main(argv: list[str]) -> int:
