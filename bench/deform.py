@@ -61,13 +61,9 @@ def remesh(V, F, faces):
 
 
 def fps(V, k, seed=0):
-    idx = [int(np.random.default_rng(seed).integers(len(V)))]
-    d = np.linalg.norm(V - V[idx[0]], axis=1)
-    for _ in range(k - 1):
-        j = int(np.argmax(d))
-        idx.append(j)
-        d = np.minimum(d, np.linalg.norm(V - V[j], axis=1))
-    return np.array(idx, dtype=np.int64)
+    from estopmotion.landmarks import farthest_point_sample
+
+    return farthest_point_sample(V, k, seed)
 
 
 def make_pair(name, faces, n_landmarks):

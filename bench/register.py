@@ -42,6 +42,7 @@ DATA = REPO.parent / "shared" / "data"
 
 from estopmotion.closest import SurfaceIndex  # noqa: E402
 from estopmotion.geometry import UnitBox  # noqa: E402
+from estopmotion.landmarks import farthest_point_sample as fps  # noqa: E402
 from estopmotion.mesh import load_mesh  # noqa: E402
 from estopmotion.metrics import correspondence_error, surface_distance_report  # noqa: E402
 from estopmotion.register import NricpOptions, register  # noqa: E402
@@ -51,17 +52,6 @@ TRIMESH_MAX_FACES = 25000  # trimesh's SuperLU solve makes larger cases take man
 POSE = os.environ.get("PCOW_POSE", "25")  # pcow target pose
 N_LANDMARKS = int(os.environ.get("N_LANDMARKS", "20"))
 HORSE = ("cragl-hyperspectral-skinning/horse-gallop/0001.obj", "cragl-hyperspectral-skinning/horse-gallop/0005.obj")
-
-
-def fps(V: np.ndarray, k: int, seed: int = 0) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    idx = [int(rng.integers(len(V)))]
-    d = np.linalg.norm(V - V[idx[0]], axis=1)
-    for _ in range(k - 1):
-        i = int(np.argmax(d))
-        idx.append(i)
-        d = np.minimum(d, np.linalg.norm(V - V[i], axis=1))
-    return np.array(idx)
 
 
 def peak_reset() -> None:

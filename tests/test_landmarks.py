@@ -131,3 +131,18 @@ def test_non_integer_target_vertex_is_rejected(bad):
              {"source_vertex": 2, "target_vertex": 5}]
     with pytest.raises(LandmarkError, match="target_vertex must be an integer"):
         resolve_landmarks(pairs, 10, V, "x.json")
+
+
+def test_farthest_point_sample_spreads_and_is_deterministic():
+    """Every sample after the first is a vertex farthest from the samples before it, so the
+    chosen points are spread (the greedy 2-approximation of the k-centre cover)."""
+    from estopmotion.landmarks import farthest_point_sample
+
+    V = icosphere(3)[0]
+    for seed in range(3):
+        idx = farthest_point_sample(V, 12, seed)
+        assert len(set(idx.tolist())) == 12
+        assert np.array_equal(idx, farthest_point_sample(V, 12, seed))
+        for j in range(1, 12):
+            d = np.linalg.norm(V[:, None, :] - V[idx[:j]][None], axis=2).min(axis=1)
+            assert d[idx[j]] == pytest.approx(d.max(), abs=1e-12)

@@ -14,6 +14,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from estopmotion.metrics import correspondence_error
+from estopmotion.landmarks import farthest_point_sample as fps
 from estopmotion.register import NricpOptions, register, similarity_transform
 from estopmotion.register.nricp import _TargetSurface
 from estopmotion.register.rigid import apply_transform
@@ -23,18 +24,6 @@ def bend(X: np.ndarray, amp: float = 0.25) -> np.ndarray:
     """A smooth non-rigid map: taper, shear-free bend and a ripple."""
     x, y, z = X.T
     return np.c_[x * (1 + amp * 0.3 * z), y * (1 - amp * 0.2 * x), z + amp * 0.35 * x ** 2 + amp * 0.1 * np.sin(2 * y)]
-
-
-def fps(V: np.ndarray, k: int, seed: int = 0) -> np.ndarray:
-    """Farthest-point sample of ``k`` vertex ids (deterministic)."""
-    rng = np.random.default_rng(seed)
-    idx = [int(rng.integers(len(V)))]
-    d = np.linalg.norm(V - V[idx[0]], axis=1)
-    for _ in range(k - 1):
-        i = int(np.argmax(d))
-        idx.append(i)
-        d = np.minimum(d, np.linalg.norm(V - V[i], axis=1))
-    return np.array(idx)
 
 
 @pytest.fixture(scope="module")

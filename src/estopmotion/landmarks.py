@@ -109,6 +109,23 @@ def resolve_landmarks(
     return LandmarkPairs(src, pts, tv, path)
 
 
+def farthest_point_sample(V: np.ndarray, k: int, seed: int = 0) -> np.ndarray:
+    """``k`` well-spread vertex indices by farthest-point sampling (deterministic per seed).
+
+    Starts at a seeded random vertex and repeatedly takes the vertex farthest (Euclidean) from
+    those chosen: stand-in landmarks for benchmarks and tests, or a starting set to edit.
+    One vectorised distance update per sample (``k`` is tens).
+    """
+    V = np.asarray(V, dtype=np.float64)
+    idx = [int(np.random.default_rng(seed).integers(len(V)))]
+    d = np.linalg.norm(V - V[idx[0]], axis=1)
+    for _ in range(k - 1):
+        i = int(np.argmax(d))
+        idx.append(i)
+        d = np.minimum(d, np.linalg.norm(V - V[i], axis=1))
+    return np.array(idx, dtype=np.int64)
+
+
 def _check_not_collinear(P: np.ndarray, path: str | None) -> None:
     c = P - P.mean(axis=0)
     s = np.linalg.svd(c, compute_uv=False)
