@@ -61,6 +61,7 @@ H_REF = 0.025
 # the reverse term only acts once the stiffness has dropped to this: the stiff first levels move
 # the template little, and target-driven pulls there only cost closest-point queries
 REVERSE_MAX_STIFFNESS = 3.0
+PCG_REDUCTION = 0.5  # relative residual reduction per inner PCG solve (see nricp)
 
 
 @dataclass(frozen=True)
@@ -438,7 +439,10 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
     lm_rhs = Dh[src_idx][:, :, None] * tgt_points[:, None, :]  # D_L^T U_L per landmark (k, 4, 3)
     X = np.tile(np.vstack([np.eye(3), np.zeros((1, 3))]), (n, 1))  # identity transforms
     cos_t = np.cos(np.deg2rad(options.normal_threshold_deg))
-    solver = ReusedFactorSolver(options.solver)
+    # inexact inner solves: the correspondences are re-estimated after every solve, so PCG only
+    # halves the residual of the warm start (reduction 0.5, was 0.1): ~10 % less run time on
+    # 3.5k-face templates, GT error within 0.01 pp and Hausdorff within 5 % (bench/register.py)
+    solver = ReusedFactorSolver(options.solver, reduction=PCG_REDUCTION)
     alphas = np.asarray(options.stiffness, dtype=float)
     betas = options.landmark_schedule()
     Lk = pat.matrix(pat.L)
