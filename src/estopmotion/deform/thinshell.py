@@ -339,61 +339,19 @@ class StepSolver:
         return x
 
 
-class single_threaded:
-    """Context manager: the system OpenBLAS and OpenMP (used by CHOLMOD) run one thread inside.
+def single_threaded():
+    """Context manager: OpenBLAS and OpenMP (used by CHOLMOD) run one thread inside.
 
     The systems here are small (a few thousand unknowns): a multi-threaded supernodal factor or
     triangular solve spends more time synchronising than computing, and far more on a loaded
     machine (cheburashka, 3.5k faces, 5 steps: 4.4 s with the default threads against 2.1 s
-    with one, load 2-3 on 2 cores).  Like threadpoolctl (not a dependency) it calls the
-    libraries' own ``*_set_num_threads`` through ctypes on the copies already loaded into the
-    process and restores the previous counts on exit; it does nothing where they are absent.
+    with one, load 2-3 on 2 cores).  threadpoolctl finds the copies loaded into the process
+    (the system OpenBLAS and libgomp behind CHOLMOD, numpy's and scipy's own OpenBLAS) and
+    restores their thread counts on exit.
     """
+    from threadpoolctl import threadpool_limits
 
-    @staticmethod
-    def _find() -> list:
-        # rescanned every time (well under a millisecond): the libraries load lazily
-        if True:
-            import ctypes
-
-            libs = []
-            try:
-                with open("/proc/self/maps") as fh:
-                    paths = {ln.split()[-1] for ln in fh if ".so" in ln}
-            except OSError:
-                paths = set()
-            for path in sorted(paths):
-                name = path.rsplit("/", 1)[-1]
-                if "openblas" in name:  # the system's (CHOLMOD) and numpy's / scipy's own copies
-                    pairs = [("openblas_get_num_threads", "openblas_set_num_threads"),
-                             ("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
-                             ("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads")]
-                elif name.startswith("libgomp"):
-                    pairs = [("omp_get_max_threads", "omp_set_num_threads")]
-                else:
-                    continue
-                try:
-                    lib = ctypes.CDLL(path)
-                except OSError:
-                    continue
-                for get, set_ in pairs:
-                    if hasattr(lib, get) and hasattr(lib, set_):
-                        libs.append((getattr(lib, get), getattr(lib, set_)))
-                        break
-        return libs
-
-    def __enter__(self):
-        self._saved = []
-        for get, set_ in self._find():
-            n = int(get())
-            self._saved.append((set_, n))
-            set_(1)
-        return self
-
-    def __exit__(self, *exc):
-        for set_, n in self._saved:
-            set_(n)
-        return False
+    return threadpool_limits(limits=1)
 
 
 class GNPattern:
@@ -546,7 +504,7 @@ def _volume_gradient(model: ShellModel, X: np.ndarray) -> np.ndarray:
 def minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.ndarray, targets: np.ndarray,
              **kw) -> tuple[np.ndarray, SolveInfo]:
     """Levenberg-Marquardt on ``E = |r|^2 / 2`` from ``X0`` (see :func:`_minimize` for the
-    options), with the sparse Cholesky libraries held to one thread (:class:`single_threaded`)."""
+    options), with the sparse Cholesky libraries held to one thread (:func:`single_threaded`)."""
     _cholmod()
     try:
         import cholespy  # noqa: F401  (loads its libraries before the thread counts are set)
