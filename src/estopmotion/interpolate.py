@@ -46,6 +46,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .errors import MeshError, OptionError
+from .mesh import check_arrays
 from .progress import ProgressFn, report
 from .sparse import SPDFactor
 
@@ -58,20 +59,6 @@ _D = np.array([[1.0, 0.0, 0.0, -1.0], [0.0, 1.0, 0.0, -1.0], [0.0, 0.0, 1.0, -1.
 
 # ----------------------------------------------------------------------------------------
 # small helpers
-
-
-def _check_vf(V, F, name: str = "key pose") -> tuple[np.ndarray, np.ndarray]:
-    V = np.ascontiguousarray(V, dtype=np.float64)
-    F = np.ascontiguousarray(F, dtype=np.int64)
-    if V.ndim != 2 or V.shape[1] != 3 or len(V) == 0:
-        raise MeshError(f"{name}: vertices must have shape (n, 3) with n > 0, got {V.shape}")
-    if F.ndim != 2 or F.shape[1] != 3 or len(F) == 0:
-        raise MeshError(f"{name}: faces must have shape (m, 3) with m > 0, got {F.shape}")
-    if F.min() < 0 or F.max() >= len(V):
-        raise MeshError(f"{name}: face index out of range 0..{len(V) - 1}")
-    if not np.isfinite(V).all():
-        raise MeshError(f"{name}: vertices contain NaN or infinite coordinates")
-    return V, F
 
 
 def ease(u: np.ndarray) -> np.ndarray:
@@ -329,7 +316,7 @@ class ArapInterpolator:
 
         from .geometry import face_areas, surface_tetrahedra
 
-        V0, F = _check_vf(V0, F, "source key")
+        V0, F = check_arrays(V0, F, "source key")
         self.V0, self.F = V0, F
         n, m = len(V0), len(F)
         area = face_areas(V0, F)
@@ -469,10 +456,10 @@ def _check_method(method: str, easing: str = "linear") -> None:
 def interpolate_pair(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, ts, method: str = "arap") -> np.ndarray:
     """In-betweens of one key pair at parameters ``ts`` (``0`` = ``V0``, ``1`` = ``V1``), ``(k, n, 3)``."""
     _check_method(method)
-    V0, F = _check_vf(V0, F, "key 0")
+    V0, F = check_arrays(V0, F, "key 0")
     if np.shape(V1) != V0.shape:
         raise MeshError(f"key 1 has shape {np.shape(V1)}, key 0 has {V0.shape}: keys must share connectivity")
-    V1, _ = _check_vf(V1, F, "key 1")
+    V1, _ = check_arrays(V1, F, "key 1")
     if method == "linear":
         return linear_frames(V0, V1, ts)
     return ArapInterpolator(V0, F).frames(V1, ts)
@@ -536,13 +523,13 @@ def interpolate_sequence(
     keys = list(keys)
     if len(keys) < 2:
         raise OptionError(f"need at least two key poses to interpolate, got {len(keys)}")
-    V0, F = _check_vf(keys[0], F, "key 0")
+    V0, F = check_arrays(keys[0], F, "key 0")
     checked = [V0]
     for i, K in enumerate(keys[1:], 1):
         K = np.asarray(K)
         if K.shape != V0.shape:
             raise MeshError(f"key {i} has shape {K.shape}, key 0 has {V0.shape}: keys must share connectivity")
-        K, _ = _check_vf(K, F, f"key {i}")
+        K, _ = check_arrays(K, F, f"key {i}")
         checked.append(K)
     keys = checked
     nb = int(frames_between)

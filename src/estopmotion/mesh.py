@@ -587,6 +587,16 @@ def check_basic(mesh: Mesh) -> None:
         )
 
 
+def check_arrays(V, F, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`check_basic` for bare arrays: returns contiguous ``(V float64, F int64)``.
+
+    ``name`` (e.g. ``"key 1"``, ``"target mesh"``) stands where a file name would in the error.
+    """
+    m = Mesh(V, F, path=name)
+    check_basic(m)
+    return m.V, m.F
+
+
 def degenerate_faces(V: np.ndarray, F: np.ndarray, rel_area: float = 1e-12) -> np.ndarray:
     """Indices of faces with a repeated vertex or area below ``rel_area * diag^2``."""
     from .geometry import face_areas

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..errors import LandmarkError, MeshError, OptionError
 from ..geometry import UnitBox
+from ..mesh import check_arrays
 from ..progress import ProgressFn
 from .nricp import NricpOptions, NricpTrace, _TargetSurface, multires_nricp
 from .rigid import apply_transform, rigid_icp, similarity_transform
@@ -80,20 +81,6 @@ class RegistrationResult:
         }
 
 
-def _check_arrays(V, F, what: str) -> tuple[np.ndarray, np.ndarray]:
-    V = np.asarray(V, dtype=np.float64)
-    F = np.asarray(F, dtype=np.int64)
-    if V.ndim != 2 or V.shape[1] != 3 or len(V) == 0:
-        raise MeshError(f"{what} has no vertices (shape {V.shape})")
-    if F.ndim != 2 or F.shape[1] != 3 or len(F) == 0:
-        raise MeshError(f"{what} has no faces (shape {F.shape})")
-    if not np.isfinite(V).all():
-        raise MeshError(f"{what} has non-finite vertex coordinates")
-    if F.min() < 0 or F.max() >= len(V):
-        raise MeshError(f"{what} has face indices out of range 0..{len(V) - 1}")
-    return V, F
-
-
 def initial_alignment(source_V, target_V, target_F, src_idx, tgt_points, *, rigid_icp_refine: bool = False,
                       source_F=None, normal_threshold_deg: float = 90.0) -> np.ndarray:
     """4x4 similarity taking the source into the target's coordinates (Procrustes + ICP)."""
@@ -124,8 +111,8 @@ def register(source_V, source_F, target_V, target_F, src_idx, tgt_points, *,
     """
     t0 = time.perf_counter()
     options.validate()
-    Vs, Fs = _check_arrays(source_V, source_F, "source mesh")
-    Vt, Ft = _check_arrays(target_V, target_F, "target mesh")
+    Vs, Fs = check_arrays(source_V, source_F, "source mesh")
+    Vt, Ft = check_arrays(target_V, target_F, "target mesh")
     src_idx = np.asarray(src_idx, dtype=np.int64).ravel()
     tgt_points = np.asarray(tgt_points, dtype=np.float64).reshape(-1, 3)
     if len(src_idx) != len(tgt_points):
