@@ -155,7 +155,8 @@ def survey(names=("bar", "cylinder")):
         t[len(fixed):] = m.V[handle] @ M[:3, :3].T + M[:3, 3]
         r = deform(m.V, m.F, h, t, options=DeformOptions(hard_handles=True))
         out.append((name, len(m.F), max(abs(v) for v in r.volume_change), max(s.folded_edges for s in r.steps),
-                    min(s.min_area_ratio for s in r.steps), r.seconds))
+                    max(s.collapsed_faces for s in r.steps), min(s.min_area_ratio for s in r.steps),
+                    sum(s.iterations for s in r.steps), r.seconds))
     return out
 
 
@@ -217,9 +218,10 @@ def main():
                   f"{r['volume']:7.3f} {r['seconds']:7.2f}"
                   + (f"  {r['bad'][0]:5d} {r['bad'][1]:9d} {100 * r['bad'][2]:.4f} %" if r["bad"] else ""), flush=True)
     if a.survey:
-        print("\nsurvey (hard handles, 5 steps): mesh faces max|dV| folded min-area-ratio seconds")
+        print("\nsurvey (hard handles, 5 steps): mesh faces max|dV| folded collapsed min-area-ratio LM-it seconds")
         for row in survey():
-            print(f"  {row[0]:9s} {row[1]:6d} {100 * row[2]:6.3f} % {row[3]:4d} {row[4]:6.3f} {row[5]:7.1f}")
+            print(f"  {row[0]:9s} {row[1]:6d} {100 * row[2]:7.4f} % {row[3]:4d} {row[4]:4d} {row[5]:6.3f} {row[6]:4d} {row[7]:7.1f}",
+                  flush=True)
     print("\n" + THESIS)
     return 0
 

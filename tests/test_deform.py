@@ -22,11 +22,13 @@ def test_jacobian_matches_finite_differences():
     model = ts.shell_model(V0, F)
     X = V0 + 0.05 * rng.standard_normal(V0.shape)
     E = len(model.edges)
+    # the face-area floor at 0.95 of the rest area: about half of the perturbed faces are below it
     w = ts.EnergyWeights(k_stretch=rng.uniform(1, 100, E), k_bend=rng.uniform(1, 100, E), nu=1000.0,
-                         landmark=rng.uniform(10, 100, 3), volume_mode="both")
+                         landmark=rng.uniform(10, 100, 3), volume_mode="both", collapse=500.0, collapse_floor=0.95)
     h = np.array([0, 5, 9])
     t = V0[h] + 0.1
-    r, J, _ = ts.residuals(model, X, w, h, t)
+    r, J, terms = ts.residuals(model, X, w, h, t)
+    assert terms["collapse"] > 0
     J = J.toarray()
     eps = 1e-6
     x = X.ravel()
@@ -40,8 +42,9 @@ def test_jacobian_matches_finite_differences():
         Jfd[:, j] = (rp - rm) / (2 * eps)
     assert np.abs(J - Jfd).max() <= 1e-6 * np.abs(Jfd).max()
     # each block separately (stretch, bend, volume, landmarks) relative to its own scale
-    nE, nH = E, len(model.hinges)
-    for lo, hi in ((0, nE), (nE, nE + nH), (nE + nH, len(r))):
+    nE, nH, nF = E, len(model.hinges), len(F)
+    nV = nE + nH + nF + 1  # per-face and global volume rows
+    for lo, hi in ((0, nE), (nE, nE + nH), (nE + nH, nV), (nV, nV + nF), (nV + nF, len(r))):
         assert np.abs(J[lo:hi] - Jfd[lo:hi]).max() <= 1e-6 * np.abs(Jfd[lo:hi]).max()
 
 
@@ -137,8 +140,9 @@ def test_sphere_pulled_at_its_top_deforms_locally_with_local_stiffness():
     assert k[top].mean() < 5 and k[V[:, 2] < -0.5].mean() > 95
 
 
-def _survey(name, pct):
-    pymeshlab = pytest.importorskip("pymeshlab")
+def _survey(name, pct=None):
+    """The survey benchmark ``name``: (V, F, handle vertices, their targets, fixed, moved);
+    isotropically remeshed to ``pct`` % of the diagonal, or at full resolution (None)."""
     if not SURVEY.exists():
         pytest.skip("shared deformation-survey data not available")
     from scipy.spatial import cKDTree
@@ -149,14 +153,17 @@ def _survey(name, pct):
     sel = np.array([int(s) for s in (SURVEY / f"{name}.sel").read_text().split("\n") if s.strip() and not s.startswith("#")])
     M = np.array([[float(x) for x in s.split()] for s in (SURVEY / f"{name}.def").read_text().split("\n")
                   if s.strip() and not s.startswith("#")])
-    # the benchmark meshes have 10-12k faces; an isotropic remesh keeps the tests quick and the
-    # .sel statuses transfer by nearest original vertex
-    ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(m.V, m.F))
-    ms.meshing_isotropic_explicit_remeshing(targetlen=pymeshlab.PercentageValue(pct), iterations=6)
-    V = ms.current_mesh().vertex_matrix()
-    F = ms.current_mesh().face_matrix().astype(np.int64)
-    status = sel[cKDTree(m.V).query(V)[1]]
+    V, F, status = m.V, m.F, sel
+    if pct is not None:
+        # an isotropic remesh (~900 faces) keeps the tests quick and tests other triangles; the
+        # .sel statuses transfer by nearest original vertex
+        pymeshlab = pytest.importorskip("pymeshlab")
+        ms = pymeshlab.MeshSet()
+        ms.add_mesh(pymeshlab.Mesh(m.V, m.F))
+        ms.meshing_isotropic_explicit_remeshing(targetlen=pymeshlab.PercentageValue(pct), iterations=6)
+        V = ms.current_mesh().vertex_matrix()
+        F = ms.current_mesh().face_matrix().astype(np.int64)
+        status = sel[cKDTree(m.V).query(V)[1]]
     fixed, handle = np.flatnonzero(status == 0), np.flatnonzero(status == 2)
     h = np.concatenate([fixed, handle])
     t = V[h].copy()
@@ -164,13 +171,19 @@ def _survey(name, pct):
     return V, F, h, t, fixed, handle
 
 
-@pytest.mark.parametrize("name", ["cylinder", "bar"])
-def test_survey_benchmarks_run_and_keep_volume(name):
-    V, F, h, t, fixed, handle = _survey(name, 4.0)
+@pytest.mark.parametrize("name,pct", [("cylinder", 4.0), ("bar", 4.0), ("cylinder", None), ("bar", None)],
+                         ids=["cylinder-remeshed", "bar-remeshed", "cylinder-9600", "bar-12106"])
+def test_survey_benchmarks_run_and_keep_volume(name, pct):
+    """Bar twist 135 deg and cylinder bend 120 deg (Botsch & Sorkine 2008) with their own
+    selections, remeshed and at full resolution (10-12k faces, 20-30 s each)."""
+    V, F, h, t, fixed, handle = _survey(name, pct)
     r = deform(V, F, h, t, options=DeformOptions(hard_handles=True))
     assert np.allclose(r.V[h], t, atol=1e-9)  # hard handles sit on the transformed selection
     assert max(abs(v) for v in r.volume_change) < 0.01  # volume within 1 % at every step
     assert all(s.folded_edges == 0 for s in r.steps)
+    # no collapsed faces at any step (before the screw-interpolated handle steps and the area
+    # floor, the full-resolution meshes collapsed 4-29 faces to < 1 % of their area)
+    assert all(s.collapsed_faces == 0 for s in r.steps) and min(s.min_area_ratio for s in r.steps) > 0.15
     # the free region really bent / twisted: its centroid moved a good part of the handle's way
     free = np.setdiff1d(np.arange(len(V)), h)
     d_handle = np.linalg.norm(t[len(fixed):] - V[handle], axis=1).mean()
@@ -179,6 +192,65 @@ def test_survey_benchmarks_run_and_keep_volume(name):
     model = ts.shell_model(V, F)
     lr = np.linalg.norm(r.V[model.edges[:, 1]] - r.V[model.edges[:, 0]], axis=1) / model.L
     assert np.median(np.abs(lr - 1)) < 0.1
+
+
+def test_screw_motion_follows_the_arc_of_a_turn():
+    from estopmotion.register.rigid import apply_transform, screw_motion
+
+    # 120 deg about the y axis through (0, 0, 6) plus 2 along the axis (the survey cylinder's
+    # bend, with a slide)
+    ang = np.radians(120.0)
+    R = np.array([[np.cos(ang), 0, np.sin(ang)], [0, 1, 0], [-np.sin(ang), 0, np.cos(ang)]])
+    pivot = np.array([0.0, 0.0, 6.0])
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = pivot - R @ pivot + [0, 2.0, 0]
+    motion = screw_motion(T)
+    assert np.allclose(motion(1.0), T, atol=1e-12) and np.allclose(motion(0.0), np.eye(4), atol=1e-12)
+    p = np.array([[0.0, 0.0, 11.75], [0.5, -1.0, 12.0]])
+    for alpha in (0.25, 0.5, 0.8):
+        q = apply_transform(motion(alpha), p)
+        # the same distance from the axis (an arc, not the chord) and alpha of the slide
+        d0 = np.linalg.norm((p - pivot)[:, [0, 2]], axis=1)
+        assert np.allclose(np.linalg.norm((q - pivot)[:, [0, 2]], axis=1), d0, atol=1e-12)
+        assert np.allclose(q[:, 1] - p[:, 1], alpha * 2.0, atol=1e-12)
+        a = np.arctan2(*(q - pivot)[0, [0, 2]]) - np.arctan2(*(p - pivot)[0, [0, 2]])
+        assert np.isclose(np.degrees(a) % 360, alpha * 120.0, atol=1e-9)
+    # a pure translation stays a straight line
+    Tt = np.eye(4)
+    Tt[:3, 3] = [1.0, 2.0, 3.0]
+    assert np.allclose(screw_motion(Tt)(0.3)[:3, 3], [0.3, 0.6, 0.9])
+
+
+def test_turning_handle_regions_stay_rigid_between_steps():
+    """A handle region that turns is moved rigidly along its screw at every step; isolated
+    landmarks and translated regions go straight (the thesis' split)."""
+    from estopmotion.deform import _step_goals
+
+    m = trimesh.creation.icosphere(3)
+    V, F = m.vertices.copy(), m.faces.astype(np.int64)
+    cap = np.flatnonzero(V[:, 2] > 0.8)  # one connected region
+    base = np.flatnonzero(V[:, 2] < -0.9)
+    lone = np.array([int(np.argmax(V[:, 0]))])  # a single landmark on the equator
+    h = np.concatenate([cap, base, lone])
+    ang = np.radians(150.0)
+    R = np.array([[1, 0, 0], [0, np.cos(ang), -np.sin(ang)], [0, np.sin(ang), np.cos(ang)]])
+    T = V[h].copy()
+    T[: len(cap)] = V[cap] @ R.T  # the cap turns 150 deg about the x axis
+    T[len(cap): len(cap) + len(base)] += [0.0, 0.0, -0.3]  # the base translates
+    T[-1] += [0.2, 0.1, 0.0]
+    goal = _step_goals(V, F, h, T)
+    assert np.allclose(goal(1.0), T, atol=1e-12)
+    for alpha in (0.2, 0.5):
+        G = goal(alpha)
+        gc = G[: len(cap)]
+        d_rest = np.linalg.norm(V[cap][:, None] - V[cap][None], axis=2)
+        assert np.allclose(np.linalg.norm(gc[:, None] - gc[None], axis=2), d_rest, atol=1e-12)
+        assert np.allclose(np.linalg.norm(gc, axis=1), 1.0, atol=1e-6)  # on the sphere: a turn about the centre
+        assert np.allclose(G[len(cap):], V[h[len(cap):]] + alpha * (T[len(cap):] - V[h[len(cap):]]), atol=1e-12)
+    # the straight split would have crushed the cap halfway: 150 deg chord midpoint at cos(75 deg)
+    straight = 0.5 * (V[cap] + T[: len(cap)])
+    assert np.linalg.norm(straight, axis=1).min() < 0.4
 
 
 def test_bad_inputs_are_rejected():
@@ -196,6 +268,8 @@ def test_bad_inputs_are_rejected():
         DeformOptions(stiffness="elastic")
     with pytest.raises(OptionError):
         DeformOptions(material="clay")
+    with pytest.raises(OptionError):
+        DeformOptions(collapse_floor=1.5)
     # character.toml gives the material as a preset name or a table of constants
     assert DeformOptions(material="plasticine").material.m == 5.0
     assert DeformOptions(material={"E": 2.0, "sigma0": 1.0, "alpha": 1.0, "m": 4.0}).material.n == 0.25

@@ -46,8 +46,9 @@ def deform(source: Path, landmarks: Path, target: Path | None, out: Path, report
     """Deform SOURCE like virtual clay so its landmark vertices travel to their targets.
 
     A thin-shell energy (stretch, bend, per-face volume, landmarks; thesis 4.60-4.64) is
-    minimised over K steps, each pulling the landmarks a K-th of the way, with global or
-    local (IDW / Gauss) stiffness recomputed at every step.
+    minimised over K steps, each pulling the landmarks a K-th of the way (a connected group of
+    landmarks that turns is turned a K-th of the way, rigidly), with global or local
+    (IDW / Gauss) stiffness recomputed at every step.
 
     Without --target the landmark targets are points in SOURCE's coordinates and OUT is in
     SOURCE's coordinates.  With --target they refer to TARGET (its vertices or points), are

@@ -66,7 +66,19 @@ class DeformOptions:
             one, i.e. 1 unit-box side, over which exp(-d^2) is nearly flat and "local" Gauss
             stiffness is almost global (its Tables 4.5/4.6 are close to the global ones); 0.2
             by default.
-        max_iterations, tolerance: Levenberg-Marquardt limits per step.
+        collapse, collapse_floor: a one-sided face-area term, weight ``collapse x max
+            stiffness``, that holds every face above ``collapse_floor`` of its rest area (0
+            turns it off).  Not in the thesis: its stretch term acts on edge lengths only, and
+            a triangle whose three edges change by 20 % can still collapse (the survey
+            cylinder, 12k faces, bent past 85 deg: 2-16 faces below 1 % of their area, and
+            Levenberg-Marquardt stuck at 30 iterations per step next to them; with the floor
+            none fall below 22 % and the final energy is 40 % lower).  Discrete shells
+            (Grinspun et al. 2003) have a two-sided area term for the same reason; the
+            one-sided floor leaves every pose that keeps its faces above the floor unchanged.
+        max_iterations, tolerance: Levenberg-Marquardt limits per step.  The relative energy
+            decrease tolerance is 1e-4: against 1e-5, the same Hausdorff and correspondence
+            error to within 0.003 / 0.002 on the bench/deform.py pairs (cheburashka, pcow;
+            global, IDW, Gauss) with 15-40 % fewer iterations.
     """
 
     steps: int = 5
@@ -87,8 +99,10 @@ class DeformOptions:
     k_max: float = 100.0
     weight_exponent: float = 2.0
     gauss_scale: float = 0.2
+    collapse: float = 10.0
+    collapse_floor: float = 0.25
     max_iterations: int = 30
-    tolerance: float = 1e-5
+    tolerance: float = 1e-4
 
     def __post_init__(self):
         # a preset name ("thesis", "plasticine") or a table of constants (character.toml)
@@ -103,7 +117,9 @@ class DeformOptions:
             raise OptionError(f"material must be a preset name or Material, got {self.material!r}")
         if not (isinstance(self.steps, (int, np.integer)) and self.steps >= 1):
             raise OptionError(f"steps must be a positive integer, got {self.steps!r}")
-        for name in ("stretch", "bend", "volume", "landmark_factor", "landmark_spread"):
+        if not (np.isfinite(self.collapse_floor) and 0 < self.collapse_floor < 1):
+            raise OptionError(f"collapse_floor must lie strictly between 0 and 1, got {self.collapse_floor!r}")
+        for name in ("stretch", "bend", "volume", "landmark_factor", "landmark_spread", "collapse"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise OptionError(f"{name} must be a non-negative number, got {v!r}")
@@ -210,6 +226,50 @@ def _biharmonic_spread(X0: np.ndarray, F: np.ndarray, h: np.ndarray):
     return spread
 
 
+def _step_goals(X0: np.ndarray, F: np.ndarray, h: np.ndarray, T: np.ndarray):
+    """``alpha -> (k, 3)``: the handles' targets a fraction ``alpha`` of the way to ``T``.
+
+    The thesis splits each landmark's displacement into equal straight parts, which is right
+    for isolated landmarks but crushes a handle *region* that turns: a fifth of the straight
+    way of the survey bar's 135 deg twisted end shrinks the end by a third, and halfway along
+    the cylinder's 120 deg bend the straight chord brings the end to half the tube's length
+    from the pivot; Levenberg-Marquardt then collapses faces (bar 12k faces: 29 collapsed
+    faces after the first step, 30 iterations in every step, 93 s).  So every edge-connected
+    group of handles (3+ vertices, not collinear) follows the best rigid motion of the group
+    (Kabsch) along its screw (:func:`estopmotion.register.rigid.screw_motion`), plus the
+    straight share of what the rigid motion leaves over; groups that only translate, and
+    single landmarks, travel straight as in the thesis.  ``alpha = 1`` gives ``T`` exactly.
+    """
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components as cc
+
+    from ..geometry import vertex_adjacency
+    from ..register.rigid import apply_transform, screw_motion, similarity_transform
+
+    P0 = X0[h]
+    ncomp, lab = cc(sp.csr_matrix(vertex_adjacency(F, len(X0))[h][:, h]), directed=False)
+    groups = []
+    for g in range(ncomp):
+        idx = np.flatnonzero(lab == g)
+        if len(idx) < 3:
+            continue
+        sv = np.linalg.svd(P0[idx] - P0[idx].mean(axis=0), compute_uv=False)
+        if sv[1] <= 1e-6 * max(sv[0], 1e-300):  # collinear: the turn about the line is not fixed
+            continue
+        M = similarity_transform(P0[idx], T[idx], scale=False)
+        if np.abs(M[:3, :3] - np.eye(3)).max() < 1e-9:
+            continue  # a translation: straight, as below
+        groups.append((idx, screw_motion(M), T[idx] - apply_transform(M, P0[idx])))
+
+    def goal(alpha: float) -> np.ndarray:
+        G = P0 + alpha * (T - P0)
+        for idx, motion, rest in groups:
+            G[idx] = apply_transform(motion(alpha), P0[idx]) + alpha * rest
+        return G
+
+    return goal
+
+
 def _landmark_regions(X: np.ndarray, h: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Vertices within ``radius`` of a landmark: (vertex, owning landmark, falloff weight).
 
@@ -265,7 +325,9 @@ def deform(
     """Deform ``(V, F)`` like clay so that vertices ``handle_idx`` travel to ``handle_targets``.
 
     The displacement ``t - p0`` of every handle is split into ``options.steps`` equal parts;
-    step ``s`` pulls the handles toward ``p0 + s / K (t - p0)``.  Before each step the stiffness
+    step ``s`` pulls the handles toward ``p0 + s / K (t - p0)``, except that a connected handle
+    region that turns is turned ``s / K`` of the way along its screw (:func:`_step_goals`).
+    Before each step the stiffness
     map is recomputed from the current pose (for local stiffness: each landmark's remaining
     displacement in this step is its strain, eq. 4.56 / 4.51, propagated by 4.57-4.59 /
     Algorithm 1 over geodesic distances on the current surface).  ``stop(step, V_step)`` may end
@@ -298,7 +360,7 @@ def deform(
             volume_mode = "faces"  # the global term is replaced by the capped hard constraint
         V_capped0 = model.V + _cap_volume(X0, loops, model.origin)
     K = int(options.steps)
-    P0 = X0[h].copy()
+    goals = _step_goals(X0, F, h, T)
     sopt = options.stiffness_options() if options.stiffness != "global" else None
     gamma = options.landmark_factor * options.max_stiffness
     region, owner, falloff = _landmark_regions(X0, h, options.landmark_spread * float(model.L.mean()))
@@ -313,7 +375,7 @@ def deform(
     for s in range(1, K + 1):
         t_step = time.perf_counter()
         report(progress, s - 1, K, f"step {s}/{K}: stiffness")
-        goal = P0 + (s / K) * (T - P0)
+        goal = goals(s / K)
         if sopt is None:
             k_v = np.full(len(X), options.max_stiffness)
             ks, kb = np.full(E, options.stretch), np.full(E, options.bend)
@@ -323,7 +385,8 @@ def deform(
             ks = kb = edge_stiffness(k_v, model.edges)
         report(progress, s - 1, K, f"step {s}/{K}: minimising")
         w = EnergyWeights(k_stretch=ks, k_bend=kb, nu=options.volume, landmark=gamma * falloff,
-                          volume_mode=volume_mode)
+                          volume_mode=volume_mode,
+                          collapse=options.collapse * options.max_stiffness, collapse_floor=options.collapse_floor)
         vtarget = None
         if capped:
             Xg = X.copy()

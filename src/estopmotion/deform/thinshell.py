@@ -14,13 +14,18 @@ Jacobian ``J = dr/dx`` (sparse, assembled vectorised in COO form) gives the Gaus
   found global coordinates more stable than local frames) and ``V`` the rest volume of the
   whole mesh; optionally (``volume_mode="global"`` or ``"both"``) Fröhlich & Botsch's global
   term ``r = sqrt(nu) (v - V) / V``
+* face-area floor (not in the thesis; ``DeformOptions.collapse``): per face
+  ``r_f = sqrt(k) max(0, floor - a_f / A_f) / floor``, zero unless the face has shrunk below
+  ``floor`` of its rest area ``A_f``: edge-length springs alone let a triangle collapse
+  (Grinspun et al. 2003's discrete shells add an area term for the same reason)
 * landmarks (4.64): ``r_i = sqrt(gamma) (x_i - t_i)``, ``gamma = factor * max stiffness``; or
   hard positional constraints (the handles' unknowns are then eliminated), as in the
   modelling benchmarks of Botsch & Sorkine 2008.
 
 Gradients: ``dl/dx1 = -dl/dx0 = e / l``; the dihedral angle uses the closed form of Bridson et
 al. 2003 / Wardetzky et al. 2007 (``dtheta/dx_opp = -n / h`` and barycentric combinations for
-the edge vertices); ``dv_f/da = (b - o) x (c - o) / 6`` and cyclic.  All are checked against
+the edge vertices); ``dv_f/da = (b - o) x (c - o) / 6`` and cyclic; ``d(2 a_f)/db = (c - a) x n``
+and ``d(2 a_f)/dc = n x (b - a)`` for the unit normal ``n``.  All are checked against
 finite differences in ``tests/test_deform.py``.
 """
 from __future__ import annotations
@@ -57,6 +62,7 @@ class ShellModel:
     origin: np.ndarray
     Vf: np.ndarray
     V: float
+    A2: np.ndarray  # twice the rest face areas
 
 
 def hinges_of(F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -151,7 +157,7 @@ def shell_model(V0: np.ndarray, F: np.ndarray, origin: np.ndarray | None = None)
     Vf = tet_volumes(V0, F, o)
     Vtot = float(Vf.sum())
     return ShellModel(F=F, n=len(V0), edges=edges, L=L, hinges=H, hinge_edge=he, Theta=dihedral(V0, H),
-                      A_e=A_e, origin=o, Vf=Vf, V=Vtot)
+                      A_e=A_e, origin=o, Vf=Vf, V=Vtot, A2=np.maximum(2.0 * fa, 1e-300))
 
 
 @dataclass(frozen=True)
@@ -163,6 +169,8 @@ class EnergyWeights:
     nu: float
     landmark: float | np.ndarray  # scalar or one weight per handle
     volume_mode: str = "faces"
+    collapse: float = 0.0  # weight of the one-sided face-area floor (0: off)
+    collapse_floor: float = 0.25  # ... active below this fraction of the rest area
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -239,6 +247,31 @@ def residuals_coo(model: ShellModel, X: np.ndarray, w: EnergyWeights, handles: n
                 vals.append(cv * gv)
             terms["dense_row"] = off
             off += 1
+
+    # face-area floor: r_f = sqrt(k) max(0, floor - a_f / A_f) / floor (not in the thesis; see
+    # DeformOptions.collapse).  Every face has its row, zero while it is inactive, so that the
+    # Jacobian's pattern does not depend on X.
+    if w.collapse > 0:
+        x0, x1, x2 = X[F[:, 0]], X[F[:, 1]], X[F[:, 2]]
+        nrm = np.cross(x1 - x0, x2 - x0)
+        a2 = np.linalg.norm(nrm, axis=1)  # twice the area
+        ratio = a2 / model.A2
+        ca = np.sqrt(w.collapse) / w.collapse_floor
+        active = ratio < w.collapse_floor
+        r = np.where(active, ca * (w.collapse_floor - ratio), 0.0)
+        parts_r.append(r)
+        terms["collapse"] = 0.5 * float(r @ r)
+        if jacobian:
+            # d(2a)/dx1 = (x2 - x0) x n_hat, d(2a)/dx2 = n_hat x (x1 - x0), dx0 = -(dx1 + dx2)
+            nh = nrm / np.where(a2 > 0, a2, 1.0)[:, None]
+            g1 = np.cross(x2 - x0, nh)
+            g2 = np.cross(nh, x1 - x0)
+            coef = np.where(active, -ca / model.A2, 0.0)[:, None]
+            for k, g in enumerate((-(g1 + g2), g1, g2)):
+                rows.append(np.repeat(off + np.arange(len(F)), 3))
+                cols.append((3 * F[:, k][:, None] + np.arange(3)).ravel())
+                vals.append((coef * g).ravel())
+        off += len(F)
 
     # landmarks (4.64)
     if not hard and len(handles):

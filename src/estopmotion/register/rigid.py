@@ -41,6 +41,40 @@ def similarity_transform(P: np.ndarray, Q: np.ndarray, *, scale: bool = True,
     return T
 
 
+def screw_motion(T: np.ndarray):
+    """``alpha -> 4x4``: the rigid motion ``T`` (rotation + translation) taken a fraction
+    ``alpha`` of the way along its screw (Chasles): a rotation by ``alpha`` times the angle
+    about the screw axis and ``alpha`` of the translation along it, i.e. the geodesic
+    ``exp(alpha log T)`` of SE(3).  A turn about a pivot (the survey cylinder's 120 deg bend)
+    follows the arc, where a straight blend of positions would cut the chord and crush the
+    shape in between; ``alpha = 1`` gives ``T``.
+    """
+    from scipy.spatial.transform import Rotation
+
+    R, t = T[:3, :3], T[:3, 3]
+    rv = Rotation.from_matrix(R).as_rotvec()
+    angle = float(np.linalg.norm(rv))
+    if angle < 1e-12:
+        def pure(alpha: float) -> np.ndarray:
+            M = np.eye(4)
+            M[:3, 3] = alpha * t
+            return M
+        return pure
+    k = rv / angle
+    t_par = (k @ t) * k
+    # the point of the axis nearest the origin: (I - R) p = t - t_par, minimal-norm solution
+    p = np.linalg.lstsq(np.eye(3) - R, t - t_par, rcond=None)[0]
+
+    def at(alpha: float) -> np.ndarray:
+        Ra = Rotation.from_rotvec(alpha * rv).as_matrix()
+        M = np.eye(4)
+        M[:3, :3] = Ra
+        M[:3, 3] = p - Ra @ p + alpha * t_par
+        return M
+
+    return at
+
+
 def apply_transform(T: np.ndarray, V: np.ndarray) -> np.ndarray:
     """``V`` (n, 3) mapped by the 4x4 affine ``T``."""
     return np.asarray(V) @ T[:3, :3].T + T[:3, 3]
