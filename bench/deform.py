@@ -14,7 +14,8 @@ correspondence error (mean, fraction of the bounding-box diagonal), mean relativ
 area / volume distortion (3.6) against the template, seconds.
 
     .venv/bin/python bench/deform.py [--faces 3500] [--pairs pcow,cheburashka] [--survey]
-    .venv/bin/python bench/deform.py --timing [--repeats 3]   # seconds per stiffness mode only
+    .venv/bin/python bench/deform.py --timing [--repeats 3]   # seconds per stiffness mode only,
+                                                              # against BASELINE in the same process
 """
 from __future__ import annotations
 
@@ -160,9 +161,15 @@ def survey(names=("bar", "cylinder")):
     return out
 
 
+#: The settings before commit bf5e1d5 (tolerance 1e-5, no face-area floor), run in the
+#: same process as the baseline of the timing table.
+BASELINE = dict(tolerance=1e-5, collapse=0.0)
+
+
 def timing(names, faces, n_landmarks, steps, repeats):
     """Seconds of ``deform`` alone per stiffness mode on each pair's remeshed template (the best
-    of ``repeats`` runs, imports and the first call's warm-up excluded)."""
+    of ``repeats`` runs, imports and the first call's warm-up excluded), and of the same call
+    with the :data:`BASELINE` settings, interleaved so that both see the same machine load."""
     import scipy.spatial  # noqa: F401  (import time out of the first measurement)
 
     from estopmotion.deform import DeformOptions, deform
@@ -175,12 +182,15 @@ def timing(names, faces, n_landmarks, steps, repeats):
         t_src = apply_transform(np.linalg.inv(T), lt)
         deform(src.V, src.F, lm, t_src, options=DeformOptions(steps=1, max_iterations=1))  # warm-up
         for mode in ("global", "idw", "gauss"):
-            best, r = float("inf"), None
+            best, base, r = float("inf"), float("inf"), None
             for _ in range(repeats):
+                t0 = time.perf_counter()
+                deform(src.V, src.F, lm, t_src, options=DeformOptions(stiffness=mode, steps=steps, **BASELINE))
+                base = min(base, time.perf_counter() - t0)
                 t0 = time.perf_counter()
                 r = deform(src.V, src.F, lm, t_src, options=DeformOptions(stiffness=mode, steps=steps))
                 best = min(best, time.perf_counter() - t0)
-            rows.append((name, len(src.F), steps, mode, best, sum(s.iterations for s in r.steps),
+            rows.append((name, len(src.F), steps, mode, best, base, sum(s.iterations for s in r.steps),
                          sum(s.factorisations for s in r.steps), max(abs(v) for v in r.volume_change)))
     return rows
 
@@ -205,9 +215,11 @@ def main():
 
         load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
         print(f"deform() timing, best of {a.repeats}, machine load {load:.2f}")
-        print(f"{'pair':12s} {'faces':>6s} {'steps':>5s} {'stiffness':9s} {'seconds':>8s} {'LM it':>6s} {'factor':>6s} {'max|dV|':>9s}")
-        for name, nf, st, mode, sec, it, fa, dv in timing(a.pairs.split(","), a.faces, a.landmarks, a.steps, a.repeats):
-            print(f"{name:12s} {nf:6d} {st:5d} {mode:9s} {sec:8.2f} {it:6d} {fa:6d} {100 * dv:8.5f}%", flush=True)
+        print(f"{'pair':12s} {'faces':>6s} {'steps':>5s} {'stiffness':9s} {'seconds':>8s} {'baseline':>8s} {'ratio':>6s} "
+              f"{'LM it':>6s} {'factor':>6s} {'max|dV|':>9s}")
+        for name, nf, st, mode, sec, base, it, fa, dv in timing(a.pairs.split(","), a.faces, a.landmarks, a.steps, a.repeats):
+            print(f"{name:12s} {nf:6d} {st:5d} {mode:9s} {sec:8.2f} {base:8.2f} {base / sec:6.2f} {it:6d} {fa:6d} "
+                  f"{100 * dv:8.5f}%", flush=True)
         return 0
     print(f"{'pair':12s} {'method':20s} {'Hausdorff':>9s} {'corr.err':>9s} {'area':>7s} {'volume':>7s} {'s':>7s}"
           "  clay: folds collapsed max|dV|")

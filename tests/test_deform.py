@@ -253,6 +253,35 @@ def test_turning_handle_regions_stay_rigid_between_steps():
     assert np.linalg.norm(straight, axis=1).min() < 0.4
 
 
+def test_deform_then_register_beats_plain_nricp_on_a_large_pose_change():
+    """Thesis Table 5.4 vs 5.6: cheburashka pose 01 -> 11 (the arms and ears move by up to a
+    quarter of the diagonal), template remeshed to ~1700 faces, 12 farthest-point landmarks with
+    their ground-truth targets; the pair is built by bench/deform.py's own code."""
+    import importlib.util
+
+    pytest.importorskip("pymeshlab")
+    if not (DATA / "cragl-hyperspectral-skinning").exists():
+        pytest.skip("shared ground-truth pairs not available")
+    spec = importlib.util.spec_from_file_location("bench_deform", Path(__file__).resolve().parents[1] / "bench" / "deform.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    from estopmotion.clayreg import deform_then_register
+    from estopmotion.geometry import UnitBox
+    from estopmotion.landmarks import LandmarkPairs
+    from estopmotion.metrics import correspondence_error, surface_distance_report
+    from estopmotion.register import register
+
+    src, tgt, lm, lt, gt = bench.make_pair("cheburashka", 1500, 12)
+    plain = register(src.V, src.F, tgt.V, tgt.F, lm, lt).V
+    _, res = deform_then_register(src, tgt, LandmarkPairs(lm, lt, np.full(len(lm), -1), None), hausdorff_threshold=0.0)
+    box = UnitBox.of(tgt.V)
+    hd = [surface_distance_report(V, src.F, tgt.V, tgt.F, unit=box, samples=10000)["hausdorff"] for V in (plain, res.V)]
+    ce = [correspondence_error(V, gt)["mean"] for V in (plain, res.V)]
+    # measured: Hausdorff 0.0275 -> 0.0249, correspondence error 0.0182 -> 0.0158
+    assert hd[1] < 0.95 * hd[0] and ce[1] < 0.92 * ce[0]
+    assert max(abs(v) for v in res.solver["clay"]["volume_change"]) < 0.01
+
+
 def test_bad_inputs_are_rejected():
     m = trimesh.creation.icosphere(1)
     V, F = m.vertices, m.faces

@@ -652,25 +652,36 @@ def _minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.n
                 if keep_volume:  # linearised KKT step: the least-cost correction that keeps v(x) = V
                     y = solver.precondition(Ad, vgrad)
                     dx = dx + y * (vgap - vgrad @ dx) / float(vgrad @ y)
-            Xn = X.copy()
-            Xn.reshape(-1)[free] += dx
-            if keep_volume:
-                for _k in range(3):  # nonlinear remainder, along the same direction
-                    vn = float(tet_volumes(Xn, model.F, model.origin).sum())
-                    if abs(vn - Vgoal) <= volume_tolerance * abs(Vgoal):
-                        break
-                    gn = _volume_gradient(model, Xn)[free]
-                    Xn.reshape(-1)[free] += y * (Vgoal - vn) / float(gn @ y)
-            rn, _, _ = residuals_coo(model, Xn, w, handles, targets, jacobian=False, hard=hard)
-            En = 0.5 * float(rn @ rn)
-            if np.isfinite(En) and En <= Ecur:
-                accepted = True
+            # a step that raises the energy is first shortened (two halvings: residuals only,
+            # ~10 ms) before the damping is raised, which costs a new factorisation; where the
+            # area floor switches on, the full Gauss-Newton step often overshoots while half of
+            # it descends (cheburashka IDW, 5 steps: 11 -> 3 rejections)
+            for alpha in (1.0, 0.5, 0.25):
+                Xn = X.copy()
+                Xn.reshape(-1)[free] += alpha * dx
+                if keep_volume:
+                    for _k in range(3):  # nonlinear remainder, along the same direction
+                        vn = float(tet_volumes(Xn, model.F, model.origin).sum())
+                        if abs(vn - Vgoal) <= volume_tolerance * abs(Vgoal):
+                            break
+                        gn = _volume_gradient(model, Xn)[free]
+                        Xn.reshape(-1)[free] += y * (Vgoal - vn) / float(gn @ y)
+                rn, _, _ = residuals_coo(model, Xn, w, handles, targets, jacobian=False, hard=hard)
+                En = 0.5 * float(rn @ rn)
+                if np.isfinite(En) and En <= Ecur:
+                    accepted = True
+                    break
+            if accepted:
                 break
             mu *= 10.0
         if not accepted:
             converged = True  # no descent possible at this damping: a (local) minimum
             break
-        mu = max(mu / 3.0, 1e-9)
+        if alpha < 1.0:  # the model overshot: damp a little more next time
+            mu *= 2.0
+            dx = alpha * dx
+        else:
+            mu = max(mu / 3.0, 1e-9)
         step = float(np.abs(dx).max()) if len(dx) else 0.0
         decrease = Ecur - En
         X = Xn
