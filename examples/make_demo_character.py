@@ -427,6 +427,7 @@ landmarks = "template_to_pose_2.landmarks.json"
 
 [register]
 # options of the registration stage (defaults if omitted)
+init = "deform"     # deform the template like clay toward the landmarks first (thesis Alg. 3)
 
 [interpolate]
 method = "arap"
@@ -503,6 +504,7 @@ name = "tail_left"            # optional display/output name (default: the scan'
 scan = "pose_0.obj"           # the key-pose scan (any readable mesh format)
 landmarks = "template_to_pose_0.landmarks.json"   # optional: template -> scan pairs
 [register]                    # options of the registration stage (defaults if omitted)
+init = "deform"               # virtual clay toward the landmarks before NRICP (thesis Alg. 3)
 [interpolate]
 method = "arap"               # or "linear"
 frames = 6                    # in-betweens between consecutive key poses

@@ -395,7 +395,9 @@ def test_deform_init_single_pose_reaches_ground_truth(tmp_path):
     from estopmotion import pipeline
 
     toml = _copy_demo(tmp_path / "p", formats='["glb"]')
-    text = toml.read_text().replace("[register]", '[register]\ninit = "deform"').replace("preview = true", "")
+    text = toml.read_text().replace("preview = true", "")
+    if 'init = "deform"' not in text:  # the demo's own setting; added for copies without it
+        text = text.replace("[register]", '[register]\ninit = "deform"')
     head, *poses = text.split("[[poses]]")
     rest = poses[-1].split("\n[", 1)
     toml.write_text(head + "[[poses]]" + poses[0] + "\n[" + rest[1])  # only the first pose (tail left)
