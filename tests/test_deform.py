@@ -76,8 +76,8 @@ def test_fixed_pattern_normal_matrix_equals_sparse_product(hard):
 
 
 def test_solver_without_scikit_sparse_gives_the_same_pose(monkeypatch):
-    """A fresh machine has cholespy but not scikit-sparse: the fallback solver reaches the same
-    minimum and keeps the volume."""
+    """A fresh machine has cholespy but not scikit-sparse: the same steps with cholespy
+    factorisations reach the same pose (to rounding) and keep the volume."""
     m = trimesh.creation.icosphere(3)
     V, F = m.vertices.copy(), m.faces.astype(np.int64)
     h = np.flatnonzero(V[:, 2] > 0.9)
@@ -89,7 +89,8 @@ def test_solver_without_scikit_sparse_gives_the_same_pose(monkeypatch):
     vol0 = signed_volume(V, F)
     for r in (r_fast, r_fb):
         assert abs(signed_volume(r.V, F) / vol0 - 1.0) < 1e-3
-    assert np.abs(r_fast.V - r_fb.V).max() < 5e-3 * np.ptp(V, axis=0).max()
+    assert np.abs(r_fast.V - r_fb.V).max() < 1e-9 * np.ptp(V, axis=0).max()
+    assert [s.iterations for s in r_fast.steps] == [s.iterations for s in r_fb.steps]
 
 
 def test_dihedral_angles_agree_with_geometry_kernel():

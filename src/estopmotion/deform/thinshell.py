@@ -318,60 +318,6 @@ def energy(model: ShellModel, X: np.ndarray, w: EnergyWeights, handles: np.ndarr
     return 0.5 * float(r @ r)
 
 
-class StepSolver:
-    """Solves the damped Gauss-Newton systems ``(A + c c^T + mu D) dx = b`` of one step.
-
-    Factorising ``J^T J`` costs far more than the rest of an iteration (the bending stencil
-    couples two rings of vertices), while the matrix changes little between iterations of one
-    step.  So it is factorised once and then used as the preconditioner of conjugate gradients
-    on the current matrix (``c`` is the dense global-volume row, applied as a rank-one
-    product); when CG needs more than ``max_cg`` iterations the current matrix is factorised
-    anew.  The first solve after a factorisation is exact up to the rank-one term.
-    """
-
-    def __init__(self, rtol: float = 1e-4, max_cg: int = 30, single: bool = True):
-        self.factor: SPDFactor | None = None
-        self.single = single
-        self.rtol = rtol
-        self.max_cg = max_cg
-        self.factorisations = 0
-        self.cg_iterations = 0
-
-    def precondition(self, A: sp.csr_matrix, b: np.ndarray) -> np.ndarray:
-        """``P^-1 b`` with the current factor (factorising ``A`` if there is none): an
-        approximate ``A^-1 b`` for directions that need not be exact (the volume correction)."""
-        if self.factor is None:
-            self.factor = SPDFactor(A, single=self.single)
-            self.factorisations += 1
-        return self.factor.solve(b)
-
-    def solve(self, A: sp.csr_matrix, c: np.ndarray | None, b: np.ndarray) -> np.ndarray:
-        from scipy.sparse.linalg import LinearOperator, cg
-
-        n = A.shape[0]
-        if c is None:
-            op = A
-        else:
-            op = LinearOperator((n, n), matvec=lambda x: A @ x + c * (c @ x), dtype=np.float64)
-        for attempt in range(2):
-            if self.factor is None:
-                self.factor = SPDFactor(A, single=self.single)
-                self.factorisations += 1
-            M = LinearOperator((n, n), matvec=self.factor.solve, dtype=np.float64)
-            count = [0]
-
-            def cb(_):
-                count[0] += 1
-
-            x0 = self.factor.solve(b)
-            x, info = cg(op, b, x0=x0, rtol=self.rtol, atol=0.0, maxiter=self.max_cg, M=M, callback=cb)
-            self.cg_iterations += count[0]
-            if info == 0 and np.isfinite(x).all():
-                return x
-            self.factor = None  # stale preconditioner: factorise the current matrix
-        return x
-
-
 def single_threaded():
     """Context manager: OpenBLAS and OpenMP (used by CHOLMOD) run one thread inside.
 
@@ -473,23 +419,36 @@ def _cholmod():
         return None
 
 
-class CholmodStepSolver:
-    """Exact damped Gauss-Newton solves with CHOLMOD (scikit-sparse): the symbolic analysis of
-    the fixed pattern (:class:`GNPattern`) is done once and every iteration only refactorises
-    numerically (about 50 ms for 3.5k faces, against 20-27 conjugate-gradient iterations with
-    a stale factor).  ``(A + c c^T)^-1`` by Sherman-Morrison."""
+class ExactStepSolver:
+    """Damped Gauss-Newton solves on the fixed pattern (:class:`GNPattern`), factorised anew
+    whenever the caller asks (``(A + c c^T)^-1`` by Sherman-Morrison).
 
-    def __init__(self, pattern: GNPattern, analyze):
+    With scikit-sparse (CHOLMOD) the symbolic analysis is done once and every factorisation
+    is numeric only (``analyze``; about 0.1 s for 3.5k faces); without it (a fresh machine)
+    each is a full cholespy factorisation (:class:`estopmotion.sparse.SPDFactor`, 0.13 s at
+    the same size).  Between factorisations :meth:`pcg` solves by conjugate gradients
+    preconditioned with the last factor.  (Until 81566f0 the cholespy path kept a float32
+    factor and ran CG to 1e-4 at every iteration: cheburashka IDW 5.84 s against 3.57 s now.)
+    """
+
+    def __init__(self, pattern: GNPattern, analyze=None):
         self.pattern = pattern
-        A0 = sp.csc_matrix((np.ones(pattern.nnz), pattern.indices, pattern.indptr), shape=(pattern.nf, pattern.nf))
-        # the pattern is symmetric: CSR arrays read as CSC give the same matrix
-        self.factor = analyze(A0, mode="supernodal")
+        self.symbolic = None
+        if analyze is not None:
+            A0 = sp.csc_matrix((np.ones(pattern.nnz), pattern.indices, pattern.indptr), shape=(pattern.nf, pattern.nf))
+            # the pattern is symmetric: CSR arrays read as CSC give the same matrix
+            self.symbolic = analyze(A0, mode="supernodal")
+        self._solve = None
         self.factorisations = 0
         self.cg_iterations = 0
 
     def factorise(self, data: np.ndarray) -> None:
         p = self.pattern
-        self.factor.cholesky_inplace(sp.csc_matrix((data, p.indices, p.indptr), shape=(p.nf, p.nf)))
+        if self.symbolic is not None:
+            self.symbolic.cholesky_inplace(sp.csc_matrix((data, p.indices, p.indptr), shape=(p.nf, p.nf)))
+            self._solve = self.symbolic
+        else:
+            self._solve = SPDFactor(p.csr(data)).solve
         self.factorisations += 1
 
     def pcg(self, A: sp.csr_matrix, c: np.ndarray | None, b: np.ndarray, rtol: float, maxiter: int) -> np.ndarray | None:
@@ -510,9 +469,9 @@ class CholmodStepSolver:
         return x if info == 0 and np.isfinite(x).all() else None
 
     def solve(self, b: np.ndarray, c: np.ndarray | None = None) -> np.ndarray:
-        x = self.factor(b)
+        x = self._solve(b)
         if c is not None:
-            y = self.factor(c)
+            y = self._solve(c)
             x = x - y * (c @ x) / (1.0 + c @ y)
         return x
 
@@ -549,7 +508,7 @@ def minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.nd
 
 def _minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.ndarray, targets: np.ndarray, *,
              hard: bool = False, max_iterations: int = 30, tolerance: float = 1e-5, step_tolerance: float = 1e-6,
-             damping: float = 1e-4, solver: StepSolver | None = None,
+             damping: float = 1e-4,
              keep_volume: bool = False, volume_tolerance: float = 1e-4,
              volume_target: float | None = None, cache: dict | None = None, reuse_factor: bool = True,
              cg_rtol: float = 1e-2, max_cg: int = 20) -> tuple[np.ndarray, SolveInfo]:
@@ -573,16 +532,15 @@ def _minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.n
     weight is large.
 
     Linear algebra: ``J^T J`` is filled into a sparsity pattern built once (:class:`GNPattern`;
-    pass the same ``cache`` dict to every step of a sequence to build it once per mesh).  With
-    scikit-sparse (CHOLMOD; :class:`CholmodStepSolver`) the symbolic analysis is done once, the
-    first system of each call is factorised and later ones are solved by conjugate gradients
+    pass the same ``cache`` dict to every step of a sequence to build it once per mesh).  The
+    first system of each call is factorised (:class:`ExactStepSolver`: CHOLMOD's numeric
+    refactorisation, or cholespy) and later ones are solved by conjugate gradients
     preconditioned with that factor to ``cg_rtol`` (an inexact Gauss-Newton step; a fresh
-    numeric factorisation when CG needs more than ``max_cg`` iterations (20: about the cost
-    of one factorisation at 3.5k faces), every system with
-    ``reuse_factor=False``); without it (a fresh machine: cholespy only) the previous scheme,
-    :class:`StepSolver`.  With the hard volume constraint the dense global-volume
-    row ``c`` is parallel to the constraint gradient, so it is constant on the constraint's
-    tangent space and drops out of the KKT step (the exact solver leaves it out).
+    factorisation when CG needs more than ``max_cg`` iterations (20: about the cost of one
+    factorisation at 3.5k faces), every system with ``reuse_factor=False``).  With the hard
+    volume constraint the dense global-volume row ``c`` is parallel to the constraint
+    gradient, so it is constant on the constraint's tangent space and drops out of the KKT
+    step (the solver leaves it out).
     """
     X = np.array(X0, dtype=np.float64, copy=True)
     handles = np.asarray(handles, dtype=np.int64)
@@ -609,15 +567,10 @@ def _minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.n
         pat = GNPattern(rows, cols, shape[1], free, dense)
         cache.clear()
         cache["pattern"] = pat
-    analyze = _cholmod() if solver is None else None
-    if analyze is not None:
-        exact = cache.get("cholmod")
-        if exact is None:
-            exact = cache["cholmod"] = CholmodStepSolver(pat, analyze)
-        f0 = exact.factorisations
-    else:
-        exact = None
-        solver = solver or StepSolver()
+    exact = cache.get("solver")
+    if exact is None:
+        exact = cache["solver"] = ExactStepSolver(pat, _cholmod())
+    f0, cg0 = exact.factorisations, exact.cg_iterations
     Ecur = 0.5 * float(r @ r)
     energies = [Ecur]
     mu = damping
@@ -636,22 +589,15 @@ def _minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.n
         for _ in range(12):
             dd = data.copy()
             dd[pat.diag_slot] += mu * dscale
-            if exact is not None:
-                dx = None
-                if it > 1 and reuse_factor:
-                    dx = exact.pcg(pat.csr(dd), None if keep_volume else c, -g, cg_rtol, max_cg)
-                if dx is None:
-                    exact.factorise(dd)
-                    dx = exact.solve(-g, None if keep_volume else c)
-                if keep_volume:  # KKT step; c (parallel to vgrad) drops out
-                    y = exact.solve(vgrad)
-                    dx = dx + y * (vgap - vgrad @ dx) / float(vgrad @ y)
-            else:
-                Ad = pat.csr(dd)
-                dx = solver.solve(Ad, c, -g)
-                if keep_volume:  # linearised KKT step: the least-cost correction that keeps v(x) = V
-                    y = solver.precondition(Ad, vgrad)
-                    dx = dx + y * (vgap - vgrad @ dx) / float(vgrad @ y)
+            dx = None
+            if it > 1 and reuse_factor:
+                dx = exact.pcg(pat.csr(dd), None if keep_volume else c, -g, cg_rtol, max_cg)
+            if dx is None:
+                exact.factorise(dd)
+                dx = exact.solve(-g, None if keep_volume else c)
+            if keep_volume:  # KKT step; c (parallel to vgrad) drops out
+                y = exact.solve(vgrad)
+                dx = dx + y * (vgap - vgrad @ dx) / float(vgrad @ y)
             # a step that raises the energy is first shortened (two halvings: residuals only,
             # ~10 ms) before the damping is raised, which costs a new factorisation; where the
             # area floor switches on, the full Gauss-Newton step often overshoots while half of
@@ -692,9 +638,5 @@ def _minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.n
         if decrease <= tolerance * max(energies[-2], 1e-300) or step < step_tolerance:
             converged = True
             break
-    if exact is not None:
-        nfact, ncg = exact.factorisations - f0, exact.cg_iterations
-    else:
-        nfact, ncg = solver.factorisations, solver.cg_iterations
-    return X, SolveInfo(energies=energies, iterations=it, factorisations=nfact,
-                        cg_iterations=ncg, converged=converged, terms=terms)
+    return X, SolveInfo(energies=energies, iterations=it, factorisations=exact.factorisations - f0,
+                        cg_iterations=exact.cg_iterations - cg0, converged=converged, terms=terms)
