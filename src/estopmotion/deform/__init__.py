@@ -52,6 +52,11 @@ class DeformOptions:
             the landmark along with it (weight falling off as ``(1 - (d / r)^2)^2``), so that a
             strong single-vertex pull does not raise a spike (the thesis' "spike effects" and
             its neighbour-averaging fix); 0 gives the plain single-vertex term of (4.64).
+        landmark_radius: ... but at least this far (unit-box units; 0.045 = 1.5 mean edges of
+            a 3.5k-face cheburashka).  A radius in edges alone shrinks with the template's
+            resolution and the same landmarks pull ever smaller patches: cheburashka remeshed
+            to 9.8k faces, IDW, ended 0.114 (unit box) short of its landmarks and pressed
+            faces onto the area floor; with the radius 0.058 short (3.5k faces: 0.036).
         hard_handles: keep the handles exactly on their (per-step) targets instead of the soft
             landmark term (modelling benchmarks; the thesis uses soft landmarks).
         stiffness: ``global`` (lambda, mu everywhere), ``idw`` (4.58) or ``gauss`` (4.59).
@@ -89,6 +94,7 @@ class DeformOptions:
     landmark_factor: float = 100.0
     hard_handles: bool = False
     landmark_spread: float = 1.5
+    landmark_radius: float = 0.045
     keep_volume: bool = True
     stiffness: str = "global"
     propagation: str = "global"
@@ -119,7 +125,8 @@ class DeformOptions:
             raise OptionError(f"steps must be a positive integer, got {self.steps!r}")
         if not (np.isfinite(self.collapse_floor) and 0 < self.collapse_floor < 1):
             raise OptionError(f"collapse_floor must lie strictly between 0 and 1, got {self.collapse_floor!r}")
-        for name in ("stretch", "bend", "volume", "landmark_factor", "landmark_spread", "collapse"):
+        for name in ("stretch", "bend", "volume", "landmark_factor", "landmark_spread", "landmark_radius",
+                     "collapse"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise OptionError(f"{name} must be a non-negative number, got {v!r}")
@@ -363,7 +370,10 @@ def deform(
     goals = _step_goals(X0, F, h, T)
     sopt = options.stiffness_options() if options.stiffness != "global" else None
     gamma = options.landmark_factor * options.max_stiffness
-    region, owner, falloff = _landmark_regions(X0, h, options.landmark_spread * float(model.L.mean()))
+    radius = options.landmark_spread * float(model.L.mean())
+    if radius > 0:
+        radius = max(radius, options.landmark_radius)
+    region, owner, falloff = _landmark_regions(X0, h, radius)
     if options.hard_handles:
         region, owner, falloff = h, np.arange(len(h)), np.ones(len(h))
 
