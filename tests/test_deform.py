@@ -300,6 +300,8 @@ def test_bad_inputs_are_rejected():
         DeformOptions(material="clay")
     with pytest.raises(OptionError):
         DeformOptions(collapse_floor=1.5)
+    with pytest.raises(OptionError):
+        DeformOptions(coarse_faces=50)
     # character.toml gives the material as a preset name or a table of constants
     assert DeformOptions(material="plasticine").material.m == 5.0
     assert DeformOptions(material={"E": 2.0, "sigma0": 1.0, "alpha": 1.0, "m": 4.0}).material.n == 0.25
@@ -390,3 +392,32 @@ def test_deform_then_register_keeps_both_phases_and_lands_on_the_target():
     # deformation regulariser (8c1e20f) it is ~25 % better here (0.0105 vs 0.0131, the same with
     # the thin-shell solver before the fixed-pattern / CHOLMOD rewrite), so the bound is loose
     assert err <= 1.35 * correspondence_error(plain.V, gt)["mean"]
+
+
+def test_coarse_copy_carries_the_clay_back_to_full_resolution():
+    """``coarse_faces``: the steps run on a decimated copy; the full-resolution poses keep the
+    volume, follow the pull like a full-resolution run and keep every face."""
+    m = trimesh.creation.icosphere(5)  # 20480 faces
+    V, F = m.vertices.copy(), m.faces.astype(np.int64)
+    top = np.flatnonzero(V[:, 2] > 0.95)
+    bot = np.flatnonzero(V[:, 2] < -0.95)
+    h = np.concatenate([top, bot])
+    t = V[h].copy()
+    t[: len(top)] += [0.2, 0.0, 0.3]
+    opts = DeformOptions(steps=3, coarse_faces=2000)
+    r = deform(V, F, h, t, options=opts)
+    assert len(r.history) == 3 and r.V.shape == V.shape and len(r.stiffness[0]) == len(V)
+    vol0 = signed_volume(V, F)
+    for P, s in zip(r.history, r.steps):
+        assert abs(signed_volume(P, F) / vol0 - 1) < 1e-4 and abs(s.volume_change) < 1e-4
+        assert s.collapsed_faces == 0 and s.folded_edges == 0
+    # the pulled cap moved most of the way, the held base stayed
+    assert np.linalg.norm(r.V[top] - t[: len(top)], axis=1).mean() < 0.25 * 0.36
+    assert np.linalg.norm(r.V[bot] - V[bot], axis=1).max() < 0.05
+    # the copy's own pose, carried over: the volume restoration moves it by < 2 % of the size
+    from estopmotion.coarse import CoarseProxy
+
+    proxy = CoarseProxy.of(V, F, 2000)
+    lc, tc, _ = proxy.landmarks(h, t)
+    rc = deform(proxy.Vc, proxy.Fc, lc, tc, options=DeformOptions(steps=3))
+    assert np.abs(proxy.to_full(rc.V) - r.V).max() < 0.02 * 2.0

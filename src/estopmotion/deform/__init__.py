@@ -80,6 +80,15 @@ class DeformOptions:
             none fall below 22 % and the final energy is 40 % lower).  Discrete shells
             (Grinspun et al. 2003) have a two-sided area term for the same reason; the
             one-sided floor leaves every pose that keeps its faces above the floor unchanged.
+        coarse_faces: opt-in speed-up for big templates with soft landmarks (not in the
+            thesis; the idea of ``NricpOptions.coarse_faces``): above twice this many faces the
+            clay steps run on a copy decimated to ``coarse_faces`` and each step's pose is
+            carried back by the copy's displacement field, the volume restored.  Off by
+            default because the thin-shell energy is not resolution-independent (a sum over
+            edges and hinges): cheburashka 9814 faces, 4000-face copy: IDW 26.4 -> 6.1 s with
+            about the same result (Hausdorff 0.154 / 0.155, corr. err 0.044 / 0.046), but
+            global stiffness 9.7 -> 6.2 s ends further from the target (0.113 -> 0.165, 0.035 ->
+            0.053; after NRICP 0.0167 / 0.0129 -> 0.0189 / 0.0152).  None: always full.
         max_iterations, tolerance: Levenberg-Marquardt limits per step.  The relative energy
             decrease tolerance is 1e-4: against 1e-5, the same Hausdorff and correspondence
             error to within 0.003 / 0.002 on the bench/deform.py pairs (cheburashka, pcow;
@@ -107,6 +116,7 @@ class DeformOptions:
     gauss_scale: float = 0.2
     collapse: float = 10.0
     collapse_floor: float = 0.25
+    coarse_faces: int | None = None
     max_iterations: int = 30
     tolerance: float = 1e-4
 
@@ -136,6 +146,9 @@ class DeformOptions:
             raise OptionError(f"unknown volume mode {self.volume_mode!r} (use one of {', '.join(VOLUME_MODES)})")
         if self.stiffness not in STIFFNESS_MODES:
             raise OptionError(f"unknown stiffness {self.stiffness!r} (use one of {', '.join(STIFFNESS_MODES)})")
+        if self.coarse_faces is not None and not (isinstance(self.coarse_faces, (int, np.integer))
+                                                  and self.coarse_faces >= 100):
+            raise OptionError(f"coarse_faces must be an integer of at least 100 (or None), got {self.coarse_faces!r}")
         if not (isinstance(self.max_iterations, (int, np.integer)) and self.max_iterations >= 1):
             raise OptionError(f"max_iterations must be a positive integer, got {self.max_iterations!r}")
         self.stiffness_options()  # validates the rest
@@ -296,6 +309,72 @@ def _landmark_regions(X: np.ndarray, h: np.ndarray, radius: float) -> tuple[np.n
     return region, owner[region].astype(np.int64), fall
 
 
+def _shape_checks(model: ShellModel, X: np.ndarray, rest_area: np.ndarray) -> tuple[float, int, int]:
+    """(smallest face area / rest area, faces below 1 % of their rest area, hinges folded over:
+    ``|angle| > 150 deg`` where the rest angle was below 90 deg) of the pose ``X``."""
+    ar = face_areas(X, model.F) / np.where(rest_area > 0, rest_area, 1.0)
+    th = thinshell.dihedral(X, model.hinges)
+    folded = int(np.count_nonzero((np.abs(th) > np.radians(150.0)) & (np.abs(model.Theta) < np.pi / 2)))
+    return float(ar.min()), int(np.count_nonzero(ar < 0.01)), folded
+
+
+def _deform_coarse(V, F, h, t, options, progress, stop) -> "DeformResult":
+    """:func:`deform` of a big template on its decimated copy (``options.coarse_faces``).
+
+    The clay steps run on the coarse copy (:class:`estopmotion.coarse.CoarseProxy`, landmarks
+    on their nearest coarse vertices); every step's pose is carried back to full resolution
+    by the copy's displacement field, and (closed meshes, ``keep_volume``) its enclosed volume
+    restored by the smallest move along the volume gradient.  The step reports describe the
+    full-resolution poses (volume, areas, folds, landmark residual); iterations, energies and
+    factorisations are the coarse solver's.
+    """
+    import dataclasses
+
+    from ..coarse import CoarseProxy
+
+    t_start = time.perf_counter()
+    proxy = CoarseProxy.of(V, F, int(options.coarse_faces))
+    lc, tc, _ = proxy.landmarks(h, t)
+    box = UnitBox.of(V)
+    model = shell_model(box.to_unit(V), F)
+    rest_area = face_areas(box.to_unit(V), F)
+    counts = edge_topology(F).edge_face_count
+    closed = bool((counts <= 2).all() and np.count_nonzero(counts == 1) <= 0.01 * len(counts))
+    keep = options.keep_volume and closed and model.V != 0
+    full: dict[int, np.ndarray] = {}
+
+    def to_full(step: int, Pc: np.ndarray) -> np.ndarray:
+        if step not in full:
+            X = box.to_unit(proxy.to_full(Pc))
+            if keep:
+                thinshell.restore_volume(model, X, model.V, 1e-5)
+            full[step] = X
+        return full[step]
+
+    def coarse_stop(step: int, Pc: np.ndarray) -> bool:
+        return stop(step, box.from_unit(to_full(step, Pc)))
+
+    def prog(done, total, msg):
+        report(progress, done, total, f"{msg} (on a {len(proxy.Fc)}-face copy)")
+
+    rc = deform(proxy.Vc, proxy.Fc, lc, tc, options=dataclasses.replace(options, coarse_faces=None), progress=prog,
+                stop=coarse_stop if stop is not None else None)
+    T = box.to_unit(t)
+    history, steps, vol = [], [], []
+    for k, (Pc, sr) in enumerate(zip(rc.history, rc.steps)):
+        X = to_full(k + 1, Pc)
+        dv = float(thinshell.tet_volumes(X, F, model.origin).sum() - model.V) / model.V if model.V != 0 else 0.0
+        min_ratio, collapsed, folded = _shape_checks(model, X, rest_area)
+        res = float(box.length_from_unit(np.linalg.norm(X[h] - T, axis=1).max()))
+        history.append(box.from_unit(X))
+        vol.append(dv)
+        steps.append(dataclasses.replace(sr, volume_change=dv, landmark_residual=res, min_area_ratio=min_ratio,
+                                         collapsed_faces=collapsed, folded_edges=folded))
+    stiff = [proxy.values_to_full(k) for k in rc.stiffness]
+    return DeformResult(V=history[-1], history=history, energies=rc.energies, stiffness=stiff, volume_change=vol,
+                        steps=steps, seconds=time.perf_counter() - t_start, stopped_early=rc.stopped_early)
+
+
 def _check_inputs(V, F, handles, targets):
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
@@ -344,13 +423,14 @@ def deform(
     """
     t_start = time.perf_counter()
     V, F, h, t = _check_inputs(V, F, handle_idx, handle_targets)
+    if options.coarse_faces is not None and not options.hard_handles and len(F) > 2 * int(options.coarse_faces):
+        return _deform_coarse(V, F, h, t, options, progress, stop)
     box = UnitBox.of(V)
     X0 = box.to_unit(V)
     T = box.to_unit(t)
     model: ShellModel = shell_model(X0, F)
     E = len(model.edges)
     rest_area = face_areas(X0, F)
-    rest_fold = np.abs(model.Theta) < np.pi / 2
     # a volume to keep: closed, or with small holes (< 1 % of the edges on a boundary), where the
     # volume about the centroid is still that of the capped surface up to the holes' caps
     counts = edge_topology(F).edge_face_count
@@ -415,9 +495,7 @@ def deform(
             dv = (vt - V_capped0) / V_capped0 if V_capped0 != 0 else 0.0
         else:
             dv = (vt - model.V) / model.V if model.V != 0 else 0.0
-        ar = face_areas(X, F) / np.where(rest_area > 0, rest_area, 1.0)
-        th = thinshell.dihedral(X, model.hinges)
-        folded = int(np.count_nonzero((np.abs(th) > np.radians(150.0)) & rest_fold))
+        min_ratio, collapsed, folded = _shape_checks(model, X, rest_area)
         Vs = box.from_unit(X)
         pose_res = float(box.length_from_unit(np.linalg.norm(X[h] - T, axis=1).max()))
         step_res = float(box.length_from_unit(np.linalg.norm(X[h] - goal, axis=1).max()))
@@ -427,7 +505,7 @@ def deform(
         vol.append(dv)
         steps.append(StepReport(step=s, iterations=info.iterations, factorisations=info.factorisations, energies=info.energies, terms=info.terms,
                                 volume_change=dv, landmark_residual=pose_res, step_residual=step_res,
-                                min_area_ratio=float(ar.min()), collapsed_faces=int(np.count_nonzero(ar < 0.01)),
+                                min_area_ratio=min_ratio, collapsed_faces=collapsed,
                                 folded_edges=folded, seconds=time.perf_counter() - t_step))
         report(progress, s, K, f"step {s}/{K}: volume {100 * dv:+.2f} %, landmarks within {pose_res:.3g}")
         if stop is not None and s < K and stop(s, Vs):

@@ -493,6 +493,23 @@ def _volume_gradient(model: ShellModel, X: np.ndarray) -> np.ndarray:
     return np.bincount(idx, weights=Gv.ravel(), minlength=3 * model.n)
 
 
+def restore_volume(model: ShellModel, X: np.ndarray, volume: float, tolerance: float = 1e-4,
+                   free: np.ndarray | None = None) -> np.ndarray:
+    """Move ``X`` (in place) along the gradient of the enclosed volume until the volume is
+    ``volume`` to ``tolerance`` (relative): the smallest change that restores it (Gauss-Newton
+    on the single constraint, at most 5 steps).  ``free``: the flattened coordinates that may
+    move (default all)."""
+    flat = X.reshape(-1)
+    free = np.arange(flat.size) if free is None else free
+    for _ in range(5):
+        vol = float(tet_volumes(X, model.F, model.origin).sum())
+        if abs(vol - volume) <= tolerance * abs(volume):
+            break
+        gv = _volume_gradient(model, X)[free]
+        flat[free] += gv * (volume - vol) / float(gv @ gv)
+    return X
+
+
 def minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.ndarray, targets: np.ndarray,
              **kw) -> tuple[np.ndarray, SolveInfo]:
     """Levenberg-Marquardt on ``E = |r|^2 / 2`` from ``X0`` (see :func:`_minimize` for the
@@ -552,12 +569,7 @@ def _minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.n
     free = (3 * free_v[:, None] + np.arange(3)).ravel()
     Vgoal = model.V if volume_target is None else float(volume_target)
     if keep_volume:  # start feasible: a first guess (warm start) may have changed the volume
-        for _ in range(5):
-            vol = float(tet_volumes(X, model.F, model.origin).sum())
-            if abs(vol - Vgoal) <= volume_tolerance * abs(Vgoal):
-                break
-            gv = _volume_gradient(model, X)[free]
-            X.reshape(-1)[free] += gv * (Vgoal - vol) / float(gv @ gv)
+        restore_volume(model, X, Vgoal, volume_tolerance, free)
     cache = {} if cache is None else cache
     r, coo, terms = residuals_coo(model, X, w, handles, targets, hard=hard)
     rows, cols, vals, shape = coo

@@ -527,20 +527,16 @@ def multires_nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray
     if options.coarse_faces is None or len(F) <= 2 * int(options.coarse_faces):
         return nricp(V0, F, Vt, Ft, src_idx, tgt_points, options, vertex_stiffness=vertex_stiffness,
                      progress=progress)
-    import fast_simplification
-    from scipy.spatial import cKDTree
+    from ..coarse import CoarseProxy
 
-    V0 = np.ascontiguousarray(V0, dtype=np.float64)
-    F = np.ascontiguousarray(F, dtype=np.int64)
+    proxy = CoarseProxy.of(V0, F, int(options.coarse_faces))
+    V0, F, Vc, Fc = proxy.V, proxy.F, proxy.Vc, proxy.Fc
     src_idx = np.asarray(src_idx, dtype=np.int64)
     tgt_points = np.asarray(tgt_points, dtype=np.float64)
-    Vc, Fc = fast_simplification.simplify(V0, F, target_reduction=1.0 - int(options.coarse_faces) / len(F))
-    Vc, Fc = np.ascontiguousarray(Vc, dtype=np.float64), np.ascontiguousarray(Fc, dtype=np.int64)
-    _, lc = cKDTree(Vc).query(V0[src_idx])  # landmark -> nearest coarse vertex (first one wins)
-    lc_u, first = np.unique(lc, return_index=True)
+    lc_u, tgt_c, _ = proxy.landmarks(src_idx, tgt_points)
     ks_c = None
     if vertex_stiffness is not None:
-        ks_c = np.asarray(vertex_stiffness, dtype=np.float64)[cKDTree(V0).query(Vc)[1]]
+        ks_c = proxy.values_to_coarse(np.asarray(vertex_stiffness, dtype=np.float64))
     target = _TargetSurface(Vt, Ft)
     k = int(options.fine_steps)
     L = len(options.stiffness)
@@ -548,16 +544,9 @@ def multires_nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray
     def coarse_progress(done, total, msg):
         report(progress, done, L + k, f"coarse ({len(Fc)} faces) {msg}")
 
-    # the coarse vertex sits a little off the landmark vertex: shift its target by that offset
-    tgt_c = tgt_points[first] + (Vc[lc_u] - V0[src_idx[first]])
     trc = nricp(Vc, Fc, Vt, Ft, lc_u, tgt_c, dataclasses.replace(options, coarse_faces=None),
                 vertex_stiffness=ks_c, progress=coarse_progress, target=target)
-    cp = SurfaceIndex(Vc, Fc).query(V0)  # each full vertex on the coarse template
-
-    def transfer(Pc: np.ndarray) -> np.ndarray:
-        disp = (Pc - Vc)[Fc[cp.faces]]
-        return V0 + (disp * cp.barycentric[:, :, None]).sum(axis=1)
-
+    transfer = proxy.to_full
     betas = options.landmark_schedule()
     fine = dataclasses.replace(options, stiffness=tuple(options.stiffness[L - k:]),
                                landmark_weight=tuple(float(b) for b in betas[L - k:]),
