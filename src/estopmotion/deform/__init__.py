@@ -72,14 +72,15 @@ class DeformOptions:
             stiffness is almost global (its Tables 4.5/4.6 are close to the global ones); 0.2
             by default.
         collapse, collapse_floor: a one-sided face-area term, weight ``collapse x max
-            stiffness``, that holds every face above ``collapse_floor`` of its rest area (0
-            turns it off).  Not in the thesis: its stretch term acts on edge lengths only, and
-            a triangle whose three edges change by 20 % can still collapse (the survey
-            cylinder, 12k faces, bent past 85 deg: 2-16 faces below 1 % of their area, and
-            Levenberg-Marquardt stuck at 30 iterations per step next to them; with the floor
-            none fall below 22 % and the final energy is 40 % lower).  Discrete shells
-            (Grinspun et al. 2003) have a two-sided area term for the same reason; the
-            one-sided floor leaves every pose that keeps its faces above the floor unchanged.
+            stiffness``, that pushes back every face shrinking below ``collapse_floor`` of its
+            rest area (squared in the shortfall, see ``thinshell``; 0 turns it off).  Not in
+            the thesis: its stretch term acts on edge lengths only, and a triangle whose three
+            edges change by 20 % can still collapse (the survey cylinder, 9.6k faces, bent past
+            85 deg: 2-16 faces below 1 % of their area, and Levenberg-Marquardt stuck at 30
+            iterations per step next to them; with the floor none fall below 20 % and the
+            final energy is ~40 % lower).  Discrete shells (Grinspun et al. 2003) have a
+            two-sided area term for the same reason; the one-sided floor leaves every pose
+            that keeps its faces above the floor unchanged.
         coarse_faces: opt-in speed-up for big templates with soft landmarks (not in the
             thesis; the idea of ``NricpOptions.coarse_faces``): above twice this many faces the
             clay steps run on a copy decimated to ``coarse_faces`` and each step's pose is
@@ -114,7 +115,7 @@ class DeformOptions:
     k_max: float = 100.0
     weight_exponent: float = 2.0
     gauss_scale: float = 0.2
-    collapse: float = 10.0
+    collapse: float = 40.0
     collapse_floor: float = 0.25
     coarse_faces: int | None = None
     max_iterations: int = 30

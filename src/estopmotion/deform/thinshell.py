@@ -15,7 +15,7 @@ Jacobian ``J = dr/dx`` (sparse, assembled vectorised in COO form) gives the Gaus
   whole mesh; optionally (``volume_mode="global"`` or ``"both"``) Fröhlich & Botsch's global
   term ``r = sqrt(nu) (v - V) / V``
 * face-area floor (not in the thesis; ``DeformOptions.collapse``): per face
-  ``r_f = sqrt(k) max(0, floor - a_f / A_f) / floor``, zero unless the face has shrunk below
+  ``r_f = sqrt(k) (max(0, floor - a_f / A_f) / floor)^2``, zero unless the face has shrunk below
   ``floor`` of its rest area ``A_f``: edge-length springs alone let a triangle collapse
   (Grinspun et al. 2003's discrete shells add an area term for the same reason)
 * landmarks (4.64): ``r_i = sqrt(gamma) (x_i - t_i)``, ``gamma = factor * max stiffness``; or
@@ -248,8 +248,11 @@ def residuals_coo(model: ShellModel, X: np.ndarray, w: EnergyWeights, handles: n
             terms["dense_row"] = off
             off += 1
 
-    # face-area floor: r_f = sqrt(k) max(0, floor - a_f / A_f) / floor (not in the thesis; see
-    # DeformOptions.collapse).  Every face has its row, zero while it is inactive, so that the
+    # face-area floor: r_f = sqrt(k) (max(0, floor - a_f / A_f) / floor)^2 (not in the thesis;
+    # see DeformOptions.collapse).  Squared, so that the residual's slope is continuous where a
+    # face reaches the floor: with the plain one-sided residual Gauss-Newton overshot every
+    # time a face switched on (cheburashka 9.8k faces, IDW: 26 factorisations in 40
+    # iterations, 30 s; squared and 4x the weight: 14 in 40, 15 s).  Every face has its row, zero while it is inactive, so that the
     # Jacobian's pattern does not depend on X.
     if w.collapse > 0:
         x0, x1, x2 = X[F[:, 0]], X[F[:, 1]], X[F[:, 2]]
@@ -258,7 +261,8 @@ def residuals_coo(model: ShellModel, X: np.ndarray, w: EnergyWeights, handles: n
         ratio = a2 / model.A2
         ca = np.sqrt(w.collapse) / w.collapse_floor
         active = ratio < w.collapse_floor
-        r = np.where(active, ca * (w.collapse_floor - ratio), 0.0)
+        d = np.where(active, w.collapse_floor - ratio, 0.0)
+        r = ca * d * d / w.collapse_floor
         parts_r.append(r)
         terms["collapse"] = 0.5 * float(r @ r)
         if jacobian:
@@ -266,7 +270,7 @@ def residuals_coo(model: ShellModel, X: np.ndarray, w: EnergyWeights, handles: n
             nh = nrm / np.where(a2 > 0, a2, 1.0)[:, None]
             g1 = np.cross(x2 - x0, nh)
             g2 = np.cross(nh, x1 - x0)
-            coef = np.where(active, -ca / model.A2, 0.0)[:, None]
+            coef = (-2.0 * ca * d / (w.collapse_floor * model.A2))[:, None]
             for k, g in enumerate((-(g1 + g2), g1, g2)):
                 rows.append(np.repeat(off + np.arange(len(F)), 3))
                 cols.append((3 * F[:, k][:, None] + np.arange(3)).ravel())
