@@ -380,7 +380,7 @@ def project_text(
         "# scans = true",
         "",
         "[register]                 # non-rigid ICP of the template onto every pose (thesis 5.2)",
-        "init = \"rigid\"             # \"deform\": deform the template like clay first (thesis Alg. 3)",
+        "init = \"deform\"            # clay toward the landmarks first (thesis Alg. 3); \"rigid\": straight from the landmark alignment (faster)",
         "",
         "# [deform]                 # virtual clay options, used with init = \"deform\"",
         "",
