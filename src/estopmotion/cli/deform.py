@@ -56,6 +56,8 @@ def deform(source: Path, landmarks: Path, target: Path | None, out: Path, report
     and OUT (and --save-steps) is written in TARGET's coordinates and units.  OUT always keeps
     SOURCE's vertices (count and order), faces, UVs and texture.
     """
+    import dataclasses
+
     import numpy as np
 
     from ..deform import DeformOptions
@@ -102,10 +104,9 @@ def deform(source: Path, landmarks: Path, target: Path | None, out: Path, report
     write_report(report_path, {
         "source": str(source), "target": str(target) if target else None, "landmarks": str(landmarks),
         "output": str(out), "frame": "target" if target else "source",
-        "options": {"steps": steps, "stiffness": stiffness, "propagation": propagation, "distance": distance,
-                    "material": material, "stretch": stretch, "bend": bend, "volume": volume,
-                    "volume_mode": volume_mode, "keep_volume": not free_volume, "landmark_factor": landmark_factor,
-                    "hard_handles": hard_handles},
+        # every option of the run (the flags and the library defaults), so that it can be repeated
+        "options": {**{k: v for k, v in dataclasses.asdict(opts).items() if k != "material"},
+                    "material": material, "material_constants": dataclasses.asdict(opts.material)},
         "seconds": res.seconds,
         "steps": [{"step": s.step, "iterations": s.iterations, "volume_change": s.volume_change,
                    "landmark_residual": s.landmark_residual, "min_area_ratio": s.min_area_ratio,
