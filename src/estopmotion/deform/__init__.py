@@ -310,6 +310,13 @@ def _landmark_regions(X: np.ndarray, h: np.ndarray, radius: float) -> tuple[np.n
     return region, owner[region].astype(np.int64), fall
 
 
+def _volume_to_keep(counts: np.ndarray) -> bool:
+    """Whether a mesh with these faces-per-edge counts has a volume to keep: closed, or with
+    small holes (< 1 % of the edges on a boundary), where the volume about the centroid is still
+    that of the capped surface up to the holes' caps."""
+    return bool((counts <= 2).all() and np.count_nonzero(counts == 1) <= 0.01 * len(counts))
+
+
 def _shape_checks(model: ShellModel, X: np.ndarray, rest_area: np.ndarray) -> tuple[float, int, int]:
     """(smallest face area / rest area, faces below 1 % of their rest area, hinges folded over:
     ``|angle| > 150 deg`` where the rest angle was below 90 deg) of the pose ``X``."""
@@ -337,11 +344,10 @@ def _deform_coarse(V, F, h, t, options, progress, stop) -> "DeformResult":
     proxy = CoarseProxy.of(V, F, int(options.coarse_faces))
     lc, tc, _ = proxy.landmarks(h, t)
     box = UnitBox.of(V)
-    model = shell_model(box.to_unit(V), F)
-    rest_area = face_areas(box.to_unit(V), F)
-    counts = edge_topology(F).edge_face_count
-    closed = bool((counts <= 2).all() and np.count_nonzero(counts == 1) <= 0.01 * len(counts))
-    keep = options.keep_volume and closed and model.V != 0
+    X0 = box.to_unit(V)
+    model = shell_model(X0, F)
+    rest_area = face_areas(X0, F)
+    keep = options.keep_volume and _volume_to_keep(edge_topology(F).edge_face_count) and model.V != 0
     full: dict[int, np.ndarray] = {}
 
     def to_full(step: int, Pc: np.ndarray) -> np.ndarray:
@@ -432,10 +438,8 @@ def deform(
     model: ShellModel = shell_model(X0, F)
     E = len(model.edges)
     rest_area = face_areas(X0, F)
-    # a volume to keep: closed, or with small holes (< 1 % of the edges on a boundary), where the
-    # volume about the centroid is still that of the capped surface up to the holes' caps
     counts = edge_topology(F).edge_face_count
-    closed = bool((counts <= 2).all() and np.count_nonzero(counts == 1) <= 0.01 * len(counts))
+    closed = _volume_to_keep(counts)
     # open meshes whose whole boundary is held by hard handles (the survey bar's open, fixed
     # end): the volume closed by caps over the boundary loops is kept, the caps following the
     # handles

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from ..geometry import edge_topology, face_areas
+from ..geometry import edge_topology, face_areas, face_cross
 from ..sparse import SPDFactor
 
 VOLUME_MODES = ("faces", "global", "both", "none")
@@ -252,11 +252,11 @@ def residuals_coo(model: ShellModel, X: np.ndarray, w: EnergyWeights, handles: n
     # see DeformOptions.collapse).  Squared, so that the residual's slope is continuous where a
     # face reaches the floor: with the plain one-sided residual Gauss-Newton overshot every
     # time a face switched on (cheburashka 9.8k faces, IDW: 26 factorisations in 40
-    # iterations, 30 s; squared and 4x the weight: 14 in 40, 15 s).  Every face has its row, zero while it is inactive, so that the
-    # Jacobian's pattern does not depend on X.
+    # iterations, 30 s; squared and 4x the weight: 14 in 40, 15 s).  Every face has its row,
+    # zero while it is inactive, so that the Jacobian's pattern does not depend on X.
     if w.collapse > 0:
         x0, x1, x2 = X[F[:, 0]], X[F[:, 1]], X[F[:, 2]]
-        nrm = np.cross(x1 - x0, x2 - x0)
+        nrm = face_cross(X, F)
         a2 = np.linalg.norm(nrm, axis=1)  # twice the area
         ratio = a2 / model.A2
         ca = np.sqrt(w.collapse) / w.collapse_floor
