@@ -41,15 +41,15 @@ def deform_then_register(source: Mesh, target: Mesh, pairs: LandmarkPairs, *,
     """
     from .metrics import surface_distance_report
     from .register import NricpOptions, register
-    from .register.rigid import apply_transform, similarity_transform
+    from .transforms import apply_transform, landmark_frame
 
     if len(pairs) < 3:
         raise LandmarkError(f"{len(pairs)} landmark pairs given, at least 3 are needed", pairs.path)
     dopt = deform_options or DeformOptions()
     ropt = register_options or NricpOptions()
     src = np.asarray(pairs.source_vertex, dtype=np.int64)
-    T = similarity_transform(source.V[src], pairs.target_point, scale=True)
-    targets_src = apply_transform(np.linalg.inv(T), pairs.target_point)
+    frame = landmark_frame(source.V[src], pairs.target_point)
+    T, targets_src = frame.T, frame.targets
     from .geometry import UnitBox
 
     box = UnitBox.of(target.V)

@@ -48,6 +48,7 @@ from .landmarks import LandmarkPairs, load_landmarks
 from .mesh import Mesh, load_mesh, require
 from .progress import ProgressFn
 from .project import Project, load_project, stage_options
+from .transforms import similarity_fit
 
 CACHE_DIR = ".cache"
 MANIFEST = "manifest.json"
@@ -450,54 +451,16 @@ def _register_all(inputs, template, scans, pairs, cache, bars, timings, cached):
 
 def _register_one(proj, template, scan, lp, reg_opts, deform_opts, cb):
     if proj.register_init == "deform":
-        clayreg = _optional_module("estopmotion.clayreg")
-        if clayreg is not None and hasattr(clayreg, "deform_then_register"):
-            kw = {}
-            if deform_opts is not None:
-                kw["deform_options"] = deform_opts
-            if reg_opts is not None:
-                kw["register_options"] = reg_opts
-            return _call(clayreg.deform_then_register, template, scan, lp, progress=cb, **kw)
-        return _deform_then_register(template, scan, lp, reg_opts, deform_opts, cb)
+        clayreg = importlib.import_module("estopmotion.clayreg")
+        kw = {}
+        if deform_opts is not None:
+            kw["deform_options"] = deform_opts
+        if reg_opts is not None:
+            kw["register_options"] = reg_opts
+        return _call(clayreg.deform_then_register, template, scan, lp, progress=cb, **kw)
     register = importlib.import_module("estopmotion.register")
     kw = {"options": reg_opts} if reg_opts is not None else {}
     return _call(register.register_meshes, template, scan, lp, progress=cb, **kw)
-
-
-def _deform_then_register(template, scan, lp, reg_opts, deform_opts, cb):
-    """Thesis Algorithm 3 in its simplest form (used when estopmotion.clayreg is absent).
-
-    The landmark targets are brought into the template's frame by the similarity of the
-    landmark pairs (Umeyama), the template is deformed like clay so its landmark vertices
-    reach them (:func:`estopmotion.deform.deform`, thesis 4.4), the result is mapped to the
-    scan's frame and starts the non-rigid ICP (``V_init``) instead of the rigid alignment.
-    Algorithm 3's early stop on the Hausdorff distance is left to ``estopmotion.clayreg``.
-    """
-    from .deform import deform
-    from .register import register_meshes
-    from .register.rigid import apply_transform, similarity_transform
-
-    if lp is None:
-        raise ProjectError("[register] init = \"deform\" needs a landmark file for every pose", None)
-    T = similarity_transform(template.V[lp.source_vertex], lp.target_point)
-    targets_src = apply_transform(np.linalg.inv(T), lp.target_point)
-    kw = {"options": deform_opts} if deform_opts is not None else {}
-    d = deform(template.V, template.F, lp.source_vertex, targets_src, progress=cb, **kw)
-    V_init = apply_transform(T, d.V)
-    rkw = {"options": reg_opts} if reg_opts is not None else {}
-    return register_meshes(template, scan, lp, V_init=V_init, progress=cb, **rkw)
-
-
-def similarity_fit(A: np.ndarray, B: np.ndarray, scale: bool = True) -> tuple[float, np.ndarray, np.ndarray]:
-    """Least-squares ``s, R, t`` with ``s R A_i + t ~ B_i`` (Umeyama 1991; ``scale=False``: rigid)."""
-    ca, cb = A.mean(0), B.mean(0)
-    A0, B0 = A - ca, B - cb
-    U, S, Vt = np.linalg.svd(B0.T @ A0)
-    d = np.sign(np.linalg.det(U @ Vt)) or 1.0
-    D = np.diag([1.0, 1.0, d])
-    R = U @ D @ Vt
-    s = float((S * np.diag(D)).sum() / (A0**2).sum()) if scale else 1.0
-    return s, R, cb - s * R @ ca
 
 
 def align_poses(Vs: list[np.ndarray], mode: str) -> tuple[list[np.ndarray], list[dict]]:

@@ -82,17 +82,12 @@ def deform(source: Path, landmarks: Path, target: Path | None, out: Path, report
     tgt = load_checked(target) if target is not None else None
     pairs = load_landmarks(landmarks, src.n_vertices, tgt.V if tgt is not None else src.V)
     idx = pairs.source_vertex
-    if tgt is not None:
-        from ..register.rigid import apply_transform, similarity_transform
+    from ..transforms import LandmarkFrame, landmark_frame
 
-        T = similarity_transform(src.V[idx], pairs.target_point, scale=True)
-        goals = apply_transform(np.linalg.inv(T), pairs.target_point)
-    else:
-        T = np.eye(4)
-        goals = pairs.target_point
-
-    def to_out(V):
-        return V @ T[:3, :3].T + T[:3, 3]
+    # with --target the clay deforms in SOURCE's frame and is written in TARGET's
+    frame = (landmark_frame(src.V[idx], pairs.target_point) if tgt is not None
+             else LandmarkFrame(T=np.eye(4), targets=pairs.target_point))
+    goals, to_out = frame.targets, frame.to_target
 
     with progress_bar("deform", quiet) as cb:
         res = run_deform(src.V, src.F, idx, goals, options=opts, progress=cb)

@@ -257,7 +257,7 @@ def _step_goals(X0: np.ndarray, F: np.ndarray, h: np.ndarray, T: np.ndarray):
     from the pivot; Levenberg-Marquardt then collapses faces (bar 12k faces: 29 collapsed
     faces after the first step, 30 iterations in every step, 93 s).  So every edge-connected
     group of handles (3+ vertices, not collinear) follows the best rigid motion of the group
-    (Kabsch) along its screw (:func:`estopmotion.register.rigid.screw_motion`), plus the
+    (Kabsch) along its screw (:func:`estopmotion.transforms.screw_motion`), plus the
     straight share of what the rigid motion leaves over; groups that only translate, and
     single landmarks, travel straight as in the thesis.  ``alpha = 1`` gives ``T`` exactly.
     """
@@ -265,7 +265,7 @@ def _step_goals(X0: np.ndarray, F: np.ndarray, h: np.ndarray, T: np.ndarray):
     from scipy.sparse.csgraph import connected_components as cc
 
     from ..geometry import vertex_adjacency
-    from ..register.rigid import apply_transform, screw_motion, similarity_transform
+    from ..transforms import apply_transform, screw_motion, similarity_transform
 
     P0 = X0[h]
     ncomp, lab = cc(sp.csr_matrix(vertex_adjacency(F, len(X0))[h][:, h]), directed=False)

@@ -24,7 +24,8 @@ from ..geometry import UnitBox
 from ..mesh import check_arrays
 from ..progress import ProgressFn
 from .nricp import NricpOptions, NricpTrace, _TargetSurface, multires_nricp
-from .rigid import apply_transform, rigid_icp, similarity_transform
+from ..transforms import apply_transform, similarity_transform
+from .rigid import rigid_icp
 
 __all__ = ["NricpOptions", "RegistrationResult", "register", "register_meshes", "similarity_transform",
            "initial_alignment"]
