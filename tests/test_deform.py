@@ -329,7 +329,9 @@ def test_cli_deform_writes_output_steps_and_report(tmp_path, capsys):
     assert res.n_vertices == len(V) and np.array_equal(res.F, F)
     assert res.V[top, 2].mean() - V[top, 2].mean() > 0.2
     assert abs(signed_volume(res.V, res.F) / signed_volume(V, F) - 1) < 0.01
-    assert sorted(p.name for p in (tmp_path / "steps").iterdir()) == [f"step_{k:04d}.obj" for k in range(4)]
+    steps = sorted(p.name for p in (tmp_path / "steps").iterdir())
+    assert [s for s in steps if not s.startswith(".")] == [f"step_{k:04d}.obj" for k in range(4)]
+    assert (tmp_path / "steps" / ".estopmotion-output").is_file()  # the folder is marked as ours (issue 17)
     rep = json.loads((tmp_path / "r.json").read_text())
     assert len(rep["steps"]) == 3 and rep["frame"] == "source"
     # a bad option value: one error line, exit 2, no output

@@ -33,6 +33,10 @@ class OptionError(EStopMotionError):
     """A stage option has an invalid value."""
 
 
+class OutputError(EStopMotionError):
+    """An output location cannot be written, or writing there would lose someone's files."""
+
+
 def first_few(items: Iterable, k: int = 5) -> str:
     """Format the first ``k`` offending elements, e.g. ``[3, 17, 42, ...]``."""
     items = list(items)

@@ -1,18 +1,46 @@
-"""Atomic output: nothing is ever half-written or overwritten by a failed run.
+"""Safe output: nothing is ever half-written, and nothing of the user's is ever lost.
 
 Writers produce a temporary sibling file and ``os.replace`` it onto the destination only
 after it is complete, so an interrupted run (Ctrl-C, crash) leaves the previous file (or no
-file) behind, never a truncated one.
+file) behind, never a truncated one.  Temporary names contain ``.part`` so a later run can
+recognise and remove what a killed run left (:func:`remove_leftovers`).
+
+The guards below are what every entry point calls before any work (see docs/guarantees.md):
+
+- :func:`check_replaceable_dir`: a folder is replaced as a whole only when it is missing,
+  empty, carries E-StopMotion's marker file (:data:`MARKER`, written into every folder
+  :func:`atomic_dir` makes), or holds only files the writer itself produces (``patterns``:
+  outputs of releases before the marker existed).  Never through a symbolic link.
+- :func:`check_not_inputs`: no output path may be an input of the same run (symlinks and hard
+  links resolved).
+- :func:`check_output_file` / :func:`check_writable`: an output file name that is a folder, a
+  link, in a read-only or missing location, or on a nearly full disk is one error line before
+  any work, not an ``OSError`` after minutes of it.
+
+Every problem is an :class:`~estopmotion.errors.OutputError` naming the path and what to do.
 """
 from __future__ import annotations
 
 import contextlib
+import fnmatch
 import json
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
+
+from .errors import OutputError
+
+#: Written into every folder :func:`atomic_dir` creates: "E-StopMotion wrote this folder and
+#: may replace it".  A folder without it (and not empty) is the user's and is never replaced.
+MARKER = ".estopmotion-output"
+#: Free space an output location needs before a run starts, unless the caller knows better.
+MIN_FREE_BYTES = 64 * 2**20
+
+
+def _os_problem(exc: OSError) -> str:
+    return exc.strerror or type(exc).__name__
 
 
 @contextlib.contextmanager
@@ -20,47 +48,189 @@ def atomic_path(dest: str | os.PathLike, suffix: str | None = None) -> Iterator[
     """Yield a temporary path next to ``dest``; rename it onto ``dest`` on success.
 
     The temporary file keeps ``dest``'s suffix (writers such as trimesh pick the format from
-    it).  On any exception the temporary file is removed and ``dest`` is untouched.
+    it).  On any exception the temporary file is removed and ``dest`` is untouched.  An
+    ``OSError`` while making, writing or renaming it (read-only folder, full disk, a folder
+    in the way) becomes an :class:`OutputError` naming ``dest``.
     """
     dest = Path(dest)
-    dest.parent.mkdir(parents=True, exist_ok=True)
+    if dest.is_dir() and not dest.is_symlink():
+        raise OutputError("is a folder; give a file name", str(dest))
     suffix = dest.suffix if suffix is None else suffix
-    fd, tmp = tempfile.mkstemp(prefix=f".{dest.stem}.", suffix=f".part{suffix}", dir=dest.parent)
+    try:
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{dest.stem}.", suffix=f".part{suffix}", dir=dest.parent)
+    except OSError as exc:
+        raise OutputError(f"cannot write here: {_os_problem(exc)}", str(dest)) from None
     os.close(fd)
     tmp_path = Path(tmp)
     try:
         yield tmp_path
         _chmod_default(tmp_path, 0o666)  # mkstemp makes 0600; outputs get the usual umask mode
         os.replace(tmp_path, dest)
+    except OSError as exc:
+        raise OutputError(f"cannot write: {_os_problem(exc)}", str(dest)) from None
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
 
 
 @contextlib.contextmanager
-def atomic_dir(dest: str | os.PathLike) -> Iterator[Path]:
+def atomic_dir(dest: str | os.PathLike, *, patterns: Iterable[str] = ()) -> Iterator[Path]:
     """Yield a temporary directory next to ``dest``; move it into place on success.
 
-    An existing ``dest`` is replaced only once the new content is complete.
+    An existing ``dest`` is replaced only once the new content is complete, and only when
+    :func:`check_replaceable_dir` allows it (``patterns``: file names this writer produces).
+    The new folder gets the :data:`MARKER` file.
     """
     dest = Path(dest)
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".part", dir=dest.parent))
+    check_replaceable_dir(dest, patterns)
+    try:
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".part", dir=dest.parent))
+    except OSError as exc:
+        raise OutputError(f"cannot write here: {_os_problem(exc)}", str(dest)) from None
     try:
         yield tmp
+        (tmp / MARKER).write_text('{"format": "estopmotion.output/1"}\n', encoding="utf-8")
         _chmod_default(tmp, 0o777)
         if dest.exists():
-            old = dest.with_name(f".{dest.name}.old")
-            if old.exists():
-                shutil.rmtree(old)
-            os.replace(dest, old)
+            old = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".old.part", dir=dest.parent))
+            os.replace(dest, old / dest.name)
             os.replace(tmp, dest)
             shutil.rmtree(old)
         else:
             os.replace(tmp, dest)
+    except OSError as exc:
+        raise OutputError(f"cannot write: {_os_problem(exc)}", str(dest)) from None
     finally:
         if tmp.exists():
             shutil.rmtree(tmp)
+
+
+def check_replaceable_dir(dest: str | os.PathLike, patterns: Iterable[str] = ()) -> None:
+    """Raise :class:`OutputError` unless the folder ``dest`` may be replaced as a whole.
+
+    Allowed: ``dest`` missing, an empty folder, a folder with :data:`MARKER`, or a folder whose
+    every entry is a file matching one of ``patterns`` (fnmatch globs of what the writer
+    writes, e.g. ``frame_*.obj``).  Refused: a symbolic link, a file, anything else.
+    """
+    dest = Path(dest)
+    if dest.is_symlink():
+        raise OutputError("is a symbolic link; E-StopMotion never writes through links (remove the link "
+                          "or choose another folder)", str(dest))
+    if not dest.exists():
+        return
+    if not dest.is_dir():
+        raise OutputError("exists and is not a folder", str(dest))
+    try:
+        entries = sorted(os.listdir(dest))
+    except OSError as exc:
+        raise OutputError(f"cannot read the folder: {_os_problem(exc)}", str(dest)) from None
+    if not entries or MARKER in entries:
+        return
+    pats = tuple(patterns)
+    foreign = [e for e in entries
+               if not (pats and any(fnmatch.fnmatchcase(e, p) for p in pats) and (dest / e).is_file()
+                       and not (dest / e).is_symlink())]
+    if foreign:
+        raise OutputError(
+            f"holds {len(foreign)} file(s) E-StopMotion did not write (first: {foreign[0]!r}); it would be "
+            "replaced as a whole, so choose a new or empty folder, or move those files away", str(dest))
+
+
+def _identity(path: Path) -> tuple:
+    """What makes two paths the same file: (device, inode) when it exists, else its real path."""
+    try:
+        st = path.stat()
+        return ("inode", st.st_dev, st.st_ino)
+    except OSError:
+        return ("path", os.path.realpath(path))
+
+
+def check_not_inputs(outputs: Iterable[str | os.PathLike], inputs: Iterable[str | os.PathLike]) -> None:
+    """Raise :class:`OutputError` when an output path is (or links to) one of the run's inputs.
+
+    Compares resolved paths and, for files that exist, device and inode (hard links too).  An
+    output *folder* must not contain an input either when it will be replaced as a whole;
+    pass such folders' input checks through :func:`check_replaceable_dir`.
+    """
+    ins = {}
+    for i in inputs:
+        ip = Path(i)
+        ins[_identity(ip)] = ip
+        ins[("path", os.path.realpath(ip))] = ip
+    for o in outputs:
+        op = Path(o)
+        for ident in (_identity(op), ("path", os.path.realpath(op))):
+            if ident in ins:
+                raise OutputError(f"would overwrite the input {str(ins[ident])!r}; choose another output name "
+                                  "(E-StopMotion never modifies its inputs)", str(op))
+
+
+def _existing_ancestor(path: Path) -> Path:
+    p = Path(os.path.abspath(path))
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def check_writable(location: str | os.PathLike, *, need_bytes: int = MIN_FREE_BYTES) -> None:
+    """Raise :class:`OutputError` unless files can be made in ``location`` (a folder, made if missing).
+
+    Checks, before any work: the nearest existing ancestor is a folder, is writable (and not on
+    a read-only file system) and has at least ``need_bytes`` free.
+    """
+    loc = Path(location)
+    base = _existing_ancestor(loc)
+    if not base.is_dir():
+        raise OutputError(f"cannot make a folder here: {str(base)!r} is a file", str(loc))
+    try:
+        st = os.statvfs(base)
+        read_only = bool(st.f_flag & os.ST_RDONLY)
+    except (OSError, AttributeError):
+        read_only = False
+    if read_only:
+        raise OutputError("is on a read-only file system; choose another output location", str(loc))
+    if not os.access(base, os.W_OK | os.X_OK):
+        raise OutputError(f"cannot write into {str(base)!r}: permission denied; choose another output location",
+                          str(loc))
+    try:
+        free = shutil.disk_usage(base).free
+    except OSError:
+        return
+    if free < need_bytes:
+        raise OutputError(f"only {free / 2**20:.1f} MB free where about {need_bytes / 2**20:.0f} MB are needed; "
+                          "free some space or choose another output location", str(loc))
+
+
+def check_output_file(path: str | os.PathLike, *, need_bytes: int = MIN_FREE_BYTES) -> None:
+    """One output file: not a folder, not a link, and its folder writable (:func:`check_writable`)."""
+    p = Path(path)
+    if p.is_dir() and not p.is_symlink():
+        raise OutputError("is a folder; give a file name (for example "
+                          f"{str(p / ('result' + (p.suffix or '.obj')))!r})", str(p))
+    if p.is_symlink():
+        raise OutputError("is a symbolic link; E-StopMotion never writes through links (remove the link "
+                          "or choose another name)", str(p))
+    check_writable(p.parent, need_bytes=need_bytes)
+
+
+def remove_leftovers(folder: str | os.PathLike) -> list[Path]:
+    """Remove what killed runs left in ``folder``: hidden ``.*.part*`` files and folders of the
+    atomic writers above.  Returns what was removed.  Nothing else is touched."""
+    folder = Path(folder)
+    removed = []
+    if not folder.is_dir() or folder.is_symlink():
+        return removed
+    for e in folder.iterdir():
+        if e.name.startswith(".") and ".part" in e.name:
+            with contextlib.suppress(OSError):
+                if e.is_dir() and not e.is_symlink():
+                    shutil.rmtree(e)
+                else:
+                    e.unlink()
+                removed.append(e)
+    return removed
 
 
 def _chmod_default(path: Path, base: int) -> None:
