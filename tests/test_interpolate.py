@@ -363,3 +363,33 @@ def test_degenerate_face_does_not_break_the_solve():
     mid = interpolate_pair(V0, V1, F, [0.5], "arap")[0]
     assert np.isfinite(mid).all()
     assert abs(signed_volume(mid, F) / signed_volume(V0, F) - 1) < 1e-6
+
+
+def test_keep_volume_puts_every_in_between_on_the_line_between_its_keys():
+    """A closed bar twisted 150 degrees with smooth weights: ARAP alone drifts ~0.8 % in volume
+    half-way; with keep_volume every in-between encloses the linear blend of its keys' volumes
+    (to 1e-9), the keys are untouched, and the correction is a small uniform normal offset."""
+    import trimesh
+
+    from estopmotion.interpolate import match_volume
+
+    m = trimesh.creation.box(extents=[4, 1, 1])
+    for _ in range(4):
+        m = m.subdivide()
+    V0, F = np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
+    V1 = rig_rotate(V0, [0, 0, 0], [1, 0, 0], smooth_weights(V0[:, 0], -1.0, 1.0), 150.0)
+    v0, v1 = signed_volume(V0, F), signed_volume(V1, F)
+    free = interpolate_sequence([V0, V1], F, 9, method="arap")
+    kept = interpolate_sequence([V0, V1], F, 9, method="arap", keep_volume=True)
+    line = [(1 - t) * v0 + t * v1 for t in kept.times]
+    drift = max(abs(signed_volume(X, F) / v - 1) for X, v in zip(free.frames, line))
+    assert drift > 3e-3  # the problem is real
+    assert max(abs(signed_volume(X, F) / v - 1) for X, v in zip(kept.frames, line)) < 1e-9
+    assert np.array_equal(kept.frames[0], V0) and np.array_equal(kept.frames[-1], V1)
+    # the change is an offset of at most ~drift x size / 3 per vertex, far below an edge
+    assert np.abs(kept.frames - free.frames).max() < 0.01
+    # closed form: a unit sphere brought to twice its volume by an offset of 2^(1/3) - 1
+    S, FS = icosphere(4)
+    Y = match_volume(S, FS, 2 * signed_volume(S, FS))
+    r = np.linalg.norm(Y, axis=1)
+    assert np.allclose(r, r.mean(), rtol=1e-3) and abs(r.mean() - 2 ** (1 / 3)) < 2e-3

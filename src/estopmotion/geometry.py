@@ -262,6 +262,20 @@ def signed_volume(V: np.ndarray, F: np.ndarray) -> float:
     return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
 
 
+def volume_gradient(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """``d signed_volume / d V``, ``(n, 3)``: per face ``(b x c, c x a, a x b) / 6`` summed at its corners.
+
+    For a closed outward mesh this is a third of the area-weighted vertex normal; moving every
+    vertex by ``h`` along a unit normal field ``N`` changes the volume at the rate
+    ``sum_i volume_gradient_i . N_i`` (the surface area when ``N`` is the exact normal field).
+    """
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    G = np.stack([np.cross(b, c), np.cross(c, a), np.cross(a, b)], axis=1) / 6.0  # (m, 3 corners, 3)
+    idx = F.ravel()
+    Gf = G.reshape(-1, 3)
+    return np.stack([np.bincount(idx, weights=Gf[:, j], minlength=len(V)) for j in range(3)], axis=1)
+
+
 def face_tet_volumes(V: np.ndarray, F: np.ndarray, origin: np.ndarray | None = None) -> np.ndarray:
     """Signed volume of the tetrahedron (origin, v1, v2, v3) per face.
 

@@ -492,6 +492,35 @@ class InterpolationResult:
     seconds_frames: float = 0.0
 
 
+def match_volume(X: np.ndarray, F: np.ndarray, volume: float, *, rtol: float = 1e-10,
+                 max_iter: int = 8) -> np.ndarray:
+    """``X`` offset by one distance ``h`` along its unit vertex normals so that it encloses ``volume``.
+
+    A uniform offset (same thickness everywhere, Newton on the cubic ``vol(X + h N)``) rather
+    than a uniform scale, which would change the size of every limb, or a move along the
+    volume gradient, which would move big faces more than small ones.  ``volume`` in the
+    input's units cubed; the result is ``X`` (a copy) when the mesh encloses no volume.
+    Typical ``h``: 0.1 % of the size for a 0.6 % volume drift.  Used by
+    :func:`interpolate_sequence` with ``keep_volume`` (issue 17: ARAP's in-betweens of a 150
+    degree twist drifted 0.6 %).
+    """
+    from .geometry import signed_volume, vertex_normals, volume_gradient
+
+    X = np.array(X, dtype=np.float64)
+    N = vertex_normals(X, F)
+    h = 0.0
+    for _ in range(max_iter):
+        Y = X + h * N
+        err = volume - signed_volume(Y, F)
+        if abs(err) <= rtol * abs(volume):
+            break
+        rate = float((volume_gradient(Y, F) * N).sum())
+        if not rate > 0:
+            return X
+        h += err / rate
+    return X + h * N
+
+
 def _is_closed(F: np.ndarray) -> bool:
     from .geometry import edge_topology
 
@@ -505,6 +534,7 @@ def interpolate_sequence(
     method: str = "arap",
     easing: str = "linear",
     progress: ProgressFn | None = None,
+    keep_volume: bool = False,
 ) -> InterpolationResult:
     """One continuous animation through ``keys`` with ``frames_between`` in-betweens per pair.
 
@@ -513,6 +543,11 @@ def interpolate_sequence(
     ``smoothstep(u)`` (ease-in/ease-out at every key), otherwise ``u``.  Keys are copied into
     the frames verbatim.  ARAP factorises the normal matrix once per source key (every key
     but the last) and reuses it for all of that pair's frames.
+
+    ``keep_volume`` (closed meshes): every in-between is offset along its normals
+    (:func:`match_volume`) so that its enclosed volume lies on the line between its keys'
+    volumes at the frame's shape parameter -- clay keeps its volume, and ARAP alone drifts by
+    up to 0.6 % on a 150 degree twist.  Costs two or three volume evaluations per frame.
     """
     from .geometry import signed_volume
     from .metrics import distortion_stats
@@ -572,6 +607,12 @@ def interpolate_sequence(
     times[-1] = n_pairs
     report(progress, n_frames, n_frames, f"key {n_pairs}")
     closed = _is_closed(F)
+    if keep_volume and closed and nb > 0:
+        vols = [signed_volume(K, F) for K in keys]
+        for k in range(n_pairs):
+            for i, si in enumerate(s):
+                f = key_index[k] + 1 + i
+                frames[f] = match_volume(frames[f], F, (1 - si) * vols[k] + si * vols[k + 1])
     stats = []
     for X in frames:
         st = distortion_stats(V0, X, F)
