@@ -38,6 +38,7 @@ import numpy as np
 
 from . import geometry as g
 from .errors import MeshError, OptionError
+from .limits import check_clean_faces
 from .mesh import Mesh, check_basic, diagnose
 from .metrics import one_sided_distances, sample_surface
 from .progress import ProgressFn, report
@@ -88,8 +89,11 @@ class CleanOptions:
     voxel: float = 0.01
 
     def validate(self) -> None:
-        if self.faces is not None and (not isinstance(self.faces, (int, np.integer)) or self.faces < 20):
+        if self.faces is not None and (not isinstance(self.faces, (int, np.integer)) or isinstance(self.faces, bool)
+                                       or self.faces < 20):
             raise OptionError(f"--faces must be an integer of at least 20, got {self.faces!r}")
+        if self.faces is not None:
+            check_clean_faces(int(self.faces))
         if self.keep not in ("largest", "all"):
             raise OptionError(f"keep must be 'largest' or 'all', got {self.keep!r}")
         if self.min_component_faces < 1:

@@ -46,6 +46,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .errors import MeshError, OptionError
+from .limits import check_frames
 from .mesh import check_arrays
 from .progress import ProgressFn, report
 from .sparse import SPDFactor
@@ -572,6 +573,7 @@ def interpolate_sequence(
     s = ease(u) if easing == "ease" else u
     n_pairs = len(keys) - 1
     n_frames = n_pairs * (nb + 1) + 1
+    check_frames(n_frames, len(V0))  # before allocating: one clear line, never a MemoryError
     frames = np.empty((n_frames, len(V0), 3))
     times = np.empty(n_frames)
     key_index = np.arange(len(keys)) * (nb + 1)

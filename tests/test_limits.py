@@ -1,0 +1,74 @@
+"""Limits up front (issue 17): a size no run can finish is one error line before any work."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from conftest import icosphere
+from estopmotion import limits
+from estopmotion.cli import main
+from estopmotion.errors import OptionError
+from estopmotion.mesh import Mesh, save_mesh
+
+
+def _one_error(capsys, *words):
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: "), err
+    for w in words:
+        assert w in err[0], err[0]
+
+
+def test_interpolate_a_million_frames_is_refused_before_allocating(tmp_path, capsys):
+    V, F = icosphere(2)
+    a, b = tmp_path / "a.obj", tmp_path / "b.obj"
+    save_mesh(Mesh(V, F), a)
+    save_mesh(Mesh(V * 1.1, F), b)
+    t0 = time.perf_counter()
+    code = main(["interpolate", str(a), str(b), "--frames", "1000000", "--out", str(tmp_path / "out"), "-q"])
+    assert code == 2 and time.perf_counter() - t0 < 10
+    _one_error(capsys, "frames", "at most")
+    assert not (tmp_path / "out").exists()
+
+
+def test_frames_that_do_not_fit_in_memory_say_how_many_fit(monkeypatch):
+    monkeypatch.setattr(limits, "available_memory", lambda: 10 * 2**20)  # 10 MB
+    with pytest.raises(OptionError, match=r"at most \d+ frames fit"):
+        limits.check_frames(5000, 100_000)
+    limits.check_frames(2, 1000)  # 144 kB: fine
+
+
+def test_clean_to_a_billion_faces_is_refused(tmp_path, capsys):
+    V, F = icosphere(2)
+    p = tmp_path / "s.obj"
+    save_mesh(Mesh(V, F), p)
+    code = main(["clean", str(p), "--out", str(tmp_path / "c.obj"), "--faces", "1000000000"])
+    assert code == 2
+    _one_error(capsys, "faces", str(limits.MAX_CLEAN_FACES))
+    assert not (tmp_path / "c.obj").exists()
+
+
+def test_registration_size_limits_name_the_fix(monkeypatch):
+    with pytest.raises(OptionError, match="estopmotion clean TEMPLATE"):
+        limits.check_registration_size(1_310_000, 10_000, template="t.obj")
+    with pytest.raises(OptionError, match="estopmotion clean SCAN"):
+        limits.check_registration_size(4000, 3_000_000, scan="s.obj")
+    limits.check_registration_size(100_000, 1_000_000)  # issue 16's sizes pass on this 24 GB machine
+    # the memory budget scales the template limit: 1 GB available -> 0.7 GB / 15 kB = ~50k faces
+    monkeypatch.setattr(limits, "available_memory", lambda: 2**30)
+    with pytest.raises(OptionError, match="needs about"):
+        limits.check_registration_size(60_000, 10_000)
+    limits.check_registration_size(40_000, 10_000)
+
+
+def test_deform_steps_limit():
+    with pytest.raises(OptionError, match="steps"):
+        limits.check_deform_steps(1_000_000)
+    limits.check_deform_steps(5)
+
+
+def test_available_memory_is_plausible():
+    m = limits.available_memory()
+    assert 2**26 < m < 2**44 and limits.memory_budget() == int(limits.MEMORY_SHARE * m)
+    assert np.isfinite(m)
