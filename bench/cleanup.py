@@ -41,7 +41,7 @@ def main() -> int:
         print(f"shared data not found at {DATA}", file=sys.stderr)
         return 1
     from estopmotion.cleanup import CleanOptions, clean_mesh
-    from estopmotion.mesh import load_mesh
+    from estopmotion.io import load_mesh
 
     hdr = f"{'input':<44}{'method':>8}{'faces in':>9}{'target':>8}{'out':>7}{'s':>7}{'in->clean %':>12}{'clean->in %':>12}{'genus':>6}{'self-int':>9}  sound"
     print(hdr)

@@ -69,7 +69,8 @@ def fps(V, k, seed=0):
 
 def make_pair(name, faces, n_landmarks):
     from estopmotion.closest import SurfaceIndex
-    from estopmotion.mesh import Mesh, load_mesh
+    from estopmotion.io import load_mesh
+    from estopmotion.mesh import Mesh
 
     if name == "hellidropter":
         # the thesis scans: no ground truth and no landmarks shipped; 10 farthest-point samples
@@ -141,7 +142,7 @@ def run_pair(name, faces, n_landmarks, methods):
 
 def survey(names=("bar", "cylinder")):
     from estopmotion.deform import DeformOptions, deform
-    from estopmotion.mesh import load_mesh
+    from estopmotion.io import load_mesh
 
     root = DATA / "deformation-survey"
     out = []

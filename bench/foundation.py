@@ -37,7 +37,8 @@ def main() -> None:
 
     from estopmotion import geometry as G
     from estopmotion import metrics as M
-    from estopmotion.mesh import Mesh, load_mesh, save_mesh
+    from estopmotion.io import load_mesh, save_mesh
+    from estopmotion.mesh import Mesh
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--max-level", type=int, default=7)

@@ -36,7 +36,7 @@ from estopmotion.interpolate import (  # noqa: E402
     rig_rotate,
     smooth_weights,
 )
-from estopmotion.mesh import load_mesh  # noqa: E402
+from estopmotion.io import load_mesh  # noqa: E402
 from estopmotion.sparse import SPDFactor  # noqa: E402
 
 FRAMES = 10

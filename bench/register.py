@@ -43,7 +43,7 @@ DATA = REPO.parent / "shared" / "data"
 from estopmotion.closest import SurfaceIndex  # noqa: E402
 from estopmotion.geometry import UnitBox  # noqa: E402
 from estopmotion.landmarks import farthest_point_sample as fps  # noqa: E402
-from estopmotion.mesh import load_mesh  # noqa: E402
+from estopmotion.io import load_mesh  # noqa: E402
 from estopmotion.metrics import correspondence_error, surface_distance_report  # noqa: E402
 from estopmotion.register import NricpOptions, register  # noqa: E402
 from estopmotion.register.rigid import apply_transform, similarity_transform  # noqa: E402

@@ -51,7 +51,9 @@ from estopmotion import geometry as g  # noqa: E402
 from estopmotion.closest import SurfaceIndex  # noqa: E402
 from estopmotion.fileio import atomic_dir, atomic_path, write_json_atomic, write_text_atomic  # noqa: E402
 from estopmotion.landmarks import load_landmarks, save_landmarks  # noqa: E402
-from estopmotion.mesh import Material, Mesh, load_mesh, require, save_mesh  # noqa: E402
+from estopmotion.io import load_mesh, save_mesh  # noqa: E402
+from estopmotion.mesh import Material, Mesh  # noqa: E402
+from estopmotion.validate import require  # noqa: E402
 
 DEFAULT_SOURCE = REPO.parent / "shared" / "data" / "compute_rasterizer" / "blub"
 DEFAULT_OUT = REPO / "src" / "estopmotion" / "data" / "demo"

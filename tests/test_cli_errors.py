@@ -21,7 +21,7 @@ BAD_INPUTS = {
     "garbage.stl": (bytes(range(256)) * 8 + b"x", "not an STL file"),
     "garbage.glb": (bytes(range(256)) * 8, "cannot parse GLB"),
     "garbage.off": (bytes(range(256)) * 8, "not an OFF file"),
-    "garbage.obj": (bytes(range(256)) * 8, "no vertices"),
+    "garbage.obj": (bytes(range(256)) * 8, "is a binary file, not a text OBJ"),
     "mesh.xyz": ("v 0 0 0\n", "unknown mesh format"),
     "nan.obj": ("v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n", "NaN"),
     "inf.obj": ("v 0 0 0\nv 1 0 0\nv 0 1e999 0\nf 1 2 3\n", "infinite"),

@@ -137,7 +137,7 @@ def test_fast_obj_parser_matches_line_parser(name):
     """The vectorised parser must give exactly what the reference line parser gives."""
     from pathlib import Path
 
-    from estopmotion.mesh import _parse_obj_fast, _parse_obj_lines
+    from estopmotion.io.obj import _parse_obj_fast, _parse_obj_lines
 
     text = OBJ_CASES[name]
     fast = _parse_obj_fast(text)
@@ -151,7 +151,7 @@ def test_fast_obj_parser_matches_line_parser(name):
 
 
 def test_fast_obj_parser_matches_on_real_files(shared_data, thesis_scans):
-    from estopmotion.mesh import _parse_obj_fast, _parse_obj_lines
+    from estopmotion.io.obj import _parse_obj_fast, _parse_obj_lines
 
     files = sorted(thesis_scans.glob("*.obj")) + [shared_data / "trimesh-models" / "fuze.obj",
                                                   shared_data / "nvdiffrec" / "spot" / "spot.obj"]
@@ -164,7 +164,7 @@ def test_fast_obj_parser_matches_on_real_files(shared_data, thesis_scans):
 
 
 def test_irregular_obj_falls_back_to_line_parser(write_text):
-    from estopmotion.mesh import _parse_obj_fast
+    from estopmotion.io.obj import _parse_obj_fast
 
     for text in ("v 0 0 0 # comment\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",  # trailing comment
                  "v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nf 1/1 2/1 3/1\nf 1 2 3\n",  # mixed corners
@@ -326,7 +326,7 @@ def test_unwritable_format_rejected_and_nothing_written(tmp_path):
 
 
 def test_failed_write_leaves_no_partial_file(tmp_path, monkeypatch):
-    import estopmotion.mesh as mesh_mod
+    import estopmotion.io.ply as mesh_mod
 
     V, F = cube()
 

@@ -6,4 +6,5 @@ Stages (see docs/architecture.md): mesh I/O and validation -> cleanup -> registr
 __version__ = "0.1.0"
 
 from .errors import EStopMotionError, LandmarkError, MeshError, OptionError, ProjectError  # noqa: F401
-from .mesh import Mesh, load_mesh, save_mesh  # noqa: F401
+from .mesh import Mesh  # noqa: F401
+from .io import load_mesh, save_mesh  # noqa: F401

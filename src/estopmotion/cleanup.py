@@ -20,7 +20,7 @@ Which library does what:
 - **libigl** (optional ``method="volume"``): fast generalised winding number on a grid and
   marching cubes, rebuilding a folded scan as the boundary of its solid.
 - **numpy / estopmotion.geometry**: component selection by area, outward check (signed
-  volume > 0, else every face is flipped), final verification with :func:`mesh.diagnose`.
+  volume > 0, else every face is flipped), final verification with :func:`validate.diagnose`.
 - **estopmotion.closest** (libigl AABB): the texture transfer (:func:`transfer_uvs`);
   **estopmotion.metrics**: the Hausdorff measure.
 
@@ -38,7 +38,8 @@ import numpy as np
 
 from . import geometry as g
 from .errors import MeshError, OptionError
-from .mesh import Mesh, check_basic, diagnose
+from .mesh import Mesh
+from .validate import check_basic, diagnose
 from .metrics import one_sided_distances, sample_surface
 from .progress import ProgressFn, report
 
@@ -543,7 +544,7 @@ def _fix_degenerate(V: np.ndarray, F: np.ndarray, rounds: int = 4):
     """
     import pymeshlab
 
-    from .mesh import degenerate_faces
+    from .validate import degenerate_faces
 
     diag = g.bounding_box_diagonal(V)
     flips = merged = 0

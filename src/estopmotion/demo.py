@@ -21,7 +21,9 @@ import numpy as np
 
 from .errors import ProjectError
 from .landmarks import LandmarkPairs, load_landmarks
-from .mesh import Mesh, load_mesh, require
+from .io import load_mesh
+from .mesh import Mesh
+from .validate import require
 
 PROJECT_FILE = "character.toml"
 GROUND_TRUTH_FILE = "ground_truth.json"

@@ -46,7 +46,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .errors import MeshError, OptionError
-from .mesh import check_arrays
+from .validate import check_arrays
 from .progress import ProgressFn, report
 from .sparse import SPDFactor
 

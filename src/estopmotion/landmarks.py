@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import LandmarkError, first_few
-from .fileio import write_json_atomic
+from .fileio import check_input_path, decode_text, read_input_bytes, write_json_atomic
 
 FORMAT = "estopmotion.landmarks/1"
 MIN_PAIRS = 3
@@ -136,14 +136,16 @@ def _check_not_collinear(P: np.ndarray, path: str | None) -> None:
 def load_landmarks(path: str | Path, n_source: int, target_V: np.ndarray) -> LandmarkPairs:
     """Read and validate a landmark file against the source vertex count and target mesh."""
     path = Path(path)
-    if not path.exists():
-        raise LandmarkError("file not found", path)
+    check_input_path(path, LandmarkError, "landmark file")
+    # utf-8-sig semantics: a byte-order mark (Windows editors write one) is not part of the JSON
+    text = decode_text(read_input_bytes(path, LandmarkError), path, "landmark JSON", LandmarkError)
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise LandmarkError(f"cannot read file: {exc}", path) from None
+        data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise LandmarkError(f"not valid JSON: {exc.msg} at line {exc.lineno}", path) from None
+    except RecursionError:
+        raise LandmarkError("not a landmark file: JSON nested too deeply (expected "
+                            "{\"format\": ..., \"pairs\": [...]})", path) from None
     return resolve_landmarks(parse_landmarks(data, str(path)), n_source, target_V, str(path))
 
 

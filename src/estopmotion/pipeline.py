@@ -45,7 +45,9 @@ from . import __version__
 from .errors import LandmarkError, OptionError, ProjectError
 from .fileio import atomic_path, write_json_atomic
 from .landmarks import LandmarkPairs, load_landmarks
-from .mesh import Mesh, load_mesh, require
+from .io import load_mesh
+from .mesh import Mesh
+from .validate import require
 from .progress import ProgressFn
 from .project import Project, load_project, stage_options
 from .transforms import similarity_fit
@@ -58,11 +60,11 @@ StageProgress = Callable[[str], "contextlib.AbstractContextManager[ProgressFn]"]
 
 # source modules whose code goes into each stage's cache key
 _STAGE_CODE = {
-    "clean": ["estopmotion.cleanup", "estopmotion.mesh"],
+    "clean": ["estopmotion.cleanup", "estopmotion.mesh", "estopmotion.validate"],
     "register": ["estopmotion.register", "estopmotion.clayreg", "estopmotion.pipeline", "estopmotion.deform", "estopmotion.stiffness",
                  "estopmotion.closest", "estopmotion.landmarks", "estopmotion.metrics"],
     "interpolate": ["estopmotion.interpolate", "estopmotion.pipeline"],
-    "export": ["estopmotion.export", "estopmotion.mesh"],
+    "export": ["estopmotion.export", "estopmotion.mesh", "estopmotion.io"],
 }
 
 

@@ -10,7 +10,9 @@ import click
 
 from ..errors import OptionError
 from ..fileio import write_json_atomic
-from ..mesh import Mesh, load_mesh, require
+from ..io import load_mesh
+from ..mesh import Mesh
+from ..validate import require
 
 # Reusable click types: existence is checked by our loader so the message names the file.
 PATH = click.Path(path_type=Path)  # no click-side checks: the loaders name the file and the problem

@@ -6,7 +6,7 @@ from pathlib import Path
 import click
 
 from ..errors import OptionError
-from ..mesh import WRITE_FORMATS, save_mesh
+from ..io import WRITE_FORMATS, save_mesh
 from ._common import PATH, check_output_path, load_checked, progress_bar, quiet_option, write_report
 
 

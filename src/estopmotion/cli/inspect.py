@@ -6,7 +6,8 @@ from pathlib import Path
 
 import click
 
-from ..mesh import diagnose, load_mesh
+from ..io import load_mesh
+from ..validate import diagnose
 from ._common import PATH
 
 

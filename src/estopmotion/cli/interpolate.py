@@ -32,7 +32,7 @@ def interpolate(keys: tuple[Path, ...], frames: int, method: str, easing: str, o
     """
     from ..fileio import atomic_dir, write_json_atomic
     from ..interpolate import interpolate_sequence
-    from ..mesh import save_mesh
+    from ..io import save_mesh
 
     if len(keys) < 2:
         raise OptionError(f"need at least two key poses to interpolate, got {len(keys)}"

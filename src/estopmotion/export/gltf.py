@@ -11,7 +11,7 @@ The animation lasts ``frames * hold / fps`` seconds: a last key at that time rep
 last frame's weights (glTF has no other way to say how long the last frame is held).
 
 Textures: glTF needs one UV per vertex, so the template is split at UV seams
-(:func:`estopmotion.mesh.split_at_seams`) and every morph target is mapped through the same
+(:func:`estopmotion.io.split_at_seams`) and every morph target is mapped through the same
 ``vmap``; normals are computed on the unsplit mesh so seams stay invisible.
 
 Coordinates are written as they are, in the scan's units (glTF readers assume metres; the
@@ -28,7 +28,8 @@ import numpy as np
 from ..errors import OptionError
 from ..fileio import atomic_path
 from ..geometry import vertex_normals
-from ..mesh import Mesh, split_at_seams, texture_image
+from ..io import split_at_seams, texture_image
+from ..mesh import Mesh
 
 # glTF constants
 _FLOAT = 5126

@@ -3,7 +3,7 @@
 Every frame keeps the template's vertex order, UVs (``vt``) and faces, so tools that load
 numbered OBJ files (Blender's "Stop-motion OBJ" add-on, Houdini's File SOP with ``$F``,
 Maya's import of sequences) see one connectivity.  Written through
-:func:`estopmotion.mesh.save_mesh` (atomic per file); the sequence directory as a whole is
+:func:`estopmotion.io.save_mesh` (atomic per file); the sequence directory as a whole is
 assembled in a temporary directory and moved into place when complete, so an interrupted
 export leaves either the previous sequence or none.
 """
@@ -16,7 +16,8 @@ import numpy as np
 
 from ..errors import OptionError
 from ..fileio import atomic_dir
-from ..mesh import Mesh, save_mesh, write_material
+from ..io import save_mesh, write_material
+from ..mesh import Mesh
 
 
 @dataclass(frozen=True)

@@ -94,7 +94,7 @@ def render(
 
 def texture_face_colors(mesh) -> np.ndarray | None:
     """Per-face colour sampled from the texture at the face's mean UV, or None without one."""
-    from ..mesh import texture_image
+    from ..io import texture_image
 
     if not mesh.has_uv:
         return None

@@ -21,7 +21,8 @@ import numpy as np
 
 from ..errors import OptionError
 from ..fileio import atomic_path
-from ..mesh import Mesh, texture_image
+from ..io import texture_image
+from ..mesh import Mesh
 from .gltf import check_timing
 
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import LandmarkError, MeshError, OptionError
 from ..geometry import UnitBox
-from ..mesh import check_arrays
+from ..validate import check_arrays
 from ..progress import ProgressFn
 from .nricp import NricpOptions, NricpTrace, _TargetSurface, multires_nricp
 from ..transforms import apply_transform, similarity_transform
