@@ -11,10 +11,100 @@ Foundation layer: imports only :mod:`estopmotion.mesh`, :mod:`estopmotion.geomet
 """
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
 import numpy as np
 
 from .errors import MeshError, first_few
 from .mesh import Mesh
+
+
+# ----------------------------------------------------------------------------------------
+# the file's own numbering, for messages an artist can act on
+
+
+@dataclass(frozen=True)
+class FileFaces:
+    """Where each triangle of a mesh comes from in its file, as the file counts.
+
+    Attributes:
+        face: ``(m,) int64`` the file's face number of every triangle, from 1 (a polygon's
+            fan triangles share its number).
+        line: ``(m,) int64`` the line of that face, from 1.
+        text: the text of every face line, by face number - 1.
+        vertex_base: what the file calls vertex 0 (OBJ: 1).
+    """
+
+    face: np.ndarray
+    line: np.ndarray
+    text: list[str]
+    vertex_base: int = 1
+
+
+# file suffix -> function(mesh) giving its FileFaces, or None when the mesh is no longer the
+# file's (edited, cleaned).  estopmotion.io registers one per format whose users see indices
+# (OBJ); this module imports nothing above it.
+_LOCATORS: dict[str, Callable[[Mesh], FileFaces | None]] = {}
+
+
+def register_locator(suffix: str, locate: Callable[[Mesh], FileFaces | None]) -> None:
+    """Let messages about meshes read from ``suffix`` files quote the file's numbering."""
+    _LOCATORS[suffix.lower()] = locate
+
+
+def file_faces(mesh: Mesh) -> FileFaces | None:
+    """The file numbering of ``mesh``'s triangles, or None (no file, or not the file's)."""
+    locate = _LOCATORS.get(Path(mesh.path).suffix.lower()) if mesh.path else None
+    if locate is None:
+        return None
+    try:
+        return locate(mesh)
+    except Exception:  # only decorates a message: never turn a user error into a crash
+        return None
+
+
+def _in_file(mesh: Mesh, tris: np.ndarray, say: Callable[[int, int], str], k: int = 3) -> str:
+    """``"; in the file (1-based, as it counts): face 3 (line 12: 'f 1 1 2') <say>, ..."`` for
+    the first ``k`` file faces among triangles ``tris``, or "" when the file cannot tell.
+
+    ``say(t, base)`` describes triangle ``t`` with vertex numbers offset by ``base``.
+    """
+    ff = file_faces(mesh)
+    if ff is None or not len(tris):
+        return ""
+    shown: dict[int, int] = {}
+    for t in np.asarray(tris).tolist():
+        shown.setdefault(int(ff.face[t]), t)
+        if len(shown) == k:
+            break
+    items = [f"face {f} (line {ff.line[t]}: '{ff.text[f - 1]}') {say(t, ff.vertex_base)}" for f, t in shown.items()]
+    more = ", ..." if len(np.unique(ff.face[tris])) > k else ""
+    base = "1-based" if ff.vertex_base == 1 else f"from {ff.vertex_base}"
+    return f" (triangles counted from 0); in the file ({base}, as it counts): {', '.join(items)}{more}"
+
+
+def _vertices_in_file(mesh: Mesh, items: list) -> str:
+    """``" (as the file numbers vertices, from 1: [(1, 2)])"`` for vertex ids or id pairs
+    quoted from 0, or "" when the mesh is not its file's."""
+    ff = file_faces(mesh)
+    if ff is None:
+        return ""
+    b = ff.vertex_base
+    shifted = [tuple(v + b for v in x) if isinstance(x, tuple) else int(x) + b for x in items]
+    return f" (as the file numbers vertices, from {b}: {first_few(shifted)})"
+
+
+def _repeats_vertex(F: np.ndarray) -> np.ndarray:
+    """``(m,) bool``: the triangle names one vertex twice."""
+    return (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 0] == F[:, 2])
+
+
+def _repeated(F: np.ndarray, t: int, base: int) -> str:
+    a, b, c = F[t].tolist()
+    r = a if a in (b, c) else b
+    return f"repeats vertex {r + base}"
 
 
 
@@ -41,7 +131,8 @@ def check_basic(mesh: Mesh) -> None:
     if len(out):
         raise MeshError(
             f"{_count(len(out), 'face indexes', 'faces index')} vertices out of range 0..{len(mesh.V) - 1}, "
-            f"first {first_few(out)}", p
+            f"first {first_few(out)}"
+            + _in_file(mesh, out, lambda t, b: f"refers to a vertex outside {b}..{len(mesh.V) - 1 + b}"), p
         )
 
 
@@ -59,7 +150,7 @@ def degenerate_faces(V: np.ndarray, F: np.ndarray, rel_area: float = 1e-12) -> n
     """Indices of faces with a repeated vertex or area below ``rel_area * diag^2``."""
     from .geometry import face_areas
 
-    rep = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 0] == F[:, 2])
+    rep = _repeats_vertex(F)
     diag = float(np.linalg.norm(V.max(0) - V.min(0))) if len(V) else 0.0
     small = face_areas(V, F) <= rel_area * diag * diag
     return np.flatnonzero(rep | small)
@@ -81,19 +172,32 @@ def require(
 
     check_basic(mesh)
     p = mesh.path
+    F = mesh.F
     if non_degenerate:
-        deg = degenerate_faces(mesh.V, mesh.F)
+        deg = degenerate_faces(mesh.V, F)
         if len(deg):
-            raise MeshError(f"{_count(len(deg), 'degenerate (zero-area) face', 'degenerate (zero-area) faces')}, first {first_few(deg)}", p)
+            rep = _repeats_vertex(F)
+            raise MeshError(
+                f"{_count(len(deg), 'degenerate (zero-area) face', 'degenerate (zero-area) faces')}, first {first_few(deg)}"
+                + _in_file(mesh, deg, lambda t, b: _repeated(F, t, b) if rep[t] else "has zero area")
+                + "; remove them or run 'estopmotion clean'", p)
     if manifold or closed:
-        topo = g.edge_topology(mesh.F)
+        rep = np.flatnonzero(_repeats_vertex(F))
+        if len(rep):  # not a triangle at all: its "edges" would be reported as non-manifold
+            raise MeshError(
+                f"{_count(len(rep), 'face repeats', 'faces repeat')} a vertex (degenerate, a triangle needs three "
+                f"different vertices), first {first_few(rep)}" + _in_file(mesh, rep, lambda t, b: _repeated(F, t, b))
+                + "; remove them or run 'estopmotion clean'", p)
+        topo = g.edge_topology(F)
         nm = np.flatnonzero(topo.edge_face_count > 2)
         if len(nm):
             pairs = [tuple(e) for e in topo.edges[nm[:5]].tolist()]
-            raise MeshError(f"{_count(len(nm), 'non-manifold edge', 'non-manifold edges')} (more than two faces), first {first_few(pairs)}", p)
-        nmv = g.nonmanifold_vertices(mesh.F, len(mesh.V))
+            raise MeshError(f"{_count(len(nm), 'non-manifold edge', 'non-manifold edges')} (more than two faces), "
+                            f"first {first_few(pairs)}" + _vertices_in_file(mesh, pairs), p)
+        nmv = g.nonmanifold_vertices(F, len(mesh.V))
         if len(nmv):
-            raise MeshError(f"{_count(len(nmv), 'non-manifold vertex', 'non-manifold vertices')} (bow-tie), first {first_few(nmv)}", p)
+            raise MeshError(f"{_count(len(nmv), 'non-manifold vertex', 'non-manifold vertices')} (bow-tie), "
+                            f"first {first_few(nmv)}" + _vertices_in_file(mesh, nmv[:5].tolist()), p)
     if closed:
         topo = g.edge_topology(mesh.F)
         bnd = np.flatnonzero(topo.edge_face_count == 1)
@@ -101,7 +205,8 @@ def require(
             loops = g.boundary_loops(mesh.F)
             raise MeshError(
                 f"surface is not closed: {len(bnd)} boundary edges in {len(loops)} holes "
-                f"(first edges {first_few([tuple(e) for e in topo.edges[bnd[:5]].tolist()])}); "
+                f"(first edges {first_few([tuple(e) for e in topo.edges[bnd[:5]].tolist()])}"
+                f"{_vertices_in_file(mesh, [tuple(e) for e in topo.edges[bnd[:5]].tolist()])}); "
                 "run 'estopmotion clean' first",
                 p,
             )
@@ -109,7 +214,6 @@ def require(
         n = g.connected_components(mesh.F, len(mesh.V))[0]
         if n > 1:
             raise MeshError(f"mesh has {n} separate components, expected one", p)
-
 
 
 def diagnose(mesh: Mesh) -> dict:

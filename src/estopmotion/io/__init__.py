@@ -18,7 +18,7 @@ from pathlib import Path
 from ..errors import MeshError
 from ..fileio import check_input_path, read_input_bytes
 from ..mesh import Mesh
-from ..validate import check_basic
+from ..validate import FileFaces, check_basic, register_locator
 from . import glb, obj, ply, trimesh_formats
 from .glb import split_at_seams  # noqa: F401  (re-exported: part of the I/O API)
 from .obj import texture_image, write_material  # noqa: F401
@@ -30,7 +30,9 @@ class Format:
 
     ``read(path) -> Mesh`` and ``write(mesh, path, **options)`` (None where unsupported);
     ``material`` is True when the writer also writes a material file and texture beside the
-    mesh (and so takes ``mtl_name`` and ``with_material``).
+    mesh (and so takes ``mtl_name`` and ``with_material``).  ``locate(mesh)`` gives the
+    file's own face/line/vertex numbering for error messages (see
+    :func:`estopmotion.validate.register_locator`), where the format has one users see.
     """
 
     suffix: str
@@ -38,10 +40,11 @@ class Format:
     read: Callable[[Path], Mesh] | None = None
     write: Callable[..., None] | None = None
     material: bool = False
+    locate: Callable[[Mesh], FileFaces | None] | None = None
 
 
 FORMATS: dict[str, Format] = {f.suffix: f for f in (
-    Format(".obj", "OBJ", obj.read_obj, obj.write_obj, material=True),
+    Format(".obj", "OBJ", obj.read_obj, obj.write_obj, material=True, locate=obj.locate_faces),
     Format(".ply", "PLY", trimesh_formats.read_ply, ply.write_ply),
     Format(".stl", "STL", trimesh_formats.read_stl),
     Format(".off", "OFF", trimesh_formats.read_text_header_format),
@@ -50,6 +53,9 @@ FORMATS: dict[str, Format] = {f.suffix: f for f in (
 )}
 READ_FORMATS = tuple(s for s, f in FORMATS.items() if f.read is not None)
 WRITE_FORMATS = tuple(s for s, f in FORMATS.items() if f.write is not None)
+for _f in FORMATS.values():
+    if _f.locate is not None:
+        register_locator(_f.suffix, _f.locate)
 
 
 def load_mesh(path: str | Path, *, validate: bool = True) -> Mesh:

@@ -17,6 +17,7 @@ import numpy as np
 from ..errors import MeshError
 from ..fileio import atomic_path, decode_text, read_input_bytes
 from ..mesh import Material, Mesh
+from ..validate import FileFaces
 
 
 def read_obj(path: Path) -> Mesh:
@@ -32,13 +33,39 @@ def read_obj(path: Path) -> Mesh:
     return Mesh(V, F, UV, FUV, material, path=str(path))
 
 
-def _parse_index(tok: str, count: int, path: Path, what: str) -> int:
+def _parse_index(tok: str, count: int, path: Path, what: str, lineno: int) -> int:
     i = int(tok)
     if i > 0:
         return i - 1
     if i < 0:
         return count + i
-    raise MeshError(f"OBJ {what} index 0 is invalid (OBJ indices start at 1)", path)
+    raise MeshError(f"line {lineno}: OBJ {what} index 0 is invalid (OBJ indices start at 1, "
+                    f"or count back from -1)", path)
+
+
+def locate_faces(mesh: Mesh) -> FileFaces | None:
+    """The file's face and line number of every triangle of ``mesh``, read again from
+    ``mesh.path`` (error messages only); None unless that file still parses to exactly
+    ``mesh``'s faces (a cleaned or edited mesh keeps its source path)."""
+    path = Path(mesh.path)
+    if path.suffix.lower() != ".obj" or not path.is_file():
+        return None
+    text = decode_text(read_input_bytes(path, MeshError), path, "OBJ", MeshError, strict=False)
+    parsed = _parse_obj_fast(text) or _parse_obj_lines(text, path)
+    if parsed[0].shape != mesh.V.shape or not np.array_equal(parsed[2], mesh.F):
+        return None
+    lines, texts, ntri = [], [], []
+    for lineno, line in enumerate(text.splitlines(), 1):  # as _parse_obj_lines counts them
+        parts = line.split("#", 1)[0].split() if "#" in line else line.split()
+        if parts and parts[0] == "f":
+            lines.append(lineno)
+            texts.append(" ".join(parts))
+            ntri.append(max(len(parts) - 3, 0))
+    ntri = np.asarray(ntri, dtype=np.int64)
+    if int(ntri.sum()) != mesh.n_faces:
+        return None
+    face = np.repeat(np.arange(1, len(ntri) + 1), ntri)
+    return FileFaces(face=face, line=np.asarray(lines, dtype=np.int64)[face - 1], text=texts, vertex_base=1)
 
 
 _SENTINEL = -1.2345678901234567e300  # row separator for bulk parsing (see _rows_of_numbers)
@@ -239,9 +266,9 @@ def _parse_obj_lines(text: str, path: Path):
             try:
                 for tok in corners:
                     s = tok.split("/")
-                    vi.append(_parse_index(s[0], len(verts), path, "vertex"))
+                    vi.append(_parse_index(s[0], len(verts), path, "vertex", lineno))
                     if len(s) > 1 and s[1]:
-                        ti.append(_parse_index(s[1], len(uvs), path, "texture"))
+                        ti.append(_parse_index(s[1], len(uvs), path, "texture", lineno))
             except ValueError:
                 raise MeshError(f"line {lineno}: malformed face '{line.strip()}'", path) from None
             if len(ti) != len(vi):
