@@ -60,8 +60,11 @@ def parse_landmarks(data: dict, path: str | None = None) -> list[dict]:
 
 def _as_index(value, what: str, path: str | None) -> int:
     """An integer index; rejects booleans and non-integral numbers such as 3.7."""
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer)) or float(value) != int(value):
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer)) \
+            or (isinstance(value, float) and not (np.isfinite(value) and value == int(value))):
         raise LandmarkError(f"{what} must be an integer, got {value!r}", path)
+    if abs(int(value)) >= 2**62:  # json reads any number of digits; int64 arrays hold less
+        raise LandmarkError(f"{what} {int(value)} is not a vertex index (far out of range)", path)
     return int(value)
 
 

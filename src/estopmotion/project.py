@@ -169,7 +169,7 @@ def load_project(path: str | Path, *, check_options: bool = True) -> Project:
         path = cand
     path = path.resolve()
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        data = tomllib.loads(path.read_text(encoding="utf-8-sig"))  # a BOM (Windows editors) is not TOML
     except tomllib.TOMLDecodeError as exc:
         raise _err(path, f"not valid TOML: {exc}") from None
     except (OSError, UnicodeDecodeError) as exc:

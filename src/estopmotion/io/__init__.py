@@ -96,6 +96,18 @@ def _reason(exc: Exception) -> str:
         return f"a file it refers to is missing: {exc.filename or msg}"
     if isinstance(exc, (KeyError, IndexError)):  # bare key/index is meaningless alone
         return f"malformed content ({type(exc).__name__} {msg})"
+    if isinstance(exc, UnicodeDecodeError):
+        return (f"bytes that are not text where the format needs text (0x{exc.object[exc.start]:02x} at byte "
+                f"{exc.start} of a header or line): binary data, or text that is not UTF-8")
+    if isinstance(exc, ValueError):  # numpy's words for the usual ways a file is cut or edited
+        if "read to its end" in msg:
+            return "a number is malformed or a value is missing"
+        if "inhomogeneous" in msg or "with a sequence" in msg:
+            return "rows have different numbers of values (a line cut short or with extra values)"
+        if "cannot reshape" in msg:
+            return f"the values do not match the counts the file declares (cut short or edited): {msg}"
+        if "invalid literal" in msg:
+            return f"a count or index is not an integer ({msg})"
     if isinstance(exc, RecursionError):
         return "nested too deeply"
     if isinstance(exc, MemoryError):

@@ -8,6 +8,8 @@ PLY, OFF, ASCII STL, glTF) is skipped; trimesh itself would reject the file.
 from __future__ import annotations
 
 import io
+import logging
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +18,11 @@ from ..errors import MeshError
 from ..fileio import UTF8_BOM, read_input_bytes
 from ..mesh import Material, Mesh
 from .sniff import check_stl, check_text_header, has_bom
+
+# trimesh logs parser fallbacks as warnings with tracebacks; with no handler anywhere Python
+# prints them to stderr, which would break the CLI's one-line errors.  A library's logger
+# gets a NullHandler (records still propagate to any handler the application configures).
+logging.getLogger("trimesh").addHandler(logging.NullHandler())
 
 
 def read_stl(path: Path) -> Mesh:
@@ -51,9 +58,15 @@ def _trimesh_load(path: Path, suffix: str):
 
 def read_with_trimesh(path: Path, suffix: str) -> Mesh:
     """Any format trimesh reads, as a ``Mesh`` (see the module docstring)."""
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        # garbage numbers make trimesh's casts and normals warn: the checks below decide
+        warnings.simplefilter("ignore")
+        return _to_mesh(path, suffix, _trimesh_load(path, suffix))
+
+
+def _to_mesh(path: Path, suffix: str, loaded) -> Mesh:
     import trimesh
 
-    loaded = _trimesh_load(path, suffix)
     transform = np.eye(4)
     units = None
     if isinstance(loaded, trimesh.Scene):
