@@ -267,6 +267,12 @@ def test_symlink_loop_through_the_cli(tmp_path, capsys):
         assert len(err) == 1 and err[0].startswith(f"error: {tmp_path / 'a.obj'}: cannot read: ")
 
 
+@pytest.mark.skipif(not os.path.exists("/dev/zero"), reason="needs /dev/zero")
+def test_device_is_not_read_forever(tmp_path):
+    (tmp_path / "zero.obj").symlink_to("/dev/zero")
+    assert problem(tmp_path / "zero.obj").startswith("is not a regular file")
+
+
 def test_directory_as_landmark_file(tmp_path):
     with pytest.raises(LandmarkError, match="is a directory, not a landmark file"):
         load_landmarks(tmp_path, 4, TET_V)

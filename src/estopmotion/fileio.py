@@ -110,7 +110,7 @@ _CONTROL = bytes(b for b in range(32) if b not in (9, 10, 11, 12, 13, 27)) + b"\
 
 
 def check_input_path(path: Path, error: type[Exception], what: str = "file") -> None:
-    """Raise ``error(problem, path)`` unless ``path`` is an existing, readable regular file.
+    """Raise ``error(problem, path)`` unless ``path`` is an existing regular file.
 
     Distinguishes a missing file (or a dangling symbolic link), a directory, and a path the
     operating system refuses (a symbolic-link loop, no permission, a name too long):
@@ -127,6 +127,8 @@ def check_input_path(path: Path, error: type[Exception], what: str = "file") -> 
         raise error(f"cannot read: {_reason(exc)}", path) from None
     if stat.S_ISDIR(st.st_mode):
         raise error(f"is a directory, not a {what}", path)
+    if not stat.S_ISREG(st.st_mode):  # /dev/zero or a pipe would be read forever
+        raise error(f"is not a regular file (a device, pipe or socket), not a {what}", path)
 
 
 def read_input_bytes(path: Path, error: type[Exception], limit: int | None = None) -> bytes:
