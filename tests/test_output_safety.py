@@ -159,3 +159,205 @@ def test_leftovers_of_killed_runs_are_removed_and_nothing_else(tmp_path):
     removed = remove_leftovers(tmp_path)
     assert len(removed) == 3
     assert sorted(p.name for p in tmp_path.iterdir()) == [".hidden", "keep.part.txt"]
+
+
+# ----------------------------------------------------------------------------------------
+# the audit's data-loss cases, through the real commands
+
+import hashlib  # noqa: E402
+import shutil  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from conftest import icosphere  # noqa: E402
+from estopmotion.cli import main  # noqa: E402
+from estopmotion.demo import demo_dir  # noqa: E402
+from estopmotion.landmarks import farthest_point_sample, save_landmarks  # noqa: E402
+from estopmotion.mesh import Mesh, save_mesh  # noqa: E402
+
+
+def _digests(root: Path) -> dict:
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file() and not p.is_symlink()}
+
+
+def _one_error(capsys, *words) -> str:
+    cap = capsys.readouterr()
+    lines = cap.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), cap.err
+    assert "Traceback" not in cap.err and "internal error" not in cap.err
+    for w in words:
+        assert w in lines[0], lines[0]
+    return lines[0]
+
+
+def _demo_project(root: Path, *, scans_dir: str = "", frames: int = 1) -> Path:
+    """The demo character copied to ``root``; its scans (and landmarks) optionally in a subfolder."""
+    shutil.copytree(demo_dir(), root)
+    toml = root / "character.toml"
+    text = toml.read_text().replace("frames = 6", f"frames = {frames}")
+    if scans_dir:
+        (root / scans_dir).mkdir()
+        for i in range(3):
+            (root / f"pose_{i}.obj").rename(root / scans_dir / f"pose_{i}.obj")
+            text = text.replace(f'scan = "pose_{i}.obj"', f'scan = "{scans_dir}/pose_{i}.obj"')
+    toml.write_text(text)
+    return toml
+
+
+def test_reconstruct_never_replaces_the_users_folder_of_scans(tmp_path, capsys):
+    """Audit: `reconstruct fish/character.toml --out fish` with the scans in fish/obj/ deleted all of them."""
+    fish = tmp_path / "fish"
+    toml = _demo_project(fish, scans_dir="obj")
+    before = _digests(fish)
+    code = main(["reconstruct", str(toml), "--out", str(fish), "-q"])
+    assert code == 2
+    _one_error(capsys, "obj")
+    assert _digests(fish) == before  # nothing deleted, nothing written, not even a cache
+
+
+def test_reconstruct_never_overwrites_a_file_it_did_not_write(tmp_path, capsys):
+    """A user's report.html in OUT (not in OUT/manifest.json) is not ours to replace."""
+    fish = tmp_path / "fish"
+    toml = _demo_project(fish)
+    (fish / "report.html").write_text("<p>my notes</p>")
+    before = _digests(fish)
+    code = main(["reconstruct", str(toml), "--out", str(fish), "-q"])
+    assert code == 2
+    _one_error(capsys, "report.html")
+    assert _digests(fish) == before
+
+
+def test_glb_template_in_out_is_an_input_not_an_output(tmp_path, capsys):
+    """The template fish.glb in OUT with [character] name = "fish": OUT/fish.glb would be the template."""
+    fish = tmp_path / "fish"
+    toml = _demo_project(fish)
+    from estopmotion.mesh import load_mesh
+
+    save_mesh(load_mesh(fish / "template.obj"), fish / "fish.glb")
+    text = toml.read_text().replace('name = "blub"', 'name = "fish"').replace(
+        'template = "template.obj"', 'template = "fish.glb"')
+    toml.write_text(text)
+    before = _digests(fish)
+    code = main(["reconstruct", str(toml), "--out", str(fish), "-q"])
+    assert code == 2
+    _one_error(capsys, "fish.glb", "input")
+    assert _digests(fish) == before
+
+
+@pytest.mark.parametrize("link", [".cache", "obj"])
+def test_symlinked_cache_or_export_folder_is_refused(tmp_path, capsys, link):
+    """Audit: OUT/.cache as a link wrote the cache into the linked folder; a linked OUT/obj broke every run."""
+    toml = _demo_project(tmp_path / "proj")
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "precious.txt").write_text("keep me")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / link).symlink_to(elsewhere, target_is_directory=True)
+    code = main(["reconstruct", str(toml), "--out", str(out), "-q"])
+    assert code == 2
+    _one_error(capsys, link, "symbolic link")
+    assert sorted(p.name for p in elsewhere.iterdir()) == ["precious.txt"]
+    assert not [p for p in out.iterdir() if p.name != link]
+
+
+def test_interpolate_never_replaces_a_folder_of_user_files(tmp_path, capsys):
+    """Audit: `interpolate --out DIR` deleted two unrelated files in DIR."""
+    V, F = icosphere(2)
+    a, b = tmp_path / "a.obj", tmp_path / "b.obj"
+    save_mesh(Mesh(V, F), a)
+    save_mesh(Mesh(V * 1.1, F), b)
+    d = tmp_path / "mine"
+    d.mkdir()
+    (d / "notes.txt").write_text("x")
+    (d / "pose.blend").write_text("y")
+    code = main(["interpolate", str(a), str(b), "--frames", "2", "--out", str(d), "-q"])
+    assert code == 2
+    _one_error(capsys, "mine", "did not write")
+    assert sorted(p.name for p in d.iterdir()) == ["notes.txt", "pose.blend"]
+    # its own output folder is replaced on a re-run, and an old-style folder without the marker too
+    out = tmp_path / "frames"
+    assert main(["interpolate", str(a), str(b), "--frames", "2", "--out", str(out), "-q"]) == 0
+    assert main(["interpolate", str(a), str(b), "--frames", "1", "--out", str(out), "-q"]) == 0
+    assert len(list(out.glob("frame_*.obj"))) == 3
+    (out / MARKER).unlink()
+    assert main(["interpolate", str(a), str(b), "--frames", "2", "--out", str(out), "-q"]) == 0
+
+
+@pytest.fixture()
+def reg_files(tmp_path):
+    V, F = icosphere(3)
+    src, tgt = tmp_path / "src.obj", tmp_path / "tgt.obj"
+    save_mesh(Mesh(V, F), src)
+    save_mesh(Mesh(V * [1.2, 1.0, 0.9], F), tgt)
+    idx = farthest_point_sample(V, 8)
+    lm = tmp_path / "pairs.landmarks.json"
+    save_landmarks(lm, idx, target_vertex=idx)
+    return src, tgt, lm
+
+
+@pytest.mark.parametrize("command", ["register", "deform"])
+def test_report_or_out_onto_an_input_is_refused(reg_files, tmp_path, capsys, command):
+    """Audit: `register ... --landmarks L.json --report L.json` overwrote the landmark file."""
+    src, tgt, lm = reg_files
+    before = _digests(tmp_path)
+    head = [command, str(src), str(tgt)] if command == "register" else [command, str(src), "--target", str(tgt)]
+    for extra in (["--out", str(tmp_path / "o.obj"), "--report", str(lm)],
+                  ["--out", str(tmp_path / "o.obj"), "--report", str(src)],
+                  ["--out", str(lm.with_suffix(".obj")), "--report", str(tmp_path / "o.json")]):
+        if extra[1].endswith(".landmarks.obj"):  # not an input: fine; replace by an input with an allowed suffix
+            extra = ["--out", str(tgt)]
+        code = main(head + ["--landmarks", str(lm), "-q"] + extra)
+        assert code == 2
+        _one_error(capsys, "input")
+        assert _digests(tmp_path) == before
+
+
+@pytest.mark.parametrize("command", ["register", "deform"])
+def test_out_or_report_that_is_a_folder_is_one_error_line(reg_files, tmp_path, capsys, command):
+    """Audit: `register --out DIR` / `--report DIR` raised IsADirectoryError after the work."""
+    src, tgt, lm = reg_files
+    (tmp_path / "d.obj").mkdir()
+    (tmp_path / "r.json").mkdir()
+    head = [command, str(src), str(tgt)] if command == "register" else [command, str(src), "--target", str(tgt)]
+    assert main(head + ["--landmarks", str(lm), "--out", str(tmp_path / "d.obj"), "-q"]) == 2
+    _one_error(capsys, "is a folder")
+    assert main(head + ["--landmarks", str(lm), "--out", str(tmp_path / "x.obj"), "--report",
+                        str(tmp_path / "r.json"), "-q"]) == 2
+    _one_error(capsys, "is a folder")
+    assert not (tmp_path / "x.obj").exists()
+
+
+def test_read_only_output_location_fails_before_any_work(reg_files, tmp_path, capsys):
+    """Audit: read-only and full locations failed with exit 1 'internal error: OSError' after the work."""
+    if os.geteuid() != 0:
+        pytest.skip("bind mounts need root")
+    src, tgt, lm = reg_files
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    if subprocess.call(["mount", "--bind", "-o", "ro", str(ro), str(ro)], stderr=subprocess.DEVNULL) != 0:
+        pytest.skip("mount --bind is not allowed in this sandbox")
+    try:
+        import time
+
+        t0 = time.perf_counter()
+        assert main(["register", str(src), str(tgt), "--landmarks", str(lm), "--out", str(ro / "o.obj"), "-q"]) == 2
+        _one_error(capsys, "read-only")
+        toml = _demo_project(tmp_path / "proj")
+        assert main(["reconstruct", str(toml), "--out", str(ro / "out"), "-q"]) == 2
+        _one_error(capsys, "read-only")
+        assert time.perf_counter() - t0 < 20  # refused up front, not after registering
+    finally:
+        subprocess.call(["umount", str(ro)])
+
+
+def test_a_300_character_name_is_refused_before_any_work(tmp_path, capsys):
+    """Audit: OSError 'File name too long' after registration and interpolation had run."""
+    toml = _demo_project(tmp_path / "proj")
+    toml.write_text(toml.read_text().replace('name = "blub"', f'name = "{"b" * 300}"'))
+    out = tmp_path / "out"
+    assert main(["reconstruct", str(toml), "--out", str(out), "-q"]) == 2
+    _one_error(capsys, "name")
+    assert not out.exists()

@@ -47,7 +47,7 @@ import scipy.sparse as sp
 
 from .errors import MeshError, OptionError
 from .limits import check_frames
-from .mesh import check_arrays
+from .validate import check_arrays
 from .progress import ProgressFn, report
 from .sparse import SPDFactor
 

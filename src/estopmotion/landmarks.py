@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import LandmarkError, first_few
-from .fileio import write_json_atomic
+from .fileio import check_input_path, decode_text, read_input_bytes, write_json_atomic
 
 FORMAT = "estopmotion.landmarks/1"
 MIN_PAIRS = 3
@@ -60,8 +60,11 @@ def parse_landmarks(data: dict, path: str | None = None) -> list[dict]:
 
 def _as_index(value, what: str, path: str | None) -> int:
     """An integer index; rejects booleans and non-integral numbers such as 3.7."""
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer)) or float(value) != int(value):
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer)) \
+            or (isinstance(value, float) and not (np.isfinite(value) and value == int(value))):
         raise LandmarkError(f"{what} must be an integer, got {value!r}", path)
+    if abs(int(value)) >= 2**62:  # json reads any number of digits; int64 arrays hold less
+        raise LandmarkError(f"{what} {int(value)} is not a vertex index (far out of range)", path)
     return int(value)
 
 
@@ -136,14 +139,16 @@ def _check_not_collinear(P: np.ndarray, path: str | None) -> None:
 def load_landmarks(path: str | Path, n_source: int, target_V: np.ndarray) -> LandmarkPairs:
     """Read and validate a landmark file against the source vertex count and target mesh."""
     path = Path(path)
-    if not path.exists():
-        raise LandmarkError("file not found", path)
+    check_input_path(path, LandmarkError, "landmark file")
+    # utf-8-sig semantics: a byte-order mark (Windows editors write one) is not part of the JSON
+    text = decode_text(read_input_bytes(path, LandmarkError), path, "landmark JSON", LandmarkError)
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise LandmarkError(f"cannot read file: {exc}", path) from None
+        data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise LandmarkError(f"not valid JSON: {exc.msg} at line {exc.lineno}", path) from None
+    except RecursionError:
+        raise LandmarkError("not a landmark file: JSON nested too deeply (expected "
+                            "{\"format\": ..., \"pairs\": [...]})", path) from None
     return resolve_landmarks(parse_landmarks(data, str(path)), n_source, target_V, str(path))
 
 
