@@ -44,10 +44,6 @@ MARKER = ".estopmotion-output"
 MIN_FREE_BYTES = 64 * 2**20
 
 
-def _os_problem(exc: OSError) -> str:
-    return exc.strerror or type(exc).__name__
-
-
 @contextlib.contextmanager
 def atomic_path(dest: str | os.PathLike, suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary path next to ``dest``; rename it onto ``dest`` on success.
@@ -65,7 +61,7 @@ def atomic_path(dest: str | os.PathLike, suffix: str | None = None) -> Iterator[
         dest.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{dest.stem}.", suffix=f".part{suffix}", dir=dest.parent)
     except OSError as exc:
-        raise OutputError(f"cannot write here: {_os_problem(exc)}", str(dest)) from None
+        raise OutputError(f"cannot write here: {_reason(exc)}", str(dest)) from None
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -73,7 +69,7 @@ def atomic_path(dest: str | os.PathLike, suffix: str | None = None) -> Iterator[
         _chmod_default(tmp_path, 0o666)  # mkstemp makes 0600; outputs get the usual umask mode
         os.replace(tmp_path, dest)
     except OSError as exc:
-        raise OutputError(f"cannot write: {_os_problem(exc)}", str(dest)) from None
+        raise OutputError(f"cannot write: {_reason(exc)}", str(dest)) from None
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
@@ -93,7 +89,7 @@ def atomic_dir(dest: str | os.PathLike, *, patterns: Iterable[str] = ()) -> Iter
         dest.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".part", dir=dest.parent))
     except OSError as exc:
-        raise OutputError(f"cannot write here: {_os_problem(exc)}", str(dest)) from None
+        raise OutputError(f"cannot write here: {_reason(exc)}", str(dest)) from None
     try:
         yield tmp
         (tmp / MARKER).write_text('{"format": "estopmotion.output/1"}\n', encoding="utf-8")
@@ -106,7 +102,7 @@ def atomic_dir(dest: str | os.PathLike, *, patterns: Iterable[str] = ()) -> Iter
         else:
             os.replace(tmp, dest)
     except OSError as exc:
-        raise OutputError(f"cannot write: {_os_problem(exc)}", str(dest)) from None
+        raise OutputError(f"cannot write: {_reason(exc)}", str(dest)) from None
     finally:
         if tmp.exists():
             shutil.rmtree(tmp)
@@ -130,7 +126,7 @@ def check_replaceable_dir(dest: str | os.PathLike, patterns: Iterable[str] = ())
     try:
         entries = sorted(os.listdir(dest))
     except OSError as exc:
-        raise OutputError(f"cannot read the folder: {_os_problem(exc)}", str(dest)) from None
+        raise OutputError(f"cannot read the folder: {_reason(exc)}", str(dest)) from None
     if not entries or MARKER in entries:
         return
     pats = tuple(patterns)
