@@ -40,6 +40,7 @@ mapping from and to scan units.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -366,16 +367,89 @@ def _crossing(P: np.ndarray, F: np.ndarray, U: np.ndarray, ok: np.ndarray, delta
     return out
 
 
-def _add_reverse_term(data, B, pat, P, F, Dh, target, weight, cos_t) -> None:
-    """Add the reverse data term: every target vertex ``q_j`` pulls its closest template point.
+@dataclass(frozen=True)
+class _Term:
+    """One quadratic term of the NRICP energy in normal-equation form.
 
-    ``c_j = sum_k b_jk p_k`` is ``q_j``'s closest point on the current template ``(P, F)``.  The
-    exact term ``|sum_k b_jk [v_k, 1] X_k - q_j|^2`` couples a face's three vertices (full 4x4
-    blocks between neighbours: ~3x the factorisation cost); we use its convex-combination upper
-    bound (Jensen) ``sum_k b_jk |[v_k, 1] X_k - (p_k + q_j - c_j)|^2``: each corner is pulled by
+    The term ``|A X - b|^2`` adds ``values`` (``A^T A``) to the slots ``slots`` of the pattern's
+    data array (:class:`_Pattern`) and ``rhs`` (``A^T b``, ``(k, 4, 3)``) to the rows ``rows``
+    of the ``(n, 4, 3)`` right-hand side (all rows when ``rows`` is None); ``energy(X, P)`` is
+    its value for transforms ``X`` (``(4 n, 3)``) moving the template to ``P`` (``(n, 3)``).
+    """
+
+    name: str
+    slots: np.ndarray | slice
+    values: np.ndarray | float
+    rows: np.ndarray | None
+    rhs: np.ndarray | None
+    energy: Callable[[np.ndarray, np.ndarray], float]
+
+
+def _stiffness_term(pat: "_Pattern", Lk: sp.csr_matrix, alpha: float) -> _Term:
+    """Stiffness term (thesis 5.3, as implemented: ``NricpOptions.smoothness``), weight ``alpha^2``.
+
+    ``alpha^2 tr(X^T L X)`` with ``L`` the pattern's level-independent stiffness matrix
+    ``pat.L`` (``Lk`` the same as CSR): Amberg's ``(M^T S^2 M) (x) G^2`` of (5.5), or the
+    embedded-deformation form plus ``affine_mix`` of it.  No right-hand side.
+    """
+    def energy(X, P):
+        return alpha * alpha * float(np.einsum("ij,ij->", X, Lk @ X))
+
+    return _Term("stiffness", slice(None), alpha * alpha * pat.L, None, None, energy)
+
+
+def _data_term(pat: "_Pattern", outer: np.ndarray, Dh: np.ndarray, wf: np.ndarray, U: np.ndarray) -> _Term:
+    """Distance term (thesis 5.2, Amberg's ``|W (D X - U)|^2``): ``sum_i w_i |[v_i, 1] X_i - u_i|^2``.
+
+    ``outer`` ``(n, 16)`` the blocks ``[v_i, 1]^T [v_i, 1]``, ``wf`` ``(n,)`` the 0/1 weights
+    of the correspondences ``U`` ``(n, 3)``.  Energy: the weighted sum of squared distances
+    (unit box squared).
+    """
+    def energy(X, P):
+        return float((wf * ((P - U) ** 2).sum(axis=1)).sum())
+
+    rhs = wf[:, None, None] * Dh[:, :, None] * U[:, None, :]
+    return _Term("data", pat.block, wf[:, None] * outer, None, rhs, energy)
+
+
+def _landmark_term(pat: "_Pattern", outer: np.ndarray, Dh: np.ndarray, src_idx: np.ndarray,
+                   tgt_points: np.ndarray, beta: float) -> _Term:
+    """Landmark term (thesis 5.4): ``beta^2 sum_l |[v_l, 1] X_l - u_l|^2`` over the landmarks.
+
+    ``src_idx`` ``(k,)`` template vertices, ``tgt_points`` ``(k, 3)`` their targets.
+    """
+    def energy(X, P):
+        return beta * beta * float(((P[src_idx] - tgt_points) ** 2).sum()) if len(src_idx) else 0.0
+
+    lm_rhs = Dh[src_idx][:, :, None] * tgt_points[:, None, :]  # D_L^T U_L per landmark (k, 4, 3)
+    return _Term("landmarks", pat.block[src_idx], beta * beta * outer[src_idx], src_idx, beta * beta * lm_rhs,
+                 energy)
+
+
+def _proximal_term(pat: "_Pattern", X_prev: np.ndarray) -> _Term:
+    """Proximal term ``_EPS |X - X_prev|^2`` (not in Amberg/the thesis).
+
+    Keeps the system definite when a whole component has neither an accepted correspondence
+    nor a landmark; ``_EPS = 1e-8`` changes nothing measurable otherwise.
+    """
+    def energy(X, P):
+        return _EPS * float(((X - X_prev) ** 2).sum())
+
+    return _Term("proximal", pat.diag, _EPS, None, (_EPS * X_prev).reshape(-1, 4, 3), energy)
+
+
+def _reverse_term(pat: "_Pattern", P: np.ndarray, F: np.ndarray, Dh: np.ndarray, target: "_TargetSurface",
+                  weight: float, cos_t: float) -> _Term:
+    """Reverse (target -> template) data term (not in Amberg/the thesis; ``NricpOptions.reverse_weight``).
+
+    Every target vertex ``q_j`` of a regular subset pulls ``c_j = sum_k b_jk p_k``, its closest
+    point on the current template ``(P, F)``.  The exact term ``|sum_k b_jk [v_k, 1] X_k -
+    q_j|^2`` couples a face's three vertices (full 4x4 blocks between neighbours: ~3x the
+    factorisation cost); we use its convex-combination upper bound (Jensen)
+    ``weight sum_j sum_k b_jk |[v_k, 1] X_k - (p_k + q_j - c_j)|^2``: each corner is pulled by
     the same displacement ``q_j - c_j``, weighted by its barycentric coordinate, which only
-    touches the diagonal blocks.  Pairs whose normals disagree by more than the threshold are
-    dropped.
+    touches the diagonal blocks.  Pairs whose normals disagree by more than the threshold
+    (``cos_t``) are dropped.  Energy: that bound (zero when every ``q_j`` lies on the template).
     """
     from ..geometry import face_normals
 
@@ -392,9 +466,49 @@ def _add_reverse_term(data, B, pat, P, F, Dh, target, weight, cos_t) -> None:
     n = len(P)
     wsum = np.bincount(f, weights=b, minlength=n)
     outer = (Dh[:, :, None] * Dh[:, None, :]).reshape(n, 16)
-    data[pat.block] += wsum[:, None] * outer
     rhs = np.stack([np.bincount(f, weights=b * goal[:, d], minlength=n) for d in range(3)], axis=1)  # (n, 3)
-    B += (Dh[:, :, None] * rhs[:, None, :]).reshape(4 * n, 3)
+
+    def energy(X, P_new):
+        return float((b * ((P_new[f] - goal) ** 2).sum(axis=1)).sum())
+
+    return _Term("reverse", pat.block, wsum[:, None] * outer, None, Dh[:, :, None] * rhs[:, None, :], energy)
+
+
+def _add_matrix(data: np.ndarray, term: _Term) -> None:
+    """Add ``term``'s normal-matrix blocks to the pattern data ``data`` (in place)."""
+    data[term.slots] += term.values
+
+
+def _add_rhs(B: np.ndarray, term: _Term) -> None:
+    """Add ``term``'s right-hand side to ``B`` ``(n, 4, 3)`` (in place)."""
+    if term.rows is None:
+        B += term.rhs
+    else:
+        B[term.rows] += term.rhs
+
+
+def _correspondence_weights(P, F, cp, nt, target, options, cos_t, landmarks_only: bool) -> np.ndarray:
+    """0/1 weights ``(n,)`` of the closest-point pairs (see the module docstring's rejections)."""
+    ns = vertex_normals(P, F)
+    w = np.einsum("ij,ij->i", ns, nt) >= cos_t
+    if landmarks_only:
+        w[:] = False
+    w &= np.linalg.norm(ns, axis=1) > 0
+    if options.reject_boundary:
+        w &= ~target.on_boundary(cp.faces, cp.barycentric)
+    if options.max_distance is not None:
+        w &= cp.distances <= options.max_distance
+    if options.reject_crossing:
+        w &= ~_crossing(P, F, cp.points, w)
+    return w.astype(np.float64)
+
+
+def _total_energy(terms: list, X: np.ndarray, P: np.ndarray) -> float:
+    """Sum of the terms' energies at ``(X, P)``, added in the order given."""
+    e = 0.0
+    for t in terms:
+        e = e + t.energy(X, P)
+    return e
 
 
 def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
@@ -435,8 +549,6 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
     tgt_points = np.asarray(tgt_points, dtype=np.float64)
 
     outer = (Dh[:, :, None] * Dh[:, None, :]).reshape(n, 16)
-    lm_outer = outer[src_idx]
-    lm_rhs = Dh[src_idx][:, :, None] * tgt_points[:, None, :]  # D_L^T U_L per landmark (k, 4, 3)
     X = np.tile(np.vstack([np.eye(3), np.zeros((1, 3))]), (n, 1))  # identity transforms
     cos_t = np.cos(np.deg2rad(options.normal_threshold_deg))
     # inexact inner solves: the correspondences are re-estimated after every solve, so PCG only
@@ -454,42 +566,38 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
     total = 0
     P = positions(X)
     for lev, (alpha, beta) in enumerate(zip(alphas, betas)):
-        base = alpha * alpha * pat.L
-        base[pat.diag] += _EPS
-        if len(src_idx):
-            base[pat.block[src_idx]] += beta * beta * lm_outer
+        # the level's constant blocks, summed in this order (stiffness, proximal, landmarks)
+        stiff = _stiffness_term(pat, Lk, alpha)
+        lmk = _landmark_term(pat, outer, Dh, src_idx, tgt_points, beta) if len(src_idx) else None
+        base = stiff.values.copy()
+        _add_matrix(base, _proximal_term(pat, X))  # its matrix is constant, its rhs follows X
+        if lmk is not None:
+            _add_matrix(base, lmk)
         its = 0
         for its in range(1, int(options.max_inner) + 1):
             cp, nt = target.query(P)
-            U = cp.points
-            ns = vertex_normals(P, F)
-            w = np.einsum("ij,ij->i", ns, nt) >= cos_t
-            if lev < options.landmark_only_steps and len(src_idx):
-                w[:] = False
-            w &= np.linalg.norm(ns, axis=1) > 0
-            if options.reject_boundary:
-                w &= ~target.on_boundary(cp.faces, cp.barycentric)
-            if options.max_distance is not None:
-                w &= cp.distances <= options.max_distance
-            if options.reject_crossing:
-                w &= ~_crossing(P, F, U, w)
-            wf = w.astype(np.float64)
-            data = base.copy()
-            data[pat.block] += wf[:, None] * outer
-            B = wf[:, None, None] * Dh[:, :, None] * U[:, None, :]
-            if len(src_idx):
-                B[src_idx] += beta * beta * lm_rhs
-            B = B.reshape(4 * n, 3) + _EPS * X
+            wf = _correspondence_weights(P, F, cp, nt, target, options, cos_t,
+                                         lev < options.landmark_only_steps and len(src_idx) > 0)
+            dat = _data_term(pat, outer, Dh, wf, cp.points)
+            prox = _proximal_term(pat, X)
+            rev = None
             if options.reverse_weight > 0 and alpha <= REVERSE_MAX_STIFFNESS:
-                _add_reverse_term(data, B, pat, P, F, Dh, target, options.reverse_weight, cos_t)
+                rev = _reverse_term(pat, P, F, Dh, target, options.reverse_weight, cos_t)
+            data = base.copy()
+            _add_matrix(data, dat)
+            B = dat.rhs
+            if lmk is not None:
+                _add_rhs(B, lmk)
+            B = B + prox.rhs
+            if rev is not None:
+                _add_matrix(data, rev)
+                _add_rhs(B, rev)
             K = pat.matrix(data)
-            X_new = solver.solve(K, B, X)
+            X_new = solver.solve(K, B.reshape(4 * n, 3), X)
             P = positions(X_new)
-            # energy (5.5) of the new transforms for the current correspondences
-            e_s = alpha * alpha * float(np.einsum("ij,ij->", X_new, Lk @ X_new))
-            e_d = float((wf * ((P - U) ** 2).sum(axis=1)).sum())
-            e_l = beta * beta * float(((P[src_idx] - tgt_points) ** 2).sum()) if len(src_idx) else 0.0
-            energies.append(e_s + e_d + e_l)
+            # energy of the new transforms for the current correspondences: every term
+            terms = [t for t in (stiff, dat, lmk, rev, prox) if t is not None]
+            energies.append(_total_energy(terms, X_new, P))
             change = float(np.sqrt(((X_new - X) ** 2).sum() / n))
             X = X_new
             total += 1
