@@ -11,8 +11,17 @@ Backends, fastest first where installed (measured in ``register/solve.py``'s doc
 * ``splu`` — SciPy's SuperLU in symmetric mode (diagonal pivots, ordering of ``A + A^T``): the
   last-resort fallback; several times faster on these SPD matrices than its default partial
   pivoting, but it ignores symmetry and fills in more than a Cholesky.
+
+:class:`ReusedFactorSolver` is the one factor-reuse solver of the project: NRICP's normal
+equations (:mod:`estopmotion.register.nricp`) and the thin shell's Gauss-Newton steps
+(:mod:`estopmotion.deform.thinshell`) both factorise a matrix of a fixed sparsity pattern, keep
+the factor (and CHOLMOD's symbolic analysis) and solve later matrices by conjugate gradients
+preconditioned with it until that stops paying.  Every CHOLMOD / cholespy call goes through
+:class:`SPDFactor`.
 """
 from __future__ import annotations
+
+import time
 
 import numpy as np
 import scipy.sparse as sp
@@ -94,3 +103,154 @@ class SPDFactor:
         if self.backend == "cholmod":
             return np.asarray(self._f(B))
         return self._f.solve(B)
+
+
+class ReusedFactorSolver:
+    """Solve a sequence of SPD systems ``K_t X = B_t`` that share one sparsity pattern.
+
+    Two ways to drive it:
+
+    * :meth:`solve` ``(K, B, X0)`` decides itself (NRICP): PCG (one independent CG per column
+      of ``B``, vectorised) preconditioned by the factor of an earlier ``K`` and warm-started
+      at ``X0``, until the residual is below ``rtol |B|`` or ``reduction`` times the warm
+      start's residual (the NRICP inner loop iterates anyway, so each solve only has to be
+      accurate relative to the change it makes).  It re-factors, ski-rental style, once the
+      PCG iterations since the last factorisation exceed what one factorisation costs in
+      solves (``refactor_after``, measured: ~10 solves for CHOLMOD supernodal, ~40 for
+      cholespy), and whenever PCG fails to converge in ``max_iter``.  The policy counts
+      iterations, not seconds, so results are deterministic.
+    * :meth:`factorise` ``(K)``, :meth:`apply` ``(b, c)`` and :meth:`pcg` ``(K, b, c=...)``
+      leave the decision to the caller (the thin shell's Levenberg-Marquardt: a fresh factor
+      for the first system of a step, PCG for the later ones, a fresh factor when PCG does
+      not converge); ``c`` is an optional dense rank-one part, ``K + c c^T``, applied by
+      Sherman-Morrison.
+
+    ``backend``: an :class:`SPDFactor` backend; None picks the fastest installed.  CHOLMOD's
+    symbolic analysis is done once and reused by every later factorisation; a matrix that
+    CHOLMOD's supernodal pivot test rejects falls back to cholespy.  Counters
+    ``factorizations``, ``pcg_iterations``, ``solves`` and timings are kept for reports.
+    """
+
+    REFACTOR_AFTER = {"cholmod": 10, "cholespy": 40, "splu": 20}
+
+    def __init__(self, backend: str | None = None, rtol: float = 1e-8, reduction: float = 0.1,
+                 max_iter: int = 40, refactor_after: int | None = None):
+        self.backend = backend or available_backends()[0]
+        self.rtol = rtol
+        self.reduction = reduction
+        self._pcg_its = 0
+        self.max_iter = max_iter
+        self.refactor_after = refactor_after or self.REFACTOR_AFTER.get(self.backend, 20)
+        self._factor: SPDFactor | None = None
+        self._symbolic = None
+        self._stale = True
+        self.factorizations = 0
+        self.pcg_iterations = 0
+        self.solves = 0
+        self.t_factor = 0.0
+        self.t_total = 0.0
+
+    def invalidate(self) -> None:
+        """Force a fresh factorisation at the next :meth:`solve`."""
+        self._stale = True
+
+    def factorise(self, K: sp.spmatrix) -> float:
+        """Factorise ``K`` now (numeric only when a CHOLMOD analysis exists); returns seconds."""
+        t = time.perf_counter()
+        try:
+            self._factor = SPDFactor(K, self.backend, symbolic=self._symbolic)
+        except Exception:  # CHOLMOD's supernodal pivot test is stricter: fall back to cholespy
+            if self.backend != "cholmod":
+                raise
+            self.backend, self._symbolic = "cholespy", None
+            self.refactor_after = self.REFACTOR_AFTER["cholespy"]
+            self._factor = SPDFactor(K, self.backend)
+        self._symbolic = self._factor.symbolic
+        dt = time.perf_counter() - t
+        self.factorizations += 1
+        self.t_factor = dt
+        self._stale = False
+        self._pcg_its = 0
+        return dt
+
+    def apply(self, b: np.ndarray, c: np.ndarray | None = None) -> np.ndarray:
+        """``(K_f + c c^T)^-1 b`` with the current factor ``K_f`` (Sherman-Morrison for ``c``)."""
+        x = self._factor.solve(b)
+        if c is not None:
+            y = self._factor.solve(c)
+            x = x - y * (c @ x) / (1.0 + c @ y)
+        return x
+
+    def pcg(self, K: sp.spmatrix, b: np.ndarray, *, c: np.ndarray | None = None, rtol: float = 1e-2,
+            max_iter: int = 20) -> np.ndarray | None:
+        """One system ``(K + c c^T) x = b`` by SciPy's CG preconditioned with the current factor,
+        started at the factor's solution; None when it does not reach ``rtol |b|`` within
+        ``max_iter`` iterations (the caller then factorises ``K``)."""
+        from scipy.sparse.linalg import LinearOperator, cg
+
+        n = K.shape[0]
+        op = K if c is None else LinearOperator((n, n), matvec=lambda x: K @ x + c * (c @ x), dtype=np.float64)
+        M = LinearOperator((n, n), matvec=lambda v: self.apply(v, c), dtype=np.float64)
+        count = [0]
+
+        def cb(_):
+            count[0] += 1
+
+        x, info = cg(op, b, x0=self.apply(b, c), rtol=rtol, atol=0.0, maxiter=max_iter, M=M, callback=cb)
+        self.pcg_iterations += count[0]
+        return x if info == 0 and np.isfinite(x).all() else None
+
+    def solve(self, K: sp.csr_matrix, B: np.ndarray, X0: np.ndarray | None = None) -> np.ndarray:
+        """``X`` with ``K X ~ B`` (see the class docstring's first mode)."""
+        t0 = time.perf_counter()
+        self.solves += 1
+        fresh = self._factor is None or self._stale
+        if fresh:
+            self.factorise(K)
+        X, its, ok = self._pcg_columns(K, B, X0)
+        if not ok and not fresh:  # the old factor is too far from K: factor K itself
+            self.factorise(K)
+            X, its2, ok = self._pcg_columns(K, B, X)
+            its += its2
+        self._pcg_its += its
+        if self._pcg_its > self.refactor_after:
+            self._stale = True
+        self.t_total += time.perf_counter() - t0
+        return X
+
+    def _pcg_columns(self, K, B, X0):
+        """Column-wise preconditioned CG; returns ``(X, iterations, converged)``."""
+        f = self._factor
+        B = np.asarray(B, dtype=np.float64)
+        bnorm = np.linalg.norm(B, axis=0)
+        bnorm[bnorm == 0] = 1.0
+        if X0 is None:
+            X = f.solve(B)
+            R = B - K @ X
+        else:
+            X = np.array(X0, dtype=np.float64, copy=True)
+            R = B - K @ X
+        its = 0
+        goal = np.maximum(self.rtol * bnorm, self.reduction * np.linalg.norm(R, axis=0))
+        if (np.linalg.norm(R, axis=0) <= goal).all():
+            return X, its, True
+        Z = f.solve(R)
+        P = Z.copy()
+        rz = np.einsum("ij,ij->j", R, Z)
+        while its < self.max_iter:
+            its += 1
+            KP = K @ P
+            pkp = np.einsum("ij,ij->j", P, KP)
+            a = np.divide(rz, pkp, out=np.zeros_like(rz), where=pkp > 0)
+            X += P * a
+            R -= KP * a
+            if (np.linalg.norm(R, axis=0) <= goal).all():
+                self.pcg_iterations += its
+                return X, its, True
+            Z = f.solve(R)
+            rz_new = np.einsum("ij,ij->j", R, Z)
+            beta = np.divide(rz_new, rz, out=np.zeros_like(rz), where=rz > 0)
+            P = Z + P * beta
+            rz = rz_new
+        self.pcg_iterations += its
+        return X, its, False

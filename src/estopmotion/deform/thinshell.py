@@ -36,7 +36,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..geometry import edge_topology, face_areas, face_cross
-from ..sparse import SPDFactor
+from ..sparse import ReusedFactorSolver, available_backends
 
 VOLUME_MODES = ("faces", "global", "both", "none")
 
@@ -414,70 +414,25 @@ class GNPattern:
         return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.nf, self.nf))
 
 
-def _cholmod():
-    try:
-        from sksparse.cholmod import analyze  # scikit-sparse: not on every machine
+def _cholmod() -> str | None:
+    """``"cholmod"`` when scikit-sparse is installed, else None (then cholespy factorises).
 
-        return analyze
-    except ImportError:
-        return None
-
-
-class ExactStepSolver:
-    """Damped Gauss-Newton solves on the fixed pattern (:class:`GNPattern`), factorised anew
-    whenever the caller asks (``(A + c c^T)^-1`` by Sherman-Morrison).
-
-    With scikit-sparse (CHOLMOD) the symbolic analysis is done once and every factorisation
-    is numeric only (``analyze``; about 0.1 s for 3.5k faces); without it (a fresh machine)
-    each is a full cholespy factorisation (:class:`estopmotion.sparse.SPDFactor`, 0.13 s at
-    the same size).  Between factorisations :meth:`pcg` solves by conjugate gradients
-    preconditioned with the last factor.  (Until 81566f0 the cholespy path kept a float32
-    factor and ran CG to 1e-4 at every iteration: cheburashka IDW 5.84 s against 3.57 s now.)
+    The backend switch of :func:`_minimize` (tests replace it to run the fresh-machine path).
     """
+    return "cholmod" if "cholmod" in available_backends() else None
 
-    def __init__(self, pattern: GNPattern, analyze=None):
-        self.pattern = pattern
-        self.symbolic = None
-        if analyze is not None:
-            A0 = sp.csc_matrix((np.ones(pattern.nnz), pattern.indices, pattern.indptr), shape=(pattern.nf, pattern.nf))
-            # the pattern is symmetric: CSR arrays read as CSC give the same matrix
-            self.symbolic = analyze(A0, mode="supernodal")
-        self._solve = None
-        self.factorisations = 0
-        self.cg_iterations = 0
 
-    def factorise(self, data: np.ndarray) -> None:
-        p = self.pattern
-        if self.symbolic is not None:
-            self.symbolic.cholesky_inplace(sp.csc_matrix((data, p.indices, p.indptr), shape=(p.nf, p.nf)))
-            self._solve = self.symbolic
-        else:
-            self._solve = SPDFactor(p.csr(data)).solve
-        self.factorisations += 1
+def step_solver(backend: str | None = None) -> ReusedFactorSolver:
+    """The Gauss-Newton steps' solver: :class:`estopmotion.sparse.ReusedFactorSolver` on the
+    backend of :func:`_cholmod` (``"auto"``, i.e. cholespy, without scikit-sparse).
 
-    def pcg(self, A: sp.csr_matrix, c: np.ndarray | None, b: np.ndarray, rtol: float, maxiter: int) -> np.ndarray | None:
-        """Conjugate gradients on ``A + c c^T`` preconditioned by the current factor; None when
-        it does not reach ``rtol`` within ``maxiter`` iterations."""
-        from scipy.sparse.linalg import LinearOperator, cg
-
-        n = A.shape[0]
-        op = A if c is None else LinearOperator((n, n), matvec=lambda x: A @ x + c * (c @ x), dtype=np.float64)
-        M = LinearOperator((n, n), matvec=lambda v: self.solve(v, c), dtype=np.float64)
-        count = [0]
-
-        def cb(_):
-            count[0] += 1
-
-        x, info = cg(op, b, x0=self.solve(b, c), rtol=rtol, atol=0.0, maxiter=maxiter, M=M, callback=cb)
-        self.cg_iterations += count[0]
-        return x if info == 0 and np.isfinite(x).all() else None
-
-    def solve(self, b: np.ndarray, c: np.ndarray | None = None) -> np.ndarray:
-        x = self._solve(b)
-        if c is not None:
-            y = self._solve(c)
-            x = x - y * (c @ x) / (1.0 + c @ y)
-        return x
+    With CHOLMOD the symbolic analysis is done once and every factorisation is numeric only
+    (about 0.1 s for 3.5k faces); without it each is a full cholespy factorisation (0.13 s at
+    the same size).  Between factorisations the solver's :meth:`~.ReusedFactorSolver.pcg`
+    runs conjugate gradients preconditioned with the last factor (history and numbers:
+    docs/benchmarks.md, "Virtual clay").
+    """
+    return ReusedFactorSolver(backend or _cholmod() or "auto")
 
 
 @dataclass(frozen=True)
@@ -518,11 +473,7 @@ def minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.nd
              **kw) -> tuple[np.ndarray, SolveInfo]:
     """Levenberg-Marquardt on ``E = |r|^2 / 2`` from ``X0`` (see :func:`_minimize` for the
     options), with the sparse Cholesky libraries held to one thread (:func:`single_threaded`)."""
-    _cholmod()
-    try:
-        import cholespy  # noqa: F401  (loads its libraries before the thread counts are set)
-    except ImportError:
-        pass
+    available_backends()  # loads the solvers' libraries before the thread counts are set
     with single_threaded():
         return _minimize(model, X0, w, handles, targets, **kw)
 
@@ -554,7 +505,7 @@ def _minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.n
 
     Linear algebra: ``J^T J`` is filled into a sparsity pattern built once (:class:`GNPattern`;
     pass the same ``cache`` dict to every step of a sequence to build it once per mesh).  The
-    first system of each call is factorised (:class:`ExactStepSolver`: CHOLMOD's numeric
+    first system of each call is factorised (:func:`step_solver`: CHOLMOD's numeric
     refactorisation, or cholespy) and later ones are solved by conjugate gradients
     preconditioned with that factor to ``cg_rtol`` (an inexact Gauss-Newton step; a fresh
     factorisation when CG needs more than ``max_cg`` iterations (20: about the cost of one
@@ -585,8 +536,8 @@ def _minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.n
         cache["pattern"] = pat
     exact = cache.get("solver")
     if exact is None:
-        exact = cache["solver"] = ExactStepSolver(pat, _cholmod())
-    f0, cg0 = exact.factorisations, exact.cg_iterations
+        exact = cache["solver"] = step_solver()
+    f0, cg0 = exact.factorizations, exact.pcg_iterations
     Ecur = 0.5 * float(r @ r)
     energies = [Ecur]
     mu = damping
@@ -607,12 +558,12 @@ def _minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.n
             dd[pat.diag_slot] += mu * dscale
             dx = None
             if it > 1 and reuse_factor:
-                dx = exact.pcg(pat.csr(dd), None if keep_volume else c, -g, cg_rtol, max_cg)
+                dx = exact.pcg(pat.csr(dd), -g, c=None if keep_volume else c, rtol=cg_rtol, max_iter=max_cg)
             if dx is None:
-                exact.factorise(dd)
-                dx = exact.solve(-g, None if keep_volume else c)
+                exact.factorise(pat.csr(dd))
+                dx = exact.apply(-g, None if keep_volume else c)
             if keep_volume:  # KKT step; c (parallel to vgrad) drops out
-                y = exact.solve(vgrad)
+                y = exact.apply(vgrad)
                 dx = dx + y * (vgap - vgrad @ dx) / float(vgrad @ y)
             # a step that raises the energy is first shortened (two halvings: residuals only,
             # ~10 ms) before the damping is raised, which costs a new factorisation; where the
@@ -654,5 +605,5 @@ def _minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.n
         if decrease <= tolerance * max(energies[-2], 1e-300) or step < step_tolerance:
             converged = True
             break
-    return X, SolveInfo(energies=energies, iterations=it, factorisations=exact.factorisations - f0,
-                        cg_iterations=exact.cg_iterations - cg0, converged=converged, terms=terms)
+    return X, SolveInfo(energies=energies, iterations=it, factorisations=exact.factorizations - f0,
+                        cg_iterations=exact.pcg_iterations - cg0, converged=converged, terms=terms)
