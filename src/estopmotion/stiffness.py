@@ -262,14 +262,28 @@ def vertex_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class StiffnessOptions:
-    """How vertex stiffnesses are made (thesis 4.4.1).
+    """How vertex stiffnesses are made (thesis 4.4.1); lengths in the unit box.
 
-    ``weights`` idw|gauss, ``propagation`` global|radial, ``distance`` geodesic|euclidean,
-    ``version`` 1 (4.51) or 2 (4.56), ``material`` constants, ``k_min``/``k_max`` the landmark
-    range (thesis 1 and 100), ``q`` the weight exponent (thesis 2), ``gauss_scale`` the
-    Gaussian's length in unit-box units, ``threshold_in``/``threshold_out``/``radial_exponent``
-    Algorithm 1's 0.4/0.1/2, ``strain_floor`` / ``relative_floor`` the displacement (absolute,
-    and relative to the largest) below which a landmark counts as fixed.
+    The one declaration of these knobs: virtual clay holds one as ``DeformOptions.local``.
+
+    Attributes:
+        weights: "idw" (4.58) or "gauss" (4.59) propagation weights (``DeformOptions``
+            sets it from its ``stiffness``).
+        propagation: "global" (Shepard, 4.57; recommended) or "radial" (Algorithm 1).
+        distance: "geodesic" (heat method; recommended) or "euclidean".
+        version: landmark stiffness law: 1 (Ludwik, 4.51) or 2 (plastic strain, 4.56;
+            recommended).
+        material: Ludwik / Ramberg-Osgood constants (:class:`Material`), a preset name
+            ("thesis", "plasticine") or a dict of the four; default "thesis".
+        k_min, k_max: range the landmark stiffnesses are mapped onto (dimensionless, as
+            lambda and mu); thesis 1 and 100.
+        q: exponent of the IDW / Gauss weights (4.58, 4.59); thesis 2.
+        gauss_scale: length of the Gaussian (4.59), unit box; 0.2 (the thesis' implicit 1
+            makes Gauss stiffness almost global: docs/benchmarks.md#deformoptions-measurements-behind-the-defaults).
+        threshold_in, threshold_out, radial_exponent: Algorithm 1's 0.4, 0.1 and 2.
+        strain_floor, relative_floor: a landmark still to travel less than
+            ``max(strain_floor, relative_floor * largest)`` (unit box) counts as fixed
+            (gets ``k_max``); 1e-3 and 0.05.
     """
 
     weights: str = "idw"
@@ -288,6 +302,16 @@ class StiffnessOptions:
     relative_floor: float = 0.05
 
     def __post_init__(self):
+        # a preset name ("thesis", "plasticine") or a table of constants (character.toml)
+        if isinstance(self.material, str):
+            object.__setattr__(self, "material", material_preset(self.material))
+        elif isinstance(self.material, dict):
+            try:
+                object.__setattr__(self, "material", Material(**self.material))
+            except TypeError:
+                raise OptionError(f"material needs the constants E, sigma0, alpha, m, got {sorted(self.material)}") from None
+        elif not isinstance(self.material, Material):
+            raise OptionError(f"material must be a preset name or Material, got {self.material!r}")
         if self.weights not in WEIGHTS:
             raise OptionError(f"unknown stiffness weights {self.weights!r} (use one of {', '.join(WEIGHTS)})")
         if self.propagation not in PROPAGATIONS:

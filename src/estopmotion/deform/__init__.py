@@ -8,6 +8,7 @@ mesh lives in its unit box; every returned pose is in the input's coordinates.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -17,85 +18,78 @@ import numpy as np
 from ..errors import LandmarkError, MeshError, OptionError
 from ..geometry import UnitBox, boundary_loops, edge_topology, face_areas
 from ..progress import ProgressFn, report
-from ..stiffness import THESIS, Material, StiffnessOptions, edge_stiffness, material_preset, vertex_stiffness
+from ..stiffness import Material, StiffnessOptions, edge_stiffness, vertex_stiffness
 from . import thinshell
 from .thinshell import VOLUME_MODES, EnergyWeights, ShellModel, minimize, shell_model
 
 STIFFNESS_MODES = ("global", "idw", "gauss")
 
-__all__ = ["DeformOptions", "DeformResult", "StepReport", "deform", "STIFFNESS_MODES", "VOLUME_MODES"]
+__all__ = ["DeformOptions", "DeformResult", "StepReport", "deform", "STIFFNESS_MODES", "VOLUME_MODES",
+           "OLD_SPELLING", "StiffnessOptions"]
 
+
+#: The old flat spelling of the local-stiffness options (accepted for one release, see
+#: :class:`DeformOptions`): DeformOptions key -> StiffnessOptions field.
+OLD_SPELLING = {"propagation": "propagation", "distance": "distance", "stiffness_version": "version",
+                "material": "material", "k_min": "k_min", "k_max": "k_max", "weight_exponent": "q",
+                "gauss_scale": "gauss_scale"}
 
 @dataclass(frozen=True)
 class DeformOptions:
     """Options of the virtual-clay deformation (thesis 4.4.1 and 4.4.2).
 
+    Lengths are in the template's unit box (longest bounding-box side 1); stiffnesses are
+    dimensionless.  Measurements behind the defaults: ``docs/benchmarks.md``, section
+    "DeformOptions: measurements behind the defaults" ([B] below).
+
     Attributes:
-        steps: the landmark displacements are split over this many steps (thesis: 5).
-        stretch, bend: global stiffnesses lambda and mu (thesis' choice: 10 and 10); with local
-            stiffness they are replaced by the per-edge map (values in ``[k_min, k_max]``).
-        volume: nu (thesis: 1000).
-        volume_mode: ``faces`` (4.63: per-face tetrahedra about one global point), ``global``
-            (Fröhlich & Botsch's whole-mesh volume), ``both`` (default: the thesis' per-face
-            term plus the global one, which is what keeps the enclosed volume within 1 %),
-            ``none``.
-        landmark_factor: landmark weight = factor x max stiffness (4.64).  The thesis tried 1-1000
-            and kept 1, noting that its landmarks were not reached; with the energies here
-            (unit box, stretch and bend per edge) factor 1 hardly moves them (at most a quarter of
-            the way for 12 landmarks on a 3.6k-face cheburashka), 100 (default) takes them
-            40-95 % of the way there and 93-100 % on a pulled sphere; ``hard_handles`` reaches
-            them exactly.
-        keep_volume: hold the enclosed volume fixed as a hard constraint (a KKT step in every
-            Gauss-Newton iteration); for closed meshes and meshes with small holes (at most 1 %
-            of the edges on a boundary), ignored for open surfaces.
-        landmark_spread: soft landmarks pull the vertices within this many mean edge lengths of
-            the landmark along with it (weight falling off as ``(1 - (d / r)^2)^2``), so that a
-            strong single-vertex pull does not raise a spike (the thesis' "spike effects" and
-            its neighbour-averaging fix); 0 gives the plain single-vertex term of (4.64).
-        landmark_radius: ... but at least this far (unit-box units; 0.045 = 1.5 mean edges of
-            a 3.5k-face cheburashka).  A radius in edges alone shrinks with the template's
-            resolution and the same landmarks pull ever smaller patches: cheburashka remeshed
-            to 9.8k faces, IDW, ended 0.114 (unit box) short of its landmarks and pressed
-            faces onto the area floor; with the radius 0.058 short (3.5k faces: 0.036).
-        hard_handles: keep the handles exactly on their (per-step) targets instead of the soft
-            landmark term (modelling benchmarks; the thesis uses soft landmarks).
-        stiffness: ``global`` (lambda, mu everywhere), ``idw`` (4.58) or ``gauss`` (4.59).
-        propagation: ``global`` (Shepard, 4.57) or ``radial`` (Algorithm 1).
-        distance: ``geodesic`` (heat method) or ``euclidean``.
-        stiffness_version: 1 (4.51) or 2 (4.56).
-        material: Ludwik constants (E, sigma0, alpha, m), a preset name (``"thesis"``,
-            ``"plasticine"``) or a dict of the four; see :mod:`estopmotion.stiffness`.
-        k_min, k_max: landmark stiffness range (thesis 1 and 100).
-        weight_exponent: q of the IDW / Gauss weights (thesis 2).
-        gauss_scale: the Gaussian's length in unit-box units.  The thesis writes (4.59) without
-            one, i.e. 1 unit-box side, over which exp(-d^2) is nearly flat and "local" Gauss
-            stiffness is almost global (its Tables 4.5/4.6 are close to the global ones); 0.2
-            by default.
-        collapse, collapse_floor: a one-sided face-area term, weight ``collapse x max
-            stiffness``, that pushes back every face shrinking below ``collapse_floor`` of its
-            rest area (squared in the shortfall, see ``thinshell``; 0 turns it off).  Not in
-            the thesis: its stretch term acts on edge lengths only, and a triangle whose three
-            edges change by 20 % can still collapse (the survey cylinder, 9.6k faces, bent past
-            85 deg: 2-16 faces below 1 % of their area, and Levenberg-Marquardt stuck at 30
-            iterations per step next to them; with the floor none fall below 20 % and the
-            final energy is ~40 % lower).  Discrete shells (Grinspun et al. 2003) have a
-            two-sided area term for the same reason; the one-sided floor leaves every pose
-            that keeps its faces above the floor unchanged.
-        coarse_faces: opt-in speed-up for big templates with soft landmarks (not in the
-            thesis; the idea of ``NricpOptions.coarse_faces``): above twice this many faces the
-            clay steps run on a copy decimated to ``coarse_faces`` and each step's pose is
-            carried back by the copy's displacement field, the volume restored.  Off by
-            default because the thin-shell energy is not resolution-independent (a sum over
-            edges and hinges): cheburashka 9814 faces, 4000-face copy: IDW 26.4 -> 6.1 s with
-            about the same result (Hausdorff 0.154 / 0.155, corr. err 0.044 / 0.046), but
-            global stiffness 9.7 -> 6.2 s ends further from the target (0.113 -> 0.165, 0.035 ->
-            0.053; after NRICP 0.0167 / 0.0129 -> 0.0189 / 0.0152).  None: always full.
-        max_iterations, tolerance: Levenberg-Marquardt limits per step.  The relative energy
-            decrease tolerance is 1e-4: against 1e-5, the same Hausdorff and correspondence
-            error to within 0.003 / 0.002 on the bench/deform.py pairs (cheburashka, pcow;
-            global, IDW, Gauss) with 15-40 % fewer iterations.
+        steps: the landmark displacements are split over this many steps; 5 (thesis).
+        stretch: global stretch stiffness lambda (4.61); 10 (thesis).  With local stiffness
+            the per-edge map (values in ``[local.k_min, local.k_max]``) replaces it.
+        bend: global bending stiffness mu (4.62); 10 (thesis); replaced likewise.
+        volume: volume weight nu (4.63); 1000 (thesis).
+        volume_mode: volume term of (4.63): "faces" (per-face tetrahedra about the rest
+            centroid), "global" (the whole mesh, Fröhlich & Botsch), "both" (recommended: keeps
+            the enclosed volume within 1 %) or "none".
+        landmark_factor: landmark weight of (4.64) = this x the largest stiffness; 100 (the
+            thesis' 1 hardly moves the landmarks, [B]).
+        hard_handles: keep the handles exactly on their per-step targets instead of the soft
+            term (4.64); False (the thesis' soft landmarks; True for modelling benchmarks).
+        landmark_spread: a soft landmark also pulls the vertices within this many mean edge
+            lengths, weight ``(1 - (d / r)^2)^2`` (against the thesis' "spike effects"); 1.5;
+            0: the single-vertex term of (4.64).
+        landmark_radius: ... but within at least this radius (unit box); 0.045 ([B]).
+        keep_volume: the enclosed volume as a hard constraint (a KKT step per Gauss-Newton
+            iteration); True; only acts on closed meshes or holes on at most 1 % of the edges.
+        stiffness: "global" (lambda, mu everywhere), or local stiffness with "idw" (4.58) or
+            "gauss" (4.59) weights (it sets ``local.weights``); "global".
+        local: how local stiffness is made: a :class:`estopmotion.stiffness.StiffnessOptions`
+            (propagation, distances, version, material, ``k_min``/``k_max``, exponent, Gauss
+            scale; its defaults are the recommended values) or a dict of its fields (TOML
+            ``[deform.local]``).
+        collapse: weight of the one-sided face-area floor (not in the thesis), x the largest
+            stiffness; 40; 0 turns it off ([B]).
+        collapse_floor: ... active on faces below this fraction of their rest area; 0.25.
+        coarse_faces: above twice this many faces (soft landmarks only) the steps run on a
+            copy decimated to this many; None (off: the energy is not resolution independent,
+            [B]).
+        max_iterations: Levenberg-Marquardt iterations per step; 30.
+        tolerance: Levenberg-Marquardt stops below this relative energy decrease; 1e-4 ([B]).
+        propagation, distance, stiffness_version, material, k_min, k_max, weight_exponent,
+            gauss_scale: the old flat spelling (kept for one release) of ``local.propagation``,
+            ``.distance``, ``.version``, ``.material``, ``.k_min``, ``.k_max``, ``.q`` and
+            ``.gauss_scale`` (:data:`OLD_SPELLING`).  None: not given.  A given one overrides
+            the field of ``local`` and reads back as given (``material`` as a
+            :class:`~estopmotion.stiffness.Material`); read ``local`` instead.
     """
 
+    # Design: every local-stiffness concept is declared once, in StiffnessOptions (name,
+    # default, validation, docs), and DeformOptions holds one as ``local``.  The old flat
+    # keys stay dataclass fields because character.toml tables are passed as keyword
+    # arguments and checked against dataclasses.fields (project.build_options); defaulting
+    # to None (= not given) they carry no second default, and __post_init__ folds them into
+    # ``local``.  They are not rewritten afterwards, so dataclasses.replace(o, local=...)
+    # keeps working for options built the new way.
     steps: int = 5
     stretch: float = 10.0
     bend: float = 10.0
@@ -107,31 +101,26 @@ class DeformOptions:
     landmark_radius: float = 0.045
     keep_volume: bool = True
     stiffness: str = "global"
-    propagation: str = "global"
-    distance: str = "geodesic"
-    stiffness_version: int = 2
-    material: Material = THESIS
-    k_min: float = 1.0
-    k_max: float = 100.0
-    weight_exponent: float = 2.0
-    gauss_scale: float = 0.2
+    local: StiffnessOptions = field(default_factory=StiffnessOptions)
     collapse: float = 40.0
     collapse_floor: float = 0.25
     coarse_faces: int | None = None
     max_iterations: int = 30
     tolerance: float = 1e-4
+    # old spelling of local.* (one release; see OLD_SPELLING)
+    propagation: str | None = None
+    distance: str | None = None
+    stiffness_version: int | None = None
+    material: Material | str | dict | None = None
+    k_min: float | None = None
+    k_max: float | None = None
+    weight_exponent: float | None = None
+    gauss_scale: float | None = None
 
     def __post_init__(self):
-        # a preset name ("thesis", "plasticine") or a table of constants (character.toml)
-        if isinstance(self.material, str):
-            object.__setattr__(self, "material", material_preset(self.material))
-        elif isinstance(self.material, dict):
-            try:
-                object.__setattr__(self, "material", Material(**self.material))
-            except TypeError:
-                raise OptionError(f"material needs the constants E, sigma0, alpha, m, got {sorted(self.material)}") from None
-        elif not isinstance(self.material, Material):
-            raise OptionError(f"material must be a preset name or Material, got {self.material!r}")
+        object.__setattr__(self, "local", self._resolve_local())
+        if self.material is not None:  # reads back as a Material, as before
+            object.__setattr__(self, "material", self.local.material)
         if not (isinstance(self.steps, (int, np.integer)) and self.steps >= 1):
             raise OptionError(f"steps must be a positive integer, got {self.steps!r}")
         if not (np.isfinite(self.collapse_floor) and 0 < self.collapse_floor < 1):
@@ -145,24 +134,39 @@ class DeformOptions:
             raise OptionError(f"stretch must be positive, got {self.stretch!r}")
         if self.volume_mode not in VOLUME_MODES:
             raise OptionError(f"unknown volume mode {self.volume_mode!r} (use one of {', '.join(VOLUME_MODES)})")
-        if self.stiffness not in STIFFNESS_MODES:
-            raise OptionError(f"unknown stiffness {self.stiffness!r} (use one of {', '.join(STIFFNESS_MODES)})")
         if self.coarse_faces is not None and not (isinstance(self.coarse_faces, (int, np.integer))
                                                   and self.coarse_faces >= 100):
             raise OptionError(f"coarse_faces must be an integer of at least 100 (or None), got {self.coarse_faces!r}")
         if not (isinstance(self.max_iterations, (int, np.integer)) and self.max_iterations >= 1):
             raise OptionError(f"max_iterations must be a positive integer, got {self.max_iterations!r}")
-        self.stiffness_options()  # validates the rest
+
+    def _resolve_local(self) -> StiffnessOptions:
+        """``local`` (a StiffnessOptions or a dict of its fields) with the old flat keys given
+        and ``weights`` from ``stiffness`` applied; validated by StiffnessOptions."""
+        if self.stiffness not in STIFFNESS_MODES:
+            raise OptionError(f"unknown stiffness {self.stiffness!r} (use one of {', '.join(STIFFNESS_MODES)})")
+        local = self.local
+        if isinstance(local, dict):
+            names = {f.name for f in dataclasses.fields(StiffnessOptions)}
+            unknown = sorted(set(local) - names)
+            if unknown:
+                raise OptionError(f"unknown local stiffness option(s) {', '.join(unknown)} (use {', '.join(sorted(names))})")
+            local = StiffnessOptions(**local)
+        elif not isinstance(local, StiffnessOptions):
+            raise OptionError(f"local must be StiffnessOptions or a dict of its fields, got {local!r}")
+        changes = {new: getattr(self, old) for old, new in OLD_SPELLING.items() if getattr(self, old) is not None}
+        if self.stiffness != "global":
+            changes["weights"] = self.stiffness
+        return dataclasses.replace(local, **changes) if changes else local
 
     def stiffness_options(self) -> StiffnessOptions:
-        return StiffnessOptions(weights="gauss" if self.stiffness == "gauss" else "idw", propagation=self.propagation,
-                                distance=self.distance, version=self.stiffness_version, material=self.material,
-                                k_min=self.k_min, k_max=self.k_max, q=self.weight_exponent,
-                                gauss_scale=self.gauss_scale)
+        """``local`` (the accessor from before ``local`` existed)."""
+        return self.local
 
     @property
     def max_stiffness(self) -> float:
-        return max(self.stretch, self.bend) if self.stiffness == "global" else self.k_max
+        """The largest stiffness: ``max(stretch, bend)`` (global) or ``local.k_max``."""
+        return max(self.stretch, self.bend) if self.stiffness == "global" else self.local.k_max
 
 
 @dataclass(frozen=True)
@@ -453,7 +457,7 @@ def deform(
         V_capped0 = model.V + _cap_volume(X0, loops, model.origin)
     K = int(options.steps)
     goals = _step_goals(X0, F, h, T)
-    sopt = options.stiffness_options() if options.stiffness != "global" else None
+    sopt = options.local if options.stiffness != "global" else None
     gamma = options.landmark_factor * options.max_stiffness
     radius = options.landmark_spread * float(model.L.mean())
     if radius > 0:
