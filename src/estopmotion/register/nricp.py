@@ -16,14 +16,19 @@ with ``S = diag(k_e)`` the per-edge local stiffness (thesis "Enhancement 2", ``k
 of the two vertices' stiffness; all ones for the global-stiffness algorithm).  The matrix has
 one fixed sparsity pattern (4x4 blocks on the source's vertex adjacency), assembled once; per
 iteration only its values change (``alpha``, ``beta``, ``W``), by vectorised writes into the
-pattern's data array.  Solves go through :class:`.solve.ReusedFactorSolver`.
+pattern's data array.  Solves go through :class:`estopmotion.sparse.ReusedFactorSolver`.
+
+One function per term returns its normal-equation blocks, right-hand side and energy
+(:class:`_Term`): :func:`_data_term` (5.2), :func:`_stiffness_term` (5.3), :func:`_landmark_term`
+(5.4), :func:`_proximal_term` and :func:`_reverse_term` (neither in Amberg/the thesis).
 
 Stiffness term (``NricpOptions.smoothness``): by default not Amberg's entry-wise
 ``|G (X_i - X_j)|^2`` but the embedded-deformation regulariser of Sumner, Schmid & Pauly 2007,
 ``|[v_j, 1] (X_i - X_j)|^2 + |[v_i, 1] (X_i - X_j)|^2`` per edge (plus a small fraction
 ``affine_mix`` of Amberg's term): it couples neighbouring 4x4 blocks, still one fixed pattern
 (``M^T S^2 M (x) G^2`` above becomes a constant block matrix), and halves the ground-truth error
-on the benchmark's articulated pairs (see the option's docstring for the numbers).
+on the benchmark's articulated pairs (docs/benchmarks.md, "NricpOptions: measurements behind
+the defaults").
 
 Correspondences are the closest points on the target *surface* (libigl AABB built once), not
 only target vertices.  A pair is rejected (``w_i = 0``) when the normals disagree by more than
@@ -67,94 +72,54 @@ PCG_REDUCTION = 0.5  # relative residual reduction per inner PCG solve (see nric
 
 @dataclass(frozen=True)
 class NricpOptions:
-    """Every knob of the registration, in one place (distances in the target's unit box).
+    """Every knob of the registration, in one place.
+
+    Distances are in the target's unit box (longest bounding-box side 1); weights are
+    dimensionless.  Measurements behind the defaults: ``docs/benchmarks.md``, section
+    "NricpOptions: measurements behind the defaults" ([B] below).
 
     Attributes:
-        stiffness: decreasing stiffness schedule ``alpha`` (one outer step each, thesis
-            Algorithm 2).  Values are for the unit box and unit edge weights.  Default: 50 ->
-            0.4 in 6 steps of ~2.5x (was 8 halvings): with the embedded smoothness the coarser
-            schedule cost ~0.05-0.1 % GT error for ~35 % less time (horse 3.5k 1.13 -> 1.17 %,
-            1.12 -> 0.66 s; pcow 1.12 -> 1.18 %; TOSCA cat 2.22 -> 2.31 %).
-        gamma: weight of the translation part in ``G = diag(1, 1, 1, gamma)`` (5.3).
-        edge_weighting: "inverse_length" (default): edge e of M weighs ``H_REF / length_e``
-            (unit box), so the stiffness term approximates the integral of |grad X|^2 and scales
-            with the vertex count like the data term: one schedule then behaves the same from
-            1k to 100k faces and on irregular scans (trimesh weighs by 1 / length too).  With
-            "uniform" (Amberg's and the thesis' literal M) a finer mesh is effectively stiffer
-            (by the square of the resolution ratio); on the benchmark's decimated horse the
-            uniform weighting gave 2.2 % ground-truth error against 1.6 %.
-        landmark_weight: ``beta`` per outer step: a float ``f`` gives ``beta = f * alpha``
-            (landmarks outweigh the stiffness early, thesis ``beta > alpha``, and fade as it
-            decreases); a tuple gives ``beta`` per step explicitly.
-        final_landmark_weight: floor for ``beta``: ``beta = max(beta, final_landmark_weight)``.
-            0 is the thesis (landmarks off once the match is close); a large value (e.g. 100)
-            pins the landmarks onto their targets.
-        normal_threshold_deg: reject a correspondence when the source and target normals
-            differ by more than this (thesis: 90).
-        reject_boundary: reject correspondences that land on the target's open boundary.
+        stiffness: decreasing stiffness schedule ``alpha`` of (5.3)/(5.5), one outer step each
+            (thesis Algorithm 2), for the unit box and ``H_REF`` edge weights; 50, 20, 8, 3,
+            1.2, 0.4 ([B]).
+        gamma: weight of the translation part in ``G = diag(1, 1, 1, gamma)`` (5.3); 1.
+        edge_weighting: edge weights ``S`` of (5.5): "inverse_length" (recommended: ``H_REF /
+            length``, so the stiffness term approximates the integral of ``|grad X|^2`` and one
+            schedule fits 1k-100k faces, [B]) or "uniform" (Amberg's and the thesis' ``M``).
+        landmark_weight: ``beta`` of (5.4) per outer step: a float ``f`` gives ``beta = f *
+            alpha`` (thesis ``beta > alpha``), a tuple one ``beta`` per step; 20.
+        final_landmark_weight: floor of ``beta``; 5 (landmarks end within 1e-3); 0 is the
+            thesis (landmarks off once close), ~100 pins them.
+        normal_threshold_deg: reject a correspondence whose normals differ by more than this
+            (degrees); 90 (thesis).
+        reject_boundary: reject correspondences on the target's open boundary (Amberg et al.);
+            True.
         reject_crossing: reject a correspondence whose segment crosses the current template
-            (slower: one ray cast per vertex and iteration).
+            (one ray cast per vertex and iteration); False.
         max_distance: reject correspondences farther than this (unit box); None: no limit.
-        max_inner: cap on inner iterations per stiffness level.  3 (was 5 with Amberg's
-            smoothness): with the embedded smoothness most levels run to the cap, and 5 -> 3
-            cost little accuracy for ~30 % less time (GT error horse 3.5k 1.08 -> 1.13 %, pcow
-            1.02 -> 1.12 %, TOSCA cat 2.05 -> 2.22 %; 4: 1.10 / 1.07 / 2.12 %).
-        tol: inner-loop stop: RMS change of the per-vertex 4x3 transforms.
-        landmark_only_steps: how many of the first stiffness levels use the landmarks alone
-            (no closest points): the template first bends, as stiff as that level says,
-            towards the landmarks, so that closest points start from the right parts (the
-            idea of thesis Algorithm 3, "deform towards the landmarks first", done with the
-            NRICP stiffness itself).  0 is Amberg's algorithm.
-        rigid_icp: refine the landmark Procrustes alignment by similarity ICP first.
-        prebend: if set, a stiffness ``alpha``: before the schedule, the template is bent
-            towards the landmarks alone (one NRICP solve with no closest points at this
-            stiffness and the first level's landmark weight), and the schedule starts from that
-            pose (as ``V_init`` would).  A cheap stand-in for thesis Algorithm 3's clay step.
-        reverse_weight: weight of an extra target -> template data term (each target vertex
-            pulls its closest point on the current template; not in Amberg/the thesis): target
-            parts no template vertex finds (a limb left behind) then pull the template; active
-            from stiffness ``REVERSE_MAX_STIFFNESS`` down.  0: off (Amberg's algorithm).  The
-            default 1 cut the benchmark's Hausdorff 2-4x (TOSCA cat 0.23 -> 0.06, pcow 0.094 ->
-            0.036, horse 0.063 -> 0.033, Hellidropter 0.092 -> 0.040) and the ground-truth error
-            (TOSCA horse 1.83 -> 1.42 %, pcow 2.90 -> 2.43 %, horse 1.69 -> 1.57 %) for ~40 %
-            more time (one more closest-point query per iteration).
-        smoothness: form of the stiffness term.  "amberg": Amberg's / the thesis' (5.3)
-            ``sum_e |G (X_i - X_j)|^2``, which compares the two 4x3 affines entry by entry; a
-            vertex's affine is then tied to how its neighbourhood actually moves only through
-            the one data row ``[v_i, 1] X_i``, so a limb can bend onto the wrong limb with
-            smoothly varying, arbitrarily sheared affines at little cost.  "embedded" (default,
-            not in Amberg/the thesis): the regulariser of Sumner, Schmid & Pauly 2007
-            ("Embedded deformation", E_reg) ``sum_e |[v_j, 1] (X_i - X_j)|^2 +
-            |[v_i, 1] (X_i - X_j)|^2``: vertex i's affine must carry its neighbour j where j's own
-            affine puts it, so ``A_i`` is the local deformation gradient and the term measures
-            how far the deformation departs from locally affine (position differences, in
-            scene units, rather than raw matrix entries).  Same 4x4 blocks between neighbours
-            as any node-graph term: the pattern gets full neighbour blocks (~1.3x the
-            factorisation cost).  Measured (benchmark, GT error % diag, max_inner 5,
-            "amberg" -> "embedded"): TOSCA cat 5.19 -> 2.05, centaur 2.92 -> 1.4, pcow 3.5k 2.43
-            -> 1.02, TOSCA horse 1.42 -> 1.2, horse 3.5k 1.57 -> 1.08, at about the same time
-            (more inner iterations, see ``affine_mix``).  Tried and dropped: an ARAP-style term
-            ``|A_i - R_i|^2`` towards the nearest rotation (batched SVD per iteration,
-            local/global): with Amberg smoothness cat 5.19 -> 4.6; on top of "embedded" it made
-            every case worse (cat 2.54 -> 2.8-3.4 for weights 0.03-1, constant or fading with
-            alpha) except centaur.
-        affine_mix: with "embedded", this fraction of Amberg's term is kept (the rest is the
-            embedded term): on a flat neighbourhood the embedded term does not see the
-            normal column of ``A_i``, which then drifts and keeps the inner loop from
-            converging (pure embedded: 5 iterations on every level, horse 3.5k 1.6 s instead
-            of 1.0 s).  Measured 1e-2 / 3e-3 / 1e-3 / 3e-4 / 1e-4: cat 3.07 / 2.52 / 2.12 /
-            2.05 / 2.08 %, pcow 1.44 / 1.20 / 1.09 / 1.02 / 0.97 %; 3e-4 kept (iterations
-            31 -> 37 from 1e-2 to 1e-4).
-        coarse_faces: speed-up for big templates (not in Amberg/the thesis): when the template
-            has more than twice this many faces, the whole schedule first runs on a copy
-            decimated to ``coarse_faces`` faces; its displacement field is carried to the full
-            template (barycentric interpolation) and only the last ``fine_steps`` stiffness
-            levels run at full resolution, starting from there.  The stiff levels only move
-            the template smoothly, which a coarse copy represents well; the inverse-length
-            edge weights keep the stiffness' meaning across resolutions.  None: always full.
-        fine_steps: stiffness levels re-run on the full template after the coarse pass.
-        solver: sparse backend ("cholmod", "cholespy", "splu"); None picks the fastest one
-            installed (see :mod:`estopmotion.register.solve`).
+        max_inner: inner iterations per stiffness level at most; 3 ([B]).
+        tol: inner-loop stop: RMS change of the per-vertex 4x3 transforms; 1e-3.
+        landmark_only_steps: the first this many levels use the landmarks alone, no closest
+            points (the idea of thesis Algorithm 3 with the NRICP stiffness); 0 (Amberg).
+        rigid_icp: refine the landmark Procrustes alignment by similarity ICP first; False.
+        prebend: a stiffness ``alpha``: before the schedule, one landmarks-only solve at it
+            bends the template towards the landmarks (a cheap stand-in for Algorithm 3's clay
+            step); None: off.
+        reverse_weight: weight of the reverse target -> template data term (not in Amberg/the
+            thesis; :func:`_reverse_term`), active from stiffness ``REVERSE_MAX_STIFFNESS`` down;
+            1 (Hausdorff 2-4x lower for ~40 % more time, [B]); 0: Amberg's algorithm.
+        smoothness: form of the stiffness term (5.3): "embedded" (recommended; Sumner, Schmid &
+            Pauly 2007, ``sum_e |[v_j, 1](X_i - X_j)|^2 + |[v_i, 1](X_i - X_j)|^2``: each
+            affine is the local deformation gradient; ~half the ground-truth error on
+            articulated pairs, [B]) or "amberg" (``sum_e |G (X_i - X_j)|^2``, entry by entry).
+        affine_mix: with "embedded", this fraction of Amberg's term is kept so that the
+            affine's normal column stays determined on flat neighbourhoods; 3e-4 ([B]).
+        coarse_faces: templates with more than twice this many faces run the schedule on a
+            copy decimated to this many, then the last ``fine_steps`` levels at full
+            resolution (not in Amberg/the thesis); 8000; None: always full.
+        fine_steps: stiffness levels re-run on the full template after the coarse pass; 2.
+        solver: sparse backend ("cholmod", "cholespy", "splu"); None: the fastest installed
+            (:mod:`estopmotion.register.solve`).
     """
 
     stiffness: tuple[float, ...] = (50.0, 20.0, 8.0, 3.0, 1.2, 0.4)
@@ -519,7 +484,10 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
 
     ``src_idx`` (k,) source vertex ids, ``tgt_points`` (k, 3) their target positions.
     ``vertex_stiffness`` (n,) scales ``alpha`` locally (edge weight = mean of its vertices).
-    Returns an :class:`NricpTrace` (unit box).
+    Returns an :class:`NricpTrace` (unit box); its ``energies`` hold, per inner iteration, the
+    energy of the new transforms for that iteration's correspondences summed over *every* term
+    (stiffness, data, landmarks, reverse, proximal; until issue 11 the reverse and proximal
+    terms were left out, so the values are now slightly higher, the poses unchanged).
     """
     options.validate()
     V0 = np.ascontiguousarray(V0, dtype=np.float64)
