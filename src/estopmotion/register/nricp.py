@@ -551,9 +551,10 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
             rev = None
             if options.reverse_weight > 0 and alpha <= REVERSE_MAX_STIFFNESS:
                 rev = _reverse_term(pat, P, F, Dh, target, options.reverse_weight, cos_t)
+            # summed in the order of the inline code this replaced (bit-identical poses)
             data = base.copy()
             _add_matrix(data, dat)
-            B = dat.rhs
+            B = dat.rhs.copy()
             if lmk is not None:
                 _add_rhs(B, lmk)
             B = B + prox.rhs
