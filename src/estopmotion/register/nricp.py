@@ -16,14 +16,19 @@ with ``S = diag(k_e)`` the per-edge local stiffness (thesis "Enhancement 2", ``k
 of the two vertices' stiffness; all ones for the global-stiffness algorithm).  The matrix has
 one fixed sparsity pattern (4x4 blocks on the source's vertex adjacency), assembled once; per
 iteration only its values change (``alpha``, ``beta``, ``W``), by vectorised writes into the
-pattern's data array.  Solves go through :class:`.solve.ReusedFactorSolver`.
+pattern's data array.  Solves go through :class:`estopmotion.sparse.ReusedFactorSolver`.
+
+One function per term returns its normal-equation blocks, right-hand side and energy
+(:class:`_Term`): :func:`_data_term` (5.2), :func:`_stiffness_term` (5.3), :func:`_landmark_term`
+(5.4), :func:`_proximal_term` and :func:`_reverse_term` (neither in Amberg/the thesis).
 
 Stiffness term (``NricpOptions.smoothness``): by default not Amberg's entry-wise
 ``|G (X_i - X_j)|^2`` but the embedded-deformation regulariser of Sumner, Schmid & Pauly 2007,
 ``|[v_j, 1] (X_i - X_j)|^2 + |[v_i, 1] (X_i - X_j)|^2`` per edge (plus a small fraction
 ``affine_mix`` of Amberg's term): it couples neighbouring 4x4 blocks, still one fixed pattern
 (``M^T S^2 M (x) G^2`` above becomes a constant block matrix), and halves the ground-truth error
-on the benchmark's articulated pairs (see the option's docstring for the numbers).
+on the benchmark's articulated pairs (docs/benchmarks.md, "NricpOptions: measurements behind
+the defaults").
 
 Correspondences are the closest points on the target *surface* (libigl AABB built once), not
 only target vertices.  A pair is rejected (``w_i = 0``) when the normals disagree by more than
@@ -40,6 +45,7 @@ mapping from and to scan units.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -66,94 +72,54 @@ PCG_REDUCTION = 0.5  # relative residual reduction per inner PCG solve (see nric
 
 @dataclass(frozen=True)
 class NricpOptions:
-    """Every knob of the registration, in one place (distances in the target's unit box).
+    """Every knob of the registration, in one place.
+
+    Distances are in the target's unit box (longest bounding-box side 1); weights are
+    dimensionless.  Measurements behind the defaults: ``docs/benchmarks.md``, section
+    "NricpOptions: measurements behind the defaults" ([B] below).
 
     Attributes:
-        stiffness: decreasing stiffness schedule ``alpha`` (one outer step each, thesis
-            Algorithm 2).  Values are for the unit box and unit edge weights.  Default: 50 ->
-            0.4 in 6 steps of ~2.5x (was 8 halvings): with the embedded smoothness the coarser
-            schedule cost ~0.05-0.1 % GT error for ~35 % less time (horse 3.5k 1.13 -> 1.17 %,
-            1.12 -> 0.66 s; pcow 1.12 -> 1.18 %; TOSCA cat 2.22 -> 2.31 %).
-        gamma: weight of the translation part in ``G = diag(1, 1, 1, gamma)`` (5.3).
-        edge_weighting: "inverse_length" (default): edge e of M weighs ``H_REF / length_e``
-            (unit box), so the stiffness term approximates the integral of |grad X|^2 and scales
-            with the vertex count like the data term: one schedule then behaves the same from
-            1k to 100k faces and on irregular scans (trimesh weighs by 1 / length too).  With
-            "uniform" (Amberg's and the thesis' literal M) a finer mesh is effectively stiffer
-            (by the square of the resolution ratio); on the benchmark's decimated horse the
-            uniform weighting gave 2.2 % ground-truth error against 1.6 %.
-        landmark_weight: ``beta`` per outer step: a float ``f`` gives ``beta = f * alpha``
-            (landmarks outweigh the stiffness early, thesis ``beta > alpha``, and fade as it
-            decreases); a tuple gives ``beta`` per step explicitly.
-        final_landmark_weight: floor for ``beta``: ``beta = max(beta, final_landmark_weight)``.
-            0 is the thesis (landmarks off once the match is close); a large value (e.g. 100)
-            pins the landmarks onto their targets.
-        normal_threshold_deg: reject a correspondence when the source and target normals
-            differ by more than this (thesis: 90).
-        reject_boundary: reject correspondences that land on the target's open boundary.
+        stiffness: decreasing stiffness schedule ``alpha`` of (5.3)/(5.5), one outer step each
+            (thesis Algorithm 2), for the unit box and ``H_REF`` edge weights; 50, 20, 8, 3,
+            1.2, 0.4 ([B]).
+        gamma: weight of the translation part in ``G = diag(1, 1, 1, gamma)`` (5.3); 1.
+        edge_weighting: edge weights ``S`` of (5.5): "inverse_length" (recommended: ``H_REF /
+            length``, so the stiffness term approximates the integral of ``|grad X|^2`` and one
+            schedule fits 1k-100k faces, [B]) or "uniform" (Amberg's and the thesis' ``M``).
+        landmark_weight: ``beta`` of (5.4) per outer step: a float ``f`` gives ``beta = f *
+            alpha`` (thesis ``beta > alpha``), a tuple one ``beta`` per step; 20.
+        final_landmark_weight: floor of ``beta``; 5 (landmarks end within 1e-3); 0 is the
+            thesis (landmarks off once close), ~100 pins them.
+        normal_threshold_deg: reject a correspondence whose normals differ by more than this
+            (degrees); 90 (thesis).
+        reject_boundary: reject correspondences on the target's open boundary (Amberg et al.);
+            True.
         reject_crossing: reject a correspondence whose segment crosses the current template
-            (slower: one ray cast per vertex and iteration).
+            (one ray cast per vertex and iteration); False.
         max_distance: reject correspondences farther than this (unit box); None: no limit.
-        max_inner: cap on inner iterations per stiffness level.  3 (was 5 with Amberg's
-            smoothness): with the embedded smoothness most levels run to the cap, and 5 -> 3
-            cost little accuracy for ~30 % less time (GT error horse 3.5k 1.08 -> 1.13 %, pcow
-            1.02 -> 1.12 %, TOSCA cat 2.05 -> 2.22 %; 4: 1.10 / 1.07 / 2.12 %).
-        tol: inner-loop stop: RMS change of the per-vertex 4x3 transforms.
-        landmark_only_steps: how many of the first stiffness levels use the landmarks alone
-            (no closest points): the template first bends, as stiff as that level says,
-            towards the landmarks, so that closest points start from the right parts (the
-            idea of thesis Algorithm 3, "deform towards the landmarks first", done with the
-            NRICP stiffness itself).  0 is Amberg's algorithm.
-        rigid_icp: refine the landmark Procrustes alignment by similarity ICP first.
-        prebend: if set, a stiffness ``alpha``: before the schedule, the template is bent
-            towards the landmarks alone (one NRICP solve with no closest points at this
-            stiffness and the first level's landmark weight), and the schedule starts from that
-            pose (as ``V_init`` would).  A cheap stand-in for thesis Algorithm 3's clay step.
-        reverse_weight: weight of an extra target -> template data term (each target vertex
-            pulls its closest point on the current template; not in Amberg/the thesis): target
-            parts no template vertex finds (a limb left behind) then pull the template; active
-            from stiffness ``REVERSE_MAX_STIFFNESS`` down.  0: off (Amberg's algorithm).  The
-            default 1 cut the benchmark's Hausdorff 2-4x (TOSCA cat 0.23 -> 0.06, pcow 0.094 ->
-            0.036, horse 0.063 -> 0.033, Hellidropter 0.092 -> 0.040) and the ground-truth error
-            (TOSCA horse 1.83 -> 1.42 %, pcow 2.90 -> 2.43 %, horse 1.69 -> 1.57 %) for ~40 %
-            more time (one more closest-point query per iteration).
-        smoothness: form of the stiffness term.  "amberg": Amberg's / the thesis' (5.3)
-            ``sum_e |G (X_i - X_j)|^2``, which compares the two 4x3 affines entry by entry; a
-            vertex's affine is then tied to how its neighbourhood actually moves only through
-            the one data row ``[v_i, 1] X_i``, so a limb can bend onto the wrong limb with
-            smoothly varying, arbitrarily sheared affines at little cost.  "embedded" (default,
-            not in Amberg/the thesis): the regulariser of Sumner, Schmid & Pauly 2007
-            ("Embedded deformation", E_reg) ``sum_e |[v_j, 1] (X_i - X_j)|^2 +
-            |[v_i, 1] (X_i - X_j)|^2``: vertex i's affine must carry its neighbour j where j's own
-            affine puts it, so ``A_i`` is the local deformation gradient and the term measures
-            how far the deformation departs from locally affine (position differences, in
-            scene units, rather than raw matrix entries).  Same 4x4 blocks between neighbours
-            as any node-graph term: the pattern gets full neighbour blocks (~1.3x the
-            factorisation cost).  Measured (benchmark, GT error % diag, max_inner 5,
-            "amberg" -> "embedded"): TOSCA cat 5.19 -> 2.05, centaur 2.92 -> 1.4, pcow 3.5k 2.43
-            -> 1.02, TOSCA horse 1.42 -> 1.2, horse 3.5k 1.57 -> 1.08, at about the same time
-            (more inner iterations, see ``affine_mix``).  Tried and dropped: an ARAP-style term
-            ``|A_i - R_i|^2`` towards the nearest rotation (batched SVD per iteration,
-            local/global): with Amberg smoothness cat 5.19 -> 4.6; on top of "embedded" it made
-            every case worse (cat 2.54 -> 2.8-3.4 for weights 0.03-1, constant or fading with
-            alpha) except centaur.
-        affine_mix: with "embedded", this fraction of Amberg's term is kept (the rest is the
-            embedded term): on a flat neighbourhood the embedded term does not see the
-            normal column of ``A_i``, which then drifts and keeps the inner loop from
-            converging (pure embedded: 5 iterations on every level, horse 3.5k 1.6 s instead
-            of 1.0 s).  Measured 1e-2 / 3e-3 / 1e-3 / 3e-4 / 1e-4: cat 3.07 / 2.52 / 2.12 /
-            2.05 / 2.08 %, pcow 1.44 / 1.20 / 1.09 / 1.02 / 0.97 %; 3e-4 kept (iterations
-            31 -> 37 from 1e-2 to 1e-4).
-        coarse_faces: speed-up for big templates (not in Amberg/the thesis): when the template
-            has more than twice this many faces, the whole schedule first runs on a copy
-            decimated to ``coarse_faces`` faces; its displacement field is carried to the full
-            template (barycentric interpolation) and only the last ``fine_steps`` stiffness
-            levels run at full resolution, starting from there.  The stiff levels only move
-            the template smoothly, which a coarse copy represents well; the inverse-length
-            edge weights keep the stiffness' meaning across resolutions.  None: always full.
-        fine_steps: stiffness levels re-run on the full template after the coarse pass.
-        solver: sparse backend ("cholmod", "cholespy", "splu"); None picks the fastest one
-            installed (see :mod:`estopmotion.register.solve`).
+        max_inner: inner iterations per stiffness level at most; 3 ([B]).
+        tol: inner-loop stop: RMS change of the per-vertex 4x3 transforms; 1e-3.
+        landmark_only_steps: the first this many levels use the landmarks alone, no closest
+            points (the idea of thesis Algorithm 3 with the NRICP stiffness); 0 (Amberg).
+        rigid_icp: refine the landmark Procrustes alignment by similarity ICP first; False.
+        prebend: a stiffness ``alpha``: before the schedule, one landmarks-only solve at it
+            bends the template towards the landmarks (a cheap stand-in for Algorithm 3's clay
+            step); None: off.
+        reverse_weight: weight of the reverse target -> template data term (not in Amberg/the
+            thesis; :func:`_reverse_term`), active from stiffness ``REVERSE_MAX_STIFFNESS`` down;
+            1 (Hausdorff 2-4x lower for ~40 % more time, [B]); 0: Amberg's algorithm.
+        smoothness: form of the stiffness term (5.3): "embedded" (recommended; Sumner, Schmid &
+            Pauly 2007, ``sum_e |[v_j, 1](X_i - X_j)|^2 + |[v_i, 1](X_i - X_j)|^2``: each
+            affine is the local deformation gradient; ~half the ground-truth error on
+            articulated pairs, [B]) or "amberg" (``sum_e |G (X_i - X_j)|^2``, entry by entry).
+        affine_mix: with "embedded", this fraction of Amberg's term is kept so that the
+            affine's normal column stays determined on flat neighbourhoods; 3e-4 ([B]).
+        coarse_faces: templates with more than twice this many faces run the schedule on a
+            copy decimated to this many, then the last ``fine_steps`` levels at full
+            resolution (not in Amberg/the thesis); 8000; None: always full.
+        fine_steps: stiffness levels re-run on the full template after the coarse pass; 2.
+        solver: sparse backend ("cholmod", "cholespy", "splu"); None: the fastest installed
+            (:mod:`estopmotion.register.solve`).
     """
 
     stiffness: tuple[float, ...] = (50.0, 20.0, 8.0, 3.0, 1.2, 0.4)
@@ -366,16 +332,89 @@ def _crossing(P: np.ndarray, F: np.ndarray, U: np.ndarray, ok: np.ndarray, delta
     return out
 
 
-def _add_reverse_term(data, B, pat, P, F, Dh, target, weight, cos_t) -> None:
-    """Add the reverse data term: every target vertex ``q_j`` pulls its closest template point.
+@dataclass(frozen=True)
+class _Term:
+    """One quadratic term of the NRICP energy in normal-equation form.
 
-    ``c_j = sum_k b_jk p_k`` is ``q_j``'s closest point on the current template ``(P, F)``.  The
-    exact term ``|sum_k b_jk [v_k, 1] X_k - q_j|^2`` couples a face's three vertices (full 4x4
-    blocks between neighbours: ~3x the factorisation cost); we use its convex-combination upper
-    bound (Jensen) ``sum_k b_jk |[v_k, 1] X_k - (p_k + q_j - c_j)|^2``: each corner is pulled by
+    The term ``|A X - b|^2`` adds ``values`` (``A^T A``) to the slots ``slots`` of the pattern's
+    data array (:class:`_Pattern`) and ``rhs`` (``A^T b``, ``(k, 4, 3)``) to the rows ``rows``
+    of the ``(n, 4, 3)`` right-hand side (all rows when ``rows`` is None); ``energy(X, P)`` is
+    its value for transforms ``X`` (``(4 n, 3)``) moving the template to ``P`` (``(n, 3)``).
+    """
+
+    name: str
+    slots: np.ndarray | slice
+    values: np.ndarray | float
+    rows: np.ndarray | None
+    rhs: np.ndarray | None
+    energy: Callable[[np.ndarray, np.ndarray], float]
+
+
+def _stiffness_term(pat: "_Pattern", Lk: sp.csr_matrix, alpha: float) -> _Term:
+    """Stiffness term (thesis 5.3, as implemented: ``NricpOptions.smoothness``), weight ``alpha^2``.
+
+    ``alpha^2 tr(X^T L X)`` with ``L`` the pattern's level-independent stiffness matrix
+    ``pat.L`` (``Lk`` the same as CSR): Amberg's ``(M^T S^2 M) (x) G^2`` of (5.5), or the
+    embedded-deformation form plus ``affine_mix`` of it.  No right-hand side.
+    """
+    def energy(X, P):
+        return alpha * alpha * float(np.einsum("ij,ij->", X, Lk @ X))
+
+    return _Term("stiffness", slice(None), alpha * alpha * pat.L, None, None, energy)
+
+
+def _data_term(pat: "_Pattern", outer: np.ndarray, Dh: np.ndarray, wf: np.ndarray, U: np.ndarray) -> _Term:
+    """Distance term (thesis 5.2, Amberg's ``|W (D X - U)|^2``): ``sum_i w_i |[v_i, 1] X_i - u_i|^2``.
+
+    ``outer`` ``(n, 16)`` the blocks ``[v_i, 1]^T [v_i, 1]``, ``wf`` ``(n,)`` the 0/1 weights
+    of the correspondences ``U`` ``(n, 3)``.  Energy: the weighted sum of squared distances
+    (unit box squared).
+    """
+    def energy(X, P):
+        return float((wf * ((P - U) ** 2).sum(axis=1)).sum())
+
+    rhs = wf[:, None, None] * Dh[:, :, None] * U[:, None, :]
+    return _Term("data", pat.block, wf[:, None] * outer, None, rhs, energy)
+
+
+def _landmark_term(pat: "_Pattern", outer: np.ndarray, Dh: np.ndarray, src_idx: np.ndarray,
+                   tgt_points: np.ndarray, beta: float) -> _Term:
+    """Landmark term (thesis 5.4): ``beta^2 sum_l |[v_l, 1] X_l - u_l|^2`` over the landmarks.
+
+    ``src_idx`` ``(k,)`` template vertices, ``tgt_points`` ``(k, 3)`` their targets.
+    """
+    def energy(X, P):
+        return beta * beta * float(((P[src_idx] - tgt_points) ** 2).sum()) if len(src_idx) else 0.0
+
+    lm_rhs = Dh[src_idx][:, :, None] * tgt_points[:, None, :]  # D_L^T U_L per landmark (k, 4, 3)
+    return _Term("landmarks", pat.block[src_idx], beta * beta * outer[src_idx], src_idx, beta * beta * lm_rhs,
+                 energy)
+
+
+def _proximal_term(pat: "_Pattern", X_prev: np.ndarray) -> _Term:
+    """Proximal term ``_EPS |X - X_prev|^2`` (not in Amberg/the thesis).
+
+    Keeps the system definite when a whole component has neither an accepted correspondence
+    nor a landmark; ``_EPS = 1e-8`` changes nothing measurable otherwise.
+    """
+    def energy(X, P):
+        return _EPS * float(((X - X_prev) ** 2).sum())
+
+    return _Term("proximal", pat.diag, _EPS, None, (_EPS * X_prev).reshape(-1, 4, 3), energy)
+
+
+def _reverse_term(pat: "_Pattern", P: np.ndarray, F: np.ndarray, Dh: np.ndarray, target: "_TargetSurface",
+                  weight: float, cos_t: float) -> _Term:
+    """Reverse (target -> template) data term (not in Amberg/the thesis; ``NricpOptions.reverse_weight``).
+
+    Every target vertex ``q_j`` of a regular subset pulls ``c_j = sum_k b_jk p_k``, its closest
+    point on the current template ``(P, F)``.  The exact term ``|sum_k b_jk [v_k, 1] X_k -
+    q_j|^2`` couples a face's three vertices (full 4x4 blocks between neighbours: ~3x the
+    factorisation cost); we use its convex-combination upper bound (Jensen)
+    ``weight sum_j sum_k b_jk |[v_k, 1] X_k - (p_k + q_j - c_j)|^2``: each corner is pulled by
     the same displacement ``q_j - c_j``, weighted by its barycentric coordinate, which only
-    touches the diagonal blocks.  Pairs whose normals disagree by more than the threshold are
-    dropped.
+    touches the diagonal blocks.  Pairs whose normals disagree by more than the threshold
+    (``cos_t``) are dropped.  Energy: that bound (zero when every ``q_j`` lies on the template).
     """
     from ..geometry import face_normals
 
@@ -392,9 +431,49 @@ def _add_reverse_term(data, B, pat, P, F, Dh, target, weight, cos_t) -> None:
     n = len(P)
     wsum = np.bincount(f, weights=b, minlength=n)
     outer = (Dh[:, :, None] * Dh[:, None, :]).reshape(n, 16)
-    data[pat.block] += wsum[:, None] * outer
     rhs = np.stack([np.bincount(f, weights=b * goal[:, d], minlength=n) for d in range(3)], axis=1)  # (n, 3)
-    B += (Dh[:, :, None] * rhs[:, None, :]).reshape(4 * n, 3)
+
+    def energy(X, P_new):
+        return float((b * ((P_new[f] - goal) ** 2).sum(axis=1)).sum())
+
+    return _Term("reverse", pat.block, wsum[:, None] * outer, None, Dh[:, :, None] * rhs[:, None, :], energy)
+
+
+def _add_matrix(data: np.ndarray, term: _Term) -> None:
+    """Add ``term``'s normal-matrix blocks to the pattern data ``data`` (in place)."""
+    data[term.slots] += term.values
+
+
+def _add_rhs(B: np.ndarray, term: _Term) -> None:
+    """Add ``term``'s right-hand side to ``B`` ``(n, 4, 3)`` (in place)."""
+    if term.rows is None:
+        B += term.rhs
+    else:
+        B[term.rows] += term.rhs
+
+
+def _correspondence_weights(P, F, cp, nt, target, options, cos_t, landmarks_only: bool) -> np.ndarray:
+    """0/1 weights ``(n,)`` of the closest-point pairs (see the module docstring's rejections)."""
+    ns = vertex_normals(P, F)
+    w = np.einsum("ij,ij->i", ns, nt) >= cos_t
+    if landmarks_only:
+        w[:] = False
+    w &= np.linalg.norm(ns, axis=1) > 0
+    if options.reject_boundary:
+        w &= ~target.on_boundary(cp.faces, cp.barycentric)
+    if options.max_distance is not None:
+        w &= cp.distances <= options.max_distance
+    if options.reject_crossing:
+        w &= ~_crossing(P, F, cp.points, w)
+    return w.astype(np.float64)
+
+
+def _total_energy(terms: list, X: np.ndarray, P: np.ndarray) -> float:
+    """Sum of the terms' energies at ``(X, P)``, added in the order given."""
+    e = 0.0
+    for t in terms:
+        e = e + t.energy(X, P)
+    return e
 
 
 def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
@@ -405,7 +484,10 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
 
     ``src_idx`` (k,) source vertex ids, ``tgt_points`` (k, 3) their target positions.
     ``vertex_stiffness`` (n,) scales ``alpha`` locally (edge weight = mean of its vertices).
-    Returns an :class:`NricpTrace` (unit box).
+    Returns an :class:`NricpTrace` (unit box); its ``energies`` hold, per inner iteration, the
+    energy of the new transforms for that iteration's correspondences summed over *every* term
+    (stiffness, data, landmarks, reverse, proximal; until issue 11 the reverse and proximal
+    terms were left out, so the values are now slightly higher, the poses unchanged).
     """
     options.validate()
     V0 = np.ascontiguousarray(V0, dtype=np.float64)
@@ -435,8 +517,6 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
     tgt_points = np.asarray(tgt_points, dtype=np.float64)
 
     outer = (Dh[:, :, None] * Dh[:, None, :]).reshape(n, 16)
-    lm_outer = outer[src_idx]
-    lm_rhs = Dh[src_idx][:, :, None] * tgt_points[:, None, :]  # D_L^T U_L per landmark (k, 4, 3)
     X = np.tile(np.vstack([np.eye(3), np.zeros((1, 3))]), (n, 1))  # identity transforms
     cos_t = np.cos(np.deg2rad(options.normal_threshold_deg))
     # inexact inner solves: the correspondences are re-estimated after every solve, so PCG only
@@ -454,42 +534,39 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
     total = 0
     P = positions(X)
     for lev, (alpha, beta) in enumerate(zip(alphas, betas)):
-        base = alpha * alpha * pat.L
-        base[pat.diag] += _EPS
-        if len(src_idx):
-            base[pat.block[src_idx]] += beta * beta * lm_outer
+        # the level's constant blocks, summed in this order (stiffness, proximal, landmarks)
+        stiff = _stiffness_term(pat, Lk, alpha)
+        lmk = _landmark_term(pat, outer, Dh, src_idx, tgt_points, beta) if len(src_idx) else None
+        base = stiff.values.copy()
+        _add_matrix(base, _proximal_term(pat, X))  # its matrix is constant, its rhs follows X
+        if lmk is not None:
+            _add_matrix(base, lmk)
         its = 0
         for its in range(1, int(options.max_inner) + 1):
             cp, nt = target.query(P)
-            U = cp.points
-            ns = vertex_normals(P, F)
-            w = np.einsum("ij,ij->i", ns, nt) >= cos_t
-            if lev < options.landmark_only_steps and len(src_idx):
-                w[:] = False
-            w &= np.linalg.norm(ns, axis=1) > 0
-            if options.reject_boundary:
-                w &= ~target.on_boundary(cp.faces, cp.barycentric)
-            if options.max_distance is not None:
-                w &= cp.distances <= options.max_distance
-            if options.reject_crossing:
-                w &= ~_crossing(P, F, U, w)
-            wf = w.astype(np.float64)
-            data = base.copy()
-            data[pat.block] += wf[:, None] * outer
-            B = wf[:, None, None] * Dh[:, :, None] * U[:, None, :]
-            if len(src_idx):
-                B[src_idx] += beta * beta * lm_rhs
-            B = B.reshape(4 * n, 3) + _EPS * X
+            wf = _correspondence_weights(P, F, cp, nt, target, options, cos_t,
+                                         lev < options.landmark_only_steps and len(src_idx) > 0)
+            dat = _data_term(pat, outer, Dh, wf, cp.points)
+            prox = _proximal_term(pat, X)
+            rev = None
             if options.reverse_weight > 0 and alpha <= REVERSE_MAX_STIFFNESS:
-                _add_reverse_term(data, B, pat, P, F, Dh, target, options.reverse_weight, cos_t)
+                rev = _reverse_term(pat, P, F, Dh, target, options.reverse_weight, cos_t)
+            # summed in the order of the inline code this replaced (bit-identical poses)
+            data = base.copy()
+            _add_matrix(data, dat)
+            B = dat.rhs.copy()
+            if lmk is not None:
+                _add_rhs(B, lmk)
+            B = B + prox.rhs
+            if rev is not None:
+                _add_matrix(data, rev)
+                _add_rhs(B, rev)
             K = pat.matrix(data)
-            X_new = solver.solve(K, B, X)
+            X_new = solver.solve(K, B.reshape(4 * n, 3), X)
             P = positions(X_new)
-            # energy (5.5) of the new transforms for the current correspondences
-            e_s = alpha * alpha * float(np.einsum("ij,ij->", X_new, Lk @ X_new))
-            e_d = float((wf * ((P - U) ** 2).sum(axis=1)).sum())
-            e_l = beta * beta * float(((P[src_idx] - tgt_points) ** 2).sum()) if len(src_idx) else 0.0
-            energies.append(e_s + e_d + e_l)
+            # energy of the new transforms for the current correspondences: every term
+            terms = [t for t in (stiff, dat, lmk, rev, prox) if t is not None]
+            energies.append(_total_energy(terms, X_new, P))
             change = float(np.sqrt(((X_new - X) ** 2).sum() / n))
             X = X_new
             total += 1
