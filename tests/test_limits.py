@@ -72,3 +72,20 @@ def test_available_memory_is_plausible():
     m = limits.available_memory()
     assert 2**26 < m < 2**44 and limits.memory_budget() == int(limits.MEMORY_SHARE * m)
     assert np.isfinite(m)
+
+
+def test_deform_a_million_steps_is_refused_at_once(tmp_path, capsys):
+    """Audit: `deform --steps 1000000` would have run for 16 hours."""
+    from estopmotion.landmarks import farthest_point_sample, save_landmarks
+
+    V, F = icosphere(2)
+    src = tmp_path / "s.obj"
+    save_mesh(Mesh(V, F), src)
+    idx = farthest_point_sample(V, 6)
+    lm = tmp_path / "l.json"
+    save_landmarks(lm, idx, target_point=V[idx] * 1.1)
+    t0 = time.perf_counter()
+    code = main(["deform", str(src), "--landmarks", str(lm), "--out", str(tmp_path / "o.obj"), "--steps", "1000000"])
+    assert code == 2 and time.perf_counter() - t0 < 10
+    _one_error(capsys, "steps", str(limits.MAX_DEFORM_STEPS))
+    assert not (tmp_path / "o.obj").exists()

@@ -17,6 +17,7 @@ import numpy as np
 
 from ..errors import LandmarkError, MeshError, OptionError
 from ..geometry import UnitBox, boundary_loops, edge_topology, face_areas
+from ..limits import check_deform_steps
 from ..progress import ProgressFn, report
 from ..stiffness import Material, StiffnessOptions, edge_stiffness, vertex_stiffness
 from . import thinshell
@@ -123,6 +124,7 @@ class DeformOptions:
             object.__setattr__(self, "material", self.local.material)
         if not (isinstance(self.steps, (int, np.integer)) and self.steps >= 1):
             raise OptionError(f"steps must be a positive integer, got {self.steps!r}")
+        check_deform_steps(int(self.steps))
         if not (np.isfinite(self.collapse_floor) and 0 < self.collapse_floor < 1):
             raise OptionError(f"collapse_floor must lie strictly between 0 and 1, got {self.collapse_floor!r}")
         for name in ("stretch", "bend", "volume", "landmark_factor", "landmark_spread", "landmark_radius",
