@@ -368,7 +368,7 @@ def test_clean_stage_runs_and_landmarks_follow_the_cleaned_template(tmp_path):
 def test_landmark_fit_check_accepts_a_strong_articulation_and_rejects_shuffled_targets():
     from estopmotion.errors import LandmarkError
     from estopmotion.landmarks import LandmarkPairs
-    from estopmotion.pipeline import _check_landmarks_fit
+    from estopmotion.landmarks import check_fit as _check_landmarks_fit
 
     t = load_mesh(demo_dir() / "template.obj")
     V = t.V.copy()

@@ -76,16 +76,7 @@ def resolve_landmarks(
     """
     src = np.array([_as_index(p["source_vertex"], f"pair {i}: source_vertex", path) for i, p in enumerate(pairs)],
                    dtype=np.int64)
-    if len(src) < MIN_PAIRS:
-        raise LandmarkError(f"{len(src)} landmark pairs given, at least {MIN_PAIRS} are needed", path)
-    bad = np.flatnonzero((src < 0) | (src >= n_source))
-    if len(bad):
-        raise LandmarkError(
-            f"{len(bad)} source_vertex indices out of range 0..{n_source - 1} (pairs {first_few(bad)}, "
-            f"values {first_few(src[bad])}); is this landmark file for another mesh?", path)
-    uniq, counts = np.unique(src, return_counts=True)
-    if (counts > 1).any():
-        raise LandmarkError(f"source vertices used by more than one pair: {first_few(uniq[counts > 1])}", path)
+    check_pairs(src, np.zeros((len(src), 3)), n_source, path, frame=False)
     n_t = len(target_V)
     tv = np.full(len(src), -1, dtype=np.int64)
     pts = np.zeros((len(src), 3))
@@ -105,8 +96,97 @@ def resolve_landmarks(
             if q.shape != (3,) or not np.isfinite(q).all():
                 raise LandmarkError(f"pair {i}: target_point must be three finite numbers", path)
             pts[i] = q
-    _check_not_collinear(pts, path)
+    check_pairs(src, pts, n_source, path)
     return LandmarkPairs(src, pts, tv, path)
+
+
+def check_pairs(src_idx, points, n_source: int, path: str | None = None, *, min_pairs: int = MIN_PAIRS,
+                frame: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Check landmark arrays against the source mesh; return them as ``(int64 (k,), float64 (k, 3))``.
+
+    The one array-level landmark check (the registration, the virtual clay, the
+    initialisations and the pipeline all call it).  Rejected with a :class:`LandmarkError`
+    naming ``path``, the count and the fix: indices that are not a 1-D integer array, fewer
+    than ``min_pairs`` pairs, a count different from the points', indices out of
+    ``0..n_source-1``, a source vertex used twice, non-finite points, and with ``frame``
+    points (nearly) collinear, which cannot fix the similarity of the landmark alignment.
+    """
+    src = np.asarray(src_idx)
+    if src.ndim != 1 or (len(src) and not np.issubdtype(src.dtype, np.integer)):
+        raise LandmarkError(f"landmark source vertices must be a 1-D array of vertex indices, got shape "
+                            f"{src.shape} of {src.dtype}", path)
+    src = src.astype(np.int64)
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.size == 0:
+        pts = pts.reshape(0, 3)
+    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) != len(src):
+        raise LandmarkError(f"{len(src)} landmark source vertices but target points of shape {pts.shape}: "
+                            f"give one 3-D point per source vertex", path)
+    if len(src) < min_pairs:
+        raise LandmarkError(f"{len(src)} landmark pairs given, at least {min_pairs} are needed", path)
+    bad = np.flatnonzero((src < 0) | (src >= n_source))
+    if len(bad):
+        raise LandmarkError(
+            f"{len(bad)} source_vertex indices out of range 0..{n_source - 1} (pairs {first_few(bad)}, "
+            f"values {first_few(src[bad])}); is this landmark file for another mesh?", path)
+    uniq, counts = np.unique(src, return_counts=True)
+    if (counts > 1).any():
+        raise LandmarkError(f"source vertices used by more than one pair: {first_few(uniq[counts > 1])} "
+                            "(give each source vertex one target)", path)
+    nonfinite = np.flatnonzero(~np.isfinite(pts).all(axis=1))
+    if len(nonfinite):
+        raise LandmarkError(f"{len(nonfinite)} landmark target points are not finite (pairs {first_few(nonfinite)})",
+                            path)
+    if frame:
+        _check_not_collinear(pts, path)
+    return src, pts
+
+
+#: correlation below which a landmark file is taken to be for another scan (:func:`check_fit`)
+MIN_CORRELATION = 0.5
+
+
+def check_fit(pairs: LandmarkPairs, template, scan, path: str | Path | None = None) -> None:
+    """Catch a landmark file made for another mesh whose indices happen to be in range.
+
+    ``template`` and ``scan`` are :class:`~estopmotion.mesh.Mesh` values.  Two checks: target
+    points must lie on this scan (within 5% of its size), and the landmark layout must
+    resemble the template's: the correlation between the pairwise distances of the
+    template's landmark vertices and those of their targets (invariant to rigid motion and
+    scale).  Measured on the demo: 0.99-1.0 for the real files, 0.90 when half of the body is
+    folded by 90 degrees, -0.04-0.09 for another pose's file, and below 0.31 for 99 % of
+    random vertex choices; so a limit of 0.5 (:data:`MIN_CORRELATION`) rejects wrong files
+    and keeps strongly articulated poses.  The layout check needs at least 5 pairs.
+    """
+    from scipy.spatial.distance import pdist
+
+    from .closest import SurfaceIndex
+
+    path = path if path is not None else pairs.path
+    diag = float(np.linalg.norm(scan.V.max(0) - scan.V.min(0)))
+    d = SurfaceIndex(scan.V, scan.F).query(pairs.target_point).distances
+    far = np.flatnonzero(d > 0.05 * diag)
+    if len(far):
+        raise LandmarkError(
+            f"{len(far)} of {len(pairs)} target points lie farther than 5% of the scan size from "
+            f"{Path(scan.path).name} (first pair {int(far[0])}, {d[far[0]]:.3g} away): "
+            "is this landmark file for another scan?",
+            path,
+        )
+    if len(pairs) < 5:
+        return
+    da = pdist(template.V[pairs.source_vertex])
+    db = pdist(pairs.target_point)
+    if da.std() == 0 or db.std() == 0:
+        return
+    r = float(np.corrcoef(da, db)[0, 1])
+    if r < MIN_CORRELATION:
+        raise LandmarkError(
+            f"the landmarks do not match {Path(scan.path).name}: the distances between them on the template and "
+            f"on the scan are unrelated (correlation {r:.2f}, expected > {MIN_CORRELATION}); "
+            "is this landmark file for another scan?",
+            path,
+        )
 
 
 def farthest_point_sample(V: np.ndarray, k: int, seed: int = 0) -> np.ndarray:

@@ -28,13 +28,24 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from . import inits as _inits
+from .animation import ExportSettings
 from .errors import EStopMotionError, OptionError, ProjectError
+from .export import format_names
 
 PROJECT_FORMAT = "estopmotion.character/1"
 
 ALIGN_MODES = ("rigid", "similarity", "none")
-REGISTER_INITS = ("rigid", "deform")
-EXPORT_FORMATS = ("glb", "obj", "usd")
+
+
+def __getattr__(name: str):
+    # read from the tables when asked, so that an entry added at run time is allowed too
+    if name == "REGISTER_INITS":  # the names of estopmotion.inits.INITS
+        return _inits.names()
+    if name == "EXPORT_FORMATS":  # the names of kind "format" in estopmotion.export.WRITERS
+        return format_names()
+    raise AttributeError(name)
+
 
 # keys of the pipeline itself (the rest of a stage table goes to that stage's options class)
 _CHARACTER_KEYS = {"name", "template", "format"}
@@ -71,16 +82,6 @@ class InterpolateSettings:
     # (clay keeps its volume; a similarity fit would shrink a squashed pose), "similarity"
     # also removes a scale difference between scans, "none" keeps each scan's placement
     align: str = "rigid"
-
-
-@dataclass(frozen=True)
-class ExportSettings:
-    fps: float = 12.0
-    hold: int = 1  # 1 = on ones, 2 = on twos
-    smooth: bool = False
-    formats: tuple[str, ...] = ("glb", "obj", "usd")
-    preview: bool = True
-    turntable: bool = False  # playback turns the camera once around the character
 
 
 @dataclass(frozen=True)
@@ -219,7 +220,7 @@ def load_project(path: str | Path, *, check_options: bool = True) -> Project:
         clean_scans = _bool(path, "[clean]", "scans", clean.pop("scans", True))
 
     register = dict(data.get("register", {}))
-    register_init = _choice(path, "[register]", "init", register.pop("init", "rigid"), REGISTER_INITS)
+    register_init = _choice(path, "[register]", "init", register.pop("init", "rigid"), _inits.names())
     deform = dict(data.get("deform", {}))
 
     it = data.get("interpolate", {})
@@ -272,9 +273,9 @@ def _export_settings(path: Path, ex: dict) -> ExportSettings:
     if isinstance(formats, str):
         formats = [formats]
     if not isinstance(formats, list) or not formats:
-        raise _err(path, f"[export] formats must be a non-empty list from {list(EXPORT_FORMATS)}, got {formats!r}")
+        raise _err(path, f"[export] formats must be a non-empty list from {list(format_names())}, got {formats!r}")
     for f in formats:
-        _choice(path, "[export]", "formats entry", f, EXPORT_FORMATS)
+        _choice(path, "[export]", "formats entry", f, format_names())
     return ExportSettings(
         fps=float(fps), hold=hold, smooth=_bool(path, "[export]", "smooth", ex.get("smooth", d.smooth)),
         formats=tuple(dict.fromkeys(formats)),
@@ -317,13 +318,19 @@ def build_options(project_path: Path, section: str, table: dict | None):
 
 
 def stage_options(project: Project) -> dict:
-    """Options objects per stage section (``clean``, ``deform``, ``register``), validated."""
+    """Options objects per stage section (``clean``, ``deform``, ``register``), validated.
+
+    A section is built when its table is given or the project's registration init uses it
+    (:attr:`estopmotion.inits.Init.sections`).
+    """
     out = {}
     if project.clean is not None:
         out["clean"] = build_options(project.path, "clean", project.clean)
-    if project.deform or project.register_init == "deform":
-        out["deform"] = build_options(project.path, "deform", project.deform)
-    out["register"] = build_options(project.path, "register", project.register)
+    used = _inits.get_init(project.register_init, str(project.path)).sections
+    for section in ("deform", "register"):
+        table = getattr(project, section)
+        if table or section in used or section == "register":
+            out[section] = build_options(project.path, section, table)
     return out
 
 

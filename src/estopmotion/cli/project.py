@@ -62,14 +62,15 @@ def run_project(project: Path, out: Path, *, fresh: bool = False, quiet: bool = 
 
     pipeline.check_out_dir(out)
     inputs = pipeline.prepare(project)  # every check before any work or write
-    if fresh and (out / pipeline.CACHE_DIR).exists():
-        shutil.rmtree(out / pipeline.CACHE_DIR)
 
     def bars(stage: str):
         return progress_bar(stage, quiet)
 
-    anim = pipeline.reconstruct(inputs, out, progress=bars)
-    manifest = pipeline.write_outputs(inputs, anim, out, progress=bars)
+    with pipeline.out_lock(out):  # one run per OUT, from the cache reset to the manifest
+        if fresh and (out / pipeline.CACHE_DIR).exists():
+            shutil.rmtree(out / pipeline.CACHE_DIR)
+        anim = pipeline.reconstruct(inputs, out, progress=bars)
+        manifest = pipeline.write_outputs(inputs, anim, out, progress=bars)
     if not quiet:
         proj = inputs.project
         reused = [s for s, c in anim.cached.items() if c]

@@ -14,8 +14,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import LandmarkError, MeshError, OptionError
+from ..errors import MeshError, OptionError
 from ..geometry import UnitBox, boundary_loops, edge_topology, face_areas
+from ..landmarks import check_pairs
 from ..progress import ProgressFn, report
 from ..stiffness import THESIS, Material, StiffnessOptions, edge_stiffness, material_preset, vertex_stiffness
 from . import thinshell
@@ -391,17 +392,7 @@ def _check_inputs(V, F, handles, targets):
         raise MeshError("vertex coordinates contain NaN or infinity")
     if F.ndim != 2 or F.shape[1] != 3 or len(F) == 0 or F.min() < 0 or F.max() >= len(V):
         raise MeshError("faces must be an (m, 3) array of valid vertex indices")
-    h = np.asarray(handles)
-    if h.ndim != 1 or len(h) == 0 or not np.issubdtype(h.dtype, np.integer):
-        raise LandmarkError("handles must be a non-empty 1-D array of vertex indices")
-    h = h.astype(np.int64)
-    if h.min() < 0 or h.max() >= len(V):
-        raise LandmarkError(f"handle vertex indices must lie in 0..{len(V) - 1}")
-    if len(np.unique(h)) != len(h):
-        raise LandmarkError("a handle vertex is listed twice")
-    t = np.asarray(targets, dtype=np.float64)
-    if t.shape != (len(h), 3) or not np.isfinite(t).all():
-        raise LandmarkError(f"handle targets must be {len(h)} finite 3-D points")
+    h, t = check_pairs(handles, targets, len(V), min_pairs=1, frame=False)  # one handle may suffice
     return V, F, h, t
 
 

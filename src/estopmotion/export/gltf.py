@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..animation import Animation, ExportSettings
 from ..errors import OptionError
 from ..fileio import atomic_path
 from ..geometry import vertex_normals
@@ -288,3 +289,11 @@ def read_glb_animation(path: str | Path) -> dict:
         "textured": prim.attributes.TEXCOORD_0 is not None and bool(gl.textures),
         "extras": gl.asset.extras or {},
     }
+
+
+def write(animation: Animation, out_dir: str | Path, settings: ExportSettings) -> list[Path]:
+    """Export step ``glb``: ``OUT/<name>.glb`` (the uniform writer of :mod:`estopmotion.export`)."""
+    name = animation.safe_name
+    s = write_glb(animation.template, animation.frames, Path(out_dir) / f"{name}.glb", fps=settings.fps,
+                  hold=settings.hold, smooth=settings.smooth, frame_names=animation.frame_names(), name=name)
+    return [s.path]

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..animation import Animation, ExportSettings
 from ..errors import OptionError
 from ..fileio import atomic_dir
 from ..mesh import Mesh, save_mesh, write_material
@@ -69,3 +70,11 @@ def write_obj_sequence(
         mtl=directory / mtl if has_mat else None,
         textured=template.has_uv,
     )
+
+
+def write(animation: Animation, out_dir: str | Path, settings: ExportSettings) -> list[Path]:
+    """Export step ``obj``: ``OUT/obj/<name>_0000.obj`` ..., the MTL and the texture."""
+    out = Path(out_dir) / "obj"
+    seq = write_obj_sequence(animation.template, animation.frames, out, stem=animation.safe_name)
+    files = list(seq.files) + ([seq.mtl] if seq.mtl else [])
+    return files + sorted(p for p in out.iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg"))

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..animation import Animation, ExportSettings
 from ..fileio import atomic_path
 from ..geometry import face_normals
 
@@ -243,3 +244,15 @@ def write_previews(
         if p is not None:
             paths["playback_mp4"] = p
     return paths
+
+
+#: what :func:`write_previews` writes, by key (the report embeds the first two)
+PREVIEW_FILES = {"contact_sheet": "contact_sheet.png", "playback_gif": "playback.gif", "playback_mp4": "playback.mp4"}
+
+
+def write(animation: Animation, out_dir: str | Path, settings: ExportSettings) -> list[Path]:
+    """Export step ``preview``: contact sheet, playback GIF and (with ffmpeg) MP4."""
+    pv = write_previews(animation.template.F, animation.frames, animation.key_index, out_dir, fps=settings.fps,
+                        hold=settings.hold, turntable=settings.turntable, labels=animation.frame_names(),
+                        face_colors=texture_face_colors(animation.template))
+    return list(pv.values())

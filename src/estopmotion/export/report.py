@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..animation import Animation, ExportSettings
 from ..fileio import write_text_atomic
 
 STAGES = ("clean", "register", "align", "interpolate", "export")
@@ -153,14 +154,12 @@ def _fmt(x, digits: int = 4) -> str:
     return f"{x:.{digits}g}"
 
 
-def _landmark_counts(project) -> str:
-    """Landmark pairs per pose, from the files (e.g. ``14``, or ``12-14`` when they differ)."""
+def _landmark_counts(anim: Animation, project=None) -> str:
+    """Landmark pairs per pose (e.g. ``14``, or ``12-14`` when they differ)."""
     import json
 
-    if project is None:
-        return "–"
-    n = []
-    for p in project.poses:
+    n = [p.landmark_pairs for p in anim.poses if p.landmark_pairs is not None]
+    for p in project.poses if project is not None and not n else ():
         try:
             n.append(len(json.loads(Path(p.landmarks).read_text())["pairs"]))
         except (OSError, ValueError, KeyError, TypeError):
@@ -168,6 +167,19 @@ def _landmark_counts(project) -> str:
     if not n:
         return "–"
     return str(n[0]) if min(n) == max(n) else f"{min(n)}-{max(n)}"
+
+
+def _input_rows(anim: Animation, project=None) -> list[list[str]]:
+    """Template and per-pose scan / landmark files, from the animation (or the project)."""
+    if anim.template_path is not None:
+        template, poses = anim.template_path, [(p.name, p.scan, p.landmarks) for p in anim.poses]
+    elif project is not None:
+        template, poses = project.template, [(p.name, p.scan, p.landmarks) for p in project.poses]
+    else:
+        return []
+    rows = [["template", html.escape(str(template))]]
+    rows += [[html.escape(n), html.escape(f"{s}  |  landmarks: {lm}")] for n, s, lm in poses]
+    return rows
 
 
 def _table(head: list[str], rows: list[list], cls: str | None = None) -> str:
@@ -187,23 +199,27 @@ th{background:#f4f1ec}td:first-child,th:first-child{text-align:left}img{max-widt
 
 
 def write_report(
-    anim,
+    anim: Animation,
     path: str | Path,
     *,
     images: dict | None = None,
     base: str | Path | None = None,
-    settings=None,
+    settings: ExportSettings | None = None,
     project=None,
     warnings: list[str] | None = None,
 ) -> Path:
-    """Write the HTML report of an :class:`estopmotion.pipeline.Animation` atomically."""
+    """Write the HTML report of an :class:`~estopmotion.animation.Animation` atomically.
+
+    ``images``: preview key -> path relative to ``base`` (embedded); ``project``: optional,
+    for animations that do not carry their input files (``anim.template_path``).
+    """
     path = Path(path)
     base = Path(base) if base is not None else path.parent
     images = images or {}
     F = anim.template.F
     k = len(anim.frames)
-    fps = getattr(settings, "fps", 12.0)
-    hold = getattr(settings, "hold", 1)
+    settings = settings if settings is not None else ExportSettings()
+    fps, hold = settings.fps, settings.hold
     parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(anim.name)} – E-StopMotion report</title>",
              f"<style>{CSS}</style></head><body>",
              f"<h1>{html.escape(anim.name)}: reconstruction report</h1>",
@@ -270,7 +286,7 @@ def write_report(
         parts.append("<p>All in-betweens (as thesis Tables 3.1/3.2):</p>")
         parts.append(_table(
             ["character", "faces", "landmarks", "method", "area distortion", "σ", "volume distortion", "σ"],
-            [[html.escape(anim.name), str(anim.template.n_faces), _landmark_counts(project), html.escape(str(anim.method)),
+            [[html.escape(anim.name), str(anim.template.n_faces), _landmark_counts(anim, project), html.escape(str(anim.method)),
               _fmt(np.nanmean(a_all)), _fmt(np.nanstd(a_all)), _fmt(np.nanmean(v_all)), _fmt(np.nanstd(v_all))]]))
     vols = [st.get("volume") if isinstance(st, dict) else None for st in (anim.stats or [])]
     have_vol = len(vols) == k and vols[0] not in (None, 0) and all(v is not None for v in vols)
@@ -289,17 +305,25 @@ def write_report(
                  "tetrahedron (volume, eq. 3.1) of every frame against the key pose that starts its segment; "
                  "averages are unweighted over faces, as in thesis Tables 3.1/3.2.</p>")
 
-    if getattr(anim, "clean_reports", None):
+    if anim.clean_reports:
         parts.append("<h2>Cleanup</h2>")
         for role, rep in anim.clean_reports.items():
             parts.append(f"<h3>{html.escape(role)}</h3><pre>{html.escape(str(rep))[:4000]}</pre>")
 
-    if project is not None:
+    inputs = _input_rows(anim, project)
+    if inputs:
         parts.append("<h2>Inputs</h2>")
-        rows = [["template", html.escape(str(project.template))]]
-        for p in project.poses:
-            rows.append([html.escape(p.name), html.escape(f"{p.scan}  |  landmarks: {p.landmarks}")])
-        parts.append(_table(["role", "file"], rows, cls="text"))
+        parts.append(_table(["role", "file"], inputs, cls="text"))
     parts.append("<p class='note'>Written by estopmotion.</p></body></html>\n")
     write_text_atomic(path, "\n".join(parts))
     return path
+
+
+def write(animation: Animation, out_dir: str | Path, settings: ExportSettings) -> list[Path]:
+    """Export step ``report``: ``OUT/report.html``, embedding the previews when they were written."""
+    from .preview import PREVIEW_FILES
+
+    out = Path(out_dir)
+    images = {k: v for k, v in PREVIEW_FILES.items() if settings.preview and (out / v).is_file()}
+    return [write_report(animation, out / "report.html", images=images, base=out, settings=settings,
+                         warnings=list(animation.warnings))]

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..animation import Animation, ExportSettings
 from ..errors import OptionError
 from ..fileio import atomic_path
 from ..mesh import Mesh, texture_image
@@ -187,3 +188,11 @@ def read_usd_summary(path: str | Path) -> dict:
         "has_st": bool(st and st.HasValue()),
         "st_interpolation": st.GetInterpolation() if st else None,
     }
+
+
+def write(animation: Animation, out_dir: str | Path, settings: ExportSettings) -> list[Path]:
+    """Export step ``usd``: ``OUT/<name>.usd`` and its texture (needs ``usd-core``)."""
+    name = animation.safe_name
+    u = write_usd(animation.template, animation.frames, Path(out_dir) / f"{name}.usd", fps=settings.fps,
+                  hold=settings.hold, name=name)
+    return [u.path] + ([u.texture] if u.texture else [])

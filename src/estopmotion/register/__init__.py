@@ -19,8 +19,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import LandmarkError, MeshError, OptionError
+from ..errors import MeshError, OptionError
 from ..geometry import UnitBox
+from ..landmarks import check_pairs
 from ..mesh import check_arrays
 from ..progress import ProgressFn
 from .nricp import NricpOptions, NricpTrace, _TargetSurface, multires_nricp
@@ -114,23 +115,10 @@ def register(source_V, source_F, target_V, target_F, src_idx, tgt_points, *,
     options.validate()
     Vs, Fs = check_arrays(source_V, source_F, "source mesh")
     Vt, Ft = check_arrays(target_V, target_F, "target mesh")
-    src_idx = np.asarray(src_idx, dtype=np.int64).ravel()
-    tgt_points = np.asarray(tgt_points, dtype=np.float64).reshape(-1, 3)
-    if len(src_idx) != len(tgt_points):
-        raise LandmarkError(f"{len(src_idx)} source landmarks but {len(tgt_points)} target points")
-    if len(src_idx) < 3 and V_init is None:
-        raise LandmarkError(f"{len(src_idx)} landmark pairs given, at least 3 are needed for the alignment")
-    if len(src_idx) and (src_idx.min() < 0 or src_idx.max() >= len(Vs)):
-        raise LandmarkError(f"landmark source indices out of range 0..{len(Vs) - 1}")
-    if len(np.unique(src_idx)) != len(src_idx):
-        raise LandmarkError("a source vertex is used by more than one landmark pair")
-    if not np.isfinite(tgt_points).all():
-        raise LandmarkError("landmark target points are not finite")
+    # the landmark alignment needs 3 non-collinear pairs; a given V_init replaces it
+    src_idx, tgt_points = check_pairs(np.asarray(src_idx).ravel(), np.asarray(tgt_points).reshape(-1, 3), len(Vs),
+                                      min_pairs=3 if V_init is None else 0, frame=V_init is None)
     if V_init is None:
-        c = tgt_points - tgt_points.mean(axis=0)
-        s = np.linalg.svd(c, compute_uv=False)
-        if s[0] == 0 or s[1] / s[0] < 1e-6:
-            raise LandmarkError("landmarks are collinear (or coincide): they cannot fix an orientation")
         T = initial_alignment(Vs, Vt, Ft, src_idx, tgt_points, rigid_icp_refine=options.rigid_icp,
                               source_F=Fs, normal_threshold_deg=options.normal_threshold_deg)
         V_start = apply_transform(T, Vs)

@@ -1,0 +1,48 @@
+"""Stage ``register``: the template onto every key pose through the project's init (:mod:`estopmotion.inits`).
+
+Key per pose: the (cleaned) template's and scan's keys, the landmark file's SHA-256, the
+init's name and the options of the sections it uses.
+"""
+from __future__ import annotations
+
+import time
+
+from ..inits import get_init
+from .stage import RunContext
+
+
+def _field(res, name: str, default=None):
+    v = getattr(res, name, default)
+    return default if v is None else v
+
+
+def run(ctx: RunContext, products: dict) -> dict:
+    """Products: ``registered`` (per pose: ``V`` and ``meta``) and ``register_keys``."""
+    inputs, proj = ctx.inputs, ctx.inputs.project
+    init = get_init(proj.register_init, str(proj.path))
+    options = {sec: inputs.options.get(sec) for sec in init.sections}
+    runner = None
+    results, keys, t_total, all_cached = [], [], 0.0, True
+    for i, (pose, scan, lp, scan_key) in enumerate(zip(proj.poses, products["scans"], products["pairs"],
+                                                       products["scan_keys"])):
+        lm_key = inputs.digests[str(pose.landmarks)] if pose.landmarks is not None else None
+        key = ctx.key("register", [products["template_key"]], scan_key, lm_key, init.name,
+                      [options[s] for s in init.sections])
+        keys.append(key)
+        hit = ctx.cache.load("register", key)
+        if hit is None:
+            all_cached = False
+            runner = runner or init.load()
+            with ctx.bars(f"register {pose.name} ({i + 1}/{len(proj.poses)})") as cb:
+                t0 = time.perf_counter()
+                mesh, res = runner(products["template"], scan, lp, options, cb)
+                sec = time.perf_counter() - t0
+            meta = {"seconds": sec, "hausdorff": _field(res, "hausdorff"), "chamfer": _field(res, "chamfer"),
+                    "landmark_residual": _field(res, "landmark_residual"), "energies": _field(res, "energies", []),
+                    "iterations": _field(res, "iterations")}
+            hit = ctx.cache.save("register", key, {"V": mesh.V}, meta)
+        results.append(hit)
+        t_total += float(hit["meta"]["seconds"])
+    ctx.timings["register"] = t_total
+    ctx.cached["register"] = all_cached
+    return {"registered": results, "register_keys": keys}

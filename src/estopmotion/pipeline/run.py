@@ -1,0 +1,101 @@
+"""Stage execution: the ordered :data:`STAGES` table, :func:`reconstruct`, :func:`write_outputs`, :func:`run`.
+
+A new stage is one module with ``run(ctx, products) -> dict`` plus one :class:`Stage` entry
+here (:func:`add_stage` inserts one at run time, e.g. in a test).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..animation import Animation, PoseResult
+from ..project import Project
+from .cache import Cache, out_lock
+from .stage import RunContext, Stage, StageProgress, no_progress
+from .validate import Inputs, prepare
+
+STAGES: list[Stage] = [
+    Stage("clean", "estopmotion.pipeline.clean:run", "optional cleanup of template and scans ([clean])",
+          key="each mesh file's SHA-256, [clean]"),
+    Stage("register", "estopmotion.pipeline.register:run", "the template onto every key pose ([register] init)",
+          key="template and scan keys, landmark file SHA-256, init name, options of the init's sections"),
+    Stage("align", "estopmotion.pipeline.align:run", "every pose into the first pose's frame",
+          key="not cached"),
+    Stage("interpolate", "estopmotion.pipeline.interpolate:run", "in-betweens between the key poses",
+          key="register keys, [interpolate], faces"),
+    Stage("export", "estopmotion.pipeline.export:run", "GLB/OBJ/USD, previews, report and manifest.json",
+          key="frames, faces, UVs, [export], input digests (per-step file hashes in the manifest)",
+          phase="output"),
+]
+
+
+def add_stage(stage: Stage, *, after: str) -> None:
+    """Insert ``stage`` into :data:`STAGES` after the stage named ``after``."""
+    names = [s.name for s in STAGES]
+    if stage.name in names:
+        raise ValueError(f"stage {stage.name!r} is already in the table")
+    STAGES.insert(names.index(after) + 1, stage)
+
+
+def _run_phase(ctx: RunContext, phase: str, products: dict) -> dict:
+    for stage in STAGES:
+        if stage.phase == phase:
+            products.update(stage.load()(ctx, products))
+    return products
+
+
+def _animation(ctx: RunContext, products: dict) -> Animation:
+    proj = ctx.inputs.project
+    interp = products["interpolation"]
+    poses = []
+    for pose, scan, lp, r, Va, fit in zip(proj.poses, products["scans"], products["pairs"], products["registered"],
+                                          products["aligned"], products["fits"]):
+        m = r["meta"]
+        poses.append(PoseResult(
+            name=pose.name, scan=str(pose.scan), V=r["V"], V_aligned=Va, alignment=fit,
+            hausdorff=m.get("hausdorff"), chamfer=m.get("chamfer"), landmark_residual=m.get("landmark_residual"),
+            energies=m.get("energies") or [], iterations=m.get("iterations"), seconds=float(m["seconds"]),
+            scan_vertices=scan.n_vertices, scan_faces=scan.n_faces,
+            landmarks=None if pose.landmarks is None else str(pose.landmarks),
+            landmark_pairs=None if lp is None else len(lp),
+        ))
+    warnings = list(ctx.cache.notes) + list(ctx.warnings)
+    return Animation(
+        name=proj.name, template=products["template"], frames=interp["frames"], key_index=interp["key_index"],
+        times=interp["times"], poses=tuple(poses), stats=interp["meta"]["stats"], method=interp["meta"]["method"],
+        timings=ctx.timings, cached=ctx.cached, align=proj.interpolate.align,
+        clean_reports=products["clean_reports"], warnings=tuple(dict.fromkeys(warnings)),
+        template_path=str(proj.template),
+    )
+
+
+def reconstruct(project: Project | Inputs | str | Path, out_dir: str | Path, *,
+                progress: StageProgress | None = None) -> Animation:
+    """Run the ``reconstruct`` stages (clean, register, align, interpolate), reusing ``out_dir/.cache``.
+
+    Validation (:func:`prepare`) happens first; nothing is written into ``out_dir`` when it
+    fails.  Holds ``out_dir``'s lock while it runs.  Returns the :class:`Animation`;
+    :func:`write_outputs` writes the files.
+    """
+    inputs = project if isinstance(project, Inputs) else prepare(project)
+    out = Path(out_dir)
+    with out_lock(out):
+        ctx = RunContext(inputs, out, Cache(out), progress or no_progress)
+        return _animation(ctx, _run_phase(ctx, "reconstruct", {}))
+
+
+def write_outputs(inputs: Inputs, anim: Animation, out_dir: str | Path, *,
+                  progress: StageProgress | None = None) -> dict:
+    """Run the ``output`` stages (export) into ``out_dir``; returns the manifest (see :mod:`.export`)."""
+    out = Path(out_dir)
+    with out_lock(out):
+        ctx = RunContext(inputs, out, Cache(out), progress or no_progress, timings=anim.timings, cached=anim.cached)
+        return _run_phase(ctx, "output", {"animation": anim})["manifest"]
+
+
+def run(project: Project | str | Path, out_dir: str | Path, *,
+        progress: StageProgress | None = None) -> tuple[Animation, dict]:
+    """Validate, reconstruct and write everything under one lock; returns ``(animation, manifest)``."""
+    inputs = prepare(project)
+    with out_lock(out_dir):
+        anim = reconstruct(inputs, out_dir, progress=progress)
+        return anim, write_outputs(inputs, anim, out_dir, progress=progress)
