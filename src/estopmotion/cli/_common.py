@@ -19,6 +19,31 @@ OUT_DIR = click.Path(file_okay=False, path_type=Path)
 quiet_option = click.option("--quiet", "-q", is_flag=True, help="No progress output (for scripts).")
 
 
+def library_default(cls, name: str):
+    """The default of field ``name`` of the options dataclass ``cls`` (what --help shows)."""
+    import dataclasses
+
+    for f in dataclasses.fields(cls):
+        if f.name == name:
+            if f.default is not dataclasses.MISSING:
+                return f.default
+            if f.default_factory is not dataclasses.MISSING:
+                return f.default_factory()
+    raise KeyError(f"{cls.__name__} has no field {name!r}")
+
+
+def default_help(text: str, cls, name: str, shown=None) -> str:
+    """``text`` plus ``(default: X)`` read from ``cls`` (``shown`` formats the value)."""
+    value = library_default(cls, name)
+    return f"{text} (default: {shown(value) if shown else value})"
+
+
+def given(**options) -> dict:
+    """The options the user gave: click options default to None (or False for flags) and
+    only what was given overrides the library's options dataclass."""
+    return {k: v for k, v in options.items() if v is not None and v is not False}
+
+
 def load_checked(path: Path, *, closed: bool = False, manifold: bool = False) -> Mesh:
     """Load a mesh and enforce a stage's requirements (raises MeshError naming the file)."""
     mesh = load_mesh(path)

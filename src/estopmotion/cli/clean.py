@@ -5,29 +5,35 @@ from pathlib import Path
 
 import click
 
+from ..cleanup import CleanOptions
 from ..errors import OptionError
 from ..mesh import WRITE_FORMATS, save_mesh
-from ._common import PATH, check_output_path, load_checked, progress_bar, quiet_option, write_report
+from ._common import (PATH, check_output_path, default_help, given, library_default, load_checked, progress_bar,
+                      quiet_option, write_report)
 
 
 @click.command()
 @click.argument("scan", type=PATH)
 @click.option("--out", "out", type=PATH, required=True, help="Clean mesh to write (.obj keeps the texture).")
 @click.option("--faces", type=int, default=None, help="Target face count (default: about the scan's).")
-@click.option("--keep-largest/--keep-all", "keep_largest", default=True,
-              help="Keep only the largest component (default) or every component above a size.")
-@click.option("--min-component-faces", type=int, default=20, show_default=True,
-              help="With --keep-all, drop components with fewer faces.")
-@click.option("--no-remesh", is_flag=True, help="Repair only; reduce to --faces by decimation, no isotropic remeshing.")
-@click.option("--volume", is_flag=True,
+@click.option("--keep-largest/--keep-all", "keep_largest", default=None,
+              help=f"Keep only the largest component or every component above a size "
+                   f"(default: {'--keep-largest' if library_default(CleanOptions, 'keep') == 'largest' else '--keep-all'}).")
+@click.option("--min-component-faces", type=int, default=None,
+              help=default_help("With --keep-all, drop components with fewer faces.", CleanOptions, "min_component_faces"))
+@click.option("--no-remesh", is_flag=True, default=None,
+              help="Repair only; reduce to --faces by decimation, no isotropic remeshing.")
+@click.option("--volume", is_flag=True, default=None,
               help="Rebuild the repaired scan as the boundary of its solid (winding number + marching cubes): "
                    "no self-intersections, fewer handles, a little farther from the scan.")
-@click.option("--voxel", type=float, default=0.01, show_default=True,
-              help="Grid spacing for --volume, as a fraction of the bounding-box diagonal.")
+@click.option("--voxel", type=float, default=None,
+              help=default_help("Grid spacing for --volume, as a fraction of the bounding-box diagonal.",
+                                CleanOptions, "voxel"))
 @click.option("--report", "report_path", type=PATH, default=None, help="Write the step report as JSON.")
 @quiet_option
-def clean(scan: Path, out: Path, faces: int | None, keep_largest: bool, min_component_faces: int,
-          no_remesh: bool, volume: bool, voxel: float, report_path: Path | None, quiet: bool) -> int:
+def clean(scan: Path, out: Path, faces: int | None, keep_largest: bool | None, min_component_faces: int | None,
+          no_remesh: bool | None, volume: bool | None, voxel: float | None, report_path: Path | None,
+          quiet: bool) -> int:
     """Clean SCAN into a closed, 2-manifold, outward, single-component mesh.
 
     Removes duplicate/unreferenced/degenerate elements and junk components, repairs
@@ -35,16 +41,16 @@ def clean(scan: Path, out: Path, faces: int | None, keep_largest: bool, min_comp
     self-intersections where MeshFix can without changing the shape, remeshes isotropically
     to --faces and carries the scan's texture over.  SCAN is never modified.
     """
-    from ..cleanup import CleanOptions, clean_mesh
+    from ..cleanup import clean_mesh
 
     check_output_path(out, WRITE_FORMATS)
     if report_path is not None and report_path.suffix.lower() != ".json":
         raise OptionError("the report must be a .json file", str(report_path))
     if out.resolve() == scan.resolve():
         raise OptionError("--out must not overwrite the input scan", str(out))
-    opts = CleanOptions(faces=faces, keep="largest" if keep_largest else "all",
-                        min_component_faces=min_component_faces, remesh=not no_remesh,
-                        method="volume" if volume else "surface", voxel=voxel)
+    keep = None if keep_largest is None else ("largest" if keep_largest else "all")
+    opts = CleanOptions(**given(faces=faces, keep=keep, min_component_faces=min_component_faces,
+                                remesh=False if no_remesh else None, method="volume" if volume else None, voxel=voxel))
     opts.validate()
     mesh = load_checked(scan)
     with progress_bar("clean", quiet) as cb:

@@ -5,9 +5,21 @@ from pathlib import Path
 
 import click
 
+from ..deform import STIFFNESS_MODES, VOLUME_MODES, DeformOptions
 from ..errors import OptionError
 from ..mesh import WRITE_FORMATS, save_mesh
-from ._common import OUT_DIR, PATH, check_output_path, load_checked, progress_bar, quiet_option, write_report
+from ..stiffness import DISTANCES, MATERIALS, PROPAGATIONS, material_preset
+from ._common import (OUT_DIR, PATH, check_output_path, default_help, given, load_checked, progress_bar, quiet_option,
+                      write_report)
+
+
+def _d(text: str, name: str, shown=None) -> str:
+    return default_help(text, DeformOptions, name, shown)
+
+
+def _material_name(material) -> str:
+    """The preset name of a :class:`~estopmotion.stiffness.Material` (``custom`` when none matches)."""
+    return next((n for n, m in MATERIALS.items() if m == material), "custom")
 
 
 @click.command()
@@ -18,31 +30,34 @@ from ._common import OUT_DIR, PATH, check_output_path, load_checked, progress_ba
               help="Scan the landmark targets refer to (target_vertex indices, its coordinates).")
 @click.option("--out", "out", type=PATH, required=True, help="Deformed mesh (.obj keeps UVs and texture; .ply, .glb).")
 @click.option("--report", "report_path", type=PATH, default=None, help="JSON report: per-step volume, residuals, time.")
-@click.option("--stiffness", type=click.Choice(["global", "idw", "gauss"]), default="global", show_default=True,
-              help="Global lambda/mu, or local stiffness with inverse-distance (4.58) / Gaussian (4.59) weights.")
-@click.option("--propagation", type=click.Choice(["global", "radial"]), default="global", show_default=True,
-              help="Local stiffness from all landmarks (Shepard, 4.57) or only nearby ones (Algorithm 1).")
-@click.option("--distance", type=click.Choice(["geodesic", "euclidean"]), default="geodesic", show_default=True,
-              help="Distances used to propagate the local stiffness.")
-@click.option("--material", type=click.Choice(["thesis", "plasticine"]), default="thesis", show_default=True,
-              help="Ludwik constants (E, sigma0, alpha, m) of the local stiffness.")
-@click.option("--steps", type=int, default=5, show_default=True, help="Split the landmark displacements over K steps.")
-@click.option("--stretch", type=float, default=10.0, show_default=True, help="Global stretch stiffness lambda.")
-@click.option("--bend", type=float, default=10.0, show_default=True, help="Global bend stiffness mu.")
-@click.option("--volume", type=float, default=1000.0, show_default=True, help="Volume weight nu.")
-@click.option("--volume-mode", type=click.Choice(["faces", "global", "both", "none"]), default="both",
-              show_default=True, help="Per-face tetrahedra (4.63), whole-mesh volume, or both.")
-@click.option("--free-volume", is_flag=True, help="Do not hold the enclosed volume fixed (closed meshes).")
-@click.option("--landmark-factor", type=float, default=100.0, show_default=True,
-              help="Landmark weight = factor x max stiffness (4.64).")
-@click.option("--hard-handles", is_flag=True, help="Put the landmark vertices exactly on their targets.")
+@click.option("--stiffness", type=click.Choice(STIFFNESS_MODES), default=None,
+              help=_d("Global lambda/mu, or local stiffness with inverse-distance (4.58) / Gaussian (4.59) weights.",
+                      "stiffness"))
+@click.option("--propagation", type=click.Choice(PROPAGATIONS), default=None,
+              help=_d("Local stiffness from all landmarks (Shepard, 4.57) or only nearby ones (Algorithm 1).",
+                      "propagation"))
+@click.option("--distance", type=click.Choice(DISTANCES), default=None,
+              help=_d("Distances used to propagate the local stiffness.", "distance"))
+@click.option("--material", type=click.Choice(tuple(MATERIALS)), default=None,
+              help=_d("Ludwik constants (E, sigma0, alpha, m) of the local stiffness.", "material", _material_name))
+@click.option("--steps", type=int, default=None, help=_d("Split the landmark displacements over K steps.", "steps"))
+@click.option("--stretch", type=float, default=None, help=_d("Global stretch stiffness lambda.", "stretch"))
+@click.option("--bend", type=float, default=None, help=_d("Global bend stiffness mu.", "bend"))
+@click.option("--volume", type=float, default=None, help=_d("Volume weight nu.", "volume"))
+@click.option("--volume-mode", type=click.Choice(VOLUME_MODES), default=None,
+              help=_d("Per-face tetrahedra (4.63), whole-mesh volume, or both.", "volume_mode"))
+@click.option("--free-volume", is_flag=True, default=None, help="Do not hold the enclosed volume fixed (closed meshes).")
+@click.option("--landmark-factor", type=float, default=None,
+              help=_d("Landmark weight = factor x max stiffness (4.64).", "landmark_factor"))
+@click.option("--hard-handles", is_flag=True, default=None, help="Put the landmark vertices exactly on their targets.")
 @click.option("--save-steps", "save_steps", type=OUT_DIR, default=None,
               help="Write every pose to DIR/step_0000.obj (the start) ... step_000K.obj.")
 @quiet_option
-def deform(source: Path, landmarks: Path, target: Path | None, out: Path, report_path: Path | None, stiffness: str,
-           propagation: str, distance: str, material: str, steps: int, stretch: float, bend: float, volume: float,
-           volume_mode: str, free_volume: bool, landmark_factor: float, hard_handles: bool,
-           save_steps: Path | None, quiet: bool) -> int:
+def deform(source: Path, landmarks: Path, target: Path | None, out: Path, report_path: Path | None,
+           stiffness: str | None, propagation: str | None, distance: str | None, material: str | None,
+           steps: int | None, stretch: float | None, bend: float | None, volume: float | None,
+           volume_mode: str | None, free_volume: bool | None, landmark_factor: float | None,
+           hard_handles: bool | None, save_steps: Path | None, quiet: bool) -> int:
     """Deform SOURCE like virtual clay so its landmark vertices travel to their targets.
 
     A thin-shell energy (stretch, bend, per-face volume, landmarks; thesis 4.60-4.64) is
@@ -60,11 +75,9 @@ def deform(source: Path, landmarks: Path, target: Path | None, out: Path, report
 
     import numpy as np
 
-    from ..deform import DeformOptions
     from ..deform import deform as run_deform
     from ..fileio import atomic_dir
-    from ..landmarks import load_landmarks
-    from ..stiffness import material_preset
+    from ..landmarks import check_fit, load_landmarks
 
     check_output_path(out, WRITE_FORMATS)
     if report_path is not None and report_path.suffix.lower() != ".json":
@@ -72,15 +85,17 @@ def deform(source: Path, landmarks: Path, target: Path | None, out: Path, report
     for inp in (source, target, landmarks):
         if inp is not None and out.resolve() == inp.resolve():
             raise OptionError("--out must not overwrite an input file", str(out))
-    if steps < 1:
+    if steps is not None and steps < 1:
         raise OptionError(f"--steps must be at least 1, got {steps}")
-    opts = DeformOptions(steps=steps, stretch=stretch, bend=bend, volume=volume, volume_mode=volume_mode,
-                         keep_volume=not free_volume, landmark_factor=landmark_factor, hard_handles=hard_handles,
-                         stiffness=stiffness, propagation=propagation, distance=distance,
-                         material=material_preset(material))
+    opts = DeformOptions(**given(steps=steps, stretch=stretch, bend=bend, volume=volume, volume_mode=volume_mode,
+                                 keep_volume=False if free_volume else None, landmark_factor=landmark_factor,
+                                 hard_handles=hard_handles, stiffness=stiffness, propagation=propagation,
+                                 distance=distance, material=material_preset(material) if material else None))
     src = load_checked(source, manifold=True)
     tgt = load_checked(target) if target is not None else None
     pairs = load_landmarks(landmarks, src.n_vertices, tgt.V if tgt is not None else src.V)
+    if tgt is not None:  # a file for another scan whose indices happen to be in range
+        check_fit(pairs, src, tgt, landmarks)
     idx = pairs.source_vertex
     from ..transforms import LandmarkFrame, landmark_frame
 
@@ -101,7 +116,7 @@ def deform(source: Path, landmarks: Path, target: Path | None, out: Path, report
         "output": str(out), "frame": "target" if target else "source",
         # every option of the run (the flags and the library defaults), so that it can be repeated
         "options": {**{k: v for k, v in dataclasses.asdict(opts).items() if k != "material"},
-                    "material": material, "material_constants": dataclasses.asdict(opts.material)},
+                    "material": _material_name(opts.material), "material_constants": dataclasses.asdict(opts.material)},
         "seconds": res.seconds,
         "steps": [{"step": s.step, "iterations": s.iterations, "volume_change": s.volume_change,
                    "landmark_residual": s.landmark_residual, "min_area_ratio": s.min_area_ratio,

@@ -7,20 +7,25 @@ import click
 import numpy as np
 
 from ..errors import MeshError, OptionError
-from ._common import OUT_DIR, PATH, load_checked, progress_bar, quiet_option
+from ..interpolate import EASINGS, METHODS
+from ..project import InterpolateSettings
+from ._common import OUT_DIR, PATH, default_help, given, load_checked, progress_bar, quiet_option
 
 
 @click.command()
 @click.argument("keys", nargs=-1, type=PATH, metavar="KEY0 KEY1 [KEY2 ...]")
-@click.option("--frames", "-n", "frames", type=int, default=10, show_default=True,
-              help="In-betweens between each consecutive pair of keys.")
-@click.option("--method", type=click.Choice(["arap", "linear"]), default="arap", show_default=True,
-              help="ARAP (rotation-aware, keeps limbs' shape) or linear (baseline).")
-@click.option("--easing", type=click.Choice(["linear", "ease"]), default="linear", show_default=True,
-              help="Timing within each pair: uniform, or ease-in/ease-out (smoothstep).")
+@click.option("--frames", "-n", "frames", type=int, default=None,
+              help=default_help("In-betweens between each consecutive pair of keys.", InterpolateSettings, "frames"))
+@click.option("--method", type=click.Choice(METHODS), default=None,
+              help=default_help("ARAP (rotation-aware, keeps limbs' shape) or linear (baseline).",
+                                InterpolateSettings, "method"))
+@click.option("--easing", type=click.Choice(EASINGS), default=None,
+              help=default_help("Timing within each pair: uniform, or ease-in/ease-out (smoothstep).",
+                                InterpolateSettings, "easing"))
 @click.option("--out", "out", type=OUT_DIR, required=True, help="Output directory (replaced as a whole).")
 @quiet_option
-def interpolate(keys: tuple[Path, ...], frames: int, method: str, easing: str, out: Path, quiet: bool) -> int:
+def interpolate(keys: tuple[Path, ...], frames: int | None, method: str | None, easing: str | None, out: Path,
+                quiet: bool) -> int:
     """Interpolate in-betweens through the key poses KEY0 KEY1 ... (same connectivity).
 
     Writes OUT/frame_0000.obj ... in animation order (keys included, FRAMES in-betweens
@@ -30,10 +35,12 @@ def interpolate(keys: tuple[Path, ...], frames: int, method: str, easing: str, o
     against KEY0 (thesis eq. 3.6) and the enclosed volume.  OUT is written atomically: an
     error or interruption leaves no partial output.
     """
+    from ..export.obj import write_obj_frames
     from ..fileio import atomic_dir, write_json_atomic
     from ..interpolate import interpolate_sequence
-    from ..mesh import save_mesh
 
+    st = InterpolateSettings(**given(frames=frames, method=method, easing=easing))
+    frames, method, easing = st.frames, st.method, st.easing
     if len(keys) < 2:
         raise OptionError(f"need at least two key poses to interpolate, got {len(keys)}"
                           + (f" ({keys[0]})" if keys else ""))
@@ -54,18 +61,12 @@ def interpolate(keys: tuple[Path, ...], frames: int, method: str, easing: str, o
                             f"expected {m0.F[bad].tolist()} (register the scans onto one template first)", str(path))
     with progress_bar("interpolate", quiet) as cb:
         res = interpolate_sequence([m.V for m in meshes], m0.F, frames, method=method, easing=easing, progress=cb)
-    shared_mtl = m0.has_uv or m0.material is not None
     key_of = {int(f): i for i, f in enumerate(res.key_index)}
     records = []
     with atomic_dir(out) as tmp:
-        for i, X in enumerate(res.frames):
-            name = f"frame_{i:04d}.obj"
-            fm = m0.with_vertices(X, path=name)
-            if shared_mtl:
-                save_mesh(fm, tmp / name, mtl_name="frames.mtl", write_material=(i == 0))
-            else:
-                save_mesh(fm, tmp / name)
-            rec = {"frame": i, "file": name, "time": float(res.times[i]),
+        seq = write_obj_frames(m0, res.frames, tmp, stem="frame", mtl_name="frames.mtl")
+        for i, f in enumerate(seq.files):
+            rec = {"frame": i, "file": f.name, "time": float(res.times[i]),
                    "key": str(keys[key_of[i]]) if i in key_of else None}
             rec.update(res.stats[i])
             records.append(rec)

@@ -5,9 +5,13 @@ from pathlib import Path
 
 import click
 
+from .. import inits
 from ..errors import OptionError
+from ..inits import INITS
 from ..mesh import WRITE_FORMATS, save_mesh
-from ._common import PATH, check_output_path, load_checked, progress_bar, quiet_option, write_report
+from ..register import NricpOptions
+from ._common import (PATH, check_output_path, default_help, given, load_checked, progress_bar, quiet_option,
+                      write_report)
 
 
 def _schedule(text: str | None) -> tuple[float, ...] | None:
@@ -22,6 +26,12 @@ def _schedule(text: str | None) -> tuple[float, ...] | None:
     return vals
 
 
+def _init_help() -> str:
+    lines = "; ".join(f"{name}: {init.description}" for name, init in INITS.items())
+    old = [f"{a} (= {name})" for name, init in INITS.items() for a in init.aliases]
+    return lines + (f"; old spellings {', '.join(old)}" if old else "")
+
+
 @click.command()
 @click.argument("source", type=PATH)
 @click.argument("target", type=PATH)
@@ -32,69 +42,61 @@ def _schedule(text: str | None) -> tuple[float, ...] | None:
 @click.option("--report", "report_path", type=PATH, default=None,
               help="JSON report: hausdorff, chamfer, landmark_residual (target unit box), seconds, energies.")
 @click.option("--final-landmark-weight", type=float, default=None,
-              help="Landmark weight kept at the end (0: thesis, landmarks released; 100: pinned).")
+              help=default_help("Landmark weight kept at the end (0: thesis, landmarks released; 100: pinned).",
+                                NricpOptions, "final_landmark_weight"))
 @click.option("--stiffness-schedule", type=str, default=None,
-              help="Decreasing stiffness per outer step, e.g. '50,20,8,3,1.2,0.4' (the default).")
-@click.option("--gamma", type=float, default=None, help="Translation weight in G = diag(1,1,1,gamma).")
+              help=default_help("Decreasing stiffness per outer step, comma-separated.", NricpOptions, "stiffness",
+                                lambda v: ",".join(f"{x:g}" for x in v)))
+@click.option("--gamma", type=float, default=None,
+              help=default_help("Translation weight in G = diag(1,1,1,gamma).", NricpOptions, "gamma"))
 @click.option("--normal-threshold", type=float, default=None,
-              help="Reject correspondences whose normals differ by more degrees than this (default 90).")
+              help=default_help("Reject correspondences whose normals differ by more degrees than this.",
+                                NricpOptions, "normal_threshold_deg"))
 @click.option("--reverse-weight", type=float, default=None,
-              help="Weight of the target -> template pull (default 1; 0: Amberg's algorithm alone, ~30 % faster).")
-@click.option("--rigid-icp", is_flag=True, help="Refine the landmark alignment by similarity ICP first.")
-@click.option("--reject-crossing", is_flag=True,
+              help=default_help("Weight of the target -> template pull (0: Amberg's algorithm alone, ~30 % faster).",
+                                NricpOptions, "reverse_weight"))
+@click.option("--rigid-icp", is_flag=True, default=None, help="Refine the landmark alignment by similarity ICP first.")
+@click.option("--reject-crossing", is_flag=True, default=None,
               help="Also reject correspondences whose segment crosses the template (slower).")
-@click.option("--init", "init", type=click.Choice(["procrustes", "deform"]), default="procrustes",
-              show_default=True, help="Start from the landmark similarity, or deform the template like clay first.")
+@click.option("--init", "init", type=click.Choice(inits.names(aliases=True)), default=None,
+              help=f"How the template is brought onto TARGET (default: {inits.names()[0]}). {_init_help()}.")
 @quiet_option
 def register(source: Path, target: Path, landmarks: Path, out: Path, report_path: Path | None,
              final_landmark_weight: float | None, stiffness_schedule: str | None, gamma: float | None,
-             normal_threshold: float | None, reverse_weight: float | None, rigid_icp: bool, reject_crossing: bool, init: str,
-             quiet: bool) -> int:
+             normal_threshold: float | None, reverse_weight: float | None, rigid_icp: bool | None,
+             reject_crossing: bool | None, init: str | None, quiet: bool) -> int:
     """Register SOURCE (the template) onto TARGET (a scan) with landmark-guided NRICP.
 
     OUT has exactly SOURCE's vertices (count and order), faces, UVs and texture, placed on
     TARGET in TARGET's coordinates and units.  The alignment is a similarity from the
     landmarks (any rotation, scale or offset between the files is fine), then optimal-step
-    non-rigid ICP (Amberg et al. 2007, thesis Algorithm 2) with a decreasing stiffness.
+    non-rigid ICP (Amberg et al. 2007, thesis Algorithm 2) with a decreasing stiffness;
+    with --init deform the template is first deformed like clay toward the landmarks.
     """
-    from ..landmarks import load_landmarks
-    from ..register import NricpOptions, register_meshes
+    from ..landmarks import check_fit, load_landmarks
 
+    entry = inits.get_init(init or inits.names()[0])
     check_output_path(out, WRITE_FORMATS)
     if report_path is not None and report_path.suffix.lower() != ".json":
         raise OptionError("the report must be a .json file", str(report_path))
     for inp in (source, target):
         if out.resolve() == inp.resolve():
             raise OptionError("--out must not overwrite an input mesh", str(out))
-    kw = {}
-    sched = _schedule(stiffness_schedule)
-    if sched is not None:
-        kw["stiffness"] = sched
-    if final_landmark_weight is not None:
-        kw["final_landmark_weight"] = final_landmark_weight
-    if gamma is not None:
-        kw["gamma"] = gamma
-    if normal_threshold is not None:
-        kw["normal_threshold_deg"] = normal_threshold
-    if reverse_weight is not None:
-        kw["reverse_weight"] = reverse_weight
-    opts = NricpOptions(rigid_icp=rigid_icp, reject_crossing=reject_crossing, **kw)
+    opts = NricpOptions(**given(stiffness=_schedule(stiffness_schedule), final_landmark_weight=final_landmark_weight,
+                                gamma=gamma, normal_threshold_deg=normal_threshold, reverse_weight=reverse_weight,
+                                rigid_icp=rigid_icp, reject_crossing=reject_crossing))
     opts.validate()
     src = load_checked(source, manifold=True)
     tgt = load_checked(target)
     pairs = load_landmarks(landmarks, src.n_vertices, tgt.V)
+    check_fit(pairs, src, tgt, landmarks)  # a file for another scan whose indices happen to be in range
+    if not entry.available():
+        raise OptionError(f"--init {entry.name} is not available ({entry.runner.split(':')[0]} does not import)")
     with progress_bar("register", quiet) as cb:
-        if init == "deform":
-            try:
-                from ..clayreg import deform_then_register
-            except ImportError:
-                raise OptionError("--init deform is not available (estopmotion.clayreg is missing)") from None
-            mesh, res = deform_then_register(src, tgt, pairs, register_options=opts, progress=cb)
-        else:
-            mesh, res = register_meshes(src, tgt, pairs, options=opts, progress=cb)
+        mesh, res = entry.load()(src, tgt, pairs, {"register": opts}, cb)
     save_mesh(mesh.with_vertices(mesh.V, path=str(out)), out)
     write_report(report_path, {"source": str(source), "target": str(target), "landmarks": str(landmarks),
-                               "output": str(out), "init": init, **res.report()})
+                               "output": str(out), "init": entry.name, **res.report()})
     if not quiet:
         click.echo(f"{out}: {mesh.n_vertices} vertices on {target.name}; Hausdorff {res.hausdorff:.4f}, "
                    f"Chamfer {res.chamfer:.5f}, landmark residual {res.landmark_residual:.5f} (target unit box); "

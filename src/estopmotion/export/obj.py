@@ -32,6 +32,48 @@ def frame_file_name(stem: str, i: int, digits: int = 4) -> str:
     return f"{stem}_{i:0{digits}d}.obj"
 
 
+def _check_frames(template: Mesh, frames) -> np.ndarray:
+    frames = np.asarray(frames, dtype=np.float64)
+    if frames.ndim != 3 or frames.shape[1:] != template.V.shape:
+        raise OptionError(f"frames have shape {frames.shape}, expected (k, {template.n_vertices}, 3)", template.path)
+    if not np.isfinite(frames).all():
+        raise OptionError("frames contain NaN or infinite coordinates", template.path)
+    return frames
+
+
+def write_obj_frames(
+    template: Mesh,
+    frames,
+    directory: str | Path,
+    *,
+    stem: str = "frame",
+    mtl_name: str | None = None,
+) -> ObjSequence:
+    """Write ``{stem}_0000.obj`` ... and the shared MTL/texture into an existing ``directory``.
+
+    The files of :func:`write_obj_sequence` without its whole-directory replacement: for a
+    caller that assembles a directory of its own (``estopmotion interpolate`` adds
+    ``frames.npy`` and ``metrics.json`` inside one atomic directory).
+    """
+    frames = _check_frames(template, frames)
+    directory = Path(directory)
+    has_mat = template.material is not None or template.has_uv
+    mtl = mtl_name or f"{stem}.mtl"
+    digits = max(4, len(str(len(frames) - 1)))
+    names = [frame_file_name(stem, i, digits) for i in range(len(frames))]
+    if has_mat:
+        write_material(template, directory, mtl)
+    for name, Vi in zip(names, frames):
+        save_mesh(template.with_vertices(Vi), directory / name, mtl_name=mtl if has_mat else None,
+                  write_material=False)
+    return ObjSequence(
+        directory=directory,
+        files=tuple(directory / n for n in names),
+        mtl=directory / mtl if has_mat else None,
+        textured=template.has_uv,
+    )
+
+
 def write_obj_sequence(
     template: Mesh,
     frames,
@@ -49,27 +91,12 @@ def write_obj_sequence(
         mtl_name: shared material file name (default ``{stem}.mtl``); only written when the
             template has a material or UVs.
     """
-    frames = np.asarray(frames, dtype=np.float64)
-    if frames.ndim != 3 or frames.shape[1:] != template.V.shape:
-        raise OptionError(f"frames have shape {frames.shape}, expected (k, {template.n_vertices}, 3)", template.path)
-    if not np.isfinite(frames).all():
-        raise OptionError("frames contain NaN or infinite coordinates", template.path)
+    frames = _check_frames(template, frames)  # before anything is created
     directory = Path(directory)
-    has_mat = template.material is not None or template.has_uv
-    mtl = mtl_name or f"{stem}.mtl"
-    digits = max(4, len(str(len(frames) - 1)))
-    names = [frame_file_name(stem, i, digits) for i in range(len(frames))]
     with atomic_dir(directory) as tmp:
-        if has_mat:
-            write_material(template, tmp, mtl)
-        for name, Vi in zip(names, frames):
-            save_mesh(template.with_vertices(Vi), tmp / name, mtl_name=mtl if has_mat else None, write_material=False)
-    return ObjSequence(
-        directory=directory,
-        files=tuple(directory / n for n in names),
-        mtl=directory / mtl if has_mat else None,
-        textured=template.has_uv,
-    )
+        seq = write_obj_frames(template, frames, tmp, stem=stem, mtl_name=mtl_name)
+    return ObjSequence(directory=directory, files=tuple(directory / f.name for f in seq.files),
+                       mtl=directory / seq.mtl.name if seq.mtl else None, textured=seq.textured)
 
 
 def write(animation: Animation, out_dir: str | Path, settings: ExportSettings) -> list[Path]:
