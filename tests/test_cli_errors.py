@@ -125,3 +125,46 @@ def test_face_index_error_lists_first_offenders(tmp_path, capsys):
     assert main(["check", str(p)]) == 2
     err = capsys.readouterr().err
     assert "7 faces index vertices out of range 0..2, first [2, 3, 4, 5, 6, ...]" in err
+
+
+# ----------------------------------------------------------------------------------------
+# landmarks for another scan (issue 17): every command that reads landmarks checks the fit
+
+
+def _demo_files():
+    from estopmotion.demo import demo_dir
+
+    d = demo_dir()
+    return d / "template.obj", d / "pose_2.obj", d / "template_to_pose_0.landmarks.json"
+
+
+@pytest.mark.parametrize("command", ["register", "deform"])
+def test_landmarks_for_another_scan_are_rejected(tmp_path, capsys, command):
+    """pose_0's landmark file on pose_2: the indices are in range, the layout is not pose_2's."""
+    import json
+
+    from estopmotion.mesh import load_mesh
+
+    template, scan, lm = _demo_files()
+    n = load_mesh(scan).n_vertices
+    data = json.loads(lm.read_text())
+    if not all(p.get("target_vertex", 0) < n for p in data["pairs"]):
+        pytest.skip("pose_0's landmark indices do not fit pose_2 (the range check catches it already)")
+    out = tmp_path / "out.obj"
+    args = ([command, str(template), str(scan), "--landmarks", str(lm)] if command == "register"
+            else [command, str(template), "--target", str(scan), "--landmarks", str(lm)])
+    code = main(args + ["--out", str(out), "--quiet"])
+    cap = capsys.readouterr()
+    assert code == 2
+    assert_one_error_line(cap.err, cap.out, lm.name, "another scan")
+    assert not out.exists()
+
+
+def test_register_help_lists_the_inits_from_the_table(capsys):
+    from estopmotion.inits import INITS
+
+    assert main(["register", "--help"]) == 0
+    text = "".join(capsys.readouterr().out.split())  # click re-wraps the help text
+    for name, init in INITS.items():
+        assert name in text and "".join(init.description.split()) in text
+    assert "procrustes" in text  # the old spelling, accepted for one release
