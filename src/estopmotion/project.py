@@ -242,13 +242,9 @@ def load_project(path: str | Path, *, check_options: bool = True) -> Project:
 
 
 def _interpolate_settings(path: Path, it: dict) -> InterpolateSettings:
-    methods, easings = ("arap", "linear"), ("linear", "ease")
-    try:  # the stage's own lists when it is installed
-        mod = importlib.import_module("estopmotion.interpolate")
-        methods = tuple(getattr(mod, "METHODS", methods))
-        easings = tuple(getattr(mod, "EASINGS", easings))
-    except ImportError:
-        pass
+    from .interpolate import EASINGS, METHODS
+
+    methods, easings = METHODS, EASINGS
     d = InterpolateSettings()
     frames = it.get("frames", d.frames)
     if isinstance(frames, bool) or not isinstance(frames, int) or frames < 0:

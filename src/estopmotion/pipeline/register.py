@@ -11,11 +11,6 @@ from ..inits import get_init
 from .stage import RunContext
 
 
-def _field(res, name: str, default=None):
-    v = getattr(res, name, default)
-    return default if v is None else v
-
-
 def run(ctx: RunContext, products: dict) -> dict:
     """Products: ``registered`` (per pose: ``V`` and ``meta``) and ``register_keys``."""
     inputs, proj = ctx.inputs, ctx.inputs.project
@@ -37,9 +32,9 @@ def run(ctx: RunContext, products: dict) -> dict:
                 t0 = time.perf_counter()
                 mesh, res = runner(products["template"], scan, lp, options, cb)
                 sec = time.perf_counter() - t0
-            meta = {"seconds": sec, "hausdorff": _field(res, "hausdorff"), "chamfer": _field(res, "chamfer"),
-                    "landmark_residual": _field(res, "landmark_residual"), "energies": _field(res, "energies", []),
-                    "iterations": _field(res, "iterations")}
+            meta = {"seconds": sec, "hausdorff": res.hausdorff, "chamfer": res.chamfer,
+                    "landmark_residual": res.landmark_residual, "energies": res.energies or [],
+                    "iterations": res.iterations}
             hit = ctx.cache.save("register", key, {"V": mesh.V}, meta)
         results.append(hit)
         t_total += float(hit["meta"]["seconds"])
