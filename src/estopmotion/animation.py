@@ -67,6 +67,7 @@ class Animation:
     clean_reports: dict = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
     template_path: str | None = None  # the template file the animation was made from
+    extras: dict = field(default_factory=dict)  # products of stages that declare them (Stage.extras)
 
     @property
     def safe_name(self) -> str:

@@ -65,6 +65,7 @@ def _animation(ctx: RunContext, products: dict) -> Animation:
         timings=ctx.timings, cached=ctx.cached, align=proj.interpolate.align,
         clean_reports=products["clean_reports"], warnings=tuple(dict.fromkeys(warnings)),
         template_path=str(proj.template),
+        extras={k: products[k] for st in STAGES if st.phase == "reconstruct" for k in st.extras if k in products},
     )
 
 

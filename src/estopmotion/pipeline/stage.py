@@ -35,7 +35,9 @@ class Stage:
     (runs in :func:`~estopmotion.pipeline.reconstruct`, before the animation exists) or
     ``output`` (in :func:`~estopmotion.pipeline.write_outputs`, gets ``products["animation"]``);
     ``key``: what its cache key covers besides the package source (documentation, shown in
-    the architecture notes).
+    the architecture notes); ``extras``: names of its products carried into
+    :attr:`Animation.extras <estopmotion.animation.Animation.extras>` (where the writers and
+    the report find the results of a stage added later, e.g. ``analyse``).
     """
 
     name: str
@@ -43,6 +45,7 @@ class Stage:
     description: str
     key: str
     phase: str = "reconstruct"
+    extras: tuple[str, ...] = ()
 
     def load(self) -> Callable:
         mod, fn = self.runner.split(":")
