@@ -22,8 +22,6 @@ import numpy as np
 from ..animation import Animation, ExportSettings
 from ..fileio import write_text_atomic
 
-STAGES = ("clean", "register", "align", "interpolate", "export")
-
 
 def frame_distortions(F: np.ndarray, frames: np.ndarray, key_index) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Per-face area and volume distortion (3.6) of every frame against its segment's start key."""
@@ -246,12 +244,9 @@ def write_report(
             parts.append(f"<p>{_img((base / rel).read_bytes(), mime, alt)}</p>")
 
     parts.append("<h2>Stages</h2>")
-    rows = []
-    for st in STAGES:
-        if st in anim.timings:
-            rows.append([st, _fmt(anim.timings[st], 3)])
-        elif st == "clean":
-            rows.append([st, "not run (no [clean] section)"])
+    # every stage that ran, in the pipeline's order (the order it filled the timings in)
+    rows = [] if "clean" in anim.timings else [["clean", "not run (no [clean] section)"]]
+    rows += [[st, _fmt(sec, 3)] for st, sec in anim.timings.items()]
     parts.append(_table(["stage", "seconds"], rows))
     parts.append("<p class='note'>Seconds as measured when the stage ran (a stage reused from the cache keeps its "
                  "original time).</p>")
