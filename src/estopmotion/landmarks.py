@@ -76,6 +76,8 @@ def resolve_landmarks(
     """
     src = np.array([_as_index(p["source_vertex"], f"pair {i}: source_vertex", path) for i, p in enumerate(pairs)],
                    dtype=np.int64)
+    # the source side first (count, range, duplicates), so that a file for another mesh is
+    # named as such before its targets are read; the targets are checked once parsed
     check_pairs(src, np.zeros((len(src), 3)), n_source, path, frame=False)
     n_t = len(target_V)
     tv = np.full(len(src), -1, dtype=np.int64)
