@@ -8,13 +8,18 @@ import click
 from ..deform import STIFFNESS_MODES, VOLUME_MODES, DeformOptions
 from ..errors import OptionError
 from ..io import WRITE_FORMATS, save_mesh
-from ..stiffness import DISTANCES, MATERIALS, PROPAGATIONS, material_preset
+from ..stiffness import DISTANCES, MATERIALS, PROPAGATIONS, StiffnessOptions, material_preset
 from ._common import (OUT_DIR, PATH, check_output_path, default_help, given, load_checked, progress_bar, quiet_option,
                       write_report)
 
 
 def _d(text: str, name: str, shown=None) -> str:
     return default_help(text, DeformOptions, name, shown)
+
+
+def _s(text: str, name: str, shown=None) -> str:
+    """Help of a local-stiffness flag: its default lives in StiffnessOptions (DeformOptions.local)."""
+    return default_help(text, StiffnessOptions, name, shown)
 
 
 def _material_name(material) -> str:
@@ -34,12 +39,12 @@ def _material_name(material) -> str:
               help=_d("Global lambda/mu, or local stiffness with inverse-distance (4.58) / Gaussian (4.59) weights.",
                       "stiffness"))
 @click.option("--propagation", type=click.Choice(PROPAGATIONS), default=None,
-              help=_d("Local stiffness from all landmarks (Shepard, 4.57) or only nearby ones (Algorithm 1).",
+              help=_s("Local stiffness from all landmarks (Shepard, 4.57) or only nearby ones (Algorithm 1).",
                       "propagation"))
 @click.option("--distance", type=click.Choice(DISTANCES), default=None,
-              help=_d("Distances used to propagate the local stiffness.", "distance"))
+              help=_s("Distances used to propagate the local stiffness.", "distance"))
 @click.option("--material", type=click.Choice(tuple(MATERIALS)), default=None,
-              help=_d("Ludwik constants (E, sigma0, alpha, m) of the local stiffness.", "material", _material_name))
+              help=_s("Ludwik constants (E, sigma0, alpha, m) of the local stiffness.", "material", _material_name))
 @click.option("--steps", type=int, default=None, help=_d("Split the landmark displacements over K steps.", "steps"))
 @click.option("--stretch", type=float, default=None, help=_d("Global stretch stiffness lambda.", "stretch"))
 @click.option("--bend", type=float, default=None, help=_d("Global bend stiffness mu.", "bend"))
@@ -116,7 +121,8 @@ def deform(source: Path, landmarks: Path, target: Path | None, out: Path, report
         "output": str(out), "frame": "target" if target else "source",
         # every option of the run (the flags and the library defaults), so that it can be repeated
         "options": {**{k: v for k, v in dataclasses.asdict(opts).items() if k != "material"},
-                    "material": _material_name(opts.material), "material_constants": dataclasses.asdict(opts.material)},
+                    "material": _material_name(opts.local.material),
+                    "material_constants": dataclasses.asdict(opts.local.material)},
         "seconds": res.seconds,
         "steps": [{"step": s.step, "iterations": s.iterations, "volume_change": s.volume_change,
                    "landmark_residual": s.landmark_residual, "min_area_ratio": s.min_area_ratio,
