@@ -304,6 +304,9 @@ def volume(V, F) -> float:
     return float(g.signed_volume(V, F))
 
 
+DEMO_FILE_PATTERNS = ("*.obj", "*.mtl", "*.png", "*.json", "*.npy", "*.toml", "*.txt", "*.md")
+
+
 def build(source: Path, out: Path) -> dict:
     obj, tex, readme = source / "blub_triangulated.obj", source / "blub_texture.png", source / "README.txt"
     for f in (obj, tex, readme):
@@ -336,7 +339,8 @@ def build(source: Path, out: Path) -> dict:
     d2 = SurfaceIndex(template.V, template.F).query(original.V).distances.max()
     info["template"]["hausdorff_to_source_over_diag"] = float(max(d1, d2) / diag)
 
-    with atomic_dir(out) as stage:
+    # the package's own data folder: no output marker; it may hold only the files written here
+    with atomic_dir(out, mark=False, patterns=DEMO_FILE_PATTERNS) as stage:
         save_mesh(template, stage / "template.obj")
         shutil.copyfile(readme, stage / "BLUB_README.txt")
         for k, spec in enumerate(POSES):

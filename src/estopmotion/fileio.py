@@ -76,12 +76,13 @@ def atomic_path(dest: str | os.PathLike, suffix: str | None = None) -> Iterator[
 
 
 @contextlib.contextmanager
-def atomic_dir(dest: str | os.PathLike, *, patterns: Iterable[str] = ()) -> Iterator[Path]:
+def atomic_dir(dest: str | os.PathLike, *, patterns: Iterable[str] = (), mark: bool = True) -> Iterator[Path]:
     """Yield a temporary directory next to ``dest``; move it into place on success.
 
     An existing ``dest`` is replaced only once the new content is complete, and only when
     :func:`check_replaceable_dir` allows it (``patterns``: file names this writer produces).
-    The new folder gets the :data:`MARKER` file.
+    The new folder gets the :data:`MARKER` file unless ``mark=False`` (a folder of source
+    data such as the demo character, which its generator recognises by ``patterns``).
     """
     dest = Path(dest)
     check_replaceable_dir(dest, patterns)
@@ -92,7 +93,8 @@ def atomic_dir(dest: str | os.PathLike, *, patterns: Iterable[str] = ()) -> Iter
         raise OutputError(f"cannot write here: {_reason(exc)}", str(dest)) from None
     try:
         yield tmp
-        (tmp / MARKER).write_text('{"format": "estopmotion.output/1"}\n', encoding="utf-8")
+        if mark:
+            (tmp / MARKER).write_text('{"format": "estopmotion.output/1"}\n', encoding="utf-8")
         _chmod_default(tmp, 0o777)
         if dest.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".old.part", dir=dest.parent))
