@@ -27,6 +27,7 @@ COMMANDS: dict[str, str] = {
     "register": "estopmotion.cli.register:register",
     "deform": "estopmotion.cli.deform:deform",
     "interpolate": "estopmotion.cli.interpolate:interpolate",
+    "pick": "estopmotion.cli.pick:pick",
 }
 
 
