@@ -48,13 +48,13 @@ def pick(template: Path, scan: Path, landmarks: Path | None, out: Path, port: in
     initial = load_landmarks(landmarks, tpl.n_vertices, scn.V) if landmarks is not None else None
     server = serve(PickerSession(tpl, scn, out, initial), port)
     session = server.RequestHandlerClass.session
-    url = server_url = url_of(server)
+    url = url_of(server)
     click.echo(f"picker: {url} (template {template.name}, scan {scan.name}; Save writes {out}; "
                "Done in the page or Ctrl-C here to stop)")
     worker = threading.Thread(target=server.serve_forever, name="picker-http", daemon=True)
     worker.start()
     if not no_browser:
-        _open_browser(server_url)
+        _open_browser(url)
     try:
         while not session.done.wait(0.25):
             pass

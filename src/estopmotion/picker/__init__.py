@@ -256,6 +256,8 @@ class _Handler(BaseHTTPRequestHandler):
             f = self.static[path]
             return self._send(200, f.read_bytes(), _CONTENT_TYPES.get(f.suffix, "application/octet-stream"),
                               cache="/vendor/" in path)
+        if path == "/favicon.ico":
+            return self._send(HTTPStatus.NO_CONTENT, b"", "image/x-icon", cache=True)
         if path == "/api/session":
             return self._json(200, self.session.info())
         for side in SIDES:
@@ -318,10 +320,24 @@ class _Handler(BaseHTTPRequestHandler):
             self._error(HTTPStatus.BAD_REQUEST, "not saved: a Content-Length header is needed")
             return None
         if n > MAX_BODY:
-            self.close_connection = True  # do not read (or wait for) the rest
+            self._discard(n)
             self._error(HTTPStatus.BAD_REQUEST, f"not saved: the body is {n} bytes, more than {MAX_BODY} allowed")
             return None
         return self.rfile.read(n)
+
+
+    def _discard(self, n: int) -> None:
+        """Drop an oversized body without keeping it: drained in chunks when it is moderately
+        large (so the client reads our answer instead of a connection reset), else the
+        connection is closed after the answer."""
+        self.close_connection = True
+        if n > 8 * MAX_BODY:
+            return
+        while n > 0:
+            chunk = self.rfile.read(min(n, 1 << 16))
+            if not chunk:
+                return
+            n -= len(chunk)
 
 
 def serve(session: PickerSession, port: int = 0, *, quiet: bool = True) -> ThreadingHTTPServer:
