@@ -95,7 +95,7 @@ class View {
     this.scene = new THREE.Scene();
     this.scene.background = new THREE.Color(side === 'template' ? '#2b3038' : '#2f2b33');
     this.camera = new THREE.PerspectiveCamera(35, 1, 0.01, 100);
-    this.camera.position.set(0, 0, 3.6);
+    this.camera.position.set(0, 0, 3.0);
     this.scene.add(this.camera);
     this.scene.add(new THREE.HemisphereLight('#ffffff', '#404048', 1.6));
     const sun = new THREE.DirectionalLight('#ffffff', 1.8);
@@ -123,6 +123,11 @@ class View {
     this.materials = new Map();
     this.raycaster = new THREE.Raycaster();
     this.items = [];  // [{pos: Vector3 (file coords), normal|null, colour, label, cls, pair}]
+    // compile the mesh's and the markers' shaders now, not on the first click (~200 ms in software GL)
+    this.markers.add(new THREE.Mesh(this.sphere, this.material(PALETTE[0])));
+    this.renderer.compile(this.scene, this.camera);
+    this.renderer.render(this.scene, this.camera);  // software GL also builds its pipelines on first draw
+    this.markers.clear();
     this.renderPending = false;
     section.querySelector('.size').textContent = `${data.nv} vertices, ${data.nf} faces`;
   }
@@ -393,7 +398,7 @@ class Picker {
       const x = document.createElement('button'); x.className = 'x'; x.textContent = '\u00d7'; x.title = 'Delete this pair';
       x.addEventListener('click', (e) => { e.stopPropagation(); this.remove(i); });
       li.append(sw, num, txt, x);
-      li.addEventListener('click', () => this.select(i === this.selected ? -1 : i));
+      li.addEventListener('click', () => this.select(i));
       return li;
     });
     if (this.pending) {
@@ -471,9 +476,10 @@ function wirePointer(picker, view) {
     view.controls.enabled = true;
     if (p.item >= 0) {
       const pair = view.items[p.item].pair;
-      if (p.moved && p.hit) picker.move(pair, view.side, p.hit);
+      const drop = p.moved ? (view.hit(e.clientX, e.clientY) || p.hit) : null;  // where it was let go
+      if (drop) picker.move(pair, view.side, drop);
       else if (p.moved) picker.refresh();  // dragged off the mesh: put it back
-      else picker.select(pair === picker.selected ? -1 : pair);
+      else picker.select(pair);
       return;
     }
     if (p.moved) return;  // that was an orbit
@@ -562,6 +568,7 @@ async function main() {
     // the vertex a click at (x, y) would snap to, or null
     snapAt: (side, x, y) => views[side].hit(x, y)?.vertex ?? null,
     pairs: () => JSON.parse(JSON.stringify(picker.pairs)),
+    count: (side) => views[side].data.nv,
     state: () => ({ pending: picker.pending, selected: picker.selected, dirty: picker.dirty,
       undo: picker.undoStack.length, redo: picker.redoStack.length }),
     timings: () => ({ readyMs: window.picker.readyMs, pairMs: [...picker.pairMs] }),
