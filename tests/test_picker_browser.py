@@ -238,6 +238,26 @@ def test_surface_points_and_server_errors_in_the_page(page, meshes):
     assert page.session.out.read_bytes() == before
 
 
+def test_linked_cameras_orbit_together(page):
+    def orbit(canvas, dx):
+        box = page.locator(f"#view-{canvas} canvas").bounding_box()
+        x, y = box["x"] + 40, box["y"] + 40  # a corner: empty background, no marker there
+        page.mouse.move(x, y)
+        page.mouse.down()
+        page.mouse.move(x + dx, y + 10, steps=5)
+        page.mouse.up()
+
+    start = page.evaluate("window.picker.camera('scan')")
+    orbit("template", 80)
+    assert page.evaluate("window.picker.camera('scan')") == start  # not linked: the scan stays
+    assert page.evaluate("window.picker.camera('template')") != start
+    page.check("#link")
+    assert np.allclose(page.evaluate("window.picker.camera('scan')"), page.evaluate("window.picker.camera('template')"))
+    orbit("scan", -120)
+    assert np.allclose(page.evaluate("window.picker.camera('scan')"), page.evaluate("window.picker.camera('template')"))
+    assert page.evaluate("window.picker.pairs()") == []  # orbiting adds nothing
+
+
 def test_loads_existing_pairs_and_screenshot(browser, meshes, tmp_path):
     initial = load_landmarks(LANDMARKS, meshes[0].n_vertices, meshes[1].V)
     session, server = _start(meshes, tmp_path / "edited.json", initial)

@@ -10,6 +10,7 @@ import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import threading
@@ -327,3 +328,23 @@ def test_cli_serves_until_done(tmp_path):
             proc.kill()
             proc.wait()
     assert json.loads(out.read_text())["pairs"] == info["pairs"][:5]
+
+
+def test_cli_ctrl_c_stops_cleanly(tmp_path):
+    out = tmp_path / "l.json"
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1] / "src"))
+    proc = subprocess.Popen(
+        [sys.executable, "-c", "import sys; from estopmotion.cli import main; sys.exit(main(sys.argv[1:]))",
+         "pick", str(TEMPLATE), str(SCAN), "--out", str(out), "--no-browser"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        assert "http://127.0.0.1:" in proc.stdout.readline()
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, stderr
+    assert "picker: stopped" in stdout and "not written" in stdout
+    assert not out.exists()

@@ -49,19 +49,24 @@ def pick(template: Path, scan: Path, landmarks: Path | None, out: Path, port: in
     server = serve(PickerSession(tpl, scn, out, initial), port)
     session = server.RequestHandlerClass.session
     url = url_of(server)
-    click.echo(f"picker: {url} (template {template.name}, scan {scan.name}; Save writes {out}; "
-               "Done in the page or Ctrl-C here to stop)")
     worker = threading.Thread(target=server.serve_forever, name="picker-http", daemon=True)
-    worker.start()
-    if not no_browser:
-        _open_browser(url)
+    how = "done"
     try:
+        worker.start()
+        click.echo(f"picker: {url} (template {template.name}, scan {scan.name}; Save writes {out}; "
+                   "Done in the page or Ctrl-C here to stop)")
+        if not no_browser:
+            _open_browser(url)
         while not session.done.wait(0.25):
             pass
+    except KeyboardInterrupt:  # Ctrl-C is the other documented way to stop
+        how = "stopped"
     finally:
         server.shutdown()
         server.server_close()
-    click.echo(f"picker: done ({out} {'written' if out.exists() else 'not written: nothing was saved'})")
+    with session.lock:  # a Save in flight finishes first
+        written = out.exists()
+    click.echo(f"picker: {how} ({out} {'holds the last Save' if written else 'not written: nothing was saved'})")
     return 0
 
 

@@ -572,7 +572,7 @@ async function main() {
     state: () => ({ pending: picker.pending, selected: picker.selected, dirty: picker.dirty,
       undo: picker.undoStack.length, redo: picker.redoStack.length }),
     timings: () => ({ readyMs: window.picker.readyMs, pairMs: [...picker.pairMs] }),
-    setSnap: (on) => { $('#snap').checked = !!on; },
+    camera: (side) => [...views[side].camera.position.toArray(), ...views[side].controls.target.toArray()],
   });
 }
 
