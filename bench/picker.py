@@ -94,7 +94,7 @@ def measure(browser, name, tpl, scan, reloads, n_pairs):
         for i in range(reloads + 1):
             pg = ctx.new_page()
             pg.goto(url_of(server))
-            pg.wait_for_function("window.picker && (window.picker.ready || window.picker.error)", timeout=60000)
+            pg.wait_for_function("() => window.picker && (window.picker.ready || window.picker.error)", timeout=60000)
             assert pg.evaluate("window.picker.error") is None
             ready.append(pg.evaluate("window.picker.readyMs"))
             if i < reloads:

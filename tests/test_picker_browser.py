@@ -83,6 +83,8 @@ def page(browser, meshes, tmp_path):
     pg = browser.new_page(viewport=VIEWPORT)
     errors = []
     pg.on("pageerror", lambda e: errors.append(str(e)))
+    expected = "the server responded with a status of 400"  # a refused Save, which one test provokes
+    pg.on("console", lambda m: errors.append(m.text) if m.type == "error" and expected not in m.text else None)
     pg.goto(url_of(server))
     _wait_ready(pg)
     pg.session = session
@@ -94,7 +96,7 @@ def page(browser, meshes, tmp_path):
 
 
 def _wait_ready(pg):
-    pg.wait_for_function("window.picker && (window.picker.ready || window.picker.error)", timeout=30000)
+    pg.wait_for_function("() => window.picker && (window.picker.ready || window.picker.error)", timeout=30000)
     err = pg.evaluate("window.picker.error")
     assert err is None, err
 
@@ -139,7 +141,7 @@ def _choose_pairs(pg, k: int, exclude=()):
 def _save(pg) -> tuple[str, str]:
     pg.evaluate("document.querySelector('#status').className = ''")
     pg.click("#save")
-    pg.wait_for_function("['ok', 'error'].includes(document.querySelector('#status').className)")
+    pg.wait_for_function("() => ['ok', 'error'].includes(document.querySelector('#status').className)")
     return pg.evaluate("[document.querySelector('#status').className, document.querySelector('#status').textContent]")
 
 

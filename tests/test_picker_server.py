@@ -76,8 +76,13 @@ def test_binds_to_loopback_only(picker):
 
 
 def test_page_static_and_session(picker, meshes):
-    status, ctype, page = picker.request("GET", "/")
+    conn = http.client.HTTPConnection("127.0.0.1", picker.port, timeout=10)
+    conn.request("GET", "/")
+    res = conn.getresponse()
+    status, ctype, page, csp = res.status, res.getheader("Content-Type"), res.read(), res.getheader("Content-Security-Policy")
+    conn.close()
     assert status == 200 and ctype.startswith("text/html")
+    assert "frame-ancestors 'none'" in csp and "script-src 'self' 'sha256-" in csp
     assert picker.session.token.encode() in page and b"template.obj" in page and b"pose_0.obj" in page
     for path, kind in [("/static/picker.js", "javascript"), ("/static/picker.css", "css"),
                        ("/static/vendor/three.module.js", "javascript"), ("/static/vendor/three.core.js", "javascript"),

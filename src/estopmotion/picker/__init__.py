@@ -21,9 +21,12 @@ so another web site open in the same browser cannot save through the picker.
 """
 from __future__ import annotations
 
+import base64
+import hashlib
 import html
 import io
 import json
+import re
 import secrets
 import struct
 import threading
@@ -222,8 +225,10 @@ class _Handler(BaseHTTPRequestHandler):
         if not self.quiet:
             super().log_message(format, *args)
 
-    def _send(self, status: int, body: bytes, ctype: str, cache: bool = False) -> None:
+    def _send(self, status: int, body: bytes, ctype: str, cache: bool = False, extra=None) -> None:
         self.send_response(status)
+        if extra is not None:
+            extra(body)
         self.send_header("Content-Type", ctype)
         self.send_header("Content-Length", str(len(body)))
         self.send_header("Cache-Control", "max-age=3600" if cache else "no-store")
@@ -251,7 +256,8 @@ class _Handler(BaseHTTPRequestHandler):
             return self._error(HTTPStatus.FORBIDDEN, "wrong Host header")
         path = self.path.split("?", 1)[0]
         if path in ("/", "/index.html"):
-            return self._send(200, self._page(), "text/html; charset=utf-8")
+            page = self._page()
+            return self._send(200, page, "text/html; charset=utf-8", extra=self._page_headers)
         if path in self.static:
             f = self.static[path]
             return self._send(200, f.read_bytes(), _CONTENT_TYPES.get(f.suffix, "application/octet-stream"),
@@ -271,6 +277,16 @@ class _Handler(BaseHTTPRequestHandler):
         return self._error(HTTPStatus.NOT_FOUND, "no such page")
 
     do_HEAD = do_GET
+
+    def _page_headers(self, page: bytes) -> None:
+        """A content security policy: only this server's scripts (and the inline import map,
+        by hash), no framing, no forms, no other hosts."""
+        m = re.search(rb'<script type="importmap">(.*?)</script>', page, re.S)
+        digest = base64.b64encode(hashlib.sha256(m.group(1) if m else b"").digest()).decode()
+        self.send_header("Content-Security-Policy",
+                         f"default-src 'self'; script-src 'self' 'sha256-{digest}'; style-src 'self'; "
+                         "img-src 'self' data: blob:; connect-src 'self'; frame-ancestors 'none'; "
+                         "base-uri 'none'; form-action 'none'")
 
     def _page(self) -> bytes:
         s = self.session

@@ -469,6 +469,12 @@ function wirePointer(picker, view) {
     view.items[press.item].pos = snapped ? view.vertex(hit.vertex) : hit.point;
     view.requestRender();
   });
+  view.canvas.addEventListener('pointercancel', () => {  // e.g. the window lost the pointer mid-drag
+    if (!press) return;
+    press = null;
+    view.controls.enabled = true;
+    picker.refresh();
+  });
   view.canvas.addEventListener('pointerup', (e) => {
     if (!press || e.button !== 0) return;
     const p = press;
