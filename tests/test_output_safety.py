@@ -235,7 +235,19 @@ def test_glb_template_in_out_is_an_input_not_an_output(tmp_path, capsys):
     toml = _demo_project(fish)
     from estopmotion.mesh import load_mesh
 
-    save_mesh(load_mesh(fish / "template.obj"), fish / "fish.glb")
+    import json
+
+    from scipy.spatial import cKDTree
+
+    obj = load_mesh(fish / "template.obj")
+    save_mesh(obj, fish / "fish.glb")  # glTF splits vertices at UV seams: follow the landmarks by position
+    glb = load_mesh(fish / "fish.glb")
+    for i in range(3):
+        lm = fish / f"template_to_pose_{i}.landmarks.json"
+        data = json.loads(lm.read_text())
+        for pair in data["pairs"]:
+            pair["source_vertex"] = int(cKDTree(glb.V).query(obj.V[pair["source_vertex"]])[1])
+        lm.write_text(json.dumps(data))
     text = toml.read_text().replace('name = "blub"', 'name = "fish"').replace(
         'template = "template.obj"', 'template = "fish.glb"')
     toml.write_text(text)
@@ -302,13 +314,12 @@ def reg_files(tmp_path):
 def test_report_or_out_onto_an_input_is_refused(reg_files, tmp_path, capsys, command):
     """Audit: `register ... --landmarks L.json --report L.json` overwrote the landmark file."""
     src, tgt, lm = reg_files
-    before = _digests(tmp_path)
     head = [command, str(src), str(tgt)] if command == "register" else [command, str(src), "--target", str(tgt)]
+    (tmp_path / "alias.json").symlink_to(lm)
+    before = _digests(tmp_path)
     for extra in (["--out", str(tmp_path / "o.obj"), "--report", str(lm)],
-                  ["--out", str(tmp_path / "o.obj"), "--report", str(src)],
-                  ["--out", str(lm.with_suffix(".obj")), "--report", str(tmp_path / "o.json")]):
-        if extra[1].endswith(".landmarks.obj"):  # not an input: fine; replace by an input with an allowed suffix
-            extra = ["--out", str(tgt)]
+                  ["--out", str(tmp_path / "o.obj"), "--report", str(tmp_path / "alias.json")],
+                  ["--out", str(src)], ["--out", str(tgt)]):
         code = main(head + ["--landmarks", str(lm), "-q"] + extra)
         assert code == 2
         _one_error(capsys, "input")
@@ -361,3 +372,17 @@ def test_a_300_character_name_is_refused_before_any_work(tmp_path, capsys):
     assert main(["reconstruct", str(toml), "--out", str(out), "-q"]) == 2
     _one_error(capsys, "name")
     assert not out.exists()
+
+
+def test_interpolate_names_the_bad_key_even_when_it_comes_first(tmp_path, capsys):
+    """Audit: `interpolate` named the good key when the first key was the bad one."""
+    V, F = icosphere(2)
+    good = [tmp_path / f"k{i}.obj" for i in range(3)]
+    for i, g in enumerate(good):
+        save_mesh(Mesh(V * (1 + 0.1 * i), F), g)
+    bad = tmp_path / "bad.obj"
+    V3, F3 = icosphere(3)
+    save_mesh(Mesh(V3, F3), bad)
+    assert main(["interpolate", str(bad), *map(str, good[1:]), "--out", str(tmp_path / "o"), "-q"]) == 2
+    line = _one_error(capsys, "connectivity differs", "2 of the 3 keys")
+    assert line.startswith(f"error: {bad}:")

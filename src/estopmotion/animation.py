@@ -16,6 +16,17 @@ if TYPE_CHECKING:  # annotations only: the foundation's mesh type
     from .mesh import Mesh
 
 
+#: Longest file stem made from a character name: outputs are ``<stem>_0000.obj``,
+#: ``<stem>_texture.png``..., and file systems allow 255 bytes per name.
+MAX_STEM_BYTES = 200
+
+
+def file_stem(name: str) -> str:
+    """A character name as a file stem: letters, digits, ``-`` and ``_`` (others become ``_``)."""
+    s = "".join(c if c.isalnum() or c in "-_" else "_" for c in name)
+    return s or "character"
+
+
 @dataclass(frozen=True)
 class ExportSettings:
     """``[export]`` of ``character.toml``: what every writer gets besides the animation."""
@@ -72,8 +83,7 @@ class Animation:
     @property
     def safe_name(self) -> str:
         """The name as a file stem (letters, digits, ``-`` and ``_``)."""
-        s = "".join(c if c.isalnum() or c in "-_" else "_" for c in self.name)
-        return s or "character"
+        return file_stem(self.name)
 
     def frame_names(self) -> list[str]:
         """``0000_<pose>`` for key frames, ``0001`` for in-betweens."""

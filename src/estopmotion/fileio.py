@@ -220,13 +220,14 @@ def check_output_file(path: str | os.PathLike, *, need_bytes: int = MIN_FREE_BYT
 
 def remove_leftovers(folder: str | os.PathLike) -> list[Path]:
     """Remove what killed runs left in ``folder``: hidden ``.*.part*`` files and folders of the
-    atomic writers above.  Returns what was removed.  Nothing else is touched."""
+    atomic writers above (and ``.*.old`` folders of releases before 0.2).  Returns what was
+    removed.  Nothing else is touched; a folder behind a link is not looked into."""
     folder = Path(folder)
     removed = []
     if not folder.is_dir() or folder.is_symlink():
         return removed
     for e in folder.iterdir():
-        if e.name.startswith(".") and ".part" in e.name:
+        if e.name.startswith(".") and (".part" in e.name or e.name.endswith(".old")):
             with contextlib.suppress(OSError):
                 if e.is_dir() and not e.is_symlink():
                     shutil.rmtree(e)

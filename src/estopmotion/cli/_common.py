@@ -60,6 +60,40 @@ def check_output_path(out: Path, allowed: tuple[str, ...]) -> None:
         raise OptionError(f"cannot write '{out.suffix or '(no suffix)'}' files (use one of {', '.join(allowed)})", str(out))
 
 
+def check_outputs(files=(), inputs=(), folders: dict | None = None) -> None:
+    """Every output of a command checked before any work (issue 17; docs/guarantees.md).
+
+    ``files``: output files (None entries skipped): each not a folder, not a link, in a
+    writable location, and not one of ``inputs`` (symlinks and hard links resolved).
+    ``folders``: output folders replaced as a whole, mapped to the file-name patterns their
+    writer produces: each ours or empty (:func:`~estopmotion.fileio.check_replaceable_dir`),
+    writable, and holding no input.  Raises :class:`~estopmotion.errors.OutputError`.
+    """
+    import os
+
+    from ..fileio import check_not_inputs, check_output_file, check_replaceable_dir, check_writable
+
+    files = [Path(f) for f in files if f is not None]
+    inputs = [Path(i) for i in inputs if i is not None]
+    folders = {Path(k): v for k, v in (folders or {}).items() if k is not None}
+    check_not_inputs(files + list(folders), inputs)
+    seen = {}
+    for f in files:
+        key = os.path.realpath(f)
+        if key in seen:
+            raise OptionError(f"is given twice as an output (also as {str(seen[key])!r}); give each output its own name",
+                              str(f))
+        seen[key] = f
+        check_output_file(f)
+    for d, patterns in folders.items():
+        check_replaceable_dir(d, patterns)
+        check_writable(d)
+        root = os.path.realpath(d) + os.sep
+        inside = [i for i in inputs if os.path.realpath(i).startswith(root)]
+        if inside:
+            raise OptionError(f"would be replaced as a whole but holds the input {str(inside[0])!r}", str(d))
+
+
 def write_report(path: Path | None, data: dict) -> None:
     if path is not None:
         write_json_atomic(path, data)

@@ -8,8 +8,8 @@ import click
 from ..cleanup import CleanOptions
 from ..errors import OptionError
 from ..io import WRITE_FORMATS, save_mesh
-from ._common import (PATH, check_output_path, default_help, given, library_default, load_checked, progress_bar,
-                      quiet_option, write_report)
+from ._common import (PATH, check_output_path, check_outputs, default_help, given, library_default, load_checked,
+                      progress_bar, quiet_option, write_report)
 
 
 @click.command()
@@ -46,8 +46,7 @@ def clean(scan: Path, out: Path, faces: int | None, keep_largest: bool | None, m
     check_output_path(out, WRITE_FORMATS)
     if report_path is not None and report_path.suffix.lower() != ".json":
         raise OptionError("the report must be a .json file", str(report_path))
-    if out.resolve() == scan.resolve():
-        raise OptionError("--out must not overwrite the input scan", str(out))
+    check_outputs([out, report_path], [scan])
     keep = None if keep_largest is None else ("largest" if keep_largest else "all")
     opts = CleanOptions(**given(faces=faces, keep=keep, min_component_faces=min_component_faces,
                                 remesh=False if no_remesh else None, method="volume" if volume else None, voxel=voxel))

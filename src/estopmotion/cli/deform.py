@@ -9,8 +9,8 @@ from ..deform import STIFFNESS_MODES, VOLUME_MODES, DeformOptions
 from ..errors import OptionError
 from ..io import WRITE_FORMATS, save_mesh
 from ..stiffness import DISTANCES, MATERIALS, PROPAGATIONS, StiffnessOptions, material_preset
-from ._common import (OUT_DIR, PATH, check_output_path, default_help, given, load_checked, progress_bar, quiet_option,
-                      write_report)
+from ._common import (OUT_DIR, PATH, check_output_path, check_outputs, default_help, given, load_checked,
+                      progress_bar, quiet_option, write_report)
 
 
 def _d(text: str, name: str, shown=None) -> str:
@@ -25,6 +25,10 @@ def _s(text: str, name: str, shown=None) -> str:
 def _material_name(material) -> str:
     """The preset name of a :class:`~estopmotion.stiffness.Material` (``custom`` when none matches)."""
     return next((n for n, m in MATERIALS.items() if m == material), "custom")
+
+
+#: What --save-steps writes into its folder (an older folder of these may be replaced).
+STEP_FILES = ("step_*.obj", "step_*.mtl", "*_texture.png")
 
 
 @click.command()
@@ -87,9 +91,8 @@ def deform(source: Path, landmarks: Path, target: Path | None, out: Path, report
     check_output_path(out, WRITE_FORMATS)
     if report_path is not None and report_path.suffix.lower() != ".json":
         raise OptionError("the report must be a .json file", str(report_path))
-    for inp in (source, target, landmarks):
-        if inp is not None and out.resolve() == inp.resolve():
-            raise OptionError("--out must not overwrite an input file", str(out))
+    check_outputs([out, report_path], [source, target, landmarks],
+                  {save_steps: STEP_FILES} if save_steps else None)
     if steps is not None and steps < 1:
         raise OptionError(f"--steps must be at least 1, got {steps}")
     opts = DeformOptions(**given(steps=steps, stretch=stretch, bend=bend, volume=volume, volume_mode=volume_mode,
@@ -112,7 +115,7 @@ def deform(source: Path, landmarks: Path, target: Path | None, out: Path, report
     with progress_bar("deform", quiet) as cb:
         res = run_deform(src.V, src.F, idx, goals, options=opts, progress=cb)
     if save_steps is not None:
-        with atomic_dir(save_steps) as tmp:
+        with atomic_dir(save_steps, patterns=STEP_FILES) as tmp:
             for k, V in enumerate([src.V] + list(res.history)):
                 save_mesh(src.with_vertices(to_out(V)), tmp / f"step_{k:04d}.obj")
     save_mesh(src.with_vertices(to_out(res.V), path=str(out)), out)

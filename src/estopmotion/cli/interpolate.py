@@ -9,7 +9,37 @@ import numpy as np
 from ..errors import MeshError, OptionError
 from ..interpolate import EASINGS, METHODS
 from ..project import InterpolateSettings
-from ._common import OUT_DIR, PATH, default_help, given, load_checked, progress_bar, quiet_option
+from ._common import OUT_DIR, PATH, check_outputs, default_help, given, load_checked, progress_bar, quiet_option
+
+
+#: What interpolate writes into --out (an older folder of these may be replaced).
+INTERPOLATION_FILES = ("frame_*.obj", "frames.mtl", "frames_texture.png", "frames.npy", "metrics.json")
+
+
+def _check_one_connectivity(keys, meshes) -> None:
+    """All keys must share one connectivity; the error names the odd one out.
+
+    The odd key is the one whose (vertex count, faces) fewer keys share, so a bad first key is
+    named as the bad one; with two keys that differ the message names both.
+    """
+    sigs = [(m.n_vertices, m.n_faces, m.F.tobytes()) for m in meshes]
+    if len(set(sigs)) == 1:
+        return
+    counts = {s: sigs.count(s) for s in sigs}
+    major = max(counts, key=lambda s: (counts[s], -sigs.index(s)))
+    odd = next(i for i, s in enumerate(sigs) if s != major)
+    ref = sigs.index(major)
+    if counts[major] == 1:  # no majority (e.g. two keys): the later key against the first
+        odd, ref = 1, 0
+    m, r = meshes[odd], meshes[ref]
+    if (m.n_vertices, m.n_faces) != (r.n_vertices, r.n_faces):
+        what = f"{m.n_vertices} vertices / {m.n_faces} faces, expected {r.n_vertices} / {r.n_faces}"
+    else:
+        bad = int(np.flatnonzero((m.F != r.F).any(axis=1))[0])
+        what = f"face {bad} is {m.F[bad].tolist()}, expected {r.F[bad].tolist()}"
+    shared = f", as {counts[major]} of the {len(keys)} keys have it" if counts[major] > 1 else ""
+    raise MeshError(f"connectivity differs from {keys[ref]}{shared}: {what} (register the scans onto one template "
+                    "first)", str(keys[odd]))
 
 
 @click.command()
@@ -46,24 +76,15 @@ def interpolate(keys: tuple[Path, ...], frames: int | None, method: str | None, 
                           + (f" ({keys[0]})" if keys else ""))
     if frames < 0:
         raise OptionError(f"--frames must be 0 or more, got {frames}")
-    if out.exists() and not out.is_dir():
-        raise OptionError("output exists and is not a directory", str(out))
+    check_outputs(inputs=keys, folders={out: INTERPOLATION_FILES})
     meshes = [load_checked(k) for k in keys]
+    _check_one_connectivity(keys, meshes)
     m0 = meshes[0]
-    for path, m in zip(keys[1:], meshes[1:]):
-        if m.n_vertices != m0.n_vertices or m.n_faces != m0.n_faces:
-            raise MeshError(f"connectivity differs from {keys[0]}: {m.n_vertices} vertices / {m.n_faces} faces, "
-                            f"expected {m0.n_vertices} / {m0.n_faces} (register the scans onto one template first)",
-                            str(path))
-        if not np.array_equal(m.F, m0.F):
-            bad = int(np.flatnonzero((m.F != m0.F).any(axis=1))[0])
-            raise MeshError(f"connectivity differs from {keys[0]}: face {bad} is {m.F[bad].tolist()}, "
-                            f"expected {m0.F[bad].tolist()} (register the scans onto one template first)", str(path))
     with progress_bar("interpolate", quiet) as cb:
         res = interpolate_sequence([m.V for m in meshes], m0.F, frames, method=method, easing=easing, progress=cb)
     key_of = {int(f): i for i, f in enumerate(res.key_index)}
     records = []
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, patterns=INTERPOLATION_FILES) as tmp:
         seq = write_obj_frames(m0, res.frames, tmp, stem="frame", mtl_name="frames.mtl")
         for i, f in enumerate(seq.files):
             rec = {"frame": i, "file": f.name, "time": float(res.times[i]),

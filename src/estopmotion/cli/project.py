@@ -62,6 +62,7 @@ def run_project(project: Path, out: Path, *, fresh: bool = False, quiet: bool = 
 
     pipeline.check_out_dir(out)
     inputs = pipeline.prepare(project)  # every check before any work or write
+    pipeline.check_outputs(inputs, out)  # and nothing of the user's can be overwritten or deleted
 
     def bars(stage: str):
         return progress_bar(stage, quiet)

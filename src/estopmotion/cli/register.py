@@ -10,8 +10,8 @@ from ..errors import OptionError
 from ..inits import INITS
 from ..io import WRITE_FORMATS, save_mesh
 from ..register import NricpOptions
-from ._common import (PATH, check_output_path, default_help, given, load_checked, progress_bar, quiet_option,
-                      write_report)
+from ._common import (PATH, check_output_path, check_outputs, default_help, given, load_checked, progress_bar,
+                      quiet_option, write_report)
 
 
 def _schedule(text: str | None) -> tuple[float, ...] | None:
@@ -79,9 +79,7 @@ def register(source: Path, target: Path, landmarks: Path, out: Path, report_path
     check_output_path(out, WRITE_FORMATS)
     if report_path is not None and report_path.suffix.lower() != ".json":
         raise OptionError("the report must be a .json file", str(report_path))
-    for inp in (source, target):
-        if out.resolve() == inp.resolve():
-            raise OptionError("--out must not overwrite an input mesh", str(out))
+    check_outputs([out, report_path], [source, target, landmarks])  # before any work; inputs never overwritten
     opts = NricpOptions(**given(stiffness=_schedule(stiffness_schedule), final_landmark_weight=final_landmark_weight,
                                 gamma=gamma, normal_threshold_deg=normal_threshold, reverse_weight=reverse_weight,
                                 rigid_icp=rigid_icp, reject_crossing=reject_crossing))

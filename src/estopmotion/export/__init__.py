@@ -35,7 +35,11 @@ class ExportFormat:
     ``[export] formats``), ``preview`` (written when ``[export] preview = true``) or
     ``report`` (always, last).  ``requires`` names an optional import (``pxr``) and
     ``package``/``extra`` what to install when it is missing; such a step is skipped with a
-    warning, and retried by a later run once the dependency is there.
+    warning, and retried by a later run once the dependency is there.  ``planned`` is
+    ``"module:function"`` with ``planned(name, template, settings) -> list[str]``: the paths,
+    relative to OUT, the step will write (a folder it replaces as a whole ends with ``/``; the
+    names it puts in such a folder follow as ``folder/pattern``), so every output can be
+    checked against the inputs and the user's files before any work (issue 17).
     """
 
     name: str
@@ -45,6 +49,14 @@ class ExportFormat:
     requires: str | None = None
     package: str | None = None
     extra: str | None = None
+    planned: str | None = None
+
+    def outputs(self, name: str, template, settings) -> list[str]:
+        """What :attr:`planned` says this step writes (nothing when it declares nothing)."""
+        if self.planned is None:
+            return []
+        mod, fn = self.planned.split(":")
+        return list(getattr(importlib.import_module(mod), fn)(name, template, settings))
 
     def available(self) -> bool:
         """True when the optional dependency (if any) can be imported."""
@@ -80,13 +92,16 @@ def add_format(fmt: ExportFormat) -> ExportFormat:
 
 
 for _f in (
-    ExportFormat("glb", "estopmotion.export.gltf:write", "one GLB, a morph target per frame, stepped weights"),
-    ExportFormat("obj", "estopmotion.export.obj:write", "obj/<name>_0000.obj ... sharing one MTL and texture"),
+    ExportFormat("glb", "estopmotion.export.gltf:write", "one GLB, a morph target per frame, stepped weights",
+                 planned="estopmotion.export.gltf:planned"),
+    ExportFormat("obj", "estopmotion.export.obj:write", "obj/<name>_0000.obj ... sharing one MTL and texture",
+                 planned="estopmotion.export.obj:planned"),
     ExportFormat("usd", "estopmotion.export.usd:write", "USD with time-sampled points", requires="pxr",
-                 package="usd-core", extra="usd"),
+                 package="usd-core", extra="usd", planned="estopmotion.export.usd:planned"),
     ExportFormat("preview", "estopmotion.export.preview:write", "contact sheet PNG, playback GIF/MP4",
-                 kind="preview"),
-    ExportFormat("report", "estopmotion.export.report:write", "self-contained report.html", kind="report"),
+                 kind="preview", planned="estopmotion.export.preview:planned"),
+    ExportFormat("report", "estopmotion.export.report:write", "self-contained report.html", kind="report",
+                 planned="estopmotion.export.report:planned"),
 ):
     add_format(_f)
 

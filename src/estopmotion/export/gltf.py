@@ -292,6 +292,11 @@ def read_glb_animation(path: str | Path) -> dict:
     }
 
 
+def planned(name: str, template: Mesh, settings: ExportSettings) -> list[str]:
+    """What :func:`write` writes into OUT (see :class:`estopmotion.export.ExportFormat`)."""
+    return [f"{name}.glb"]
+
+
 def write(animation: Animation, out_dir: str | Path, settings: ExportSettings) -> list[Path]:
     """Export step ``glb``: ``OUT/<name>.glb`` (the uniform writer of :mod:`estopmotion.export`)."""
     name = animation.safe_name

@@ -17,7 +17,7 @@ import numpy as np
 from ..animation import Animation, ExportSettings
 from ..errors import OptionError
 from ..fileio import atomic_dir
-from ..io import save_mesh, write_material
+from ..io import save_mesh, texture_file_name, write_material
 from ..mesh import Mesh
 
 
@@ -98,6 +98,12 @@ def write_obj_sequence(
         seq = write_obj_frames(template, frames, tmp, stem=stem, mtl_name=mtl_name)
     return ObjSequence(directory=directory, files=tuple(directory / f.name for f in seq.files),
                        mtl=directory / seq.mtl.name if seq.mtl else None, textured=seq.textured)
+
+
+def planned(name: str, template: Mesh, settings: ExportSettings) -> list[str]:
+    """What :func:`write` writes: the folder ``obj/`` (replaced as a whole) and the names in it."""
+    tex = texture_file_name(template, name)
+    return ["obj/", f"obj/{name}_*.obj", f"obj/{name}.mtl"] + ([f"obj/{tex}"] if tex else [])
 
 
 def write(animation: Animation, out_dir: str | Path, settings: ExportSettings) -> list[Path]:

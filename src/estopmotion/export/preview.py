@@ -250,6 +250,11 @@ def write_previews(
 PREVIEW_FILES = {"contact_sheet": "contact_sheet.png", "playback_gif": "playback.gif", "playback_mp4": "playback.mp4"}
 
 
+def planned(name: str, template, settings: ExportSettings) -> list[str]:
+    """What :func:`write` writes into OUT."""
+    return list(PREVIEW_FILES.values())
+
+
 def write(animation: Animation, out_dir: str | Path, settings: ExportSettings) -> list[Path]:
     """Export step ``preview``: contact sheet, playback GIF and (with ffmpeg) MP4."""
     pv = write_previews(animation.template.F, animation.frames, animation.key_index, out_dir, fps=settings.fps,

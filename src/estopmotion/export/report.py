@@ -314,6 +314,11 @@ def write_report(
     return path
 
 
+def planned(name: str, template, settings: ExportSettings) -> list[str]:
+    """What :func:`write` writes into OUT."""
+    return ["report.html"]
+
+
 def write(animation: Animation, out_dir: str | Path, settings: ExportSettings) -> list[Path]:
     """Export step ``report``: ``OUT/report.html``, embedding the previews when they were written."""
     from .preview import PREVIEW_FILES

@@ -22,7 +22,7 @@ import numpy as np
 from ..animation import Animation, ExportSettings
 from ..errors import OptionError
 from ..fileio import atomic_path
-from ..io import texture_image
+from ..io import texture_file_name, texture_image
 from ..mesh import Mesh
 from .gltf import check_timing
 
@@ -143,17 +143,18 @@ def write_usd(
 def _texture_file(template: Mesh, usd_path: Path) -> str | None:
     """Copy (or save) the template's texture next to the USD file; its file name or None."""
     mat = template.material
-    if mat is None:
+    name = texture_file_name(template, usd_path.stem)
+    if name is None:
         return None
     if mat.texture is not None and Path(mat.texture).exists():
-        name = Path(mat.texture).name
-        with atomic_path(usd_path.parent / name) as tmp:
-            shutil.copyfile(mat.texture, tmp)
+        dest = usd_path.parent / name
+        if not dest.exists() or not dest.samefile(mat.texture):  # the template's own texture is used in place
+            with atomic_path(dest) as tmp:
+                shutil.copyfile(mat.texture, tmp)
         return name
     img = texture_image(template)
     if img is None:
         return None
-    name = f"{usd_path.stem}_texture.png"
     with atomic_path(usd_path.parent / name) as tmp:
         img.save(tmp, format="PNG")
     return name
@@ -189,6 +190,12 @@ def read_usd_summary(path: str | Path) -> dict:
         "has_st": bool(st and st.HasValue()),
         "st_interpolation": st.GetInterpolation() if st else None,
     }
+
+
+def planned(name: str, template: Mesh, settings: ExportSettings) -> list[str]:
+    """What :func:`write` writes into OUT: the USD and its texture beside it."""
+    tex = texture_file_name(template, name)
+    return [f"{name}.usd"] + ([tex] if tex else [])
 
 
 def write(animation: Animation, out_dir: str | Path, settings: ExportSettings) -> list[Path]:

@@ -21,7 +21,7 @@ from ..mesh import Mesh
 from ..validate import FileFaces, check_basic, register_locator
 from . import glb, obj, ply, trimesh_formats
 from .glb import split_at_seams  # noqa: F401  (re-exported: part of the I/O API)
-from .obj import texture_image, write_material  # noqa: F401
+from .obj import texture_file_name, texture_image, write_material  # noqa: F401
 
 
 @dataclass(frozen=True)

@@ -386,19 +386,28 @@ def texture_image(mesh: Mesh):
     return None
 
 
+def texture_file_name(mesh: Mesh, stem: str) -> str | None:
+    """The file name an export gives the mesh's texture: the texture file's own name, or
+    ``<stem>_texture.png`` for an in-memory image (GLB-embedded); None without a texture."""
+    mat = mesh.material
+    if mat is None:
+        return None
+    if mat.texture is not None and Path(mat.texture).exists():
+        return Path(mat.texture).name
+    return f"{stem}_texture.png" if mat.image is not None else None
+
+
 def write_material(mesh: Mesh, directory: Path, mtl_name: str) -> None:
     """Write ``directory/mtl_name`` and copy the texture beside it (atomic, idempotent)."""
     mat = mesh.material or Material()
     lines = [f"newmtl {mat.name}", "Ka 0 0 0", "Kd {:.6g} {:.6g} {:.6g}".format(*mat.diffuse), "Ks 0 0 0", "d 1", "illum 1"]
-    tex_name = None
-    if mat.texture is not None and Path(mat.texture).exists():
-        tex_name = Path(mat.texture).name
+    tex_name = texture_file_name(mesh, Path(mtl_name).stem) if mesh.material is not None else None
+    if tex_name is not None and mat.texture is not None and Path(mat.texture).exists():
         dest = directory / tex_name
         if not dest.exists() or not dest.samefile(mat.texture):
             with atomic_path(dest) as tmp:
                 shutil.copyfile(mat.texture, tmp)
-    elif mat.image is not None:
-        tex_name = f"{Path(mtl_name).stem}_texture.png"
+    elif tex_name is not None:
         with atomic_path(directory / tex_name) as tmp:
             mat.image.save(tmp, format="PNG")
     if tex_name:

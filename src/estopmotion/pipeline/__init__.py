@@ -26,10 +26,10 @@ from .cache import CACHE_DIR, LOCK_FILE, Cache, file_digest, out_lock, source_di
 from .export import MANIFEST
 from .run import STAGES, add_stage, reconstruct, run, write_outputs
 from .stage import RunContext, Stage, StageProgress
-from .validate import Inputs, check_out_dir, prepare
+from .validate import Inputs, check_out_dir, check_outputs, planned_outputs, prepare
 
 __all__ = [
     "Animation", "CACHE_DIR", "Cache", "ExportSettings", "Inputs", "LOCK_FILE", "MANIFEST", "PoseResult",
-    "RunContext", "STAGES", "Stage", "StageProgress", "add_stage", "align_poses", "check_out_dir", "file_digest",
+    "RunContext", "STAGES", "Stage", "StageProgress", "add_stage", "align_poses", "check_out_dir", "check_outputs", "planned_outputs", "file_digest",
     "out_lock", "prepare", "reconstruct", "run", "similarity_fit", "source_digest", "stage_key", "write_outputs",
 ]

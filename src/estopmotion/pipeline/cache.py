@@ -33,6 +33,7 @@ import numpy as np
 from .. import __version__
 from ..errors import OptionError
 from ..fileio import atomic_path
+from ..fileio import remove_leftovers as fileio_remove_leftovers
 
 CACHE_DIR = ".cache"
 LOCK_FILE = ".estopmotion.lock"
@@ -235,18 +236,8 @@ def _acquire(out: Path) -> Path:
 
 
 def remove_leftovers(out: Path) -> list[Path]:
-    """Delete the hidden ``.*.part*`` files/folders (and ``.*.old`` folders) of killed runs in OUT and OUT/.cache."""
-    removed = []
-    for d in (out, out / CACHE_DIR):
-        if not d.is_dir():
-            continue
-        for p in d.iterdir():
-            if not p.name.startswith(".") or not (".part" in p.name or p.name.endswith(".old")):
-                continue
-            with contextlib.suppress(OSError):
-                shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
-                removed.append(p)
-    return removed
+    """Delete what killed runs left in OUT and OUT/.cache (:func:`estopmotion.fileio.remove_leftovers`)."""
+    return fileio_remove_leftovers(out) + fileio_remove_leftovers(Path(out) / CACHE_DIR)
 
 
 @contextlib.contextmanager

@@ -20,8 +20,8 @@ from ..export import WRITERS, export_steps
 from ..fileio import write_json_atomic
 from .cache import file_digest
 from .stage import RunContext
+from .validate import MANIFEST
 
-MANIFEST = "manifest.json"
 
 
 def export_key(ctx: RunContext, anim: Animation) -> str:

@@ -11,7 +11,7 @@ from ..animation import Animation, PoseResult
 from ..project import Project
 from .cache import Cache, out_lock
 from .stage import RunContext, Stage, StageProgress, no_progress
-from .validate import Inputs, prepare
+from .validate import Inputs, check_outputs, prepare
 
 STAGES: list[Stage] = [
     Stage("clean", "estopmotion.pipeline.clean:run", "optional cleanup of template and scans ([clean])",
@@ -79,6 +79,7 @@ def reconstruct(project: Project | Inputs | str | Path, out_dir: str | Path, *,
     """
     inputs = project if isinstance(project, Inputs) else prepare(project)
     out = Path(out_dir)
+    check_outputs(inputs, out)  # nothing of the user's can be lost: checked before any work or write
     with out_lock(out):
         ctx = RunContext(inputs, out, Cache(out), progress or no_progress)
         return _animation(ctx, _run_phase(ctx, "reconstruct", {}))
@@ -88,6 +89,7 @@ def write_outputs(inputs: Inputs, anim: Animation, out_dir: str | Path, *,
                   progress: StageProgress | None = None) -> dict:
     """Run the ``output`` stages (export) into ``out_dir``; returns the manifest (see :mod:`.export`)."""
     out = Path(out_dir)
+    check_outputs(inputs, out)
     with out_lock(out):
         ctx = RunContext(inputs, out, Cache(out), progress or no_progress, timings=anim.timings, cached=anim.cached)
         return _run_phase(ctx, "output", {"animation": anim})["manifest"]
@@ -97,6 +99,7 @@ def run(project: Project | str | Path, out_dir: str | Path, *,
         progress: StageProgress | None = None) -> tuple[Animation, dict]:
     """Validate, reconstruct and write everything under one lock; returns ``(animation, manifest)``."""
     inputs = prepare(project)
+    check_outputs(inputs, out_dir)
     with out_lock(out_dir):
         anim = reconstruct(inputs, out_dir, progress=progress)
         return anim, write_outputs(inputs, anim, out_dir, progress=progress)

@@ -2,17 +2,24 @@
 from __future__ import annotations
 
 import importlib.util
+import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..errors import OptionError, ProjectError
+from ..animation import MAX_STEM_BYTES, file_stem
+from ..errors import OptionError, OutputError, ProjectError
+from ..export import WRITERS, export_steps
+from ..fileio import check_not_inputs, check_replaceable_dir, check_writable
 from ..inits import get_init
 from ..landmarks import LandmarkPairs, check_fit, load_landmarks
 from ..io import load_mesh
 from ..mesh import Mesh
 from ..validate import require
 from ..project import Project, load_project, stage_options
-from .cache import file_digest
+from .cache import CACHE_DIR, file_digest
+
+MANIFEST = "manifest.json"
 
 
 @dataclass(frozen=True)
@@ -74,3 +81,79 @@ def check_out_dir(out_dir: str | Path) -> None:
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise OptionError("output path exists and is not a directory", str(out_dir))
+
+
+def _manifest_files(out: Path) -> set[str] | None:
+    """Files ``OUT/manifest.json`` lists (what an earlier run wrote); None when there is no manifest."""
+    p = out / MANIFEST
+    if not p.exists():
+        return None
+    try:
+        man = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        man = None
+    if not (isinstance(man, dict) and str(man.get("format", "")).startswith("estopmotion.manifest/")):
+        raise OutputError("exists and is not an E-StopMotion manifest; choose another --out folder", str(p))
+    return set(man.get("files") or {})
+
+
+def planned_outputs(inputs: Inputs) -> list[str]:
+    """Paths relative to OUT that the export will write (folders replaced whole end with ``/``)."""
+    proj, ex = inputs.project, inputs.project.export
+    name = file_stem(proj.name)
+    planned = []
+    for step in export_steps(ex.formats, ex.preview):
+        planned += WRITERS[step].outputs(name, inputs.template, ex)
+    return planned + [MANIFEST]
+
+
+def check_outputs(inputs: Inputs, out_dir: str | Path) -> None:
+    """Before any work: nothing the run writes may be an input, a user's file, or behind a link.
+
+    Checks (issue 17; docs/guarantees.md): OUT is a folder (or missing) on a writable file
+    system with free space; the character name makes file names that fit; ``OUT/.cache`` is
+    not a link; every planned file is not an input (symlinks and hard links resolved), not a
+    folder, not a link, and, when it exists, was written by an earlier run (listed in
+    ``OUT/manifest.json``); every folder replaced as a whole (``obj/``) is ours or empty
+    (:func:`~estopmotion.fileio.check_replaceable_dir`) and holds no input.  Raises
+    :class:`OutputError` / :class:`ProjectError` naming the path and what to do.
+    """
+    out = Path(out_dir)
+    check_out_dir(out)
+    proj = inputs.project
+    stem = file_stem(proj.name)
+    if len(stem.encode("utf-8")) > MAX_STEM_BYTES:
+        raise ProjectError(f"[character] name is {len(stem.encode('utf-8'))} bytes long; output file names are made "
+                           f"from it and must stay under {MAX_STEM_BYTES}: give a shorter name", str(proj.path))
+    check_writable(out)
+    cache = out / CACHE_DIR
+    if cache.is_symlink() or (cache.exists() and not cache.is_dir()):
+        raise OutputError("is a symbolic link or a file; E-StopMotion keeps its cache only in a real folder inside "
+                          "--out (remove it)", str(cache))
+    planned = planned_outputs(inputs)
+    folders = [p for p in planned if p.endswith("/")]
+    files = [p for p in planned if not p.endswith("/") and not any(p.startswith(f) for f in folders)]
+    input_files = list(inputs.digests)
+    # the template's texture where an export would put its copy is used in place (never rewritten)
+    tex = inputs.template.material.texture if inputs.template.material is not None else None
+    in_place = {f for f in files if tex is not None and (out / f).exists() and (out / f).samefile(tex)}
+    files = [f for f in files if f not in in_place]
+    check_not_inputs([out / f for f in files], input_files)
+    ours = _manifest_files(out)
+    for f in files:
+        p = out / f
+        if p.is_symlink():
+            raise OutputError("is a symbolic link; E-StopMotion never writes through links (remove it)", str(p))
+        if p.is_dir():
+            raise OutputError(f"is a folder where the export writes the file {f}; move it away", str(p))
+        if p.exists() and f != MANIFEST and (ours is None or f not in ours):
+            raise OutputError("exists and was not written by E-StopMotion (it is not in manifest.json); "
+                              "move it away or choose another --out folder", str(p))
+    for d in folders:
+        folder = out / d.rstrip("/")
+        check_replaceable_dir(folder, [p[len(d):] for p in planned if p.startswith(d) and p != d])
+        root = os.path.realpath(folder) + os.sep
+        inside = [i for i in input_files if os.path.realpath(i).startswith(root)]
+        if inside:
+            raise OutputError(f"would be replaced as a whole but holds the input {inside[0]!r}; choose another "
+                              "--out folder", str(folder))
