@@ -404,6 +404,22 @@ def project_text(
     return "\n".join(L)
 
 
+def _check_meshes(template: Path, poses: list[Path]) -> None:
+    """``init`` loads what it is given: an empty, garbage, NaN or face-less mesh is a MeshError now,
+    not at ``reconstruct``; the template must also be a closed 2-manifold (or be cleaned first)."""
+    from .io import load_mesh
+    from .validate import require
+
+    t = load_mesh(template)
+    for p in poses:
+        load_mesh(p)
+    try:
+        require(t, closed=True)
+    except EStopMotionError as exc:
+        raise ProjectError(f"{exc.problem}; the template must be a closed 2-manifold: run 'estopmotion clean' on it "
+                           "first, or uncomment [clean] in the written character.toml", str(template)) from None
+
+
 def write_project(
     directory: str | Path,
     template: str | Path,
@@ -429,6 +445,7 @@ def write_project(
     for f in [template, *pose_paths]:
         if not f.is_file():
             raise ProjectError("scan not found", str(f))
+    _check_meshes(template, pose_paths)
     if landmarks:
         if len(landmarks) != len(pose_paths):
             raise OptionError(f"{len(landmarks)} landmark files for {len(pose_paths)} poses: give one per pose")

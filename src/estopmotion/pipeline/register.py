@@ -20,6 +20,12 @@ def run(ctx: RunContext, products: dict) -> dict:
     results, keys, t_total, all_cached = [], [], 0.0, True
     for i, (pose, scan, lp, scan_key) in enumerate(zip(proj.poses, products["scans"], products["pairs"],
                                                        products["scan_keys"])):
+        if lp is None and scan_key == products["template_key"]:  # the template itself is this pose
+            keys.append(ctx.key("register", [products["template_key"]], scan_key, "identity"))
+            results.append({"V": products["template"].V.copy(),
+                            "meta": {"seconds": 0.0, "hausdorff": 0.0, "chamfer": 0.0, "landmark_residual": None,
+                                     "energies": [], "iterations": 0}})
+            continue
         lm_key = inputs.digests[str(pose.landmarks)] if pose.landmarks is not None else None
         key = ctx.key("register", [products["template_key"]], scan_key, lm_key, init.name,
                       [options[s] for s in init.sections])

@@ -13,10 +13,12 @@ from ..export import WRITERS, export_steps
 from ..fileio import check_not_inputs, check_replaceable_dir, check_writable
 from ..inits import get_init
 from ..landmarks import LandmarkPairs, check_fit, load_landmarks
+from ..limits import check_registration_size
 from ..io import load_mesh
 from ..mesh import Mesh
 from ..validate import require
 from ..project import Project, load_project, stage_options
+from ..transforms import decompose_similarity, similarity_transform
 from .cache import CACHE_DIR, file_digest
 
 MANIFEST = "manifest.json"
@@ -49,11 +51,17 @@ def prepare(project: Project | str | Path) -> Inputs:
     init = get_init(project.register_init, str(project.path))
     template = load_mesh(project.template)
     if not (project.clean is not None and project.clean_template):
-        require(template, manifold=True)
+        # every stage after registration needs a closed 2-manifold (volumes, ARAP's tetrahedra)
+        _require_closed_template(template, project)
+    t_digest = file_digest(project.template)
     scans, pairs = [], []
     for pose in project.poses:
         scan = load_mesh(pose.scan)
         scans.append(scan)
+        check_registration_size(template.n_faces, scan.n_faces, template=str(project.template), scan=str(pose.scan))
+        if pose.landmarks is None and _is_template(pose.scan, t_digest, project):
+            pairs.append(None)  # the template itself: registered exactly as it is, no landmarks needed
+            continue
         if pose.landmarks is None:
             if init.needs_landmarks:
                 raise ProjectError(
@@ -64,6 +72,7 @@ def prepare(project: Project | str | Path) -> Inputs:
         lp = load_landmarks(pose.landmarks, template.n_vertices, scan.V)
         check_fit(lp, template, scan, pose.landmarks)
         pairs.append(lp)
+    _check_scales(project, template, pairs)
     if not init.available():
         raise ProjectError(f"[register] init = \"{init.name}\" needs {init.runner.split(':')[0]}, which is not "
                            "installed (or does not import)", str(project.path))
@@ -74,6 +83,53 @@ def prepare(project: Project | str | Path) -> Inputs:
     if mat is not None and mat.texture is not None and Path(mat.texture).exists():
         digests[str(mat.texture)] = file_digest(Path(mat.texture))
     return Inputs(project, template, tuple(scans), tuple(pairs), options, digests)
+
+
+#: Largest ratio between two poses' landmark similarity scales before the scans count as being in
+#: different units (a pose scanned in centimetres is 100x; clay squashed to 0.85 of its height
+#: keeps its volume and scales by ~1.0): issue 17 asked for "more than ~20 %".
+MAX_SCALE_RATIO = 1.2
+
+
+def _require_closed_template(template: Mesh, project: Project) -> None:
+    from ..errors import MeshError
+
+    try:
+        require(template, closed=True)
+    except MeshError as exc:
+        raise MeshError(f"{exc.problem}; the template must be a closed 2-manifold: run 'estopmotion clean' on it, or "
+                        "add a [clean] section to the project", exc.path) from None
+
+
+def _is_template(scan: Path, template_digest: str, project: Project) -> bool:
+    """A pose whose scan is the template file itself (or the same bytes), cleaned the same way."""
+    same_cleaning = project.clean is None or project.clean_template == project.clean_scans
+    return same_cleaning and (Path(scan) == Path(project.template) or file_digest(scan) == template_digest)
+
+
+def _check_scales(project: Project, template: Mesh, pairs: list) -> None:
+    """Refuse poses whose scale differs by more than :data:`MAX_SCALE_RATIO` unless ``align = "similarity"``.
+
+    Each pose's scale is the uniform scale of the landmark similarity template -> scan
+    (:func:`estopmotion.transforms.similarity_transform`); a pose without landmarks (the
+    template itself) has scale 1.
+    """
+    if project.interpolate.align == "similarity":
+        return  # every pose is rescaled onto the first; the report warns about the factor
+    scales = []
+    for pose, lp in zip(project.poses, pairs):
+        if lp is None:
+            scales.append((1.0, pose))
+            continue
+        s, _, _ = decompose_similarity(similarity_transform(template.V[lp.source_vertex], lp.target_point))
+        scales.append((s, pose))
+    lo, hi = min(scales, key=lambda t: t[0]), max(scales, key=lambda t: t[0])
+    ratio = hi[0] / lo[0]
+    if ratio > MAX_SCALE_RATIO:
+        raise ProjectError(
+            f"pose '{hi[1].name}' is {ratio:.3g}x the size of pose '{lo[1].name}' (landmark similarity scales "
+            f"{hi[0]:.4g} and {lo[0]:.4g}): were they scanned in different units?  Rescale the scans to one unit, or "
+            'set [interpolate] align = "similarity" to scale every pose onto the first', str(hi[1].scan))
 
 
 def check_out_dir(out_dir: str | Path) -> None:

@@ -22,6 +22,7 @@ import numpy as np
 from ..errors import MeshError, OptionError
 from ..geometry import UnitBox
 from ..landmarks import check_pairs
+from ..limits import check_registration_size
 from ..validate import check_arrays
 from ..progress import ProgressFn
 from .nricp import NricpOptions, NricpTrace, _TargetSurface, multires_nricp
@@ -115,6 +116,7 @@ def register(source_V, source_F, target_V, target_F, src_idx, tgt_points, *,
     options.validate()
     Vs, Fs = check_arrays(source_V, source_F, "source mesh")
     Vt, Ft = check_arrays(target_V, target_F, "target mesh")
+    check_registration_size(len(Fs), len(Ft))  # before any allocation: never a solver segfault
     # the landmark alignment needs 3 non-collinear pairs; a given V_init replaces it
     src_idx, tgt_points = check_pairs(np.asarray(src_idx).ravel(), np.asarray(tgt_points).reshape(-1, 3), len(Vs),
                                       min_pairs=3 if V_init is None else 0, frame=V_init is None)
