@@ -1,0 +1,141 @@
+"""Character analysis (thesis 2.2): heuristic, overlap, motion, salient points, analyse()."""
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from estopmotion.analysis import heuristic as H
+from estopmotion.analysis.heuristic import AnimationClass, Part, Scale, ShapeMapping
+from estopmotion.errors import OptionError
+
+# ----------------------------------------------------------------------------------------
+# heuristic (Table 2.2, equation 2.1, Table 2.5)
+
+
+def _rounded_like_thesis(x: float, printed: float) -> bool:
+    """Table 2.5 prints one or two decimals: equal after rounding to the printed precision."""
+    decimals = len(repr(printed).split(".")[1]) if "." in repr(printed) else 0
+    return round(x, decimals) == pytest.approx(printed)
+
+
+def test_party_onion_reproduces_table_2_5():
+    """Party Onion (Tables 2.3/2.4 -> Table 2.5: 4.92 / 6.5 / 6.2 / 6.3).
+
+    Inputs: body 0.6 squash and stretch (3 small, 2 intermediate of 5 transitions),
+    tentacle 0.3 furl/unfurl (2 intermediate, 3 large), eyes 0.1 translate (3 small,
+    1 intermediate, 1 large).  Choices (module docstring of ``heuristic``): uniform covers
+    small only, extrinsic small + intermediate, nonuniform/intrinsic all; K_features applies
+    to every class; K = -1 for body and tentacle but +1 for the eyes: the text says -1 on every
+    part, yet with -1 on all three no coverage reaches 6.5 / 6.3 and ours gives exactly 0.2
+    less in every column (checked in the next test).  Everything then matches exactly.
+    """
+    cs = H.score_character(H.party_onion(), "Party Onion")
+    for got, want in zip(cs.row(), H.TABLE_2_5["Party Onion"]):
+        assert got == pytest.approx(want, abs=1e-9)
+    assert cs.best_two == (ShapeMapping.NONUNIFORM, ShapeMapping.INTRINSIC)
+    assert cs.dominant is AnimationClass.SQUASH_STRETCH
+    assert cs.category == "C1"
+    d = cs.to_dict()
+    assert d["category"] == "C1" and d["scores"]["uniform"] == pytest.approx(4.92)
+    assert any("C1" in line for line in d["explanation"])
+
+
+def test_party_onion_literal_reading_is_0_2_below():
+    """The text's literal reading (K = -1 on each part) gives 4.72 / 6.3 / 6.0 / 6.1."""
+    cs = H.score_character(H.party_onion(literal=True), "Party Onion")
+    want = np.array(H.TABLE_2_5["Party Onion"]) - 0.2
+    assert np.allclose(cs.row(), want, atol=1e-9)
+
+
+def test_coverage_is_the_only_one_reproducing_party_onion():
+    """Search: per-class coverage (8 subsets of scales each) x K in {-1,0,1} per part, K alike
+    for all classes: exactly one combination reproduces all four printed Party Onion values,
+    and it is :data:`heuristic.COVERS` with K = (-1, -1, +1)."""
+    parts = H.party_onion()
+    subsets = [frozenset(c) for r in range(4) for c in itertools.combinations(H.SCALES, r)]
+    target = H.TABLE_2_5["Party Onion"]
+    found = []
+    for K in itertools.product((-1, 0, 1), repeat=3):
+        per_class = []
+        for j, m in enumerate(H.MAPPINGS):
+            ok = []
+            for cov in subsets:
+                s = sum(p.volume_ratio * (H.generic_score(p.animation_class, m)
+                                          - sum(r for sc, r in p.sodef_ratios().items() if sc not in cov) + k)
+                        for p, k in zip(parts, K))
+                if _rounded_like_thesis(s, target[j]):
+                    ok.append(cov)
+            per_class.append(ok)
+        if all(per_class):
+            found.append((K, per_class))
+    assert len(found) == 1
+    K, per_class = found[0]
+    assert K == (-1, -1, 1)
+    assert [c for c in per_class] == [[H.COVERS[m]] for m in H.MAPPINGS]
+
+
+def test_hellidropter_inferred_inputs_match_its_row():
+    """Hellidropter's row (9.75 / 8 / 10 / 9): the thesis gives no inputs; one almost-rigid
+    part with > 3 salient points and 1 intermediate of 4 transitions gives it exactly under
+    the same choices (a consistency check, not a reproduction).  Plipa, Tick and Blob Fish
+    cannot be reproduced: the thesis gives neither their parts nor their transitions."""
+    cs = H.score_character(H.hellidropter_inferred(), "Hellidropter")
+    assert np.allclose(cs.row(), H.TABLE_2_5["Hellidropter"], atol=1e-9)
+    assert cs.best_two == (ShapeMapping.EXTRINSIC, ShapeMapping.UNIFORM)
+    assert cs.category == "C2" and cs.dominant is AnimationClass.ROTATE
+
+
+def test_table_2_2_and_taxonomy():
+    assert len(H.GENERIC_SCORES) == 11 and set(H.GENERIC_SCORES) == set(AnimationClass)
+    assert H.generic_score(AnimationClass.SQUASH_STRETCH, ShapeMapping.UNIFORM) == 6
+    assert H.generic_score(AnimationClass.INFLATE_DEFLATE, ShapeMapping.INTRINSIC) == 8
+    assert AnimationClass.FURL_UNFURL.group == "skeleton" and AnimationClass.FURL_UNFURL.family == "spline skeleton"
+    assert AnimationClass.parse("squash and stretch") is AnimationClass.SQUASH_STRETCH
+    assert AnimationClass.parse("furl_unfurl") is AnimationClass.FURL_UNFURL
+    with pytest.raises(OptionError, match="unknown animation class"):
+        AnimationClass.parse("wobble")
+
+
+def test_scale_of_deformation_boundaries():
+    assert H.scale_of_deformation(1.0) is Scale.SMALL
+    assert H.scale_of_deformation(0.8) is Scale.SMALL
+    assert H.scale_of_deformation(0.7999) is Scale.INTERMEDIATE
+    assert H.scale_of_deformation(0.4) is Scale.INTERMEDIATE
+    assert H.scale_of_deformation(0.39) is Scale.LARGE
+    assert H.scale_of_deformation(0.0) is Scale.LARGE
+    with pytest.raises(OptionError):
+        H.scale_of_deformation(1.5)
+    with pytest.raises(OptionError):
+        H.scale_of_deformation(float("nan"))
+
+
+def test_k_features_and_sodef():
+    assert [H.k_features(n) for n in (0, 2, 3, 4, 10)] == [-1, -1, 0, 1, 1]
+    p = Part.from_overlaps("x", 1.0, "rotate", [0.9, 0.5, 0.2, 0.95], salient_points=5)
+    assert p.scales == (Scale.SMALL, Scale.INTERMEDIATE, Scale.LARGE, Scale.SMALL)
+    assert p.w_sodef(ShapeMapping.UNIFORM) == pytest.approx(0.5)  # intermediate + large
+    assert p.w_sodef(ShapeMapping.EXTRINSIC) == pytest.approx(0.25)  # large only
+    assert p.w_sodef(ShapeMapping.INTRINSIC) == 0.0
+
+
+def test_score_character_rejects_bad_volumes_and_reports_no_category():
+    with pytest.raises(OptionError, match="add up to"):
+        H.score_character([Part.from_counts("a", 0.5, "rotate", small=1)])
+    with pytest.raises(OptionError, match="volume ratio"):
+        Part.from_counts("a", 0.0, "rotate", small=1)
+    with pytest.raises(OptionError, match="no frame transitions"):
+        Part("a", 1.0, AnimationClass.ROTATE, ())
+    # a small-bend skeleton with few features: best two nonuniform / intrinsic tie at 8-1 -> C1
+    cs = H.score_character([Part.from_counts("arm", 1.0, "small bend", small=2, large=1, salient_points=1)])
+    assert cs.best_two == (ShapeMapping.NONUNIFORM, ShapeMapping.INTRINSIC) and cs.category == "C1"
+    assert any("tie" in line and "column order" in line for line in cs.explanation) is False
+    # squash and stretch with only small transitions: nonuniform = extrinsic = intrinsic = 6;
+    # the tie is broken by column order -> nonuniform + extrinsic, a pair with no category
+    cs = H.score_character([Part.from_counts("blob", 1.0, "squash and stretch", small=3)])
+    assert cs.best_two == (ShapeMapping.NONUNIFORM, ShapeMapping.EXTRINSIC) and cs.category is None
+    assert any("tie" in line for line in cs.explanation) and any("no thesis category" in line for line in cs.explanation)
+    # no dominant part: two halves
+    cs = H.score_character([Part.from_counts("a", 0.5, "rotate", small=1), Part.from_counts("b", 0.5, "rotate", small=1)])
+    assert cs.dominant is None and any("no dominant" in line for line in cs.explanation)
