@@ -139,3 +139,87 @@ def test_score_character_rejects_bad_volumes_and_reports_no_category():
     # no dominant part: two halves
     cs = H.score_character([Part.from_counts("a", 0.5, "rotate", small=1), Part.from_counts("b", 0.5, "rotate", small=1)])
     assert cs.dominant is None and any("no dominant" in line for line in cs.explanation)
+
+
+# ----------------------------------------------------------------------------------------
+# overlap (thesis 2.2.1)
+
+from conftest import as_mesh, cube, icosphere  # noqa: E402
+
+from estopmotion.analysis import overlap as O  # noqa: E402
+from estopmotion.errors import MeshError  # noqa: E402
+
+
+def _lens_fraction(d: float) -> float:
+    """Intersection of two unit balls at distance d over one ball: pi (4+d)(2-d)^2/12 / (4 pi/3)."""
+    return (4 + d) * (2 - d) ** 2 / 16.0
+
+
+def test_overlap_of_two_unit_spheres_is_the_lens():
+    """Two unit icospheres (5 subdivisions, 20480 faces) at offset d = 0.5 and 1.2, no
+    alignment: overlap = lens / ball = (4 + d)(2 - d)^2 / 16, within the polyhedral error."""
+    V, F = icosphere(5)
+    for d in (0.5, 1.2):
+        r = O.overlap(as_mesh(V, F, path="a.obj"), as_mesh(V + [d, 0, 0], F, path="b.obj"), align="none")
+        assert r.overlap == pytest.approx(_lens_fraction(d), rel=2e-3)
+        assert r.intersection_volume == pytest.approx(np.pi * (4 + d) * (2 - d) ** 2 / 12, rel=3e-3)
+    assert r.scale_class is Scale.LARGE  # d = 1.2: 0.272
+
+
+def test_overlap_of_a_box_and_its_translate_is_exact():
+    V, F = cube(2.0)
+    r = O.overlap(as_mesh(V, F), as_mesh(V + [0.5, 0.3, 0.0], F), align="none")
+    assert r.overlap == pytest.approx(1.5 * 1.7 * 2.0 / 8.0, abs=1e-12)
+    assert r.source_volume == pytest.approx(8.0, abs=1e-12)
+    assert r.scale_class is Scale.INTERMEDIATE  # 0.6375
+
+
+def test_overlap_of_identical_meshes_is_one_and_icp_undoes_a_motion():
+    from scipy.spatial.transform import Rotation
+
+    V, F = icosphere(3)
+    V = V * [1.5, 1.0, 0.6]  # an ellipsoid, so the principal axes are defined
+    r = O.overlap(as_mesh(V, F), as_mesh(V, F), align="none")
+    assert r.overlap == pytest.approx(1.0, abs=1e-12) and r.scale_class is Scale.SMALL
+    R = Rotation.from_euler("xyz", [30, -50, 110], degrees=True).as_matrix()
+    W = 2.0 * V @ R.T + [3.0, -1.0, 0.5]
+    r = O.overlap(as_mesh(V, F), as_mesh(W, F))  # no landmarks: principal axes + ICP
+    assert r.alignment.method == "principal axes + ICP"
+    assert r.alignment.scale == pytest.approx(2.0, rel=1e-6)
+    assert r.overlap == pytest.approx(1.0, abs=1e-6)
+    # rigid alignment of a scaled copy: the source (in target units) is 1/8 of the target
+    r = O.overlap(as_mesh(2.0 * V, F), as_mesh(V, F), align="icp", scale=False)
+    assert r.alignment.scale == pytest.approx(1.0) and r.overlap == pytest.approx(1 / 8, rel=1e-6)
+
+
+def test_overlap_with_landmarks_uses_their_similarity():
+    from estopmotion.landmarks import resolve_landmarks
+
+    V, F = icosphere(3)
+    V = V * [1.5, 1.0, 0.6]
+    W = V + [10.0, 0.0, 0.0]
+    idx = [0, 5, 40, 77]
+    pairs = resolve_landmarks([{"source_vertex": i, "target_vertex": i} for i in idx], len(V), W)
+    r = O.overlap(as_mesh(V, F), as_mesh(W, F), pairs)
+    assert r.alignment.method.startswith("landmarks") and r.overlap == pytest.approx(1.0, abs=1e-9)
+
+
+def test_overlap_rejects_open_and_non_manifold_meshes(meshes):
+    V, F = icosphere(2)
+    with pytest.raises(MeshError, match=r"scan_open\.obj.*not closed.*estopmotion clean"):
+        O.overlap(as_mesh(V, F[:-3], path="scan_open.obj"), as_mesh(V, F), align="none")
+    Vf, Ff = meshes.fin()
+    with pytest.raises(MeshError, match=r"fin\.obj.*non-manifold.*estopmotion clean"):
+        O.overlap(as_mesh(V, F), as_mesh(Vf, Ff, path="fin.obj"), align="none")
+    with pytest.raises(OptionError, match="align="):
+        O.overlap(as_mesh(V, F), as_mesh(V, F), align="sideways")
+
+
+def test_solid_moments_of_a_box():
+    """A 2 x 4 x 6 box: volume 48, centroid its centre, second moments V a^2 / 12 per axis."""
+    V, F = cube(1.0)
+    V = V * [2.0, 4.0, 6.0] + [1.0, 1.0, 1.0]
+    vol, c, M = O.solid_moments(V, F)
+    assert vol == pytest.approx(48.0)
+    assert np.allclose(c, [2.0, 3.0, 4.0])
+    assert np.allclose(M, np.diag([48 * 4 / 12, 48 * 16 / 12, 48 * 36 / 12]))
