@@ -163,7 +163,7 @@ def test_overlap_of_two_unit_spheres_is_the_lens():
         r = O.overlap(as_mesh(V, F, path="a.obj"), as_mesh(V + [d, 0, 0], F, path="b.obj"), align="none")
         assert r.overlap == pytest.approx(_lens_fraction(d), rel=2e-3)
         assert r.intersection_volume == pytest.approx(np.pi * (4 + d) * (2 - d) ** 2 / 12, rel=3e-3)
-    assert r.scale_class is Scale.LARGE  # d = 1.2: 0.272
+    assert r.scale_class is Scale.LARGE  # d = 1.2: 0.208
 
 
 def test_overlap_of_a_box_and_its_translate_is_exact():

@@ -13,10 +13,10 @@ with ``T`` the global alignment of the source onto the target:
   landmark pairs, :func:`estopmotion.transforms.similarity_transform` -- the same alignment
   the pipeline uses between a template and a scan.
 * **no landmarks**: principal axes of the solids (volume centroid and inertia tensor, exact
-  for a closed mesh), scale from the volume ratio (``scale=True``), then rigid/similarity ICP
-  (source vertices to the target surface) from each of the four proper sign choices of the
-  axes and from the identity rotation; the start with the lowest symmetric RMS surface
-  distance wins.  :attr:`Alignment.method` says which was used.
+  for a closed mesh), the source scaled to the target's volume (``scale=True``: clay keeps
+  its volume, so a volume difference between scans is their units), then symmetric rigid
+  ICP from each of the four proper sign choices of the axes and from the identity rotation;
+  the start with the lowest symmetric RMS surface distance wins.  :attr:`Alignment.method` says which was used.
 * ``align="none"``: the meshes as they are (closed-form tests; scans already registered).
 
 The overlap's class (small >= 80 %, intermediate >= 40 %, large) is
@@ -34,14 +34,16 @@ from ..errors import MeshError, OptionError
 from ..geometry import bounding_box_diagonal, face_tet_volumes, signed_volume
 from ..landmarks import LandmarkPairs, load_landmarks
 from ..mesh import Mesh, require
-from ..transforms import apply_transform, decompose_similarity, similarity_transform
+from ..transforms import apply_transform, decompose_similarity, invert_transform, similarity_transform
 from .heuristic import Scale, scale_of_deformation
 
 ALIGNMENTS = ("auto", "landmarks", "icp", "none")
 
 #: ICP: source points used per iteration (a fixed, evenly strided subset of the vertices).
-ICP_POINTS = 3000
-#: ICP: maximum iterations per start.
+ICP_POINTS = 2000
+#: ICP: iterations from every start before the best one is refined further ...
+ICP_SCREEN = 8
+#: ... by at most this many more.
 ICP_ITERATIONS = 40
 #: ICP stops when the RMS distance improves by less than this fraction of the target's
 #: bounding-box diagonal.
@@ -159,29 +161,30 @@ def solid_moments(V: np.ndarray, F: np.ndarray) -> tuple[float, np.ndarray, np.n
 # alignment
 
 
-def _icp(P: np.ndarray, index, T0: np.ndarray, scale: bool, tol: float) -> tuple[np.ndarray, float, int]:
-    """Point-to-closest-point ICP of points ``P`` onto a surface index from ``T0``."""
+def _icp(P: np.ndarray, Q: np.ndarray, idx_s, idx_t, Vs: np.ndarray, Fs: np.ndarray, T0: np.ndarray,
+         tol: float, iterations: int = ICP_ITERATIONS) -> tuple[np.ndarray, float, int]:
+    """Symmetric rigid ICP of the (pre-scaled) source onto the target from ``T0``.
+
+    Each iteration pairs the source points ``P`` with their closest target points *and* the
+    target points ``Q`` with their closest points on the moved source (found in the source's
+    own frame: a rigid motion keeps closest points), and fits one rigid motion (Kabsch) to
+    both sets.  Pairing both ways avoids one-sided ICP's pull into the target's nearest
+    region.  Returns the motion, the symmetric RMS distance and the iterations.
+    """
     T = T0
     prev = np.inf
+    rms = np.inf
     it = 0
-    for it in range(1, ICP_ITERATIONS + 1):
-        X = apply_transform(T, P)
-        q = index.query(X)
-        rms = float(np.sqrt(np.mean(q.distances ** 2)))
+    for it in range(1, iterations + 1):
+        qt = idx_t.query(apply_transform(T, P))
+        qs = idx_s.query(apply_transform(invert_transform(T), Q))
+        rms = float(np.sqrt((np.mean(qt.distances ** 2) + np.mean(qs.distances ** 2)) / 2.0))
         if prev - rms < tol:
             break
         prev = rms
-        T = similarity_transform(P, q.points, scale=scale)
+        on_source = np.einsum("pk,pkj->pj", qs.barycentric, Vs[Fs[qs.faces]])
+        T = similarity_transform(np.vstack([P, on_source]), np.vstack([qt.points, Q]), scale=False)
     return T, rms, it
-
-
-def _symmetric_rms(Vs, Fs, Vt, Ft, T, idx_t, n: int) -> float:
-    from ..closest import SurfaceIndex
-
-    Xs = apply_transform(T, Vs)
-    d1 = idx_t.query(Xs[_stride(len(Xs), n)]).distances
-    d2 = SurfaceIndex(Xs, Fs).query(Vt[_stride(len(Vt), n)]).distances
-    return float(np.sqrt((np.mean(d1 ** 2) + np.mean(d2 ** 2)) / 2.0))
 
 
 def _stride(n: int, k: int) -> np.ndarray:
@@ -190,15 +193,18 @@ def _stride(n: int, k: int) -> np.ndarray:
 
 def align_principal_icp(Vs: np.ndarray, Fs: np.ndarray, Vt: np.ndarray, Ft: np.ndarray, *,
                         scale: bool = True) -> Alignment:
-    """Global alignment without landmarks: principal axes of the solids, then ICP.
+    """Global alignment without landmarks: principal axes of the solids, then symmetric ICP.
 
     Parameters
     ----------
     Vs, Fs, Vt, Ft : arrays
         Closed, outward source and target meshes.
     scale : bool
-        Fit a similarity (scale from the volume ratio, then refined by ICP) rather than a rigid
-        motion.  Recommended ``True`` for scans in arbitrary photogrammetry units.
+        ``True`` (recommended for scans in arbitrary photogrammetry units): scale the source
+        by ``cbrt(volume(target) / volume(source))`` about its centroid first -- clay keeps
+        its volume, so a volume difference between two scans is their units -- then fit
+        the rigid motion.  ``False``: rigid only (scans in one calibrated unit).  A fitted
+        ICP scale is not used: it is biased (shrinking the source raises the overlap).
 
     Returns
     -------
@@ -215,30 +221,35 @@ def align_principal_icp(Vs: np.ndarray, Fs: np.ndarray, Vt: np.ndarray, Ft: np.n
     vs, cs, Ms = solid_moments(Vs, Fs)
     vt, ct, Mt = solid_moments(Vt, Ft)
     s0 = float(np.cbrt(vt / vs)) if scale else 1.0
+    S = np.eye(4)
+    S[:3, :3] *= s0
+    S[:3, 3] = cs - s0 * cs
+    Vs1 = apply_transform(S, Vs)  # pre-scaled about its centroid
     _, Es = np.linalg.eigh(Ms)
     _, Et = np.linalg.eigh(Mt)
     idx_t = SurfaceIndex(Vt, Ft)
-    P = Vs[_stride(len(Vs), ICP_POINTS)]
+    idx_s = SurfaceIndex(Vs1, Fs)
+    P = Vs1[_stride(len(Vs1), ICP_POINTS)]
+    Q = Vt[_stride(len(Vt), ICP_POINTS)]
     tol = ICP_TOL * bounding_box_diagonal(Vt)
     starts = []
     for signs in ((1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1)):
         R = Et @ np.diag(signs) @ Es.T
-        if np.linalg.det(R) < 0:
-            R = Et @ np.diag(signs) @ np.diag([1, 1, -1]) @ Es.T
+        if np.linalg.det(R) < 0:  # eigh's bases may be left-handed: flip the smallest axis
+            R = Et @ np.diag(signs) @ np.diag([-1, 1, 1]) @ Es.T
         starts.append(("axes " + "".join("+" if x > 0 else "-" for x in signs), R))
     starts.append(("identity", np.eye(3)))
-    best = None
-    for name, R in starts:
+    tried = []
+    for name, R in starts:  # a few iterations from every start, then only the best goes on
         T0 = np.eye(4)
-        T0[:3, :3] = s0 * R
-        T0[:3, 3] = ct - s0 * R @ cs
-        T, _, it = _icp(P, idx_t, T0, scale, tol)
-        rms = _symmetric_rms(Vs, Fs, Vt, Ft, T, idx_t, ICP_POINTS)
-        if best is None or rms < best[1]:
-            best = (T, rms, it, name)
-    T, rms, it, name = best
-    s = decompose_similarity(T)[0]
-    return Alignment(T, "principal axes + ICP", s, rms, it, name)
+        T0[:3, :3] = R
+        T0[:3, 3] = ct - R @ cs
+        T, rms, it = _icp(P, Q, idx_s, idx_t, Vs1, Fs, T0, tol, ICP_SCREEN)
+        tried.append((rms, name, T, it))
+    rms, name, T, it0 = min(tried, key=lambda x: x[0])
+    T, rms, it = _icp(P, Q, idx_s, idx_t, Vs1, Fs, T, tol)
+    it += it0
+    return Alignment(T @ S, "principal axes + ICP", s0, rms, it, name)
 
 
 def align_landmarks(Vs: np.ndarray, pairs: LandmarkPairs, *, scale: bool = True) -> Alignment:
