@@ -223,3 +223,102 @@ def test_solid_moments_of_a_box():
     assert vol == pytest.approx(48.0)
     assert np.allclose(c, [2.0, 3.0, 4.0])
     assert np.allclose(M, np.diag([48 * 4 / 12, 48 * 16 / 12, 48 * 36 / 12]))
+
+
+# ----------------------------------------------------------------------------------------
+# motion: measurements -> animation class
+
+from estopmotion.analysis import motion as Mo  # noqa: E402
+
+
+def _bar(n_len: int = 16, n_round: int = 12, length: float = 8.0, radius: float = 0.5):
+    """A closed capsule-free bar: a tube along x (length 8, radius 0.5) with fan caps."""
+    import trimesh
+
+    m = trimesh.creation.cylinder(radius=radius, height=length, sections=n_round)
+    m = m.subdivide_to_size(length / n_len)
+    V = np.asarray(m.vertices)[:, [2, 1, 0]]  # axis along x
+    F = np.asarray(m.faces)[:, [0, 2, 1]]  # the axis swap mirrors: keep outward orientation
+    return V, F
+
+
+def test_motion_rigid_rotation_is_rotate():
+    from scipy.spatial.transform import Rotation
+
+    V, F = icosphere(3)
+    V = V * [1.4, 1.0, 0.8]
+    R = Rotation.from_euler("zyx", [40, 10, -20], degrees=True).as_matrix()
+    (pm,) = Mo.measure_motion(V, V @ R.T + [0.3, 0, 0], F)
+    assert pm.animation_class is AnimationClass.ROTATE
+    assert pm.rigid_residual < 1e-9 and pm.closed and pm.volume_ratio == pytest.approx(1.0)
+    assert pm.rotation_deg == pytest.approx(np.degrees(Rotation.from_matrix(R).magnitude()))
+    assert pm.bend_deg < 1e-6
+
+
+def test_motion_translation_and_scale():
+    V, F = icosphere(3)
+    parts = (V[:, 0] > 0).astype(int)
+    W = V.copy()
+    W[parts == 1] += [0.5, 0.2, 0.0]  # the right half slides; the left half stays
+    pms = Mo.measure_motion(V, W, F, parts, names={0: "left", 1: "right"})
+    assert [p.name for p in pms] == ["left", "right"]
+    assert all(p.animation_class is AnimationClass.TRANSLATE for p in pms)
+    assert pms[0].travel == 0.0 and pms[1].travel > 0.1 and not pms[1].closed
+    (pm,) = Mo.measure_motion(V, 1.3 * V, F)
+    assert pm.animation_class is AnimationClass.SCALE
+    assert pm.scale == pytest.approx(1.3) and pm.volume_ratio == pytest.approx(1.3 ** 3)
+    assert np.allclose(pm.stretches, 1.3)
+
+
+def test_motion_volume_preserving_squash_is_squash_and_stretch():
+    """z scaled by 0.7, x and y by 1/sqrt(0.7): det = 1, so the polyhedral volume is kept
+    exactly; stretches 1/sqrt(0.7) (twice) and 0.7; an affine map, so no bending."""
+    V, F = icosphere(3)
+    A = np.diag([1 / np.sqrt(0.7), 1 / np.sqrt(0.7), 0.7])
+    (pm,) = Mo.measure_motion(V, V @ A.T, F)
+    assert pm.animation_class is AnimationClass.SQUASH_STRETCH
+    assert pm.volume_ratio == pytest.approx(1.0, abs=1e-12)
+    assert np.allclose(pm.stretches, [1 / np.sqrt(0.7), 1 / np.sqrt(0.7), 0.7])
+    assert pm.affine_residual < 1e-12  # affine: not a bend, although the faces tilt
+    # inflate: isotropic would be a scale; inflating one half more is not affine-exact
+    (pm,) = Mo.measure_motion(V, V @ np.diag([1.25, 1.25, 1.0]).T, F)
+    assert pm.animation_class is AnimationClass.INFLATE_DEFLATE
+    (pm,) = Mo.measure_motion(V, V @ np.diag([1.0, 1.0, 1.4]).T, F)
+    assert pm.animation_class is AnimationClass.PROTRACT_RETRACT
+
+
+def test_motion_bent_bar_is_a_skeleton_bend():
+    """A bar bent 90 degrees about z, smooth weights over its middle (rig_rotate): the
+    non-affine rotation range is about the bend angle, about z; 25 degrees is a small bend."""
+    from estopmotion.interpolate import rig_rotate, smooth_weights
+
+    V, F = _bar()
+    w = smooth_weights(V[:, 0], -1.5, 1.5)
+    (pm,) = Mo.measure_motion(V, rig_rotate(V, [0, 0, 0], [0, 0, 1], w, 90.0), F)
+    assert pm.animation_class.group == "skeleton"
+    assert pm.animation_class is AnimationClass.LARGE_BEND
+    assert pm.net_bend_deg == pytest.approx(90.0, abs=3.0)  # end to end
+    assert pm.bend_deg >= 88.0  # faces in the joint shear past the end's 90 degrees
+    assert pm.bend_axis[2] > 0.95 and pm.bend_turns == 0
+    (pm,) = Mo.measure_motion(V, rig_rotate(V, [0, 0, 0], [0, 0, 1], w, 25.0), F)
+    assert pm.animation_class is AnimationClass.SMALL_BEND and pm.net_bend_deg == pytest.approx(25.0, abs=1.0)
+    (pm,) = Mo.measure_motion(V, rig_rotate(V, [0, 0, 0], [0, 0, 1], w, 200.0), F)
+    assert pm.animation_class is AnimationClass.FURL_UNFURL
+
+
+def test_motion_sine_wave_is_harmonic():
+    """The bar displaced sideways by 0.6 sin(3 pi x / 8): 1.5 periods, the face rotations go
+    back and forth along the bar (3 turning points), end to end it does not turn."""
+    V, F = _bar()
+    W = V.copy()
+    W[:, 1] += 0.6 * np.sin(2 * np.pi * V[:, 0] / 8 * 1.5)
+    (pm,) = Mo.measure_motion(V, W, F)
+    assert pm.animation_class is AnimationClass.HARMONIC and pm.bend_turns >= 2
+
+
+def test_motion_rejects_mismatched_poses():
+    V, F = icosphere(1)
+    with pytest.raises(MeshError, match="same vertices"):
+        Mo.measure_motion(V, V[:-1], F)
+    with pytest.raises(OptionError, match="one id per vertex"):
+        Mo.measure_motion(V, V, F, np.zeros(3))

@@ -1,0 +1,338 @@
+"""What kind of motion a part makes between two poses: measurements and the class they imply.
+
+Thesis 2.2 classifies each motion segment of a character by its animation class (figure
+2-6, Table 2.2's rows) from visual inspection.  Here the class is measured from two poses
+with one connectivity (a template and its registration onto a scan, or two registered
+frames), part by part:
+
+* **rigid fit** (Kabsch) and **similarity fit** (Umeyama), residuals as RMS distance over
+  the part's size (its RMS radius about the centroid in the first pose); the rigid fit's
+  rotation angle and the centroid's travel (over the size); the similarity's scale.
+* **affine fit** ``x1 ~ A x0 + t`` (least squares): its singular values are the principal
+  stretches, ``det A`` the affine volume ratio; its residual says how far the motion is from
+  any global linear map.
+* **volume change** of a closed part (the whole closed mesh), else **area change**.
+* **bending**: per-face deformation gradients (the (3.1) surface tetrahedra of
+  :func:`estopmotion.geometry.surface_tetrahedra`) and their rotations by polar
+  decomposition; the rotations' dominant axis and the range of the angle about it
+  (area-weighted 2nd-98th percentile, so a global rotation does not count) are the bend
+  axis and angle (``bend_deg``; a bend that shears the limb turns its faces further than
+  its end: a 90 degree one-joint rig turns the middle by ~115); the angle's profile along the
+  part's long axis gives the end-to-end turn (``net_bend_deg``) and its turning points tell
+  a wave (harmonic) from a single bend.  A stretch tilts faces too (a squash by 0.7 turns
+  them by up to ~15 degrees), so bending is only considered when the affine fit fails.
+
+Verdict (thresholds are the module constants; every number is kept next to it in
+:class:`PartMotion`):
+
+1. rigid residual <= :data:`RIGID_TOL`: almost rigid -- *rotate* if the rotation is at
+   least :data:`ROTATE_DEG`, else *translate* (also for no measurable motion at all: the
+   three almost-rigid rows of Table 2.2 score alike);
+2. similarity residual <= :data:`SIMILARITY_TOL` and ``|s - 1| > SCALE_TOL``: *scale*;
+3. affine residual > :data:`AFFINE_TOL` and bend angle >= :data:`BEND_DEG`: skeleton -- *furl/unfurl* above :data:`FURL_DEG`,
+   *harmonic* if the angle profile turns, *large bend* when the end-to-end turn exceeds
+   :data:`LARGE_BEND_DEG`, else *small bend* (discrete skeleton).  Single-face rotation
+   angles are known modulo a full turn (at most 180 degrees each), so a curl past a half
+   turn shows in the range, not in the end-to-end turn.  *Spring* (coil compression) is not told apart from
+   two poses;
+4. otherwise non-rigid: volume (or affine volume) change above :data:`VOLUME_TOL` ->
+   *protract/retract* when one principal stretch carries it (the other two within
+   :data:`STRETCH_TOL` of 1), else *inflate/deflate*; volume kept -> *squash and stretch*.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import MeshError, OptionError
+from ..geometry import edge_topology, face_areas, signed_volume, surface_tetrahedra
+from ..transforms import apply_transform, decompose_similarity, similarity_transform
+from .heuristic import AnimationClass
+
+#: Rigid-fit RMS residual over the part size at or below which the part is almost rigid.
+RIGID_TOL = 0.02
+#: Similarity-fit residual (over the size) at or below which a scale change is a pure scale.
+SIMILARITY_TOL = 0.02
+#: Scale change ``|s - 1|`` above which a similarity motion counts as *scale*.
+SCALE_TOL = 0.03
+#: Rigid rotation (degrees) from which an almost-rigid part *rotates* rather than translates.
+ROTATE_DEG = 2.0
+#: Centroid travel (over the size) below which, with less than ROTATE_DEG, nothing moved.
+STILL_TRAVEL = 0.01
+#: Affine-fit residual (over the size) above which the motion is not one global linear map.
+AFFINE_TOL = 0.02
+#: Range of per-face rotation angles (degrees) from which a non-affine part bends about a skeleton.
+BEND_DEG = 10.0
+#: End-to-end turn (degrees) above which a bend is a *large bend* (spline skeleton).
+LARGE_BEND_DEG = 45.0
+#: Rotation range (degrees) above which the part furls/unfurls (curls past a half turn).
+FURL_DEG = 180.0
+#: Relative volume change above which a non-rigid part inflates/deflates or protracts.
+VOLUME_TOL = 0.03
+#: Principal stretches within this of 1 count as unstretched (protract/retract test).
+STRETCH_TOL = 0.03
+#: Bins along the long axis for the bend-angle profile (turning points -> harmonic).
+PROFILE_BINS = 10
+
+
+@dataclass(frozen=True)
+class PartMotion:
+    """Measurements of one part's transition and the animation class they imply.
+
+    Lengths are relative to ``size`` (the part's RMS radius in the first pose, in mesh
+    units); angles in degrees; ratios are pose 1 over pose 0.
+    """
+
+    name: str
+    vertices: int
+    size: float
+    rigid_residual: float
+    rotation_deg: float
+    travel: float
+    similarity_residual: float
+    scale: float
+    affine_residual: float
+    stretches: tuple[float, float, float]
+    affine_volume_ratio: float
+    closed: bool
+    volume_ratio: float | None
+    area_ratio: float
+    bend_deg: float
+    bend_axis: tuple[float, float, float]
+    bend_turns: int
+    net_bend_deg: float
+    animation_class: AnimationClass
+    reasons: tuple[str, ...] = field(default=())
+
+    def to_dict(self) -> dict:
+        d = {k: getattr(self, k) for k in (
+            "name", "vertices", "size", "rigid_residual", "rotation_deg", "travel", "similarity_residual", "scale",
+            "affine_residual", "affine_volume_ratio", "closed", "volume_ratio", "area_ratio", "bend_deg",
+            "bend_turns", "net_bend_deg")}
+        d = {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in d.items()}
+        d["stretches"] = [float(x) for x in self.stretches]
+        d["bend_axis"] = [float(x) for x in self.bend_axis]
+        d["animation_class"] = self.animation_class.name
+        d["animation_label"] = self.animation_class.label
+        d["reasons"] = list(self.reasons)
+        return d
+
+
+def _wpercentile(x: np.ndarray, w: np.ndarray, q: float) -> float:
+    o = np.argsort(x)
+    c = np.cumsum(w[o])
+    return float(np.interp(q / 100.0 * c[-1], c, x[o]))
+
+
+def _rotvecs(R: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(R).as_rotvec()
+
+
+def _profile(pos: np.ndarray, ang: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Area-weighted mean angle in :data:`PROFILE_BINS` bins along ``pos`` (empty bins dropped)."""
+    edges = np.linspace(pos.min(), pos.max(), PROFILE_BINS + 1)
+    b = np.clip(np.searchsorted(edges, pos, side="right") - 1, 0, PROFILE_BINS - 1)
+    ws = np.bincount(b, weights=w, minlength=PROFILE_BINS)
+    return np.bincount(b, weights=w * ang, minlength=PROFILE_BINS)[ws > 0] / ws[ws > 0]
+
+
+def _turning_points(prof: np.ndarray, tol: float) -> int:
+    """Changes of direction of a profile, each counted once it has gone back by ``tol``."""
+    turns, direction = 0, 0
+    lo = hi = ext = float(prof[0])
+    for y in map(float, prof[1:]):
+        if direction == 0:
+            lo, hi = min(lo, y), max(hi, y)
+            if y - lo > tol:
+                direction, ext = 1, y
+            elif hi - y > tol:
+                direction, ext = -1, y
+        elif direction * (y - ext) > 0:
+            ext = y
+        elif direction * (ext - y) > tol:
+            turns, direction, ext = turns + 1, -direction, y
+    return turns
+
+
+def _classify(m: dict) -> tuple[AnimationClass, list[str]]:
+    why = []
+    if m["rigid_residual"] <= RIGID_TOL:
+        why.append(f"rigid fit residual {m['rigid_residual']:.3g} <= {RIGID_TOL}: almost rigid")
+        if m["rotation_deg"] >= ROTATE_DEG:
+            why.append(f"rotation {m['rotation_deg']:.3g} deg >= {ROTATE_DEG}: rotate")
+            return AnimationClass.ROTATE, why
+        if m["travel"] < STILL_TRAVEL:
+            why.append(f"rotation {m['rotation_deg']:.3g} deg and travel {m['travel']:.3g} below "
+                       f"{ROTATE_DEG} / {STILL_TRAVEL}: no measurable motion (scored as translate; "
+                       "all almost-rigid rows of Table 2.2 are equal)")
+        else:
+            why.append(f"rotation {m['rotation_deg']:.3g} deg < {ROTATE_DEG}, travel {m['travel']:.3g}: translate")
+        return AnimationClass.TRANSLATE, why
+    why.append(f"rigid fit residual {m['rigid_residual']:.3g} > {RIGID_TOL}: not rigid")
+    if m["similarity_residual"] <= SIMILARITY_TOL and abs(m["scale"] - 1) > SCALE_TOL:
+        why.append(f"similarity residual {m['similarity_residual']:.3g} <= {SIMILARITY_TOL}, "
+                   f"scale {m['scale']:.4g}: scale")
+        return AnimationClass.SCALE, why
+    if m["affine_residual"] > AFFINE_TOL and m["bend_deg"] >= BEND_DEG:
+        why.append(f"affine fit residual {m['affine_residual']:.3g} > {AFFINE_TOL} and rotation range "
+                   f"{m['bend_deg']:.3g} deg >= {BEND_DEG}: skeleton")
+        if m["bend_deg"] > FURL_DEG:
+            why.append(f"> {FURL_DEG} deg: furl/unfurl")
+            return AnimationClass.FURL_UNFURL, why
+        if m["bend_turns"] > 0:
+            why.append(f"bend angle turns {m['bend_turns']} time(s) along the part: harmonic")
+            return AnimationClass.HARMONIC, why
+        if m["net_bend_deg"] > LARGE_BEND_DEG:
+            why.append(f"end-to-end turn {m['net_bend_deg']:.3g} deg > {LARGE_BEND_DEG}: large bend (spline skeleton)")
+            return AnimationClass.LARGE_BEND, why
+        why.append(f"end-to-end turn {m['net_bend_deg']:.3g} deg <= {LARGE_BEND_DEG}: small bend (discrete skeleton)")
+        return AnimationClass.SMALL_BEND, why
+    why.append(f"affine fit residual {m['affine_residual']:.3g} (tolerance {AFFINE_TOL}), rotation range "
+               f"{m['bend_deg']:.3g} deg (skeleton from {BEND_DEG}): shape, non-rigid")
+    vr = m["volume_ratio"] if m["volume_ratio"] is not None else m["affine_volume_ratio"]
+    what = "volume" if m["volume_ratio"] is not None else "affine volume"
+    if abs(vr - 1) > VOLUME_TOL:
+        s = np.sort(np.asarray(m["stretches"]))
+        near = np.abs(s - 1) <= STRETCH_TOL
+        if near.sum() == 2:
+            why.append(f"{what} ratio {vr:.4g}, one principal stretch off 1 ({', '.join(f'{x:.3g}' for x in s)}): "
+                       "protract/retract")
+            return AnimationClass.PROTRACT_RETRACT, why
+        why.append(f"{what} ratio {vr:.4g} off 1 by more than {VOLUME_TOL}: inflate/deflate")
+        return AnimationClass.INFLATE_DEFLATE, why
+    why.append(f"{what} ratio {vr:.4g} within {VOLUME_TOL} of 1, stretches "
+               f"{', '.join(f'{x:.3g}' for x in m['stretches'])}: squash and stretch")
+    return AnimationClass.SQUASH_STRETCH, why
+
+
+def measure_part(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, name: str = "whole") -> PartMotion:
+    """Measure one part's transition ``V0 -> V1`` (same vertices, faces ``F`` of the part).
+
+    Parameters
+    ----------
+    V0, V1 : (n, 3) arrays
+        The part's vertex positions in the two poses (mesh units), corresponding row by row.
+    F : (m, 3) int array
+        The part's faces, indexing ``V0``/``V1``; may be empty (then no bending, area 1).
+    name : str
+        The part's name in the result.
+
+    Returns
+    -------
+    PartMotion
+        The measurements and the animation class they imply (module docstring).
+    """
+    V0 = np.asarray(V0, dtype=np.float64)
+    V1 = np.asarray(V1, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64).reshape(-1, 3)
+    n = len(V0)
+    if n < 4:
+        raise OptionError(f"part {name!r} has {n} vertices; at least 4 are needed to fit an affine motion")
+    c0, c1 = V0.mean(axis=0), V1.mean(axis=0)
+    size = float(np.sqrt(np.mean(np.sum((V0 - c0) ** 2, axis=1))))
+    if size == 0:
+        raise OptionError(f"part {name!r} has all its vertices at one point")
+
+    def resid(T):
+        return float(np.sqrt(np.mean(np.sum((apply_transform(T, V0) - V1) ** 2, axis=1)))) / size
+
+    Tr = similarity_transform(V0, V1, scale=False)
+    Ts = similarity_transform(V0, V1, scale=True)
+    R = Tr[:3, :3]
+    rot = float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+    X = np.hstack([V0 - c0, np.ones((n, 1))])
+    M = np.linalg.lstsq(X, V1, rcond=None)[0]
+    A = M[:3].T
+    aff_res = float(np.sqrt(np.mean(np.sum((X @ M - V1) ** 2, axis=1)))) / size
+    sv = np.linalg.svd(A, compute_uv=False)
+    m = {
+        "rigid_residual": resid(Tr), "rotation_deg": rot, "travel": float(np.linalg.norm(c1 - c0)) / size,
+        "similarity_residual": resid(Ts), "scale": decompose_similarity(Ts)[0],
+        "affine_residual": aff_res, "stretches": tuple(float(x) for x in sv),
+        "affine_volume_ratio": float(np.linalg.det(A)),
+    }
+    closed = bool(len(F)) and not edge_topology(F).boundary.any()
+    a0 = face_areas(V0, F) if len(F) else np.zeros(0)
+    a1 = face_areas(V1, F) if len(F) else np.zeros(0)
+    m["closed"] = closed
+    m["area_ratio"] = float(a1.sum() / a0.sum()) if a0.sum() > 0 else 1.0
+    m["volume_ratio"] = float(signed_volume(V1, F) / signed_volume(V0, F)) if closed and signed_volume(V0, F) != 0 else None
+    bend, axis, turns, net = 0.0, (0.0, 0.0, 0.0), 0, 0.0
+    good = a0 > 1e-12 * size * size
+    if good.sum() >= 3:
+        D0 = surface_tetrahedra(V0, F[good])
+        D1 = surface_tetrahedra(V1, F[good])
+        E0 = D0[:, :3] - D0[:, 3:4]
+        E1 = D1[:, :3] - D1[:, 3:4]
+        G = np.transpose(np.linalg.solve(E0, E1), (0, 2, 1))  # per-face gradient, column convention
+        U, _, Vt = np.linalg.svd(G)
+        d = np.sign(np.linalg.det(U @ Vt))
+        U[:, :, 2] *= d[:, None]
+        r = np.degrees(_rotvecs(U @ Vt))
+        w = a0[good]
+        rc = r - (w[:, None] * r).sum(0) / w.sum()
+        ev, evec = np.linalg.eigh((w[:, None] * rc).T @ rc)
+        ax = evec[:, -1]
+        theta = r @ ax
+        bend = _wpercentile(theta, w, 98) - _wpercentile(theta, w, 2)
+        P = V0 - c0
+        long_axis = np.linalg.eigh(P.T @ P)[1][:, -1]
+        cen = V0[F[good]].mean(axis=1) - c0
+        prof = _profile(cen @ long_axis, theta, w)
+        net = float(prof[-1] - prof[0])
+        if net < 0:  # orient the axis so that the far end turns positively
+            ax, prof, net = -ax, -prof, -net
+        axis = tuple(float(x) for x in ax)
+        turns = _turning_points(prof, max(BEND_DEG / 2, 0.15 * bend))
+    m["bend_deg"], m["bend_axis"], m["bend_turns"], m["net_bend_deg"] = float(bend), axis, int(turns), net
+    cls, why = _classify(m)
+    return PartMotion(name=name, vertices=n, size=size, animation_class=cls, reasons=tuple(why), **m)
+
+
+def measure_motion(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, parts: np.ndarray | None = None,
+                   names: dict | None = None) -> tuple[PartMotion, ...]:
+    """Per-part measurements of a transition between two poses with one connectivity.
+
+    Parameters
+    ----------
+    V0, V1 : (n, 3) arrays
+        Vertex positions of the two poses (e.g. the template registered onto two scans).
+    F : (m, 3) int array
+        The shared faces.
+    parts : (n,) int array or None
+        A part id per vertex (segmentation by motion, thesis 2.2.1); ``None``: the whole mesh
+        is one part.  A part's faces are the faces whose three vertices all belong to it.
+    names : dict, optional
+        Part id -> name (default ``"part <id>"``, or ``"whole"``).
+
+    Returns
+    -------
+    tuple of PartMotion
+        One per part id, in increasing id order.
+    """
+    V0 = np.asarray(V0, dtype=np.float64)
+    V1 = np.asarray(V1, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    if V0.shape != V1.shape or V0.ndim != 2 or V0.shape[1] != 3:
+        raise MeshError(f"the two poses must have the same vertices (shapes {V0.shape} and {V1.shape}); "
+                        "register the template onto both scans first")
+    if len(F) and (F.min() < 0 or F.max() >= len(V0)):
+        raise MeshError(f"faces index vertices outside 0..{len(V0) - 1}")
+    if parts is None:
+        return (measure_part(V0, V1, F, (names or {}).get(0, "whole")),)
+    parts = np.asarray(parts)
+    if parts.shape != (len(V0),):
+        raise OptionError(f"part ids have shape {parts.shape}, expected ({len(V0)},): one id per vertex")
+    out = []
+    for pid in np.unique(parts):
+        sel = parts == pid
+        idx = np.flatnonzero(sel)
+        remap = np.full(len(V0), -1, dtype=np.int64)
+        remap[idx] = np.arange(len(idx))
+        Fp = remap[F[sel[F].all(axis=1)]] if len(F) else np.zeros((0, 3), dtype=np.int64)
+        key = pid.item() if hasattr(pid, "item") else pid
+        out.append(measure_part(V0[idx], V1[idx], Fp, (names or {}).get(key, f"part {key}")))
+    return tuple(out)
