@@ -322,3 +322,39 @@ def test_motion_rejects_mismatched_poses():
         Mo.measure_motion(V, V[:-1], F)
     with pytest.raises(OptionError, match="one id per vertex"):
         Mo.measure_motion(V, V, F, np.zeros(3))
+
+
+# ----------------------------------------------------------------------------------------
+# salient points
+
+from estopmotion.analysis import salient as Sa  # noqa: E402
+
+
+def _subdivided(mesh, size):
+    m = mesh.subdivide_to_size(size)
+    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
+
+
+def test_salient_points_of_cube_sphere_capsule():
+    """A cube has 8 corners (angle defect pi/2 each), a sphere none (its defect spreads
+    thin), a long capsule (length 6, radius 0.5) two extremities (AGD ratio ~1.6)."""
+    import trimesh
+
+    V, F = _subdivided(trimesh.creation.box(), 0.1)
+    sp_ = Sa.salient_points(V, F)
+    assert sp_.count == 8 and set(sp_.kinds) <= {"curvature", "extremity"}
+    assert np.allclose(np.abs(V[sp_.vertices]), 0.5)  # exactly the corners
+    assert np.allclose(Sa.angle_defects(V, F)[sp_.vertices], np.pi / 2)
+    V, F = icosphere(4)
+    assert Sa.salient_points(V, F).count == 0
+    V, F = _subdivided(trimesh.creation.capsule(height=5, radius=0.5, count=[24, 24]), 0.3)
+    sp_ = Sa.salient_points(V, F)
+    assert sp_.count == 2 and sp_.kinds == ("extremity", "extremity")
+    assert np.allclose(np.sort(np.abs(V[sp_.vertices, 2])), [3.0, 3.0], atol=0.3)  # the tips
+    parts = (V[:, 2] > 0).astype(int)
+    assert Sa.salient_points(V, F, parts).per_part == {0: 1, 1: 1}
+
+
+def test_angle_defects_sum_to_gauss_bonnet():
+    V, F = icosphere(3)
+    assert Sa.angle_defects(V, F).sum() == pytest.approx(4 * np.pi)
