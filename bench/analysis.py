@@ -18,7 +18,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
-from estopmotion.analysis.overlap import overlap  # noqa: E402
+from estopmotion.analysis.overlap import measure_overlap as overlap  # noqa: E402
 from estopmotion.errors import MeshError  # noqa: E402
 from estopmotion.mesh import Mesh, load_mesh, require  # noqa: E402
 

@@ -160,7 +160,7 @@ def test_overlap_of_two_unit_spheres_is_the_lens():
     alignment: overlap = lens / ball = (4 + d)(2 - d)^2 / 16, within the polyhedral error."""
     V, F = icosphere(5)
     for d in (0.5, 1.2):
-        r = O.overlap(as_mesh(V, F, path="a.obj"), as_mesh(V + [d, 0, 0], F, path="b.obj"), align="none")
+        r = O.measure_overlap(as_mesh(V, F, path="a.obj"), as_mesh(V + [d, 0, 0], F, path="b.obj"), align="none")
         assert r.overlap == pytest.approx(_lens_fraction(d), rel=2e-3)
         assert r.intersection_volume == pytest.approx(np.pi * (4 + d) * (2 - d) ** 2 / 12, rel=3e-3)
     assert r.scale_class is Scale.LARGE  # d = 1.2: 0.208
@@ -168,7 +168,7 @@ def test_overlap_of_two_unit_spheres_is_the_lens():
 
 def test_overlap_of_a_box_and_its_translate_is_exact():
     V, F = cube(2.0)
-    r = O.overlap(as_mesh(V, F), as_mesh(V + [0.5, 0.3, 0.0], F), align="none")
+    r = O.measure_overlap(as_mesh(V, F), as_mesh(V + [0.5, 0.3, 0.0], F), align="none")
     assert r.overlap == pytest.approx(1.5 * 1.7 * 2.0 / 8.0, abs=1e-12)
     assert r.source_volume == pytest.approx(8.0, abs=1e-12)
     assert r.scale_class is Scale.INTERMEDIATE  # 0.6375
@@ -179,16 +179,16 @@ def test_overlap_of_identical_meshes_is_one_and_icp_undoes_a_motion():
 
     V, F = icosphere(3)
     V = V * [1.5, 1.0, 0.6]  # an ellipsoid, so the principal axes are defined
-    r = O.overlap(as_mesh(V, F), as_mesh(V, F), align="none")
+    r = O.measure_overlap(as_mesh(V, F), as_mesh(V, F), align="none")
     assert r.overlap == pytest.approx(1.0, abs=1e-12) and r.scale_class is Scale.SMALL
     R = Rotation.from_euler("xyz", [30, -50, 110], degrees=True).as_matrix()
     W = 2.0 * V @ R.T + [3.0, -1.0, 0.5]
-    r = O.overlap(as_mesh(V, F), as_mesh(W, F))  # no landmarks: principal axes + ICP
+    r = O.measure_overlap(as_mesh(V, F), as_mesh(W, F))  # no landmarks: principal axes + ICP
     assert r.alignment.method == "principal axes + ICP"
     assert r.alignment.scale == pytest.approx(2.0, rel=1e-6)
     assert r.overlap == pytest.approx(1.0, abs=1e-6)
     # rigid alignment of a scaled copy: the source (in target units) is 1/8 of the target
-    r = O.overlap(as_mesh(2.0 * V, F), as_mesh(V, F), align="icp", scale=False)
+    r = O.measure_overlap(as_mesh(2.0 * V, F), as_mesh(V, F), align="icp", scale=False)
     assert r.alignment.scale == pytest.approx(1.0) and r.overlap == pytest.approx(1 / 8, rel=1e-6)
 
 
@@ -200,19 +200,19 @@ def test_overlap_with_landmarks_uses_their_similarity():
     W = V + [10.0, 0.0, 0.0]
     idx = [0, 5, 40, 77]
     pairs = resolve_landmarks([{"source_vertex": i, "target_vertex": i} for i in idx], len(V), W)
-    r = O.overlap(as_mesh(V, F), as_mesh(W, F), pairs)
+    r = O.measure_overlap(as_mesh(V, F), as_mesh(W, F), pairs)
     assert r.alignment.method.startswith("landmarks") and r.overlap == pytest.approx(1.0, abs=1e-9)
 
 
 def test_overlap_rejects_open_and_non_manifold_meshes(meshes):
     V, F = icosphere(2)
     with pytest.raises(MeshError, match=r"scan_open\.obj.*not closed.*estopmotion clean"):
-        O.overlap(as_mesh(V, F[:-3], path="scan_open.obj"), as_mesh(V, F), align="none")
+        O.measure_overlap(as_mesh(V, F[:-3], path="scan_open.obj"), as_mesh(V, F), align="none")
     Vf, Ff = meshes.fin()
     with pytest.raises(MeshError, match=r"fin\.obj.*non-manifold.*estopmotion clean"):
-        O.overlap(as_mesh(V, F), as_mesh(Vf, Ff, path="fin.obj"), align="none")
+        O.measure_overlap(as_mesh(V, F), as_mesh(Vf, Ff, path="fin.obj"), align="none")
     with pytest.raises(OptionError, match="align="):
-        O.overlap(as_mesh(V, F), as_mesh(V, F), align="sideways")
+        O.measure_overlap(as_mesh(V, F), as_mesh(V, F), align="sideways")
 
 
 def test_solid_moments_of_a_box():
@@ -358,3 +358,56 @@ def test_salient_points_of_cube_sphere_capsule():
 def test_angle_defects_sum_to_gauss_bonnet():
     V, F = icosphere(3)
     assert Sa.angle_defects(V, F).sum() == pytest.approx(4 * np.pi)
+
+
+# ----------------------------------------------------------------------------------------
+# analyse(): everything together
+
+import json  # noqa: E402
+
+from estopmotion.analysis import analyse  # noqa: E402
+
+
+def test_analyse_body_and_a_moving_eye():
+    """A body (unit ball) and an eye (ball of radius 0.4 above it, a separate closed
+    component); in the third pose the eye slides 0.6 sideways.  Aligned by landmarks on the
+    body: the body's overlap stays 1 and the eye's is the lens of two balls of radius 0.4 at
+    distance 0.6, (4 + 1.5)(2 - 1.5)^2 / 16 = 0.086 (d / r = 1.5) -> large.  Volume ratios:
+    0.4^3 / (1 + 0.4^3) = 0.060 for the eye (grid estimate)."""
+    from estopmotion.landmarks import resolve_landmarks
+
+    Vb, Fb = icosphere(3)
+    Ve, Fe = icosphere(3, radius=0.4)
+    V = np.vstack([Vb, Ve + [0.0, 0.0, 1.6]])
+    F = np.vstack([Fb, Fe + len(Vb)])
+    parts = {"body": np.arange(len(Vb)), "eye": np.arange(len(Vb), len(V))}
+    W = V.copy()
+    W[len(Vb):] += [0.6, 0.0, 0.0]
+    lm = resolve_landmarks([{"source_vertex": i, "target_vertex": i} for i in (0, 7, 50, 200, 400)], len(V), V)
+    poses = [as_mesh(V, F, path="p0.obj"), as_mesh(V, F, path="p1.obj"), as_mesh(W, F, path="p2.obj")]
+    a = analyse(poses, pairs=[(0, 1, lm), (1, 2, lm)], parts=parts, name="eyeball")
+    assert a.volume_ratios[1] == pytest.approx(0.4 ** 3 / (1 + 0.4 ** 3), abs=0.01)
+    t01, t12 = a.transitions
+    assert t01.overlap.overlap == pytest.approx(1.0, abs=1e-9) and t01.part_overlaps == {0: 1.0, 1: 1.0}
+    assert t12.part_overlaps[0] == pytest.approx(1.0)
+    assert t12.part_overlaps[1] == pytest.approx((4 + 1.5) * 0.5 ** 2 / 16, abs=0.03)
+    mot = {m.name: m for m in t12.motions}
+    assert mot["eye"].animation_class is AnimationClass.TRANSLATE and mot["body"].travel == 0.0
+    eye = next(p for p in a.parts if p.name == "eye")
+    assert eye.scales == (Scale.SMALL, Scale.LARGE) and eye.animation_class is AnimationClass.TRANSLATE
+    assert a.score is not None and a.score.dominant is AnimationClass.TRANSLATE and a.score.category == "C2"
+    d = a.to_dict()
+    json.dumps(d)  # JSON-ready
+    assert d["transitions"][1]["part_overlaps"]["eye"] < 0.4 and d["parts"]["eye"]["volume_ratio"] < 0.1
+
+
+def test_analyse_without_shared_connectivity_needs_classes():
+    V, F = icosphere(3)
+    V2, F2 = icosphere(2)
+    a = analyse([as_mesh(V, F), as_mesh(V2 * 1.02, F2)])
+    assert a.score is None and any("classes=" in n for n in a.notes)
+    assert a.transitions[0].motions is None and a.transitions[0].overlap.overlap > 0.95
+    a = analyse([as_mesh(V, F), as_mesh(V2 * 1.02, F2)], classes={"whole": "rotate"})
+    assert a.score.category == "C2" and a.parts[0].scales == (Scale.SMALL,)
+    with pytest.raises(OptionError, match="at least two"):
+        analyse([as_mesh(V, F)])

@@ -4,13 +4,18 @@
 * :mod:`.overlap`: scale of deformation between two poses, volume(source & target) / volume(source).
 * :mod:`.motion`: per-part rigid / similarity / affine fits of a transition -> animation class.
 * :mod:`.salient`: salient points per part (curvature extrema and extremities) -> K_features.
-* :mod:`.analyse`: :func:`analyse` ties them into one JSON-ready :class:`Analysis`.
+* :mod:`.character`: :func:`analyse` ties them into one JSON-ready :class:`Analysis`.
 
 A stage: imports only foundation modules (``mesh``, ``geometry``, ``transforms``,
 ``landmarks``, ``closest``, ``errors``).
 """
+from .character import Analysis, Transition, analyse
 from .heuristic import (AnimationClass, CharacterScore, Part, Scale, ShapeMapping, scale_of_deformation,
                         score_character)
+from .motion import PartMotion, measure_motion
+from .overlap import Alignment, OverlapResult, measure_overlap
+from .salient import SalientPoints, salient_points
 
-__all__ = ["AnimationClass", "CharacterScore", "Part", "Scale", "ShapeMapping", "scale_of_deformation",
-           "score_character"]
+__all__ = ["Alignment", "Analysis", "AnimationClass", "CharacterScore", "OverlapResult", "Part", "PartMotion",
+           "SalientPoints", "Scale", "ShapeMapping", "Transition", "analyse", "measure_motion", "measure_overlap",
+           "scale_of_deformation", "salient_points", "score_character"]

@@ -267,7 +267,7 @@ def align_landmarks(Vs: np.ndarray, pairs: LandmarkPairs, *, scale: bool = True)
 # the overlap
 
 
-def overlap(source: Mesh, target: Mesh, landmarks: LandmarkPairs | str | Path | None = None, *,
+def measure_overlap(source: Mesh, target: Mesh, landmarks: LandmarkPairs | str | Path | None = None, *,
             align: str = "auto", scale: bool = True) -> OverlapResult:
     """Overlap ``volume(T(source) & target) / volume(T(source))`` of two poses (thesis 2.2.1).
 
