@@ -45,7 +45,10 @@ def row(label, r, extra=""):
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--shared", default=str(REPO.parent / "shared" / "data"))
+    ap.add_argument("--analyse", action="store_true", help="only analyse() on the demo ground truth")
     args = ap.parse_args()
+    if args.analyse:
+        return
     print("| pair | alignment (start) | scale | rms | V source | V target | V intersection | overlap | class | s | note |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     demo = REPO / "src" / "estopmotion" / "data" / "demo"
@@ -67,3 +70,40 @@ def main() -> None:
 
 if __name__ == "__main__":
     main()
+
+
+def demo_analysis() -> None:
+    """analyse() on the demo's ground-truth poses (the template placed on each scan: one
+    connectivity), parts body / tail (z < -0.35), alignment by principal axes + ICP."""
+    import json
+
+    from estopmotion.analysis import analyse
+
+    demo = REPO / "src" / "estopmotion" / "data" / "demo"
+    tpl = load_mesh(demo / "template.obj")
+    gts = [tpl.with_vertices(np.load(demo / f"pose_{k}.gt.npy"), path=f"pose_{k}.gt") for k in range(3)]
+    tail = np.flatnonzero(tpl.V[:, 2] < -0.35)
+    body = np.setdiff1d(np.arange(tpl.n_vertices), tail)
+    t = time.perf_counter()
+    a = analyse(gts, parts={"body": body, "tail": tail}, name="blub")
+    dt = time.perf_counter() - t
+    d = a.to_dict()
+    print(f"\nanalyse(demo ground-truth poses 0 -> 1 -> 2, parts body/tail): {dt:.2f} s")
+    print("| transition | overlap (exact) | sampled | body overlap | tail overlap | body class | tail class |")
+    print("|---|---|---|---|---|---|---|")
+    for tr in a.transitions:
+        m = {x.name: x for x in tr.motions}
+        print(f"| {tr.source} -> {tr.target} | {tr.overlap.overlap:.4f} | {tr.sampled_overlap:.4f} | "
+              f"{tr.part_overlaps[0]:.3f} | {tr.part_overlaps[1]:.3f} | {m['body'].animation_class.motion} "
+              f"(rigid res {m['body'].rigid_residual:.3f}, affine res {m['body'].affine_residual:.3f}, stretches "
+              f"{', '.join(f'{s:.3f}' for s in m['body'].stretches)}) | {m['tail'].animation_class.motion} "
+              f"(net turn {m['tail'].net_bend_deg:.1f} deg, range {m['tail'].bend_deg:.1f}) |")
+    print("parts:", json.dumps(d["parts"]))
+    print("score:", json.dumps(d["score"]["scores"]), d["score"]["best_two"], d["score"]["category"],
+          d["score"]["dominant_class"])
+    for line in d["score"]["explanation"]:
+        print("    ", line)
+
+
+if __name__ == "__main__" and "--analyse" in sys.argv:
+    demo_analysis()

@@ -16,8 +16,11 @@ Per-part quantities (thesis Tables 2.3/2.4), measured rather than estimated by e
   moved by the transition's global alignment, fall inside the next pose -- the thesis'
   overlap restricted to the part (the whole-mesh sampled value is reported next to the
   exact boolean one as a check);
-* **animation class**: the class :mod:`.motion` gives most often over the transitions
-  (ties: the first pose pair's).
+* **animation class**: the class :mod:`.motion` gives most often over the transitions,
+  counting only the deforming (skeleton or non-rigid) verdicts when there are any -- a
+  body that is squashed in one transition and only turned in another is a squash-and-
+  stretch part, as Party Onion's body with its small and intermediate transitions is
+  (ties: the earliest transition's class).
 
 Without shared connectivity there is no correspondence: the whole character is one part,
 its overlaps are measured, and the animation class must be given (``classes``), as the
@@ -207,7 +210,8 @@ def analyse(meshes, pairs=None, parts=None, *, classes: dict | None = None, scal
             cls = given[pname]
         elif shared:
             seen = [next(m for m in t.motions if m.name == pname).animation_class for t in transitions]
-            cls = Counter(seen).most_common(1)[0][0]
+            deforming = [c for c in seen if c.family != "almost rigid"]
+            cls = Counter(deforming or seen).most_common(1)[0][0]
         else:
             missing.append(pname)
             continue
