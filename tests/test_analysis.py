@@ -360,6 +360,31 @@ def test_angle_defects_sum_to_gauss_bonnet():
     assert Sa.angle_defects(V, F).sum() == pytest.approx(4 * np.pi)
 
 
+def test_curvature_points_ball_sums():
+    """A cube corner's ball holds its pi/2 once (the centre is in its own ball); the sums
+    are the same when formed in chunks."""
+    import trimesh
+
+    V, F = _subdivided(trimesh.creation.box(), 0.1)
+    cand, sums = Sa.curvature_points(V, F, 0.05)
+    assert len(cand) == 8 and np.allclose(sums, np.pi / 2)
+    old = Sa.BALL_CHUNK
+    try:
+        Sa.BALL_CHUNK = 7
+        cand2, sums2 = Sa.curvature_points(V, F, 0.05)
+    finally:
+        Sa.BALL_CHUNK = old
+    assert np.array_equal(np.sort(cand), np.sort(cand2)) and np.allclose(np.sort(sums), np.sort(sums2))
+
+
+def test_average_geodesic_distance_on_a_sphere():
+    """Mean great-circle distance on the unit sphere is pi / 2 from every point; edge-graph
+    paths are a little longer (zig-zag), within 8 %, and the spread over vertices is small."""
+    V, F = icosphere(4)
+    a = Sa.average_geodesic_distance(V, F)
+    assert np.median(a) == pytest.approx(np.pi / 2, rel=0.08) and a.max() / a.min() < 1.1
+
+
 # ----------------------------------------------------------------------------------------
 # analyse(): everything together
 

@@ -11,7 +11,8 @@ Per-part quantities (thesis Tables 2.3/2.4), measured rather than estimated by e
 
 * **volume ratio** of a part: the share of the first pose's solid nearest to the part's
   vertices (a regular grid of :data:`GRID` cells along the longest side, inside points by
-  the exact winding number, each given to the part of its nearest vertex);
+  the generalized winding number, each given to the part of its nearest vertex; for a cap
+  of a ball that is the cone from the centre);
 * **part overlap** of a transition: the fraction of those inside points of the part that,
   moved by the transition's global alignment, fall inside the next pose -- the thesis'
   overlap restricted to the part (the whole-mesh sampled value is reported next to the
@@ -120,22 +121,24 @@ def _part_ids(parts, n: int) -> tuple[np.ndarray, dict]:
     return ids.astype(np.int64), {int(k): f"part {int(k)}" for k in np.unique(ids)}
 
 
-def _grid_inside(mesh: Mesh, cells: int) -> np.ndarray:
-    """Centres of a regular grid's cells inside ``mesh`` (exact winding number >= 0.5)."""
+def _inside(mesh: Mesh, Q: np.ndarray) -> np.ndarray:
+    """Points inside a closed mesh: generalized winding number >= 0.5 (libigl's fast
+    Barnes-Hut evaluation, error ~1e-3: it can only misjudge points within a hair of the
+    surface)."""
     import igl
 
+    if len(Q) == 0:
+        return np.zeros(0, dtype=bool)
+    return igl.fast_winding_number(mesh.V, mesh.F, np.ascontiguousarray(Q, dtype=np.float64)) >= 0.5
+
+
+def _grid_inside(mesh: Mesh, cells: int) -> np.ndarray:
+    """Centres of a regular grid's cells (``cells`` along the longest side) inside ``mesh``."""
     lo, hi = mesh.V.min(axis=0), mesh.V.max(axis=0)
     h = float((hi - lo).max()) / cells
     axes = [np.arange(lo[i] + h / 2, hi[i], h) for i in range(3)]
     Q = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    w = igl.winding_number(mesh.V, mesh.F, Q)
-    return Q[w >= 0.5]
-
-
-def _inside(mesh: Mesh, Q: np.ndarray) -> np.ndarray:
-    import igl
-
-    return igl.winding_number(mesh.V, mesh.F, np.ascontiguousarray(Q)) >= 0.5
+    return Q[_inside(mesh, Q)]
 
 
 def analyse(meshes, pairs=None, parts=None, *, classes: dict | None = None, scale: bool = True,
@@ -166,6 +169,8 @@ def analyse(meshes, pairs=None, parts=None, *, classes: dict | None = None, scal
     -------
     Analysis
     """
+    if int(grid) < 4:
+        raise OptionError(f"grid={grid}: need at least 4 cells along the longest side (recommended {GRID})")
     ms = [_as_mesh(m) for m in meshes]
     if len(ms) < 2:
         raise OptionError(f"{len(ms)} pose given; the analysis needs at least two to compare")
@@ -195,7 +200,7 @@ def analyse(meshes, pairs=None, parts=None, *, classes: dict | None = None, scal
         ov = measure_overlap(ms[i], ms[j], lm, scale=scale)
         Q = inside0 if i == 0 else _grid_inside(ms[i], grid)
         own = owner if i == 0 else ids[cKDTree(ms[i].V).query(Q)[1]]
-        hit = _inside(ms[j], apply_transform(ov.alignment.T, Q)) if len(Q) else np.zeros(0, dtype=bool)
+        hit = _inside(ms[j], apply_transform(ov.alignment.T, Q))
         part_ov = {k: float(hit[own == k].mean()) if np.any(own == k) else float("nan") for k in names}
         motions = measure_motion(ms[i].V, ms[j].V, ms[i].F, ids, names) if shared else None
         transitions.append(Transition(i, j, ov, part_ov, float(hit.mean()) if len(hit) else None, motions))

@@ -42,6 +42,8 @@ DEFECT_MIN = np.pi / 4
 PROTRUSION_MIN = 1.3
 #: Non-maximum suppression radius (fraction of the bbox diagonal): one point per feature.
 NMS_RADIUS = 0.1
+#: Ball sums are formed for this many centres at a time (memory ~ chunk x ball size).
+BALL_CHUNK = 20000
 #: Farthest-point sources for the average geodesic distance.
 AGD_SOURCES = 48
 
@@ -105,8 +107,11 @@ def curvature_points(V: np.ndarray, F: np.ndarray, radius: float) -> tuple[np.nd
 
     d = angle_defects(V, F)
     tree = cKDTree(V)
-    D = tree.sparse_distance_matrix(tree, radius, output_type="coo_matrix")
-    s = np.bincount(D.row, weights=d[D.col], minlength=len(V)) + d  # the diagonal (distance 0) is not stored
+    s = np.empty(len(V))
+    for a in range(0, len(V), BALL_CHUNK):  # bounded memory: one block of balls at a time
+        Q = V[a:a + BALL_CHUNK]
+        D = cKDTree(Q).sparse_distance_matrix(tree, radius, output_type="coo_matrix")
+        s[a:a + len(Q)] = np.bincount(D.row, weights=d[D.col], minlength=len(Q))  # centre included (distance 0)
     cand = np.flatnonzero(np.abs(s) >= DEFECT_MIN)
     cand = cand[np.argsort(-np.abs(s[cand]), kind="stable")]
     return cand, s[cand]
