@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import itertools
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -436,3 +437,36 @@ def test_analyse_without_shared_connectivity_needs_classes():
     assert a.score.category == "C2" and a.parts[0].scales == (Scale.SMALL,)
     with pytest.raises(OptionError, match="at least two"):
         analyse([as_mesh(V, F)])
+
+
+# ----------------------------------------------------------------------------------------
+# measured on real poses (numbers recorded in docs/benchmarks.md, "Character analysis")
+
+DEMO = Path(__file__).resolve().parents[1] / "src" / "estopmotion" / "data" / "demo"
+
+
+def test_overlap_demo_template_to_straight_pose_through_landmarks():
+    """The demo's template vs its re-scanned rest pose (pose_1) through the shipped landmark
+    file: the same shape remeshed and moved, so the overlap is nearly 1 (measured 0.9918)."""
+    from estopmotion.mesh import load_mesh
+
+    r = O.measure_overlap(load_mesh(DEMO / "template.obj"), load_mesh(DEMO / "pose_1.obj"),
+                          DEMO / "template_to_pose_1.landmarks.json")
+    assert r.alignment.method == "landmarks (14 pairs)"
+    assert r.overlap == pytest.approx(0.9918, abs=0.002) and r.scale_class is Scale.SMALL
+
+
+def test_overlap_hellidropter_scans(thesis_scans):
+    """The thesis' own Hellidropter scans (closed as shipped), no landmarks: 0.887, small."""
+    from estopmotion.mesh import load_mesh
+
+    r = O.measure_overlap(load_mesh(thesis_scans / "Hellidropter1.obj"), load_mesh(thesis_scans / "Hellidropter2.obj"))
+    assert r.overlap == pytest.approx(0.887, abs=0.01) and r.scale_class is Scale.SMALL
+
+
+def test_overlap_refuses_the_raw_rob_scan(thesis_scans):
+    from estopmotion.mesh import load_mesh
+
+    rob = load_mesh(thesis_scans / "Rob_Obj_Frame2_LowRes.obj")
+    with pytest.raises(MeshError, match=r"Rob_Obj_Frame2_LowRes\.obj.*estopmotion clean"):
+        O.measure_overlap(rob, rob)

@@ -172,19 +172,20 @@ def _icp(P: np.ndarray, Q: np.ndarray, idx_s, idx_t, Vs: np.ndarray, Fs: np.ndar
     region.  Returns the motion, the symmetric RMS distance and the iterations.
     """
     T = T0
-    prev = np.inf
-    rms = np.inf
+    best = (np.inf, T0)
     it = 0
     for it in range(1, iterations + 1):
         qt = idx_t.query(apply_transform(T, P))
         qs = idx_s.query(apply_transform(invert_transform(T), Q))
         rms = float(np.sqrt((np.mean(qt.distances ** 2) + np.mean(qs.distances ** 2)) / 2.0))
-        if prev - rms < tol:
+        improved = best[0] - rms
+        if rms < best[0]:
+            best = (rms, T)
+        if improved < tol:  # converged, or got worse: keep the best motion seen
             break
-        prev = rms
         on_source = np.einsum("pk,pkj->pj", qs.barycentric, Vs[Fs[qs.faces]])
         T = similarity_transform(np.vstack([P, on_source]), np.vstack([qt.points, Q]), scale=False)
-    return T, rms, it
+    return best[1], best[0], it
 
 
 def _stride(n: int, k: int) -> np.ndarray:
@@ -276,6 +277,8 @@ def measure_overlap(source: Mesh, target: Mesh, landmarks: LandmarkPairs | str |
     source, target : Mesh
         Closed 2-manifold meshes (any connectivity).  An open or non-manifold scan raises
         :class:`MeshError` naming the file and saying to run ``estopmotion clean`` first.
+        Faces pointing inward are reversed (said in ``notes``).  Self-intersections are not
+        checked (clean removes them); the booleans assume there are none.
     landmarks : LandmarkPairs, path or None
         Pairs source vertex -> target point (``estopmotion.landmarks/1``); a path is read and
         validated against both meshes.
