@@ -14,9 +14,8 @@ frames), part by part:
 * **volume change** of a closed part (the whole closed mesh), else **area change**.
 * **bending**: per-face deformation gradients (the (3.1) surface tetrahedra of
   :func:`estopmotion.geometry.surface_tetrahedra`) and their rotations by polar
-  decomposition; the rotations' dominant axis and the range of the angle about it
-  (area-weighted 2nd-98th percentile, so a global rotation does not count) are the bend
-  axis and angle (``bend_deg``; a bend that shears the limb turns its faces further than
+  decomposition, relative to the rigid fit's rotation; their dominant axis and the range of
+  the angle about it (area-weighted 2nd-98th percentile) are the bend axis and angle (``bend_deg``; a bend that shears the limb turns its faces further than
   its end: a 90 degree one-joint rig turns the middle by ~115); the angle's profile along the
   part's long axis gives the end-to-end turn (``net_bend_deg``) and its turning points tell
   a wave (harmonic) from a single bend.  A stretch tilts faces too (a squash by 0.7 turns
@@ -254,7 +253,7 @@ def measure_part(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, name: str = "who
         "affine_residual": aff_res, "stretches": tuple(float(x) for x in sv),
         "affine_volume_ratio": float(np.linalg.det(A)),
     }
-    closed = bool(len(F)) and not edge_topology(F).boundary.any()
+    closed = bool(len(F)) and bool((edge_topology(F).edge_face_count == 2).all())  # every edge on two faces
     a0 = face_areas(V0, F) if len(F) else np.zeros(0)
     a1 = face_areas(V1, F) if len(F) else np.zeros(0)
     m["closed"] = closed
@@ -268,6 +267,7 @@ def measure_part(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, name: str = "who
         E0 = D0[:, :3] - D0[:, 3:4]
         E1 = D1[:, :3] - D1[:, 3:4]
         G = np.transpose(np.linalg.solve(E0, E1), (0, 2, 1))  # per-face gradient, column convention
+        G = R.T @ G  # relative to the best rigid rotation: angles stay far from the 180 degree wrap
         U, _, Vt = np.linalg.svd(G)
         d = np.sign(np.linalg.det(U @ Vt))
         U[:, :, 2] *= d[:, None]
