@@ -26,7 +26,8 @@ DATA = REPO.parent / "shared" / "data"
 DEMO = REPO / "src" / "estopmotion" / "data" / "demo"
 sys.path.insert(0, str(REPO / "src"))
 
-from estopmotion.mesh import Mesh, load_mesh  # noqa: E402
+from estopmotion.io import load_mesh  # noqa: E402
+from estopmotion.mesh import Mesh  # noqa: E402
 from estopmotion.picker import PickerSession, serve, url_of  # noqa: E402
 
 
