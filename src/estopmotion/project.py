@@ -12,7 +12,7 @@ file per pose (template to pose), options per stage and export settings::
     [clean]        # optional: clean template and scans first (CleanOptions fields)
     [deform]       # options of the virtual-clay stage, used when [register] init = "deform"
     [register]     # NricpOptions fields, plus init = "rigid" | "deform"
-    [interpolate]  # method = "arap" | "linear", frames, easing, align
+    [interpolate]  # method = "arap" | "linear", frames, easing, align, keep_volume
     [export]       # fps, hold, smooth, formats, preview
 
 :func:`load_project` checks the file's structure (unknown sections and keys, value types,
@@ -52,7 +52,7 @@ _CHARACTER_KEYS = {"name", "template", "format"}
 _POSE_KEYS = {"scan", "landmarks", "name"}
 _CLEAN_OWN = {"template", "scans"}
 _REGISTER_OWN = {"init"}
-_INTERP_KEYS = {"method", "frames", "easing", "align"}
+_INTERP_KEYS = {"method", "frames", "easing", "align", "keep_volume"}
 _EXPORT_KEYS = {"fps", "hold", "smooth", "formats", "preview", "turntable"}
 _SECTIONS = {"character", "poses", "clean", "deform", "register", "interpolate", "export"}
 
@@ -82,6 +82,9 @@ class InterpolateSettings:
     # (clay keeps its volume; a similarity fit would shrink a squashed pose), "similarity"
     # also removes a scale difference between scans, "none" keeps each scan's placement
     align: str = "rigid"
+    # every in-between's enclosed volume on the line between its keys' (clay keeps its volume;
+    # ARAP alone drifts up to 0.6-0.8 % on a 150 degree twist): interpolate_sequence(keep_volume)
+    keep_volume: bool = True
 
 
 @dataclass(frozen=True)
@@ -254,6 +257,7 @@ def _interpolate_settings(path: Path, it: dict) -> InterpolateSettings:
         frames=frames,
         easing=_choice(path, "[interpolate]", "easing", it.get("easing", d.easing), easings),
         align=_choice(path, "[interpolate]", "align", it.get("align", d.align), ALIGN_MODES),
+        keep_volume=_bool(path, "[interpolate]", "keep_volume", it.get("keep_volume", d.keep_volume)),
     )
 
 

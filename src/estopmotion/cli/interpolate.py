@@ -49,13 +49,16 @@ def _check_one_connectivity(keys, meshes) -> None:
 @click.option("--method", type=click.Choice(METHODS), default=None,
               help=default_help("ARAP (rotation-aware, keeps limbs' shape) or linear (baseline).",
                                 InterpolateSettings, "method"))
+@click.option("--keep-volume/--free-volume", "keep_volume", default=None,
+              help=default_help("Offset every in-between so its enclosed volume lies between its keys' (closed meshes).",
+                                InterpolateSettings, "keep_volume"))
 @click.option("--easing", type=click.Choice(EASINGS), default=None,
               help=default_help("Timing within each pair: uniform, or ease-in/ease-out (smoothstep).",
                                 InterpolateSettings, "easing"))
 @click.option("--out", "out", type=OUT_DIR, required=True, help="Output directory (replaced as a whole).")
 @quiet_option
-def interpolate(keys: tuple[Path, ...], frames: int | None, method: str | None, easing: str | None, out: Path,
-                quiet: bool) -> int:
+def interpolate(keys: tuple[Path, ...], frames: int | None, method: str | None, keep_volume: bool | None,
+                easing: str | None, out: Path, quiet: bool) -> int:
     """Interpolate in-betweens through the key poses KEY0 KEY1 ... (same connectivity).
 
     Writes OUT/frame_0000.obj ... in animation order (keys included, FRAMES in-betweens
@@ -69,7 +72,8 @@ def interpolate(keys: tuple[Path, ...], frames: int | None, method: str | None, 
     from ..fileio import atomic_dir, write_json_atomic
     from ..interpolate import interpolate_sequence
 
-    st = InterpolateSettings(**given(frames=frames, method=method, easing=easing))
+    st = InterpolateSettings(**{k: v for k, v in dict(frames=frames, method=method, easing=easing,
+                                                      keep_volume=keep_volume).items() if v is not None})
     frames, method, easing = st.frames, st.method, st.easing
     if len(keys) < 2:
         raise OptionError(f"need at least two key poses to interpolate, got {len(keys)}"
@@ -81,7 +85,8 @@ def interpolate(keys: tuple[Path, ...], frames: int | None, method: str | None, 
     _check_one_connectivity(keys, meshes)
     m0 = meshes[0]
     with progress_bar("interpolate", quiet) as cb:
-        res = interpolate_sequence([m.V for m in meshes], m0.F, frames, method=method, easing=easing, progress=cb)
+        res = interpolate_sequence([m.V for m in meshes], m0.F, frames, method=method, easing=easing, progress=cb,
+                                   keep_volume=st.keep_volume)
     key_of = {int(f): i for i, f in enumerate(res.key_index)}
     records = []
     with atomic_dir(out, patterns=INTERPOLATION_FILES) as tmp:
@@ -96,6 +101,7 @@ def interpolate(keys: tuple[Path, ...], frames: int | None, method: str | None, 
             "format": "estopmotion.interpolation/1",
             "method": method,
             "easing": easing,
+            "keep_volume": st.keep_volume,
             "frames_between": frames,
             "keys": [str(k) for k in keys],
             "key_frames": res.key_index.tolist(),

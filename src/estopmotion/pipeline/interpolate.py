@@ -31,7 +31,8 @@ def run(ctx: RunContext, products: dict) -> dict:
             else:
                 from ..interpolate import interpolate_sequence
 
-                res = interpolate_sequence(keys_V, F, st.frames, method=st.method, easing=st.easing, progress=cb)
+                res = interpolate_sequence(keys_V, F, st.frames, method=st.method, easing=st.easing, progress=cb,
+                                           keep_volume=st.keep_volume)
                 frames, times, key_index = res.frames, np.asarray(res.times), np.asarray(res.key_index)
                 stats, method = list(res.stats), res.method
             sec = time.perf_counter() - t0

@@ -13,7 +13,7 @@ from ..export import WRITERS, export_steps
 from ..fileio import check_not_inputs, check_replaceable_dir, check_writable
 from ..inits import get_init
 from ..landmarks import LandmarkPairs, check_fit, load_landmarks
-from ..limits import check_registration_size
+from ..limits import check_frames, check_registration_size
 from ..io import load_mesh
 from ..mesh import Mesh
 from ..validate import require
@@ -73,6 +73,8 @@ def prepare(project: Project | str | Path) -> Inputs:
         check_fit(lp, template, scan, pose.landmarks)
         pairs.append(lp)
     _check_scales(project, template, pairs)
+    n_frames = (len(project.poses) - 1) * (project.interpolate.frames + 1) + 1
+    check_frames(n_frames, template.n_vertices, str(project.path))  # [interpolate] frames = 100000 ran on
     if not init.available():
         raise ProjectError(f"[register] init = \"{init.name}\" needs {init.runner.split(':')[0]}, which is not "
                            "installed (or does not import)", str(project.path))
