@@ -137,3 +137,25 @@ def test_reported_energy_is_the_sum_of_every_term(mesh, monkeypatch):
         assert e == pytest.approx(sum(parts.values()), rel=1e-12)
     assert {"stiffness", "data", "landmarks", "proximal"} <= set(seen[0])
     assert "reverse" in seen[-1] and seen[-1]["reverse"] > 0  # alpha 2 <= REVERSE_MAX_STIFFNESS
+
+
+def test_a_new_term_is_one_function_plus_one_table_entry(mesh, monkeypatch):
+    """'Where does my change go: a new energy term' (docs/architecture.md), tried: an anchor term
+    pulling every vertex to its start with weight w, entered in EXTRA_TERMS, holds the template
+    in place (a target 0.2 away is not reached) and is part of the reported energy."""
+    V, F, *_ = mesh
+    Vt = V + [0.2, 0.0, 0.0]
+    opts = nr.NricpOptions(stiffness=(10.0, 1.0), max_inner=3, reverse_weight=0.0)
+    free = nr.nricp(V, F, Vt, F, np.zeros(0, dtype=np.int64), np.zeros((0, 3)), opts)
+    everyone = np.arange(len(V))
+
+    def anchor(state):
+        return nr._landmark_term(state.pat, state.outer, state.Dh, everyone, V, beta=30.0)
+
+    monkeypatch.setitem(nr.EXTRA_TERMS, "anchor", anchor)
+    held = nr.nricp(V, F, Vt, F, np.zeros(0, dtype=np.int64), np.zeros((0, 3)), opts)
+    moved_free = np.linalg.norm(free.V - V, axis=1).mean()
+    moved_held = np.linalg.norm(held.V - V, axis=1).mean()
+    assert moved_free > 0.08 and moved_held < 0.1 * moved_free
+    # the reported energy includes the anchor: at least its value at the result
+    assert held.energies[-1] >= 900.0 * float(((held.V - V) ** 2).sum()) - 1e-9

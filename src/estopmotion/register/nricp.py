@@ -439,6 +439,46 @@ def _reverse_term(pat: "_Pattern", P: np.ndarray, F: np.ndarray, Dh: np.ndarray,
     return _Term("reverse", pat.block, wsum[:, None] * outer, None, Dh[:, :, None] * rhs[:, None, :], energy)
 
 
+@dataclass(frozen=True)
+class TermState:
+    """What an extra term (:data:`EXTRA_TERMS`) may read in one inner iteration (unit box).
+
+    ``pat`` the block pattern, ``outer`` ``(n, 16)`` the blocks ``[v_i, 1]^T [v_i, 1]``, ``Dh``
+    ``(n, 4)`` the rows ``[v_i, 1]``, ``P`` ``(n, 3)`` the current positions, ``X`` ``(4 n, 3)``
+    the current transforms, ``F`` the faces, ``target`` the target surface, ``alpha`` and
+    ``level`` the stiffness step, ``options`` the :class:`NricpOptions`.
+    """
+
+    pat: "_Pattern"
+    outer: np.ndarray
+    Dh: np.ndarray
+    P: np.ndarray
+    X: np.ndarray
+    F: np.ndarray
+    target: "_TargetSurface"
+    alpha: float
+    level: int
+    options: "NricpOptions"
+
+
+#: Energy terms beyond thesis (5.5)'s, one entry each (the one table of this extension point):
+#: name -> ``fn(state: TermState) -> _Term | None``, evaluated every inner iteration after the
+#: built-in terms and added to the normal equations and to the reported energy.  A new term
+#: (e.g. dense correspondences, part-consistent pulls) is one function in its own module plus
+#: ``EXTRA_TERMS["name"] = fn``; None skips it for that iteration.  Empty by default.
+EXTRA_TERMS: dict[str, Callable[[TermState], "_Term | None"]] = {}
+
+
+def _extra_terms(state: TermState) -> list[_Term]:
+    """Every :data:`EXTRA_TERMS` entry's term for this iteration, in table order."""
+    out = []
+    for fn in EXTRA_TERMS.values():
+        t = fn(state)
+        if t is not None:
+            out.append(t)
+    return out
+
+
 def _add_matrix(data: np.ndarray, term: _Term) -> None:
     """Add ``term``'s normal-matrix blocks to the pattern data ``data`` (in place)."""
     data[term.slots] += term.values
@@ -561,11 +601,16 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
             if rev is not None:
                 _add_matrix(data, rev)
                 _add_rhs(B, rev)
+            extra = _extra_terms(TermState(pat, outer, Dh, P, X, F, target, float(alpha), lev, options)) \
+                if EXTRA_TERMS else []
+            for t in extra:
+                _add_matrix(data, t)
+                _add_rhs(B, t)
             K = pat.matrix(data)
             X_new = solver.solve(K, B.reshape(4 * n, 3), X)
             P = positions(X_new)
             # energy of the new transforms for the current correspondences: every term
-            terms = [t for t in (stiff, dat, lmk, rev, prox) if t is not None]
+            terms = [t for t in (stiff, dat, lmk, rev, prox) if t is not None] + extra
             energies.append(_total_energy(terms, X_new, P))
             change = float(np.sqrt(((X_new - X) ** 2).sum() / n))
             X = X_new
