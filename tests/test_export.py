@@ -288,3 +288,28 @@ def test_turntable_playback_turns_the_camera(tmp_path):
     turn = render_frames(m.F, frames, size=64, turntable=True)
     assert all(np.array_equal(still[0], im) for im in still[1:])
     assert not np.array_equal(turn[0], turn[1]) and np.array_equal(turn[0], still[0])
+
+
+def test_a_report_section_is_one_function_plus_one_table_entry(tmp_path, monkeypatch):
+    """'Where does my change go': an extra report.html section through export.report.SECTIONS."""
+    import sys
+    import types
+
+    from estopmotion.animation import Animation, ExportSettings
+    from estopmotion.export import report as rep
+
+    mod = types.ModuleType("estopmotion_test_section")
+    mod.section = lambda anim, out, settings: f"<h2>Extra</h2><p>{len(anim.frames)} frames &amp; {anim.name}</p>"
+    monkeypatch.setitem(sys.modules, mod.__name__, mod)
+    monkeypatch.setattr(rep, "SECTIONS", [rep.ReportSection("extra", f"{mod.__name__}:section", after="registration")])
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
+    F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    from estopmotion.mesh import Mesh
+
+    anim = Animation(name="tet", template=Mesh(V, F), frames=np.stack([V, V * 1.1]), key_index=np.array([0, 1]),
+                     times=np.array([0.0, 1.0]), poses=(), stats=[{}, {}], method="linear", timings={}, cached={},
+                     align="none")
+    html_text = rep.write_report(anim, tmp_path / "report.html", settings=ExportSettings()).read_text()
+    assert "<h2>Extra</h2><p>2 frames &amp; tet</p>" in html_text
+    assert html_text.index("<h2>Registration</h2>") < html_text.index("<h2>Extra</h2>") < \
+        html_text.index("<h2>Interpolation</h2>")

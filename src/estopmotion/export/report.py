@@ -13,8 +13,10 @@ starts its segment (the "initial" shape of that interpolation), through
 from __future__ import annotations
 
 import base64
+import importlib
 import html
 import io
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -196,6 +198,41 @@ th{background:#f4f1ec}td:first-child,th:first-child{text-align:left}img{max-widt
 """
 
 
+@dataclass(frozen=True)
+class ReportSection:
+    """An extra section of report.html (one entry of :data:`SECTIONS`).
+
+    ``section`` is ``"module:function"`` with ``section(anim, out_dir, settings) -> str | None``
+    returning HTML (user-given names escaped with :func:`html.escape`; images embedded as data
+    URIs, the report stays one self-contained file), None to leave it out; it is placed after the
+    built-in section named ``after`` (``animation``, ``registration``, ``interpolation``,
+    ``inputs``).
+    """
+
+    name: str
+    section: str
+    after: str = "registration"
+
+    def render(self, anim: Animation, out_dir: Path, settings: ExportSettings) -> str | None:
+        mod, fn = self.section.split(":")
+        return getattr(importlib.import_module(mod), fn)(anim, out_dir, settings)
+
+
+#: Extra report sections, one entry each (a 3D viewer, a fit map, the character analysis...):
+#: a new section is one function in its own module plus one entry here.
+SECTIONS: list[ReportSection] = []
+
+
+def _extra(after: str, anim: Animation, base: Path, settings: ExportSettings) -> list[str]:
+    out = []
+    for sec in SECTIONS:
+        if sec.after == after:
+            h = sec.render(anim, base, settings)
+            if h:
+                out.append(h)
+    return out
+
+
 def write_report(
     anim: Animation,
     path: str | Path,
@@ -243,6 +280,8 @@ def write_report(
             mime = "image/gif" if rel.endswith(".gif") else "image/png"
             parts.append(f"<p>{_img((base / rel).read_bytes(), mime, alt)}</p>")
 
+    parts += _extra("animation", anim, base, settings)
+
     parts.append("<h2>Stages</h2>")
     # every stage that ran, in the pipeline's order (the order it filled the timings in)
     rows = [] if "clean" in anim.timings else [["clean", "not run (no [clean] section)"]]
@@ -267,6 +306,8 @@ def write_report(
     ep = energy_plot(anim.poses)
     if ep:
         parts.append(f"<p>{_img(ep, 'image/png', 'energy per iteration')}</p>")
+
+    parts += _extra("registration", anim, base, settings)
 
     parts.append("<h2>Interpolation</h2>")
     A, Vd = frame_distortions(F, anim.frames, anim.key_index)
@@ -300,6 +341,8 @@ def write_report(
                  "tetrahedron (volume, eq. 3.1) of every frame against the key pose that starts its segment; "
                  "averages are unweighted over faces, as in thesis Tables 3.1/3.2.</p>")
 
+    parts += _extra("interpolation", anim, base, settings)
+
     if anim.clean_reports:
         parts.append("<h2>Cleanup</h2>")
         for role, rep in anim.clean_reports.items():
@@ -309,6 +352,7 @@ def write_report(
     if inputs:
         parts.append("<h2>Inputs</h2>")
         parts.append(_table(["role", "file"], inputs, cls="text"))
+    parts += _extra("inputs", anim, base, settings)
     parts.append("<p class='note'>Written by estopmotion.</p></body></html>\n")
     write_text_atomic(path, "\n".join(parts))
     return path
