@@ -235,19 +235,8 @@ def test_glb_template_in_out_is_an_input_not_an_output(tmp_path, capsys):
     toml = _demo_project(fish)
     from estopmotion.mesh import load_mesh
 
-    import json
-
-    from scipy.spatial import cKDTree
-
     obj = load_mesh(fish / "template.obj")
-    save_mesh(obj, fish / "fish.glb")  # glTF splits vertices at UV seams: follow the landmarks by position
-    glb = load_mesh(fish / "fish.glb")
-    for i in range(3):
-        lm = fish / f"template_to_pose_{i}.landmarks.json"
-        data = json.loads(lm.read_text())
-        for pair in data["pairs"]:
-            pair["source_vertex"] = int(cKDTree(glb.V).query(obj.V[pair["source_vertex"]])[1])
-        lm.write_text(json.dumps(data))
+    save_mesh(Mesh(obj.V, obj.F), fish / "fish.glb")  # untextured: no UV seams, the same vertices in order
     text = toml.read_text().replace('name = "blub"', 'name = "fish"').replace(
         'template = "template.obj"', 'template = "fish.glb"')
     toml.write_text(text)
@@ -386,3 +375,12 @@ def test_interpolate_names_the_bad_key_even_when_it_comes_first(tmp_path, capsys
     assert main(["interpolate", str(bad), *map(str, good[1:]), "--out", str(tmp_path / "o"), "-q"]) == 2
     line = _one_error(capsys, "connectivity differs", "2 of the 3 keys")
     assert line.startswith(f"error: {bad}:")
+
+
+def test_a_damaged_manifest_is_one_line_saying_what_to_do(tmp_path, capsys):
+    toml = _demo_project(tmp_path / "proj")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "manifest.json").write_bytes(b"\0" * 64)
+    assert main(["reconstruct", str(toml), "--out", str(out), "-q"]) == 2
+    _one_error(capsys, "manifest.json", "damaged")

@@ -149,7 +149,8 @@ def _manifest_files(out: Path) -> set[str] | None:
     try:
         man = json.loads(p.read_text(encoding="utf-8"))
     except (OSError, ValueError):
-        man = None
+        raise OutputError("is damaged (not readable JSON), so which files in this folder E-StopMotion wrote is "
+                          "unknown: remove it and the outputs it listed, or choose another --out folder", str(p)) from None
     if not (isinstance(man, dict) and str(man.get("format", "")).startswith("estopmotion.manifest/")):
         raise OutputError("exists and is not an E-StopMotion manifest; choose another --out folder", str(p))
     return set(man.get("files") or {})
