@@ -384,3 +384,16 @@ def test_a_damaged_manifest_is_one_line_saying_what_to_do(tmp_path, capsys):
     (out / "manifest.json").write_bytes(b"\0" * 64)
     assert main(["reconstruct", str(toml), "--out", str(out), "-q"]) == 2
     _one_error(capsys, "manifest.json", "damaged")
+
+
+def test_an_obj_folder_of_an_older_release_is_still_replaced(tmp_path):
+    """Outputs written before the marker existed are recognised by their names, up front and at export."""
+    toml = _demo_project(tmp_path / "proj")
+    toml.write_text(toml.read_text().replace('formats = ["glb", "obj", "usd"]', 'formats = ["obj"]')
+                    .replace("preview = true", "preview = false") + "")
+    out = tmp_path / "out"
+    assert main(["reconstruct", str(toml), "--out", str(out), "-q"]) == 0
+    (out / "obj" / MARKER).unlink()
+    toml.write_text(toml.read_text().replace("frames = 1", "frames = 2"))
+    assert main(["reconstruct", str(toml), "--out", str(out), "-q"]) == 0
+    assert len(list((out / "obj").glob("blub_*.obj"))) == 7 and (out / "obj" / MARKER).is_file()

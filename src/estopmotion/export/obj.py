@@ -94,16 +94,22 @@ def write_obj_sequence(
     """
     frames = _check_frames(template, frames)  # before anything is created
     directory = Path(directory)
-    with atomic_dir(directory) as tmp:
+    with atomic_dir(directory, patterns=sequence_files(template, stem, mtl_name)) as tmp:
         seq = write_obj_frames(template, frames, tmp, stem=stem, mtl_name=mtl_name)
     return ObjSequence(directory=directory, files=tuple(directory / f.name for f in seq.files),
                        mtl=directory / seq.mtl.name if seq.mtl else None, textured=seq.textured)
 
 
+def sequence_files(template: Mesh, stem: str, mtl_name: str | None = None) -> list[str]:
+    """The file names (fnmatch patterns) a sequence of ``stem`` puts in its folder: frames, MTL, texture."""
+    mtl = mtl_name or f"{stem}.mtl"
+    tex = texture_file_name(template, Path(mtl).stem)
+    return [f"{stem}_*.obj", mtl] + ([tex] if tex else [])
+
+
 def planned(name: str, template: Mesh, settings: ExportSettings) -> list[str]:
     """What :func:`write` writes: the folder ``obj/`` (replaced as a whole) and the names in it."""
-    tex = texture_file_name(template, name)
-    return ["obj/", f"obj/{name}_*.obj", f"obj/{name}.mtl"] + ([f"obj/{tex}"] if tex else [])
+    return ["obj/"] + [f"obj/{f}" for f in sequence_files(template, name)]
 
 
 def write(animation: Animation, out_dir: str | Path, settings: ExportSettings) -> list[Path]:
