@@ -89,3 +89,46 @@ def test_deform_a_million_steps_is_refused_at_once(tmp_path, capsys):
     assert code == 2 and time.perf_counter() - t0 < 10
     _one_error(capsys, "steps", str(limits.MAX_DEFORM_STEPS))
     assert not (tmp_path / "o.obj").exists()
+
+
+def test_a_template_the_solver_cannot_hold_is_refused_before_any_allocation():
+    """Audit: a 1.31M-face template segfaulted inside CHOLMOD after 75 s at 8.5 GB."""
+    import trimesh
+
+    from estopmotion.register import register
+
+    m = trimesh.creation.icosphere(8)  # 1,310,720 faces, like the audit's
+    V, F = np.asarray(m.vertices), np.asarray(m.faces, dtype=np.int64)
+    t0 = time.perf_counter()
+    with pytest.raises(OptionError, match="estopmotion clean TEMPLATE"):
+        register(V, F, V[:4], np.array([[0, 1, 2], [0, 2, 3], [0, 3, 1], [1, 3, 2]]), [0, 1, 2], V[[0, 1, 2]])
+    assert time.perf_counter() - t0 < 5
+
+
+def test_a_face_bomb_scan_is_refused_before_any_query():
+    """Audit: a 3M-face scan took 150 s per NRICP iteration."""
+    from estopmotion.register import register
+
+    n = 1226  # a (n x n) grid of quads: 2 (n-1)^2 ~ 3.0M triangles, made in a fraction of a second
+    i, j = np.meshgrid(np.arange(n - 1), np.arange(n - 1), indexing="ij")
+    a = (i * n + j).ravel()
+    F = np.concatenate([np.c_[a, a + 1, a + n], np.c_[a + 1, a + n + 1, a + n]]).astype(np.int64)
+    g = np.linspace(0, 1, n)
+    V = np.c_[np.repeat(g, n), np.tile(g, n), np.zeros(n * n)]
+    S, FS = icosphere(2)
+    with pytest.raises(OptionError, match="estopmotion clean SCAN"):
+        register(S, FS, V, F, [0, 1, 2], S[[0, 1, 2]])
+
+
+def test_project_frames_that_no_machine_can_play_are_refused(tmp_path):
+    """Audit: [interpolate] frames = 100000 ran on."""
+    import shutil
+
+    from estopmotion import pipeline
+    from estopmotion.demo import demo_dir
+
+    shutil.copytree(demo_dir(), tmp_path / "p")
+    toml = tmp_path / "p" / "character.toml"
+    toml.write_text(toml.read_text().replace("frames = 6", "frames = 100000"))
+    with pytest.raises(OptionError, match="frames"):
+        pipeline.prepare(toml)

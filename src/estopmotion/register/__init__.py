@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import MeshError, OptionError
 from ..geometry import UnitBox
-from ..landmarks import check_pairs
+from ..landmarks import check_fit, check_pairs
 from ..limits import check_registration_size
 from ..validate import check_arrays
 from ..progress import ProgressFn
@@ -155,5 +155,6 @@ def register_meshes(source, target, pairs, **kw):
     Returns ``(mesh, result)`` where ``mesh = source.with_vertices(result.V)``: the source's
     vertices (same count and order), faces, UVs and texture, placed on the target.
     """
+    check_fit(pairs, source, target, pairs.path)  # landmarks made for another scan (issue 17): one clear error
     res = register(source.V, source.F, target.V, target.F, pairs.source_vertex, pairs.target_point, **kw)
     return source.with_vertices(res.V), res
