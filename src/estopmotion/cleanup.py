@@ -71,11 +71,11 @@ class CleanOptions:
         method: ``"surface"`` repairs the scan's own triangles (closest to the input);
             ``"volume"`` rebuilds the repaired surface as the boundary of its solid
             (generalised winding number on a grid, marching cubes; Jacobson et al. 2013):
-            no self-intersections and the handles and flaps of folded scans mostly gone
-            (Rob T-pose at 2000 faces: genus 21 -> 1, 261 -> 0 intersecting faces), but flaps
-            inside the solid are dropped, so it lies farther from the raw scan (Rob: 1.4-2.7 %
-            of the diagonal against 0.5-0.7 % for "surface"; beetle: 0.9-1.1 %).
-        voxel: grid spacing of ``method="volume"`` as a fraction of the diagonal.
+            no self-intersections and the handles and flaps of folded scans mostly gone, but
+            flaps inside the solid are dropped, so it lies farther from the raw scan
+            (measurements: docs/benchmarks.md, "Cleanup").  Recommended: "surface", "volume"
+            for folded scans.
+        voxel: grid spacing of ``method="volume"`` as a fraction of the diagonal (0.01).
     """
 
     faces: int | None = None
