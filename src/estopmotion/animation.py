@@ -58,6 +58,9 @@ class PoseResult:
     scan_faces: int
     landmarks: str | None = None  # the landmark file of this pose
     landmark_pairs: int | None = None  # how many pairs it holds
+    fit: dict = field(default_factory=dict)  # metrics.fit_report of the registration (scan unit box)
+    guard: dict = field(default_factory=dict)  # metrics.fold_guard: flipped / collapsed faces
+    face_distance: np.ndarray | None = None  # (m,) each registered face's distance to the scan (unit box)
 
 
 @dataclass(frozen=True)

@@ -223,3 +223,138 @@ def correspondence_error(V: np.ndarray, V_gt: np.ndarray) -> dict:
         "max": float(e.max()),
         "diagonal": diag,
     }
+
+
+# ----------------------------------------------------------------------------------------
+# fold and flatten guard, fit (issue 12)
+
+#: Far-area thresholds of :func:`fit_report`, fractions of the target's unit box.
+FAR_THRESHOLDS = (0.01, 0.02, 0.05)
+
+
+def local_rotations(V0: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """``(m, 3, 3)`` best proper rotation per face taking the template's neighbourhood onto the
+    registered one: Kabsch on the edges of the three vertices' 1-rings (the covariance
+    ``sum e0 e^T`` over those edges, as in ARAP's local step with uniform weights; batched SVD,
+    determinant forced to +1)."""
+    from .geometry import unique_edges
+
+    E = unique_edges(F)
+    e0 = V0[E[:, 1]] - V0[E[:, 0]]
+    e = V[E[:, 1]] - V[E[:, 0]]
+    outer = np.einsum("ei,ej->eij", e0, e)
+    Hv = np.zeros((len(V0), 3, 3))
+    np.add.at(Hv, E[:, 0], outer)
+    np.add.at(Hv, E[:, 1], outer)
+    H = Hv[F].sum(1)
+    U, _, Wt = np.linalg.svd(H)
+    W, Ut = np.transpose(Wt, (0, 2, 1)), np.transpose(U, (0, 2, 1))
+    d = np.sign(np.linalg.det(W @ Ut))
+    d[d == 0] = 1.0
+    D = np.ones((len(H), 3))
+    D[:, 2] = d
+    return (W * D[:, None, :]) @ Ut
+
+
+def flipped_faces(V0: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Faces whose normal turned against the template's, ``(m,)`` bool.
+
+    A global comparison would call every face of a part turned by more than 90 degrees
+    "flipped", so each face is compared in its own frame: the best rotation (Kabsch) of its
+    neighbourhood (the 1-rings of its three vertices, :func:`local_rotations`) from ``V0`` onto
+    ``V`` is applied to the template normal, and the face is flipped when the registered normal
+    points the other way (negative dot product).  Degenerate faces (zero area in either mesh)
+    are not counted here; :func:`collapsed_faces` catches them.
+    """
+    from .geometry import face_cross
+
+    V0, V, F = _same_shape(V0, V, F)
+    R = local_rotations(V0, V, F)
+    n0 = face_cross(V0, F)
+    n = face_cross(V, F)
+    return np.einsum("mij,mj,mi->m", R, n0, n) < 0
+
+
+def collapsed_faces(V0: np.ndarray, V: np.ndarray, F: np.ndarray, *, scale0: float = 1.0, scale: float = 1.0,
+                    fraction: float = 0.05) -> np.ndarray:
+    """Faces whose area fell below ``fraction`` of the template's, ``(m,)`` bool.
+
+    Areas are compared in unit-box terms: ``A(V) * scale**2 < fraction * A(V0) * scale0**2``
+    with ``scale0``/``scale`` the unit-box scales (:class:`~estopmotion.geometry.UnitBox`) of
+    the template and of the scan, so the overall size change between the files does not count.
+    Recommended ``fraction`` 0.05 (a face squashed to a twentieth of its area).
+    """
+    V0, V, F = _same_shape(V0, V, F)
+    a0 = face_areas(V0, F) * scale0 ** 2
+    a = face_areas(V, F) * scale ** 2
+    return (a0 > 0) & (a < fraction * a0)
+
+
+def fold_guard(V0: np.ndarray, V: np.ndarray, F: np.ndarray, *, scale0: float = 1.0, scale: float = 1.0,
+               fraction: float = 0.05) -> dict:
+    """``flipped_faces``, ``collapsed_faces`` (counts) and the share of the template's area they hold."""
+    flip = flipped_faces(V0, V, F)
+    col = collapsed_faces(V0, V, F, scale0=scale0, scale=scale, fraction=fraction)
+    A0 = face_areas(np.asarray(V0, dtype=np.float64), np.asarray(F, dtype=np.int64))
+    tot = A0.sum() if A0.sum() > 0 else 1.0
+    return {"flipped_faces": int(flip.sum()), "collapsed_faces": int(col.sum()),
+            "flipped_area": float(A0[flip].sum() / tot), "collapsed_area": float(A0[col].sum() / tot),
+            "collapse_fraction": float(fraction)}
+
+
+def fit_report(V: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray, *, unit: UnitBox | None = None,
+               samples: int = 20000, seed: int = 0, thresholds=FAR_THRESHOLDS) -> dict:
+    """How well the registered template ``(V, F)`` covers the scan ``(Vt, Ft)``, in the scan's unit box.
+
+    * ``hausdorff_surface``: symmetric Hausdorff over ``samples`` area-uniform points of each
+      surface plus its vertices (what the thesis' Table 5.4 measures between surfaces);
+      ``template_to_scan_max`` / ``scan_to_template_max`` its two sides and ``*_p99`` their
+      99th percentiles (one stray sample does not set them);
+    * ``hausdorff_vertex``: the same from the vertices alone (each mesh's vertices onto the
+      other surface), the tessellation-dependent figure that misses faces spanning air;
+    * ``far_area``: for each threshold ``t`` (default 1, 2, 5 % of the unit box) the fraction
+      of the template's area farther than ``t`` from the scan, estimated from the area-uniform
+      samples (standard error about ``sqrt(f (1 - f) / samples)``);
+    * ``chamfer``: mean of the two sides' mean distances.
+
+    With the same ``samples`` and ``seed`` the probes are those of :func:`surface_distances`, so
+    ``hausdorff_surface`` and ``chamfer`` equal :func:`surface_distance_report`'s values.
+    """
+    V, F = _as_vf(V, F, "registered mesh")
+    Vt, Ft = _as_vf(Vt, Ft, "scan")
+    box = unit if unit is not None else UnitBox.of(Vt)
+    s = float(box.scale)
+    to_scan, to_tmpl = SurfaceIndex(Vt, Ft), SurfaceIndex(V, F)
+    ps = sample_surface(V, F, samples, seed)
+    pt = sample_surface(Vt, Ft, samples, seed + 1)
+    vs, vt = V[np.unique(F)], Vt[np.unique(Ft)]
+    d_s = to_scan.query(ps).distances * s
+    d_t = to_tmpl.query(pt).distances * s
+    d_vs = to_scan.query(vs).distances * s
+    d_vt = to_tmpl.query(vt).distances * s
+    a2b = np.concatenate([d_s, d_vs])
+    b2a = np.concatenate([d_t, d_vt])
+    return {
+        "hausdorff_surface": float(max(a2b.max(), b2a.max())),
+        "template_to_scan_max": float(a2b.max()), "scan_to_template_max": float(b2a.max()),
+        "template_to_scan_p99": float(np.percentile(a2b, 99)), "scan_to_template_p99": float(np.percentile(b2a, 99)),
+        "chamfer": float(0.5 * (a2b.mean() + b2a.mean())),
+        "hausdorff_vertex": float(max(d_vs.max(), d_vt.max())),
+        "far_area": {f"{t:g}": float((d_s > t).mean()) for t in thresholds},
+        "samples": int(samples),
+    }
+
+
+def vertex_distances(V: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray, *,
+                     unit: UnitBox | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Distance of every vertex and of every face (the larger of its centroid's and its
+    vertices' mean) of ``(V, F)`` to the scan surface, in the scan's unit box: what a fit map
+    colours.  The centroid catches a face that spans air between two scan parts with its
+    corners on the scan."""
+    V, F = _as_vf(V, F, "registered mesh")
+    Vt, Ft = _as_vf(Vt, Ft, "scan")
+    box = unit if unit is not None else UnitBox.of(Vt)
+    idx = SurfaceIndex(Vt, Ft)
+    dv = idx.query(V).distances * box.scale
+    dc = idx.query(V[F].mean(1)).distances * box.scale
+    return dv, np.maximum(dc, dv[F].mean(1))

@@ -60,11 +60,13 @@ def _init_help() -> str:
               help="Also reject correspondences whose segment crosses the template (slower).")
 @click.option("--init", "init", type=click.Choice(inits.names(aliases=True)), default=None,
               help=f"How the template is brought onto TARGET (default: {inits.names()[0]}). {_init_help()}.")
+@click.option("--fit-map", "fit_map", type=PATH, default=None,
+              help="PNG: the registered template coloured by its distance to TARGET, front and back.")
 @quiet_option
 def register(source: Path, target: Path, landmarks: Path, out: Path, report_path: Path | None,
              final_landmark_weight: float | None, stiffness_schedule: str | None, gamma: float | None,
              normal_threshold: float | None, reverse_weight: float | None, rigid_icp: bool | None,
-             reject_crossing: bool | None, init: str | None, quiet: bool) -> int:
+             reject_crossing: bool | None, init: str | None, fit_map: Path | None, quiet: bool) -> int:
     """Register SOURCE (the template) onto TARGET (a scan) with landmark-guided NRICP.
 
     OUT has exactly SOURCE's vertices (count and order), faces, UVs and texture, placed on
@@ -79,7 +81,9 @@ def register(source: Path, target: Path, landmarks: Path, out: Path, report_path
     check_output_path(out, WRITE_FORMATS)
     if report_path is not None and report_path.suffix.lower() != ".json":
         raise OptionError("the report must be a .json file", str(report_path))
-    check_outputs([out, report_path], [source, target, landmarks])  # before any work; inputs never overwritten
+    if fit_map is not None and fit_map.suffix.lower() != ".png":
+        raise OptionError("the fit map must be a .png file", str(fit_map))
+    check_outputs([out, report_path, fit_map], [source, target, landmarks])  # before any work; inputs never overwritten
     opts = NricpOptions(**given(stiffness=_schedule(stiffness_schedule), final_landmark_weight=final_landmark_weight,
                                 gamma=gamma, normal_threshold_deg=normal_threshold, reverse_weight=reverse_weight,
                                 rigid_icp=rigid_icp, reject_crossing=reject_crossing))
@@ -93,10 +97,16 @@ def register(source: Path, target: Path, landmarks: Path, out: Path, report_path
     with progress_bar("register", quiet) as cb:
         mesh, res = entry.load()(src, tgt, pairs, {"register": opts}, cb)
     save_mesh(mesh.with_vertices(mesh.V, path=str(out)), out)
+    if fit_map is not None:
+        from ..export.fitmap import write_fit_map
+
+        write_fit_map(fit_map, mesh.V, mesh.F, tgt.V, tgt.F, title=f"{source.name} on {target.name}")
     write_report(report_path, {"source": str(source), "target": str(target), "landmarks": str(landmarks),
                                "output": str(out), "init": entry.name, **res.report()})
     if not quiet:
         click.echo(f"{out}: {mesh.n_vertices} vertices on {target.name}; Hausdorff {res.hausdorff:.4f}, "
                    f"Chamfer {res.chamfer:.5f}, landmark residual {res.landmark_residual:.5f} (target unit box); "
                    f"{res.iterations} iterations in {res.seconds:.2f} s")
+        if res.fit:
+            click.echo(f"{out}: {res.summary()}")
     return 0

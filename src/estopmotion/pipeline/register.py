@@ -40,8 +40,9 @@ def run(ctx: RunContext, products: dict) -> dict:
                 sec = time.perf_counter() - t0
             meta = {"seconds": sec, "hausdorff": res.hausdorff, "chamfer": res.chamfer,
                     "landmark_residual": res.landmark_residual, "energies": res.energies or [],
-                    "iterations": res.iterations}
-            hit = ctx.cache.save("register", key, {"V": mesh.V}, meta)
+                    "iterations": res.iterations, "fit": res.fit, "guard": res.guard}
+            arrays = {"V": mesh.V} if res.face_distance is None else {"V": mesh.V, "face_distance": res.face_distance}
+            hit = ctx.cache.save("register", key, arrays, meta)
         results.append(hit)
         t_total += float(hit["meta"]["seconds"])
     ctx.timings["register"] = t_total

@@ -56,7 +56,8 @@ def _animation(ctx: RunContext, products: dict) -> Animation:
             energies=m.get("energies") or [], iterations=m.get("iterations"), seconds=float(m["seconds"]),
             scan_vertices=scan.n_vertices, scan_faces=scan.n_faces,
             landmarks=None if pose.landmarks is None else str(pose.landmarks),
-            landmark_pairs=None if lp is None else len(lp),
+            landmark_pairs=None if lp is None else len(lp), fit=m.get("fit") or {}, guard=m.get("guard") or {},
+            face_distance=r.get("face_distance"),
         ))
     warnings = list(ctx.cache.notes) + list(ctx.warnings)
     return Animation(

@@ -51,6 +51,12 @@ class RegistrationResult:
             full-resolution ones when ``coarse_faces`` applied).
         accepted_fraction: share of vertices with an accepted correspondence, per level.
         solver: sparse-solver statistics (backend, factorizations, PCG iterations).
+        fit: :func:`estopmotion.metrics.fit_report` of the result (surface- and vertex-sampled
+            Hausdorff, 99th percentiles, far-area fractions; target unit box), empty without metrics.
+        guard: :func:`estopmotion.metrics.fold_guard` against the template: flipped and collapsed
+            faces (a fold or a flattened part), empty without metrics.
+        face_distance: ``(m,)`` distance of each registered face to the target (target unit
+            box; :func:`estopmotion.metrics.vertex_distances`): what a fit map colours.
     """
 
     V: np.ndarray
@@ -65,6 +71,19 @@ class RegistrationResult:
     level_iterations: list = field(default_factory=list)
     accepted_fraction: list = field(default_factory=list)
     solver: dict = field(default_factory=dict)
+    fit: dict = field(default_factory=dict)
+    guard: dict = field(default_factory=dict)
+    face_distance: np.ndarray | None = None
+
+    def summary(self) -> str:
+        """One line for the CLI: the fit and the guard (unit box of the target)."""
+        if not self.fit:
+            return ""
+        far = self.fit["far_area"]
+        return (f"surface Hausdorff {self.fit['hausdorff_surface']:.4f} (p99 {self.fit['template_to_scan_p99']:.4f}), "
+                f"vertex Hausdorff {self.fit['hausdorff_vertex']:.4f}; area farther than 1/2/5 %: "
+                + "/".join(f"{100 * far[k]:.1f}" for k in far) + " %; "
+                f"{self.guard.get('flipped_faces', 0)} flipped, {self.guard.get('collapsed_faces', 0)} collapsed faces")
 
     def report(self) -> dict:
         """JSON-ready summary (what ``estopmotion register --report`` writes)."""
@@ -79,8 +98,11 @@ class RegistrationResult:
             "accepted_fraction": [float(a) for a in self.accepted_fraction],
             "alignment": np.asarray(self.alignment).tolist(),
             "solver": self.solver,
-            "units": "hausdorff, chamfer and landmark_residual are in the target's unit box "
-                     "(fraction of its longest bounding-box side)",
+            "fit": self.fit,
+            "guard": self.guard,
+            "units": "hausdorff, chamfer, landmark_residual and the fit's distances are in the target's unit box "
+                     "(fraction of its longest bounding-box side); far_area and the guard's *_area are fractions "
+                     "of the template's area",
         }
 
 
@@ -135,18 +157,21 @@ def register(source_V, source_F, target_V, target_F, src_idx, tgt_points, *,
     V = box.from_unit(tr.V)
     seconds = time.perf_counter() - t0
     lres = float(np.linalg.norm(tr.V[src_idx] - box.to_unit(tgt_points), axis=1).mean()) if len(src_idx) else 0.0
+    fit, guard, fd = {}, {}, None
     if compute_metrics:
-        from ..metrics import surface_distance_report
+        from ..metrics import fit_report, fold_guard, vertex_distances
 
-        d = surface_distance_report(V, Fs, Vt, Ft, unit=box)
-        hd, ch = float(d["hausdorff"]), float(d["chamfer"])
+        fit = fit_report(V, Fs, Vt, Ft, unit=box)
+        hd, ch = fit["hausdorff_surface"], fit["chamfer"]
+        guard = fold_guard(Vs, V, Fs, scale0=UnitBox.of(Vs).scale, scale=box.scale)
+        fd = vertex_distances(V, Fs, Vt, Ft, unit=box)[1]
     else:
         hd = ch = float("nan")
     return RegistrationResult(
         V=V, history=[box.from_unit(h) for h in tr.history], energies=list(tr.energies),
         iterations=tr.iterations, seconds=seconds, landmark_residual=lres, hausdorff=hd, chamfer=ch,
         alignment=T, level_iterations=tr.level_iterations, accepted_fraction=tr.accepted_fraction,
-        solver=tr.solver)
+        solver=tr.solver, fit=fit, guard=guard, face_distance=fd)
 
 
 def register_meshes(source, target, pairs, **kw):
