@@ -299,8 +299,8 @@ def test_a_new_init_is_one_function_and_one_entry(small_run, tmp_path, monkeypat
 
 def test_init_aliases_and_names():
     assert inits.get_init("procrustes") is inits.INITS["rigid"]
-    assert inits.names() == ("rigid", "deform")
-    with pytest.raises(OptionError, match="choose one of rigid, deform"):
+    assert inits.names() == ("rigid", "deform", "parts")
+    with pytest.raises(OptionError, match="choose one of rigid, deform, parts"):
         inits.get_init("parts_by_magic")
 
 

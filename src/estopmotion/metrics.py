@@ -232,47 +232,42 @@ def correspondence_error(V: np.ndarray, V_gt: np.ndarray) -> dict:
 FAR_THRESHOLDS = (0.01, 0.02, 0.05)
 
 
-def local_rotations(V0: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """``(m, 3, 3)`` best proper rotation per face taking the template's neighbourhood onto the
-    registered one: Kabsch on the edges of the three vertices' 1-rings (the covariance
-    ``sum e0 e^T`` over those edges, as in ARAP's local step with uniform weights; batched SVD,
-    determinant forced to +1)."""
-    from .geometry import unique_edges
+def _neighbour_normal_sum(V: np.ndarray, F: np.ndarray, nb: np.ndarray) -> np.ndarray:
+    """Sum of the unit normals of each face's edge neighbours (``nb`` ``(m, 3)``, -1 on a boundary)."""
+    from .geometry import face_normals
 
-    E = unique_edges(F)
-    e0 = V0[E[:, 1]] - V0[E[:, 0]]
-    e = V[E[:, 1]] - V[E[:, 0]]
-    outer = np.einsum("ei,ej->eij", e0, e)
-    Hv = np.zeros((len(V0), 3, 3))
-    np.add.at(Hv, E[:, 0], outer)
-    np.add.at(Hv, E[:, 1], outer)
-    H = Hv[F].sum(1)
-    U, _, Wt = np.linalg.svd(H)
-    W, Ut = np.transpose(Wt, (0, 2, 1)), np.transpose(U, (0, 2, 1))
-    d = np.sign(np.linalg.det(W @ Ut))
-    d[d == 0] = 1.0
-    D = np.ones((len(H), 3))
-    D[:, 2] = d
-    return (W * D[:, None, :]) @ Ut
+    n = face_normals(V, F)
+    return (n[np.maximum(nb, 0)] * (nb >= 0)[:, :, None]).sum(1), n
+
+
+def face_neighbours(F: np.ndarray) -> np.ndarray:
+    """``(m, 3)`` the face across each edge slot (``F[k] -> F[k+1]``), -1 on a boundary."""
+    from .geometry import edge_topology
+
+    topo = edge_topology(F)
+    other = topo.edge_faces[topo.face_edges]  # (m, 3, 2) the first two faces of each slot's edge
+    me = np.arange(len(F))[:, None]
+    return np.where(other[:, :, 0] == me, other[:, :, 1], other[:, :, 0])
 
 
 def flipped_faces(V0: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Faces whose normal turned against the template's, ``(m,)`` bool.
+    """Faces whose normal turned against the template's, ``(m,)`` bool (a fold).
 
     A global comparison would call every face of a part turned by more than 90 degrees
-    "flipped", so each face is compared in its own frame: the best rotation (Kabsch) of its
-    neighbourhood (the 1-rings of its three vertices, :func:`local_rotations`) from ``V0`` onto
-    ``V`` is applied to the template normal, and the face is flipped when the registered normal
-    points the other way (negative dot product).  Degenerate faces (zero area in either mesh)
-    are not counted here; :func:`collapsed_faces` catches them.
+    "flipped", and comparing each face with the best rotation of its neighbourhood misfires
+    where a joint twists strongly, so each face is compared with its own neighbours: it is
+    flipped when its unit normal points away from the sum of its edge neighbours' unit normals
+    (negative dot product) in ``V`` but not in the template ``V0``.  A face pushed through its
+    neighbours flips; a face that is only sheared, stretched or turned with them does not.
+    Inside a larger folded-over region only the region's rim is counted (its interior faces
+    agree with each other): the count is a lower bound of the folded faces, zero only without
+    folds.  Degenerate faces (zero area) are left to :func:`collapsed_faces`.
     """
-    from .geometry import face_cross
-
     V0, V, F = _same_shape(V0, V, F)
-    R = local_rotations(V0, V, F)
-    n0 = face_cross(V0, F)
-    n = face_cross(V, F)
-    return np.einsum("mij,mj,mi->m", R, n0, n) < 0
+    nb = face_neighbours(F)
+    m0, n0 = _neighbour_normal_sum(V0, F, nb)
+    m, n = _neighbour_normal_sum(V, F, nb)
+    return ((n * m).sum(1) < 0) & ((n0 * m0).sum(1) > 0)
 
 
 def collapsed_faces(V0: np.ndarray, V: np.ndarray, F: np.ndarray, *, scale0: float = 1.0, scale: float = 1.0,

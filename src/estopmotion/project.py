@@ -51,7 +51,7 @@ def __getattr__(name: str):
 _CHARACTER_KEYS = {"name", "template", "format"}
 _POSE_KEYS = {"scan", "landmarks", "name"}
 _CLEAN_OWN = {"template", "scans"}
-_REGISTER_OWN = {"init"}
+_REGISTER_OWN = {"init", "parts"}
 _INTERP_KEYS = {"method", "frames", "easing", "align", "keep_volume"}
 _EXPORT_KEYS = {"fps", "hold", "smooth", "formats", "preview", "turntable"}
 _SECTIONS = {"character", "poses", "clean", "deform", "register", "interpolate", "export"}
@@ -101,6 +101,7 @@ class Project:
     deform: dict = field(default_factory=dict)
     register: dict = field(default_factory=dict)
     register_init: str = "rigid"
+    register_parts: Path | str | None = None  # [register] parts: the template's parts file or "auto" (init parts)
     interpolate: InterpolateSettings = InterpolateSettings()
     export: ExportSettings = ExportSettings()
 
@@ -115,6 +116,8 @@ class Project:
             files.append(p.scan)
             if p.landmarks is not None:
                 files.append(p.landmarks)
+        if isinstance(self.register_parts, Path):
+            files.append(self.register_parts)
         return files
 
 
@@ -224,6 +227,13 @@ def load_project(path: str | Path, *, check_options: bool = True) -> Project:
 
     register = dict(data.get("register", {}))
     register_init = _choice(path, "[register]", "init", register.pop("init", "rigid"), _inits.names())
+    register_parts = register.pop("parts", None)
+    if register_parts is not None:
+        register_parts = _str(path, "[register]", "parts", register_parts)
+        if register_init != "parts":
+            raise _err(path, "[register] parts is for init = \"parts\"")
+        if register_parts != "auto":
+            register_parts = _resolve(base, register_parts)
     deform = dict(data.get("deform", {}))
 
     it = data.get("interpolate", {})
@@ -237,7 +247,7 @@ def load_project(path: str | Path, *, check_options: bool = True) -> Project:
     project = Project(
         path=path, name=name, template=template, poses=tuple(poses), clean=clean,
         clean_template=clean_template, clean_scans=clean_scans, deform=deform, register=register,
-        register_init=register_init, interpolate=interp, export=export,
+        register_init=register_init, register_parts=register_parts, interpolate=interp, export=export,
     )
     if check_options:
         stage_options(project)
@@ -331,6 +341,19 @@ def stage_options(project: Project) -> dict:
         table = getattr(project, section)
         if table or section in used or section == "register":
             out[section] = build_options(project.path, section, table)
+    if "parts" in used:  # init parts: its options come from [register] parts (a file is keyed by its content)
+        import hashlib
+
+        from .inits.parts import PartsOptions
+
+        p = project.register_parts
+        if isinstance(p, Path):
+            if not p.is_file():
+                raise _err(project.path, f"[register] parts file {str(p)!r} does not exist (make it with "
+                                         "'estopmotion segment', or write parts = \"auto\")")
+            out["parts"] = PartsOptions(parts=str(p), digest=hashlib.sha256(p.read_bytes()).hexdigest())
+        else:
+            out["parts"] = PartsOptions()
     return out
 
 

@@ -109,7 +109,8 @@ def section(anim, out_dir, settings) -> str | None:
     out.append("<p class='note'>Distances in % of the scan's unit box. Surface Hausdorff samples both surfaces "
                "(it sees faces that span air between scan parts); the vertex figure uses the vertices alone. "
                "Area &gt; t: share of the template's area farther than t from the scan. Flipped: faces whose "
-               "normal turned against the template's in their own neighbourhood's frame (a fold); collapsed: "
+               "normal turned away from their neighbours' where it agreed with them on the template (a fold); "
+               "collapsed: "
                "faces left with less than 5 % of their template area (a flattened part).</p>")
     F = anim.template.F
     for p in poses:

@@ -69,6 +69,9 @@ add_init(Init("rigid", "estopmotion.inits.rigid:run",
 add_init(Init("deform", "estopmotion.inits.deform:run",
               "deform the template like clay toward the landmarks first, then non-rigid ICP (thesis Alg. 3)",
               sections=("deform", "register")))
+add_init(Init("parts", "estopmotion.inits.parts:run",
+              "every part starts from the similarity of its own landmarks, blended across part borders, then "
+              "non-rigid ICP (thesis Enhancement 4; --parts PARTS.json or auto)", sections=("parts", "register")))
 
 
 def names(*, aliases: bool = False) -> tuple[str, ...]:

@@ -73,6 +73,7 @@ def prepare(project: Project | str | Path) -> Inputs:
         check_fit(lp, template, scan, pose.landmarks)
         pairs.append(lp)
     _check_scales(project, template, pairs)
+    _check_parts(project, template, pairs, options.get("parts"))
     n_frames = (len(project.poses) - 1) * (project.interpolate.frames + 1) + 1
     check_frames(n_frames, template.n_vertices, str(project.path))  # [interpolate] frames = 100000 ran on
     if not init.available():
@@ -91,6 +92,22 @@ def prepare(project: Project | str | Path) -> Inputs:
 #: different units (a pose scanned in centimetres is 100x; clay squashed to 0.85 of its height
 #: keeps its volume and scales by ~1.0): issue 17 asked for "more than ~20 %".
 MAX_SCALE_RATIO = 1.2
+
+
+def _check_parts(project: Project, template: Mesh, pairs, popt) -> None:
+    """Init ``parts`` with a parts file: the file fits the template and every part has a landmark in every pose."""
+    if popt is None or popt.parts == "auto":
+        return
+    from ..inits.parts import check_part_landmarks
+    from ..segment import load_parts
+
+    if project.clean is not None and project.clean_template:
+        raise ProjectError("[register] parts labels the template's vertices as written, and [clean] would change "
+                           "them: set [clean] template = false, or parts = \"auto\"", str(project.path))
+    parts = load_parts(popt.parts, template.n_vertices, template.F)
+    for pose, lp in zip(project.poses, pairs):
+        if lp is not None:
+            check_part_landmarks(parts, lp, str(pose.landmarks))
 
 
 def _require_closed_template(template: Mesh, project: Project) -> None:

@@ -1,0 +1,180 @@
+"""Init ``parts`` (issue 12): closed forms of the weights and the blend, a turned part, bad input.
+
+The synthetic case: a lobed dumbbell (egg-shaped cross-sections, so a twist is visible in the
+geometry) whose upper half is twisted about its own axis with a smooth transition; the target is
+the same analytic shape at another resolution, twisted the same way, so the ground truth of every
+template vertex is the analytic twist of its position.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from test_segment import dumbbell
+from estopmotion.errors import LandmarkError
+from estopmotion.inits.parts import (PartsOptions, blend_similarities, check_part_landmarks, part_transforms,
+                                     skinning_weights)
+from estopmotion.landmarks import LandmarkPairs, farthest_point_sample
+from estopmotion.mesh import Mesh
+from estopmotion.segment import make_parts, save_parts
+
+
+def lobed(nz=40, nt=32):
+    V, F = dumbbell(nz, nt)
+    th = np.arctan2(V[:, 1], V[:, 0])
+    s = np.clip((V[:, 2] - 0.5) / 0.5, 0, 1)
+    V = V.copy()
+    V[:, :2] *= (1 + 0.3 * np.cos(th) + 0.3 * np.cos(th) * s * s * (3 - 2 * s))[:, None]
+    return V, F
+
+
+def twist(V, angle, z0=-0.5, z1=1.0):
+    t = np.clip((V[:, 2] - z0) / (z1 - z0), 0, 1)
+    R = Rotation.from_rotvec(np.outer(t * t * (3 - 2 * t) * np.radians(angle), [0, 0, 1.0])).as_matrix()
+    return np.einsum("nij,nj->ni", R, V)
+
+
+def _similarity(angle, axis, s, t):
+    T = np.eye(4)
+    T[:3, :3] = s * Rotation.from_rotvec(np.radians(angle) * np.asarray(axis, float)).as_matrix()
+    T[:3, 3] = t
+    return T
+
+
+def test_weights_sum_to_one_and_are_one_hot_far_from_the_border():
+    V, F = dumbbell(31, 24)  # an even number of rings: none at z = 0
+    lab = (V[:, 2] > 0).astype(int)
+    W = skinning_weights(V, F, lab, 2, 0.05)
+    assert np.allclose(W.sum(1), 1.0) and (W >= 0).all()
+    far = np.abs(V[:, 2]) > 1.0
+    assert np.allclose(W[far, lab[far]], 1.0, atol=0.01)
+    # the dumbbell is symmetric under z -> -z: vertex (x, y, z)'s body weight is (x, y, -z)'s top weight
+    key = {tuple(np.round(v, 9)): i for i, v in enumerate(V)}
+    mirror = np.array([key[tuple(np.round(v * [1, 1, -1], 9))] for v in V])
+    assert np.allclose(W[:, 0], W[mirror, 1], atol=1e-9)
+    assert ((W[:, 1] > 0.05) & (W[:, 1] < 0.95) & (np.abs(V[:, 2]) < 0.5)).any()  # a blend, not a seam
+
+
+def test_blend_is_exact_for_one_similarity_and_for_each_part_alone():
+    V, F = dumbbell(20, 16)
+    T = _similarity(150, [0.3, 0.5, 0.8] / np.linalg.norm([0.3, 0.5, 0.8]), 2.5, [1.0, -2, 3])
+    W = np.full((len(V), 2), 0.5)
+    out = blend_similarities(V, np.stack([T, T]), W)
+    assert np.allclose(out, V @ T[:3, :3].T + T[:3, 3])
+    T2 = _similarity(-100, [1, 0, 0], 2.5, [0, 4, 0])
+    one_hot = np.zeros((len(V), 2))
+    one_hot[:, 1] = 1.0
+    assert np.allclose(blend_similarities(V, np.stack([T, T2]), one_hot), V @ T2[:3, :3].T + T2[:3, 3])
+
+
+def test_part_transforms_from_the_landmarks_on_each_part():
+    V, _ = dumbbell(20, 16)
+    lab = (V[:, 2] > 0).astype(int)
+    T0, T1 = _similarity(10, [0, 0, 1], 1.5, [0, 0, 0]), _similarity(120, [0, 1, 0], 1.5, [1, 1, 1])
+    src = np.concatenate([np.flatnonzero(lab == 0)[::40][:4], np.flatnonzero(lab == 1)[::40][:4]])
+    tgt = np.where((lab[src] == 0)[:, None], V[src] @ T0[:3, :3].T + T0[:3, 3], V[src] @ T1[:3, :3].T + T1[:3, 3])
+    T = part_transforms(V, lab, 2, src, tgt)
+    assert np.allclose(T[0], T0, atol=1e-9) and np.allclose(T[1], T1, atol=1e-9)
+
+
+def test_a_part_without_landmarks_is_named():
+    parts = make_parts(np.array([0, 0, 1, 1, 2]), ["body", "head", "tail"])
+    pairs = LandmarkPairs(np.array([0, 2]), np.zeros((2, 3)), np.array([-1, -1]), "lm.json")
+    with pytest.raises(LandmarkError, match="part 'tail' has no landmark .* add a landmark on 'tail'"):
+        check_part_landmarks(parts, pairs, "p.json")
+
+
+def test_options_validate():
+    PartsOptions().validate()
+    with pytest.raises(Exception, match="transition"):
+        PartsOptions(transition=0).validate()
+
+
+@pytest.mark.parametrize("angle", [60, 90])
+def test_a_twisted_part_is_registered_better_than_by_whole_body_nricp(angle, tmp_path):
+    from estopmotion.inits import get_init
+    from estopmotion.metrics import correspondence_error
+
+    V, F = lobed(30, 24)
+    Vt, Ft = lobed(41, 29)  # the target: another tessellation of the same shape
+    gt, Vt = twist(V, angle), twist(Vt, angle)
+    parts = make_parts((V[:, 2] > 0.25).astype(int), ["body", "top"])
+    save_parts(tmp_path / "p.json", parts, F)
+    li = farthest_point_sample(V, 12)
+    pairs = LandmarkPairs(li, gt[li], np.full(len(li), -1))
+    src, tgt = Mesh(V, F), Mesh(Vt, Ft)
+    m_p, r_p = get_init("parts").load()(src, tgt, pairs, {"parts": PartsOptions(parts=str(tmp_path / "p.json"))},
+                                        None)
+    m_r, _ = get_init("rigid").load()(src, tgt, pairs, {}, None)
+    e_p, e_r = correspondence_error(m_p.V, gt), correspondence_error(m_r.V, gt)
+    assert r_p.guard["flipped_faces"] == 0 and r_p.solver["parts"]["sizes"] == [int(x) for x in parts.sizes()]
+    assert e_p["mean"] < 0.6 * e_r["mean"]  # the max (in the joint) is about the same: see bench/register.py
+
+
+def test_cli_register_with_parts_and_its_bad_input(tmp_path, capsys):
+    import json
+
+    from estopmotion.cli import main
+    from estopmotion.io import save_mesh
+    from estopmotion.landmarks import save_landmarks
+
+    V, F = lobed(16, 12)
+    Vt = twist(V, 60)
+    save_mesh(Mesh(V, F), tmp_path / "a.obj")
+    save_mesh(Mesh(Vt, F), tmp_path / "b.obj")
+    li = farthest_point_sample(V, 10)
+    save_landmarks(tmp_path / "lm.json", li, target_vertex=li)
+    parts = make_parts((V[:, 2] > 0.25).astype(int), ["body", "top"])
+    save_parts(tmp_path / "p.json", parts, F)
+    base = ["register", str(tmp_path / "a.obj"), str(tmp_path / "b.obj"), "--landmarks", str(tmp_path / "lm.json"),
+            "--out", str(tmp_path / "r.obj"), "-q"]
+    assert main(base + ["--parts", str(tmp_path / "p.json")]) == 2
+    assert "--parts is for --init parts" in capsys.readouterr().err
+    save_parts(tmp_path / "other.json", make_parts(np.zeros(len(V) + 1, int)), np.array([[0, 1, 2]]))
+    assert main(base + ["--init", "parts", "--parts", str(tmp_path / "other.json")]) == 2
+    assert "another mesh" in capsys.readouterr().err and not (tmp_path / "r.obj").exists()
+    lab = parts.labels.copy()
+    lab[np.argmax(V[:, 2] * (lab == 1) - 10 * np.isin(np.arange(len(V)), li))] = 2  # a part no landmark is on
+    save_parts(tmp_path / "three.json", make_parts(lab, ["body", "top", "tip"]), F)
+    assert main(base + ["--init", "parts", "--parts", str(tmp_path / "three.json")]) == 2
+    err = capsys.readouterr().err
+    assert "part 'tip' has no landmark" in err and err.count("\n") == 1 and not (tmp_path / "r.obj").exists()
+    assert main(base + ["--init", "parts", "--parts", str(tmp_path / "p.json"), "--report", str(tmp_path / "r.json")]) == 0
+    rep = json.loads((tmp_path / "r.json").read_text())
+    assert rep["init"] == "parts" and rep["solver"]["parts"]["parts"] == ["body", "top"]
+
+
+def test_project_parts_key_is_checked_before_any_work(tmp_path):
+    import shutil
+
+    from estopmotion.errors import ProjectError
+    from estopmotion.pipeline.validate import prepare
+
+    from test_pipeline import demo_dir
+
+    shutil.copytree(demo_dir(), tmp_path / "p")
+    toml = tmp_path / "p" / "character.toml"
+    text = toml.read_text()
+    toml.write_text(text.replace('init = "deform"', 'init = "rigid"\nparts = "parts.json"'))
+    with pytest.raises(ProjectError, match="parts is for init"):
+        prepare(toml)
+    toml.write_text(text.replace('init = "deform"', 'init = "parts"\nparts = "parts.json"'))
+    with pytest.raises(ProjectError, match="does not exist"):
+        prepare(toml)
+    V, F = dumbbell(10, 8)
+    save_parts(tmp_path / "p" / "parts.json", make_parts(np.zeros(len(V), int)), F)
+    from estopmotion.segment import PartsError
+
+    with pytest.raises(PartsError, match="another mesh"):
+        prepare(toml)
+    from estopmotion.io import load_mesh
+
+    tm = load_mesh(tmp_path / "p" / "template.obj")
+    lab = np.zeros(tm.n_vertices, int)
+    lab[np.argmax(tm.V[:, 0])] = 1  # one vertex alone: no landmark on it
+    save_parts(tmp_path / "p" / "parts.json", make_parts(lab, ["fish", "nose"]), tm.F)
+    with pytest.raises(LandmarkError, match="part 'nose' has no landmark"):
+        prepare(toml)
+    toml.write_text(text.replace('init = "deform"', 'init = "parts"\nparts = "auto"'))
+    assert prepare(toml).options["parts"].parts == "auto"
