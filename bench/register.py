@@ -227,6 +227,153 @@ def machine() -> str:
             f"sparse backend {available_backends()[0]}; load average at start {la[0]:.1f}")
 
 
+# ---------------------------------------------------------------------------------------
+# parts (issue 12): --parts runs these instead of the cases above
+
+
+def _blade_tips(V, top_frac=0.2, n=4):
+    """The ``n`` propeller tips: vertices of the top ``top_frac`` of the height farthest from its
+    axis in the ground plane (x, z), at least 50 degrees apart; with their angles."""
+    y = V[:, 1]
+    top = np.flatnonzero(y > y.max() - top_frac * np.ptp(y))
+    d = V[top][:, [0, 2]] - V[top][:, [0, 2]].mean(0)
+    r, ang = np.linalg.norm(d, axis=1), np.degrees(np.arctan2(d[:, 1], d[:, 0]))
+    out = []
+    for i in np.argsort(-r):
+        if all(abs((ang[i] - ang[j] + 180) % 360 - 180) > 50 for j in out):
+            out.append(i)
+        if len(out) == n:
+            break
+    return top[out], ang[out]
+
+
+def _body_points(V):
+    """Bottom, four extremes (+-x, +-z) of the body at 15-35 % of the height, the hub's top and the
+    stalk's front and back at 60 % of the height: 8 vertices found the same way on both scans."""
+    y = V[:, 1]
+    lo, h = y.min(), np.ptp(y)
+    band = np.flatnonzero((y > lo + 0.15 * h) & (y < lo + 0.35 * h))
+    out = [int(np.argmin(y))]
+    for ax, sgn in ((0, 1), (0, -1), (2, 1), (2, -1)):
+        out.append(int(band[np.argmax(sgn * V[band, ax])]))
+    hub = np.flatnonzero(y > y.max() - 0.25 * h)
+    rr = np.linalg.norm(V[hub][:, [0, 2]] - V[hub][:, [0, 2]].mean(0), axis=1)
+    out.append(int(hub[np.argmax(V[hub, 1] - 2 * rr)]))
+    mid = np.flatnonzero(np.abs(y - (lo + 0.6 * h)) < 0.04 * h)
+    out += [int(mid[np.argmax(V[mid, 2])]), int(mid[np.argmin(V[mid, 2])])]
+    return out
+
+
+def hellidropter_12(a_V, b_V):
+    """12 landmark pairs on Hellidropter1 -> 2: the four blade tips (matched cyclically with the
+    smallest turn: 33.7 degrees) and eight body/stalk/hub points (:func:`_body_points`)."""
+    ta, aa = _blade_tips(a_V)
+    tb, ab = _blade_tips(b_V)
+    oa, ob = np.argsort(aa), np.argsort(ab)
+    turns = [np.mean([(ab[ob[(i + s) % 4]] - aa[oa[i]] + 180) % 360 - 180 for i in range(4)]) for s in range(4)]
+    s = int(np.argmin(np.abs(turns)))
+    src = np.array(list(ta[oa]) + _body_points(a_V))
+    tgt = np.array([tb[ob[(i + s) % 4]] for i in range(4)] + _body_points(b_V))
+    return src, tgt, float(turns[s])
+
+
+def lobed(nz=60, nt=48):
+    """Two unit spheres joined by a neck (surface of revolution), egg-shaped cross-sections
+    (``1 + 0.3 cos theta``) and a lobe on the upper sphere, so a twist about z shows."""
+    s = np.linspace(0, np.pi, nz + 1)[1:-1]
+    z = -2.1 * np.cos(s)
+    rs = np.sqrt(np.clip(1 - (np.abs(z) - 1.1) ** 2, 0, None))
+    r = (rs ** 4 + (0.3 * np.exp(-(z / 0.5) ** 2)) ** 4) ** 0.25
+    t = np.linspace(0, 2 * np.pi, nt, endpoint=False)
+    ring = np.stack([np.outer(r, np.cos(t)).ravel(), np.outer(r, np.sin(t)).ravel(), np.repeat(z, nt)], 1)
+    V = np.vstack([[0, 0, -2.1], ring, [0, 0, 2.1]])
+    m = len(z)
+    vid = lambda i, j: 1 + i * nt + (j % nt)  # noqa: E731
+    F = [[0, vid(0, j + 1), vid(0, j)] for j in range(nt)] + \
+        [[len(V) - 1, vid(m - 1, j), vid(m - 1, j + 1)] for j in range(nt)]
+    for i in range(m - 1):
+        for j in range(nt):
+            a, b, c, d = vid(i, j), vid(i, j + 1), vid(i + 1, j), vid(i + 1, j + 1)
+            F += [[a, b, d], [a, d, c]]
+    th = np.arctan2(V[:, 1], V[:, 0])
+    w = np.clip((V[:, 2] - 0.5) / 0.5, 0, 1)
+    V[:, :2] *= (1 + 0.3 * np.cos(th) + 0.3 * np.cos(th) * w * w * (3 - 2 * w))[:, None]
+    return V, np.array(F)
+
+
+def twist(V, angle, z0=-0.5, z1=1.0):
+    """The upper half turned ``angle`` degrees about its own axis (z), smoothstep from z0 to z1."""
+    from scipy.spatial.transform import Rotation
+
+    t = np.clip((V[:, 2] - z0) / (z1 - z0), 0, 1)
+    R = Rotation.from_rotvec(np.outer(t * t * (3 - 2 * t) * np.radians(angle), [0, 0, 1.0])).as_matrix()
+    return np.einsum("nij,nj->ni", R, V)
+
+
+def parts_cases():
+    """(name, template Mesh, target Mesh, pairs, parts file or None, ground truth or None)."""
+    import tempfile
+
+    from estopmotion.landmarks import LandmarkPairs
+    from estopmotion.mesh import Mesh
+    from estopmotion.segment import make_parts, save_parts
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench-parts-"))
+    a = load_mesh(DATA / "thesis-scans/Hellidropter1.obj")
+    b = load_mesh(DATA / "thesis-scans/Hellidropter2.obj")
+    src, tgt, turn = hellidropter_12(a.V, b.V)
+    yield (f"Hellidropter1->2, 12 landmarks (blades turned {turn:.1f} deg)", a, b,
+           LandmarkPairs(src, b.V[tgt], tgt), None, None)
+    V, F = lobed(60, 48)
+    Vt, Ft = lobed(79, 57)  # the target: another tessellation of the same shape
+    pf = tmp / "twist.parts.json"
+    save_parts(pf, make_parts((V[:, 2] > 0.25).astype(int), ["body", "top"]), F)
+    li = fps(V, 12)
+    for ang in (60, 90, 150):
+        gt = twist(V, ang)
+        yield (f"twist {ang} deg ({len(F)}/{len(Ft)} faces, 12 FPS landmarks)", Mesh(V, F), Mesh(twist(Vt, ang), Ft),
+               LandmarkPairs(li, gt[li], np.full(len(li), -1)), pf, gt)
+
+
+def run_parts_bench() -> int:
+    """Inits rigid, deform, parts (a parts file: motion segmentation of the rigid result for
+    Hellidropter, the analytic split for the twists) and parts auto, on :func:`parts_cases`."""
+    from estopmotion.inits import get_init
+    from estopmotion.inits.parts import PartsOptions
+    from estopmotion.segment import save_parts, segment_motion
+
+    print(machine())
+    print("| case | init | seconds | GT mean % diag | GT max % diag | surface Hausdorff | vertex Hausdorff | "
+          "area > 2 % | flipped | collapsed |")
+    print("|" + "---|" * 10)
+    for name, a, b, pairs, pf, gt in parts_cases():
+        runs = [("rigid", {}), ("deform", {})]
+        first = None
+        for init, opt in runs + [("parts", None), ("parts auto", {"parts": PartsOptions()})]:
+            if init == "parts":
+                if pf is None:  # motion segmentation of the whole-body result
+                    import tempfile
+
+                    pf = Path(tempfile.mkdtemp(prefix="bench-parts-")) / "h.parts.json"
+                    save_parts(pf, segment_motion(a.V, first.V, a.F), a.F)
+                opt = {"parts": PartsOptions(parts=str(pf))}
+            t = time.perf_counter()
+            mesh, res = get_init(init.split()[0]).load()(a, b, pairs, opt, None)
+            sec = time.perf_counter() - t
+            if init == "rigid":
+                first = mesh
+            f, g = res.fit, res.guard
+            if gt is not None:
+                e = correspondence_error(mesh.V, gt)
+                gm, gx = f"{100 * e['mean']:.2f}", f"{100 * e['max']:.2f}"
+            else:
+                gm = gx = "n/a"
+            print(f"| {name} | {init} | {sec:.2f} | {gm} | {gx} | {f['hausdorff_surface']:.4f} | "
+                  f"{f['hausdorff_vertex']:.4f} | {100 * f['far_area']['0.02']:.2f} % | {g['flipped_faces']} | "
+                  f"{g['collapsed_faces']} |", flush=True)
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default=None, help="comma-separated case names (default: all)")
@@ -235,6 +382,9 @@ def main(argv=None) -> int:
     ap.add_argument("--thesis-landmarks", default=None,
                     help="folder with the thesis prototype's landmarks_template.txt / landmarks_target.txt")
     ap.add_argument("--options", default="{}", help="NricpOptions fields as JSON, e.g. '{\"tol\": 1e-4}'")
+    ap.add_argument("--parts", action="store_true",
+                    help="the part-based registration cases instead (issue 12): Hellidropter1->2 with 12 landmarks "
+                         "and a synthetic part twisted 60/90/150 degrees, inits rigid/deform/parts/parts auto")
     args = ap.parse_args(argv)
     import json
 
@@ -242,6 +392,8 @@ def main(argv=None) -> int:
     if not DATA.is_dir():
         print(f"shared data not found at {DATA}", file=sys.stderr)
         return 1
+    if args.parts:
+        return run_parts_bench()
     if args.thesis_landmarks:
         THESIS_LANDMARKS.append(args.thesis_landmarks)
     names = args.cases.split(",") if args.cases else [n for n in CASES if n != "hellidropter-thesis-landmarks"

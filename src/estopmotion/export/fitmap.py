@@ -33,9 +33,25 @@ def face_colors(face_distance: np.ndarray, vmax: float = SCALE_MAX) -> np.ndarra
     return colormaps[CMAP](0.08 + 0.92 * t)[:, :3]
 
 
+def broadside(V: np.ndarray) -> np.ndarray:
+    """``V`` turned so the camera of :func:`~estopmotion.export.preview.render` (looking down -z,
+    y up) sees it broadside: the axis of the smallest bounding-box extent points at the camera,
+    y stays up unless it is that axis (then z is up).  A character scanned upright stays upright."""
+    V = np.asarray(V, dtype=np.float64)
+    ext = np.ptp(V, axis=0)
+    view = int(np.argmin(ext))
+    up = 1 if view != 1 else 2
+    right = 3 - view - up
+    M = np.eye(3)[[right, up, view]]
+    if np.linalg.det(M) < 0:  # keep it a rotation (no mirror image)
+        M[0] *= -1
+    return (V - V.mean(0)) @ M.T
+
+
 def fit_map_png(V: np.ndarray, F: np.ndarray, face_distance: np.ndarray, *, title: str = "", size: int = 360,
                 vmax: float = SCALE_MAX) -> bytes:
-    """PNG bytes: front and back views (camera 15 degrees up, azimuth 25 and 205) and a colour bar."""
+    """PNG bytes: front and back views (:func:`broadside`, camera 15 degrees up, turned 20 degrees)
+    and a colour bar."""
     from matplotlib.cm import ScalarMappable
     from matplotlib.colors import Normalize
     from matplotlib.figure import Figure
@@ -44,9 +60,10 @@ def fit_map_png(V: np.ndarray, F: np.ndarray, face_distance: np.ndarray, *, titl
     from .report import _fig_png
 
     cols = face_colors(face_distance, vmax)
+    V = broadside(V)
     lo, hi = V.min(0), V.max(0)
     bounds = ((lo + hi) / 2, float(np.linalg.norm(hi - lo)) / 2)
-    views = [render(V, F, size=size, elev=15.0, azim=a, bounds=bounds, face_colors=cols) for a in (25.0, 205.0)]
+    views = [render(V, F, size=size, elev=15.0, azim=a, bounds=bounds, face_colors=cols) for a in (20.0, 200.0)]
     fig = Figure(figsize=(7.6, 3.9))
     axes = [fig.add_axes((0.01 + 0.43 * i, 0.04, 0.42, 0.84)) for i in range(2)]
     for ax, im, name in zip(axes, views, ("front", "back")):

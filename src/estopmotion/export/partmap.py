@@ -19,15 +19,16 @@ def parts_png(V: np.ndarray, F: np.ndarray, face_labels: np.ndarray, names, *, t
     from matplotlib.figure import Figure
     from matplotlib.patches import Patch
 
+    from .fitmap import broadside
     from .preview import render
     from .report import _fig_png
 
-    V = np.asarray(V, dtype=np.float64)
+    V = broadside(V)
     cols = PALETTE[np.asarray(face_labels) % len(PALETTE)]
     lo, hi = V.min(0), V.max(0)
     bounds = ((lo + hi) / 2, float(np.linalg.norm(hi - lo)) / 2)
     fig = Figure(figsize=(7.6, 3.9))
-    for i, (a, name) in enumerate(((25.0, "front"), (205.0, "back"))):
+    for i, (a, name) in enumerate(((20.0, "front"), (200.0, "back"))):
         ax = fig.add_axes((0.01 + 0.4 * i, 0.04, 0.39, 0.84))
         ax.imshow(render(V, F, size=size, elev=15.0, azim=a, bounds=bounds, face_colors=cols))
         ax.set_title(name, fontsize=9)

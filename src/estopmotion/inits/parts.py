@@ -21,7 +21,7 @@ landmarks).  Registering parts separately tears the mesh, so here the parts only
 
 ``parts = "auto"``: the parts come from motion segmentation
 (:func:`estopmotion.segment.segment_motion`) of a first whole-body registration (init
-``rigid``); parts that no landmark lands on join their neighbours.
+``rigid``); parts with fewer than three landmarks join their neighbours.
 """
 from __future__ import annotations
 
@@ -179,14 +179,17 @@ def parts_start(source: Mesh, pairs: LandmarkPairs, parts, *, transition: float 
 
 
 def _auto_parts(source: Mesh, target: Mesh, pairs: LandmarkPairs, opts, register_options, progress):
-    """Motion segmentation of a first whole-body registration; parts without a landmark join their neighbours."""
+    """Motion segmentation of a first whole-body registration; parts with fewer than three landmarks
+    (no similarity of their own: typically the band of a joint) join their neighbours."""
     from ..register import register_meshes
     from ..segment import grow_labels, make_parts, segment_motion
 
     kw = {"options": register_options} if register_options is not None else {}
     first, _ = register_meshes(source, target, pairs, compute_metrics=False, **kw)
     parts = segment_motion(source.V, first.V, source.F, k=opts.max_parts)
-    have = np.bincount(parts.labels[np.asarray(pairs.source_vertex)], minlength=parts.count) > 0
+    have = np.bincount(parts.labels[np.asarray(pairs.source_vertex)], minlength=parts.count) >= 3
+    if not have.any():
+        return make_parts(np.zeros(source.n_vertices, dtype=np.int64))
     if not have.all():
         lab = np.where(have[parts.labels], parts.labels, -1)
         parts = make_parts(grow_labels(source.F, lab))
