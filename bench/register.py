@@ -5,6 +5,7 @@ Run from the repository root::
     .venv/bin/python bench/register.py            # all cases
     .venv/bin/python bench/register.py --quick    # skip the 100k-face case
     .venv/bin/python bench/register.py --cases pcow-3.5k,tosca-horse
+    .venv/bin/python bench/register.py --parts    # part-based registration (issue 12), see run_parts_bench
 
 Cases (the meshes come from ``<repo>/../shared/data``, never copied into the repo):
 
@@ -264,9 +265,20 @@ def _body_points(V):
     return out
 
 
-def hellidropter_12(a_V, b_V):
+def _front_shoulder(V, frac=0.4):
+    """The body's extreme in the (-x, +z) direction at ``frac`` of the height."""
+    y = V[:, 1]
+    band = np.flatnonzero(np.abs(y - (y.min() + frac * np.ptp(y))) < 0.04 * np.ptp(y))
+    return int(band[np.argmax(V[band][:, [0, 2]] @ np.array([-1.0, 1.0]))])
+
+
+def hellidropter_12(a_V, b_V, shoulder: bool = False):
     """12 landmark pairs on Hellidropter1 -> 2: the four blade tips (matched cyclically with the
-    smallest turn: 33.7 degrees) and eight body/stalk/hub points (:func:`_body_points`)."""
+    smallest turn: 33.7 degrees) and eight body/stalk/hub points (:func:`_body_points`).
+
+    ``shoulder``: the stalk's front landmark moved to the body's front-left shoulder
+    (:func:`_front_shoulder`), where the fit map of the first set showed the template off the scan.
+    """
     ta, aa = _blade_tips(a_V)
     tb, ab = _blade_tips(b_V)
     oa, ob = np.argsort(aa), np.argsort(ab)
@@ -274,6 +286,8 @@ def hellidropter_12(a_V, b_V):
     s = int(np.argmin(np.abs(turns)))
     src = np.array(list(ta[oa]) + _body_points(a_V))
     tgt = np.array([tb[ob[(i + s) % 4]] for i in range(4)] + _body_points(b_V))
+    if shoulder:
+        src[10], tgt[10] = _front_shoulder(a_V), _front_shoulder(b_V)
     return src, tgt, float(turns[s])
 
 
@@ -321,9 +335,10 @@ def parts_cases():
     tmp = Path(tempfile.mkdtemp(prefix="bench-parts-"))
     a = load_mesh(DATA / "thesis-scans/Hellidropter1.obj")
     b = load_mesh(DATA / "thesis-scans/Hellidropter2.obj")
-    src, tgt, turn = hellidropter_12(a.V, b.V)
-    yield (f"Hellidropter1->2, 12 landmarks (blades turned {turn:.1f} deg)", a, b,
-           LandmarkPairs(src, b.V[tgt], tgt), None, None)
+    for shoulder in (False, True):
+        src, tgt, turn = hellidropter_12(a.V, b.V, shoulder)
+        yield (f"Hellidropter1->2, 12 landmarks{' (one moved to the shoulder)' if shoulder else ''}, blades turned "
+               f"{turn:.1f} deg", a, b, LandmarkPairs(src, b.V[tgt], tgt), None, None)
     V, F = lobed(60, 48)
     Vt, Ft = lobed(79, 57)  # the target: another tessellation of the same shape
     pf = tmp / "twist.parts.json"
