@@ -343,6 +343,13 @@ def parts_cases():
     Vt, Ft = lobed(79, 57)  # the target: another tessellation of the same shape
     pf = tmp / "twist.parts.json"
     save_parts(pf, make_parts((V[:, 2] > 0.25).astype(int), ["body", "top"]), F)
+    for shape, x, y in (("horse", "horse0", "horse7"), ("cat", "cat0", "cat2")):
+        c = case_tosca(shape, x, y)  # N_LANDMARKS farthest-point landmarks (default 20) with ground truth
+        gt = np.full((len(c["Vs"]), 3), np.nan)
+        gt[c["gt_idx"]] = c["gt"]
+        yield (f"TOSCA {x}->{y} ({len(c['Fs'])}/{len(c['Ft'])} faces, {len(c['li'])} FPS landmarks)",
+               Mesh(c["Vs"], c["Fs"]), Mesh(c["Vt"], c["Ft"]),
+               LandmarkPairs(c["li"], c["lt"], np.full(len(c["li"]), -1)), "auto-only", gt)
     li = fps(V, 12)
     for ang in (60, 90, 150):
         gt = twist(V, ang)
@@ -362,9 +369,11 @@ def run_parts_bench() -> int:
           "area > 2 % | flipped | collapsed |")
     print("|" + "---|" * 10)
     for name, a, b, pairs, pf, gt in parts_cases():
-        runs = [("rigid", {}), ("deform", {})]
+        runs = [("rigid", {}), ("deform", {}), ("parts", None), ("parts auto", {"parts": PartsOptions()})]
+        if pf == "auto-only":
+            runs = [runs[0], runs[3]]
         first = None
-        for init, opt in runs + [("parts", None), ("parts auto", {"parts": PartsOptions()})]:
+        for init, opt in runs:
             if init == "parts":
                 if pf is None:  # motion segmentation of the whole-body result
                     import tempfile
@@ -379,7 +388,8 @@ def run_parts_bench() -> int:
                 first = mesh
             f, g = res.fit, res.guard
             if gt is not None:
-                e = correspondence_error(mesh.V, gt)
+                ok = np.isfinite(gt[:, 0])  # TOSCA: the vertices with a ground-truth correspondence
+                e = correspondence_error(mesh.V[ok], gt[ok])
                 gm, gx = f"{100 * e['mean']:.2f}", f"{100 * e['max']:.2f}"
             else:
                 gm = gx = "n/a"

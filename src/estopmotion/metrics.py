@@ -298,7 +298,8 @@ def fold_guard(V0: np.ndarray, V: np.ndarray, F: np.ndarray, *, scale0: float = 
 
 
 def fit_report(V: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray, *, unit: UnitBox | None = None,
-               samples: int = 20000, seed: int = 0, thresholds=FAR_THRESHOLDS) -> dict:
+               samples: int = 20000, seed: int = 0, thresholds=FAR_THRESHOLDS,
+               scan_index: SurfaceIndex | None = None, vertex_distances: bool = False) -> dict:
     """How well the registered template ``(V, F)`` covers the scan ``(Vt, Ft)``, in the scan's unit box.
 
     * ``hausdorff_surface``: symmetric Hausdorff over ``samples`` area-uniform points of each
@@ -314,22 +315,27 @@ def fit_report(V: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray, *, 
 
     With the same ``samples`` and ``seed`` the probes are those of :func:`surface_distances`, so
     ``hausdorff_surface`` and ``chamfer`` equal :func:`surface_distance_report`'s values.
+    ``scan_index``: a :class:`SurfaceIndex` of the scan already built (saves rebuilding it);
+    ``vertex_distances``: also return every template vertex's distance (``(n,)`` array under
+    ``"vertex_distances"``; not JSON, pop it before writing a report).
     """
     V, F = _as_vf(V, F, "registered mesh")
     Vt, Ft = _as_vf(Vt, Ft, "scan")
     box = unit if unit is not None else UnitBox.of(Vt)
     s = float(box.scale)
-    to_scan, to_tmpl = SurfaceIndex(Vt, Ft), SurfaceIndex(V, F)
+    to_scan, to_tmpl = scan_index or SurfaceIndex(Vt, Ft), SurfaceIndex(V, F)
     ps = sample_surface(V, F, samples, seed)
     pt = sample_surface(Vt, Ft, samples, seed + 1)
-    vs, vt = V[np.unique(F)], Vt[np.unique(Ft)]
+    used = np.unique(F)
+    vt = Vt[np.unique(Ft)]
     d_s = to_scan.query(ps).distances * s
     d_t = to_tmpl.query(pt).distances * s
-    d_vs = to_scan.query(vs).distances * s
+    d_all = to_scan.query(V).distances * s  # every vertex (the fit map needs them all)
+    d_vs = d_all[used]
     d_vt = to_tmpl.query(vt).distances * s
     a2b = np.concatenate([d_s, d_vs])
     b2a = np.concatenate([d_t, d_vt])
-    return {
+    out = {
         "hausdorff_surface": float(max(a2b.max(), b2a.max())),
         "template_to_scan_max": float(a2b.max()), "scan_to_template_max": float(b2a.max()),
         "template_to_scan_p99": float(np.percentile(a2b, 99)), "scan_to_template_p99": float(np.percentile(b2a, 99)),
@@ -338,18 +344,23 @@ def fit_report(V: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray, *, 
         "far_area": {f"{t:g}": float((d_s > t).mean()) for t in thresholds},
         "samples": int(samples),
     }
+    if vertex_distances:
+        out["vertex_distances"] = d_all
+    return out
 
 
 def vertex_distances(V: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray, *,
-                     unit: UnitBox | None = None) -> tuple[np.ndarray, np.ndarray]:
+                     unit: UnitBox | None = None, scan_index: SurfaceIndex | None = None,
+                     known: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Distance of every vertex and of every face (the larger of its centroid's and its
     vertices' mean) of ``(V, F)`` to the scan surface, in the scan's unit box: what a fit map
     colours.  The centroid catches a face that spans air between two scan parts with its
-    corners on the scan."""
+    corners on the scan.  ``known``: the vertices' distances already measured (unit box), e.g.
+    ``fit_report(..., vertex_distances=True)["vertex_distances"]``."""
     V, F = _as_vf(V, F, "registered mesh")
     Vt, Ft = _as_vf(Vt, Ft, "scan")
     box = unit if unit is not None else UnitBox.of(Vt)
-    idx = SurfaceIndex(Vt, Ft)
-    dv = idx.query(V).distances * box.scale
+    idx = scan_index or SurfaceIndex(Vt, Ft)
+    dv = np.asarray(known, dtype=np.float64) if known is not None else idx.query(V).distances * box.scale
     dc = idx.query(V[F].mean(1)).distances * box.scale
     return dv, np.maximum(dc, dv[F].mean(1))

@@ -11,7 +11,7 @@ file per pose (template to pose), options per stage and export settings::
     landmarks = "template_to_pose_0.landmarks.json"
     [clean]        # optional: clean template and scans first (CleanOptions fields)
     [deform]       # options of the virtual-clay stage, used when [register] init = "deform"
-    [register]     # NricpOptions fields, plus init = "rigid" | "deform"
+    [register]     # NricpOptions fields, plus init = "rigid" | "deform" | "parts" and parts = "P.json" | "auto"
     [interpolate]  # method = "arap" | "linear", frames, easing, align, keep_volume
     [export]       # fps, hold, smooth, formats, preview
 

@@ -159,12 +159,15 @@ def register(source_V, source_F, target_V, target_F, src_idx, tgt_points, *,
     lres = float(np.linalg.norm(tr.V[src_idx] - box.to_unit(tgt_points), axis=1).mean()) if len(src_idx) else 0.0
     fit, guard, fd = {}, {}, None
     if compute_metrics:
+        from ..closest import SurfaceIndex
         from ..metrics import fit_report, fold_guard, vertex_distances
 
-        fit = fit_report(V, Fs, Vt, Ft, unit=box)
+        scan_index = SurfaceIndex(Vt, Ft)  # built once for both measurements
+        fit = fit_report(V, Fs, Vt, Ft, unit=box, scan_index=scan_index, vertex_distances=True)
+        dv = fit.pop("vertex_distances")
         hd, ch = fit["hausdorff_surface"], fit["chamfer"]
         guard = fold_guard(Vs, V, Fs, scale0=UnitBox.of(Vs).scale, scale=box.scale)
-        fd = vertex_distances(V, Fs, Vt, Ft, unit=box)[1]
+        fd = vertex_distances(V, Fs, Vt, Ft, unit=box, scan_index=scan_index, known=dv)[1]
     else:
         hd = ch = float("nan")
     return RegistrationResult(
