@@ -223,3 +223,144 @@ def correspondence_error(V: np.ndarray, V_gt: np.ndarray) -> dict:
         "max": float(e.max()),
         "diagonal": diag,
     }
+
+
+# ----------------------------------------------------------------------------------------
+# fold and flatten guard, fit (issue 12)
+
+#: Far-area thresholds of :func:`fit_report`, fractions of the target's unit box.
+FAR_THRESHOLDS = (0.01, 0.02, 0.05)
+
+
+def _neighbour_normal_sum(V: np.ndarray, F: np.ndarray, nb: np.ndarray) -> np.ndarray:
+    """Sum of the unit normals of each face's edge neighbours (``nb`` ``(m, 3)``, -1 on a boundary)."""
+    from .geometry import face_normals
+
+    n = face_normals(V, F)
+    return (n[np.maximum(nb, 0)] * (nb >= 0)[:, :, None]).sum(1), n
+
+
+def face_neighbours(F: np.ndarray) -> np.ndarray:
+    """``(m, 3)`` the face across each edge slot (``F[k] -> F[k+1]``), -1 on a boundary."""
+    from .geometry import edge_topology
+
+    topo = edge_topology(F)
+    other = topo.edge_faces[topo.face_edges]  # (m, 3, 2) the first two faces of each slot's edge
+    me = np.arange(len(F))[:, None]
+    return np.where(other[:, :, 0] == me, other[:, :, 1], other[:, :, 0])
+
+
+def flipped_faces(V0: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Faces whose normal turned against the template's, ``(m,)`` bool (a fold).
+
+    A global comparison would call every face of a part turned by more than 90 degrees
+    "flipped", and comparing each face with the best rotation of its neighbourhood misfires
+    where a joint twists strongly, so each face is compared with its own neighbours: it is
+    flipped when its unit normal points away from the sum of its edge neighbours' unit normals
+    (negative dot product) in ``V`` but not in the template ``V0``.  A face pushed through its
+    neighbours flips; a face that is only sheared, stretched or turned with them does not.
+    Inside a larger folded-over region only the region's rim is counted (its interior faces
+    agree with each other): the count is a lower bound of the folded faces, zero only without
+    folds.  Degenerate faces (zero area) are left to :func:`collapsed_faces`.
+    """
+    V0, V, F = _same_shape(V0, V, F)
+    nb = face_neighbours(F)
+    m0, n0 = _neighbour_normal_sum(V0, F, nb)
+    m, n = _neighbour_normal_sum(V, F, nb)
+    return ((n * m).sum(1) < 0) & ((n0 * m0).sum(1) > 0)
+
+
+def collapsed_faces(V0: np.ndarray, V: np.ndarray, F: np.ndarray, *, scale0: float = 1.0, scale: float = 1.0,
+                    fraction: float = 0.05) -> np.ndarray:
+    """Faces whose area fell below ``fraction`` of the template's, ``(m,)`` bool.
+
+    Areas are compared in unit-box terms: ``A(V) * scale**2 < fraction * A(V0) * scale0**2``
+    with ``scale0``/``scale`` the unit-box scales (:class:`~estopmotion.geometry.UnitBox`) of
+    the template and of the scan, so the overall size change between the files does not count.
+    Recommended ``fraction`` 0.05 (a face squashed to a twentieth of its area).
+    """
+    V0, V, F = _same_shape(V0, V, F)
+    a0 = face_areas(V0, F) * scale0 ** 2
+    a = face_areas(V, F) * scale ** 2
+    return (a0 > 0) & (a < fraction * a0)
+
+
+def fold_guard(V0: np.ndarray, V: np.ndarray, F: np.ndarray, *, scale0: float = 1.0, scale: float = 1.0,
+               fraction: float = 0.05) -> dict:
+    """``flipped_faces``, ``collapsed_faces`` (counts) and the share of the template's area they hold."""
+    flip = flipped_faces(V0, V, F)
+    col = collapsed_faces(V0, V, F, scale0=scale0, scale=scale, fraction=fraction)
+    A0 = face_areas(np.asarray(V0, dtype=np.float64), np.asarray(F, dtype=np.int64))
+    tot = A0.sum() if A0.sum() > 0 else 1.0
+    return {"flipped_faces": int(flip.sum()), "collapsed_faces": int(col.sum()),
+            "flipped_area": float(A0[flip].sum() / tot), "collapsed_area": float(A0[col].sum() / tot),
+            "collapse_fraction": float(fraction)}
+
+
+def fit_report(V: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray, *, unit: UnitBox | None = None,
+               samples: int = 20000, seed: int = 0, thresholds=FAR_THRESHOLDS,
+               scan_index: SurfaceIndex | None = None, vertex_distances: bool = False) -> dict:
+    """How well the registered template ``(V, F)`` covers the scan ``(Vt, Ft)``, in the scan's unit box.
+
+    * ``hausdorff_surface``: symmetric Hausdorff over ``samples`` area-uniform points of each
+      surface plus its vertices (what the thesis' Table 5.4 measures between surfaces);
+      ``template_to_scan_max`` / ``scan_to_template_max`` its two sides and ``*_p99`` their
+      99th percentiles (one stray sample does not set them);
+    * ``hausdorff_vertex``: the same from the vertices alone (each mesh's vertices onto the
+      other surface), the tessellation-dependent figure that misses faces spanning air;
+    * ``far_area``: for each threshold ``t`` (default 1, 2, 5 % of the unit box) the fraction
+      of the template's area farther than ``t`` from the scan, estimated from the area-uniform
+      samples (standard error about ``sqrt(f (1 - f) / samples)``);
+    * ``chamfer``: mean of the two sides' mean distances.
+
+    With the same ``samples`` and ``seed`` the probes are those of :func:`surface_distances`, so
+    ``hausdorff_surface`` and ``chamfer`` equal :func:`surface_distance_report`'s values.
+    ``scan_index``: a :class:`SurfaceIndex` of the scan already built (saves rebuilding it);
+    ``vertex_distances``: also return every template vertex's distance (``(n,)`` array under
+    ``"vertex_distances"``; not JSON, pop it before writing a report).
+    """
+    V, F = _as_vf(V, F, "registered mesh")
+    Vt, Ft = _as_vf(Vt, Ft, "scan")
+    box = unit if unit is not None else UnitBox.of(Vt)
+    s = float(box.scale)
+    to_scan, to_tmpl = scan_index or SurfaceIndex(Vt, Ft), SurfaceIndex(V, F)
+    ps = sample_surface(V, F, samples, seed)
+    pt = sample_surface(Vt, Ft, samples, seed + 1)
+    used = np.unique(F)
+    vt = Vt[np.unique(Ft)]
+    d_s = to_scan.query(ps).distances * s
+    d_t = to_tmpl.query(pt).distances * s
+    d_all = to_scan.query(V).distances * s  # every vertex (the fit map needs them all)
+    d_vs = d_all[used]
+    d_vt = to_tmpl.query(vt).distances * s
+    a2b = np.concatenate([d_s, d_vs])
+    b2a = np.concatenate([d_t, d_vt])
+    out = {
+        "hausdorff_surface": float(max(a2b.max(), b2a.max())),
+        "template_to_scan_max": float(a2b.max()), "scan_to_template_max": float(b2a.max()),
+        "template_to_scan_p99": float(np.percentile(a2b, 99)), "scan_to_template_p99": float(np.percentile(b2a, 99)),
+        "chamfer": float(0.5 * (a2b.mean() + b2a.mean())),
+        "hausdorff_vertex": float(max(d_vs.max(), d_vt.max())),
+        "far_area": {f"{t:g}": float((d_s > t).mean()) for t in thresholds},
+        "samples": int(samples),
+    }
+    if vertex_distances:
+        out["vertex_distances"] = d_all
+    return out
+
+
+def vertex_distances(V: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray, *,
+                     unit: UnitBox | None = None, scan_index: SurfaceIndex | None = None,
+                     known: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Distance of every vertex and of every face (the larger of its centroid's and its
+    vertices' mean) of ``(V, F)`` to the scan surface, in the scan's unit box: what a fit map
+    colours.  The centroid catches a face that spans air between two scan parts with its
+    corners on the scan.  ``known``: the vertices' distances already measured (unit box), e.g.
+    ``fit_report(..., vertex_distances=True)["vertex_distances"]``."""
+    V, F = _as_vf(V, F, "registered mesh")
+    Vt, Ft = _as_vf(Vt, Ft, "scan")
+    box = unit if unit is not None else UnitBox.of(Vt)
+    idx = scan_index or SurfaceIndex(Vt, Ft)
+    dv = np.asarray(known, dtype=np.float64) if known is not None else idx.query(V).distances * box.scale
+    dc = idx.query(V[F].mean(1)).distances * box.scale
+    return dv, np.maximum(dc, dv[F].mean(1))
