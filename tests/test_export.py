@@ -96,6 +96,57 @@ def test_glb_passes_khronos_validator(tmp_path, smooth, hold):
     assert info["totalTriangleCount"] == m.n_faces
 
 
+def _icc_texture() -> Image.Image:
+    """A texture as scanners and paint programs save it: an sRGB ICC profile (iCCP) and dpi (pHYs)."""
+    import io
+
+    from PIL import ImageCms
+
+    icc = ImageCms.ImageCmsProfile(ImageCms.createProfile("sRGB")).tobytes()
+    src = Image.fromarray((np.indices((32, 32, 3)).sum(0) * 8 % 256).astype(np.uint8))
+    buf = io.BytesIO()
+    src.save(buf, format="PNG", icc_profile=icc, dpi=(72, 72))
+    img = Image.open(io.BytesIO(buf.getvalue()))
+    assert "icc_profile" in img.info  # the source really carries a colour profile
+    return img
+
+
+def test_glb_with_a_colour_profiled_texture_has_no_validator_warning(tmp_path):
+    m = uv_sphere()
+    m = Mesh(m.V, m.F, m.UV, m.FUV, Material(name="clay", image=_icc_texture()))
+    glb = tmp_path / "icc.glb"
+    write_glb(m, squash_frames(m.V, 3), glb, fps=12, hold=2)
+    issues = validate_glb(glb)["issues"]
+    assert (issues["numErrors"], issues["numWarnings"]) == (0, 0), issues["messages"]
+
+
+def test_glb_png_keeps_the_pixels_and_drops_colour_chunks():
+    from estopmotion.export.gltf import png_bytes
+
+    img = _icc_texture()
+    data = png_bytes(img)
+    assert b"iCCP" not in data and b"cHRM" not in data and b"pHYs" not in data
+    import io
+
+    np.testing.assert_array_equal(np.asarray(Image.open(io.BytesIO(data))), np.asarray(img.convert("RGB")))
+
+
+def test_glb_timing_in_scene_and_asset_extras(tmp_path):
+    import pygltflib
+
+    m = uv_sphere()
+    k, fps, hold = 5, 12, 2
+    write_glb(m, squash_frames(m.V, k), tmp_path / "a.glb", fps=fps, hold=hold, name="blub")
+    gl = pygltflib.GLTF2().load(str(tmp_path / "a.glb"))
+    for extras in (gl.scenes[0].extras, gl.asset.extras):
+        assert extras["fps"] == fps and extras["hold"] == hold and extras["frames"] == k
+        assert extras["frame_start"] == 0 and extras["frame_end"] == k * hold - 1
+        assert extras["interpolation"] == "STEP" and extras["character"] == "blub"
+    # key i at i * hold / fps seconds: scene frame i * hold at the file's fps, the first on frame 0
+    t = read_glb_animation(tmp_path / "a.glb")
+    assert t["keys"] == k + 1 and t["duration"] * fps == pytest.approx(extras["frame_end"] + 1)
+
+
 def test_glb_untextured_passes_validator(tmp_path):
     m = uv_sphere(texture=False)
     glb = tmp_path / "plain.glb"
@@ -195,6 +246,49 @@ def test_obj_sequence_carries_template_uvs_and_shares_one_mtl(tmp_path):
         assert Path(back.material.texture).parent == (tmp_path / "obj").resolve()
 
 
+def _obj_normals(path: Path) -> tuple[np.ndarray, list[str]]:
+    lines = path.read_text().splitlines()
+    vn = np.array([[float(x) for x in ln.split()[1:4]] for ln in lines if ln.startswith("vn ")])
+    return vn, lines
+
+
+def test_obj_frames_carry_their_own_normals_and_smooth_shading(tmp_path):
+    m = uv_sphere()
+    frames = squash_frames(m.V, 3)
+    seq = write_obj_sequence(m, frames, tmp_path / "obj")
+    for i, f in enumerate(seq.files):
+        vn, lines = _obj_normals(f)
+        assert len(vn) == m.n_vertices and "s 1" in lines
+        np.testing.assert_allclose(np.linalg.norm(vn, axis=1), 1.0, atol=1e-5)
+        # an ellipsoid x^2/a^2 + y^2/a^2 + z^2/c^2 = 1 has normal (x/a^2, y/a^2, z/c^2)
+        s = np.linspace(1.0, 1.6, 3)[i]
+        exact = frames[i] / np.array([1 / s, 1 / s, s * s])
+        exact /= np.linalg.norm(exact, axis=1, keepdims=True)
+        assert np.einsum("ij,ij->i", vn, exact).min() > 0.97  # the 24 x 12 sphere's facets
+        faces = [ln for ln in lines if ln.startswith("f ")]
+        assert len(faces) == m.n_faces
+        a, b, c = (int(x) - 1 for x in faces[0].split()[1].split("/"))
+        assert (a, b, c) == (m.F[0, 0], m.FUV[0, 0], m.F[0, 0])  # v/vt/vn, normal index = vertex index
+        back = load_mesh(f)
+        np.testing.assert_array_equal(back.F, m.F)
+        np.testing.assert_array_equal(back.FUV, m.FUV)
+
+
+def test_obj_writer_default_has_no_normals(tmp_path):
+    from estopmotion.io import save_mesh
+
+    m = uv_sphere()
+    save_mesh(m, tmp_path / "plain.obj")
+    save_mesh(m, tmp_path / "smooth.obj", normals=True)
+    vn, lines = _obj_normals(tmp_path / "plain.obj")
+    assert len(vn) == 0 and "s 1" not in lines
+    plain = Mesh(m.V, m.F)
+    save_mesh(plain, tmp_path / "nouv.obj", normals=True)
+    vn, lines = _obj_normals(tmp_path / "nouv.obj")
+    assert len(vn) == m.n_vertices and lines[-1].count("//") == 3
+    np.testing.assert_array_equal(load_mesh(tmp_path / "nouv.obj").F, m.F)
+
+
 def test_obj_sequence_replaces_a_previous_sequence_whole(tmp_path):
     m = uv_sphere()
     write_obj_sequence(m, squash_frames(m.V, 6), tmp_path / "obj")
@@ -234,6 +328,31 @@ def test_usd_points_are_time_sampled_and_held(tmp_path):
     for c in range(8):  # time code c shows frame c // hold
         np.testing.assert_allclose(r["points"][c], frames[c // 2], atol=1e-6)
     assert (tmp_path / "c_texture.png").exists()
+
+
+def test_usd_plays_at_the_project_rate_with_normals_and_extent(tmp_path):
+    pytest.importorskip("pxr")
+    from estopmotion.export.usd import read_usd_summary, write_usd
+
+    m = uv_sphere()
+    k, fps, hold = 3, 12, 2
+    frames = squash_frames(m.V, k)
+    write_usd(m, frames, tmp_path / "c.usd", fps=fps, hold=hold)
+    r = read_usd_summary(tmp_path / "c.usd")
+    assert r["fps"] == fps and r["frames_per_second"] == fps  # timeCodesPerSecond and framesPerSecond
+    assert r["time_range"] == (0, k * hold - 1)
+    assert r["normals_interpolation"] == "vertex" and len(r["normals"]) == k * hold
+    s = np.linspace(1.0, 1.6, k)
+    for c in range(k * hold):
+        i = c // hold
+        N = r["normals"][c]
+        np.testing.assert_allclose(np.linalg.norm(N, axis=1), 1.0, atol=1e-5)
+        exact = frames[i] / np.array([1 / s[i], 1 / s[i], s[i] ** 2])  # ellipsoid normal (x/a^2, y/b^2, z/c^2)
+        exact /= np.linalg.norm(exact, axis=1, keepdims=True)
+        assert np.einsum("ij,ij->i", N, exact).min() > 0.97
+        lo, hi = r["extent"][c]
+        assert lo[2] == pytest.approx(-s[i], rel=1e-6) and hi[2] == pytest.approx(s[i], rel=1e-6)  # the poles
+        assert (lo <= r["points"][c].min(axis=0) + 1e-6).all() and (hi >= r["points"][c].max(axis=0) - 1e-6).all()
 
 
 def test_usd_passes_usd_core_validators(tmp_path):

@@ -78,6 +78,32 @@ def frame_weights(n_frames: int) -> np.ndarray:
     return W
 
 
+def timing_extras(n_frames: int, fps: float, hold: int, smooth: bool, name: str) -> dict:
+    """What a player needs to play the file as made: ``fps``, ``hold``, ``frames``, ``interpolation``,
+    and the scene frame range ``frame_start = 0``, ``frame_end = frames * hold - 1`` at ``fps``
+    (key ``i`` at time ``i * hold / fps``, i.e. scene frame ``i * hold``), plus the character's name."""
+    return {"generator": "estopmotion", "character": name, "fps": float(fps), "hold": int(hold),
+            "frames": int(n_frames), "interpolation": "LINEAR" if smooth else "STEP",
+            "frame_start": 0, "frame_end": int(n_frames * hold - 1)}
+
+
+def png_bytes(img) -> bytes:
+    """The texture as a plain PNG: 8-bit RGB(A) pixels only, no colour-space or metadata chunks.
+
+    PIL copies a source PNG's ``iCCP``/``cHRM``/``pHYs`` into what it saves (``img.info``);
+    the Khronos validator flags those as IMAGE_FEATURES_UNSUPPORTED (glTF textures are sRGB
+    by definition), so the pixels are copied into a fresh image with no ``info``.
+    """
+    from PIL import Image
+
+    mode = "RGBA" if img.mode in ("RGBA", "LA", "P", "PA") else "RGB"
+    px = img.convert(mode)
+    clean = Image.frombytes(mode, px.size, px.tobytes())
+    out = io.BytesIO()
+    clean.save(out, format="PNG")
+    return out.getvalue()
+
+
 def _check_frames(template: Mesh, frames) -> np.ndarray:
     frames = np.asarray(frames, dtype=np.float64)
     if frames.ndim == 2:
@@ -153,7 +179,8 @@ def glb_bytes(
     base = template.V[vmap].astype(np.float32)
     gl = g.GLTF2()
     gl.asset = g.Asset(version="2.0", generator="estopmotion")
-    extras = {"fps": float(fps), "hold": int(hold), "frames": k, "template_vertices": template.n_vertices}
+    extras = timing_extras(k, fps, hold, smooth, name)
+    extras["template_vertices"] = template.n_vertices
     if template.units:
         extras["units"] = template.units
     gl.asset.extras = extras
@@ -183,7 +210,9 @@ def glb_bytes(
     names = frame_names or [f"frame_{i:04d}" for i in range(k)]
     gl.meshes.append(g.Mesh(name=name, primitives=[prim], weights=[0.0] * k, extras={"targetNames": names}))
     gl.nodes.append(g.Node(name=name, mesh=0))
-    gl.scenes.append(g.Scene(name=name, nodes=[0]))
+    # Blender imports scene extras as custom properties of its scene (import_scene_extras, on by
+    # default): the add-on and a user find fps/hold/frames there; asset.extras keeps them for others
+    gl.scenes.append(g.Scene(name=name, nodes=[0], extras=dict(extras)))
     gl.scene = 0
 
     times = frame_times(k, fps, hold).astype(np.float32)
@@ -216,9 +245,7 @@ def _material(gl, buf: _Buffer, template: Mesh, has_uv: bool) -> int:
     pbr = g.PbrMetallicRoughness(baseColorFactor=[*map(float, diffuse), 1.0], metallicFactor=0.0, roughnessFactor=1.0)
     img = texture_image(template) if has_uv else None
     if img is not None:
-        png = io.BytesIO()
-        img.convert("RGBA" if img.mode in ("RGBA", "LA", "P") else "RGB").save(png, format="PNG")
-        bv = buf.view(png.getvalue())
+        bv = buf.view(png_bytes(img))
         gl.images.append(g.Image(bufferView=bv, mimeType="image/png", name="texture"))
         gl.samplers.append(g.Sampler(magFilter=9729, minFilter=9987, wrapS=10497, wrapT=10497))
         gl.textures.append(g.Texture(sampler=0, source=0))

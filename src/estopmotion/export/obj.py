@@ -2,7 +2,8 @@
 
 Every frame keeps the template's vertex order, UVs (``vt``) and faces, so tools that load
 numbered OBJ files (Blender's "Stop-motion OBJ" add-on, Houdini's File SOP with ``$F``,
-Maya's import of sequences) see one connectivity.  Written through
+Maya's import of sequences) see one connectivity.  Each frame carries its own vertex normals
+(``vn``, ``s 1``), so it imports smooth-shaded.  Written through
 :func:`estopmotion.io.save_mesh` (atomic per file); the sequence directory as a whole is
 assembled in a temporary directory and moved into place when complete, so an interrupted
 export leaves either the previous sequence or none.
@@ -49,8 +50,12 @@ def write_obj_frames(
     *,
     stem: str = "frame",
     mtl_name: str | None = None,
+    normals: bool = True,
 ) -> ObjSequence:
     """Write ``{stem}_0000.obj`` ... and the shared MTL/texture into an existing ``directory``.
+
+    ``normals`` (default) writes each frame's own vertex normals (``vn``) and ``s 1``, so
+    every frame imports smooth-shaded.
 
     The files of :func:`write_obj_sequence` without its whole-directory replacement: for a
     caller that assembles a directory of its own (``estopmotion interpolate`` adds
@@ -66,7 +71,7 @@ def write_obj_frames(
         write_material(template, directory, mtl)
     for name, Vi in zip(names, frames):
         save_mesh(template.with_vertices(Vi), directory / name, mtl_name=mtl if has_mat else None,
-                  write_material=False)
+                  write_material=False, normals=normals)
     return ObjSequence(
         directory=directory,
         files=tuple(directory / n for n in names),
@@ -82,6 +87,7 @@ def write_obj_sequence(
     *,
     stem: str = "frame",
     mtl_name: str | None = None,
+    normals: bool = True,
 ) -> ObjSequence:
     """Write ``directory/{stem}_0000.obj`` ... one per frame, plus one shared MTL/texture.
 
@@ -91,11 +97,12 @@ def write_obj_sequence(
         directory: created (or replaced as a whole once the new sequence is complete).
         mtl_name: shared material file name (default ``{stem}.mtl``); only written when the
             template has a material or UVs.
+        normals: write per-frame vertex normals and ``s 1`` (smooth shading on import).
     """
     frames = _check_frames(template, frames)  # before anything is created
     directory = Path(directory)
     with atomic_dir(directory) as tmp:
-        seq = write_obj_frames(template, frames, tmp, stem=stem, mtl_name=mtl_name)
+        seq = write_obj_frames(template, frames, tmp, stem=stem, mtl_name=mtl_name, normals=normals)
     return ObjSequence(directory=directory, files=tuple(directory / f.name for f in seq.files),
                        mtl=directory / seq.mtl.name if seq.mtl else None, textured=seq.textured)
 

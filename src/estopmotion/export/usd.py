@@ -2,7 +2,7 @@
 
 One ``UsdGeomMesh`` with the template's faces, UVs as the ``st`` primvar (``faceVarying``,
 indexed by the template's per-corner UV indices, so seams are kept without splitting
-vertices) and ``points`` sampled over time.  The stage's ``timeCodesPerSecond`` and
+vertices) and ``points``, ``normals`` (per vertex, smooth) and ``extent`` sampled over time.  The stage's ``timeCodesPerSecond`` and
 ``framesPerSecond`` are the playback fps; frame ``i`` is held for ``hold`` time codes: a
 sample is written at every integer time code, so players that interpolate between samples
 still show stop motion at integer frames.  A texture is copied next to the file and bound
@@ -95,13 +95,7 @@ def write_usd(
     mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(template.F.astype(np.int32).ravel()))
     mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
     mesh.CreateOrientationAttr(UsdGeom.Tokens.rightHanded)
-    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(template.V.astype(np.float32)))
-    pts = mesh.GetPointsAttr()
-    lo = frames.min(axis=(0, 1))
-    hi = frames.max(axis=(0, 1))
-    mesh.CreateExtentAttr(Vt.Vec3fArray.FromNumpy(np.stack([lo, hi]).astype(np.float32)))
-    for c in range(n_codes):
-        pts.Set(Vt.Vec3fArray.FromNumpy(frames[c // hold].astype(np.float32)), Usd.TimeCode(c))
+    _author_samples(mesh, template, frames, hold)
     textured = template.has_uv
     if textured:
         pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
@@ -138,6 +132,36 @@ def write_usd(
             raise OptionError("USD export failed", str(path))
     return UsdSummary(path=path, frames=k, time_codes=n_codes, fps=float(fps), hold=int(hold), textured=textured,
                       texture=path.parent / tex_name if tex_name else None)
+
+
+def _author_samples(mesh, template: Mesh, frames: np.ndarray, hold: int) -> None:
+    """Points, vertex normals and extent at every time code ``c`` (frame ``c // hold``).
+
+    The default (untimed) values are the template's own, so a reader that ignores time still
+    gets a consistent mesh; normals are area-weighted unit vertex normals of each frame
+    (``vertex`` interpolation: one per point, smooth shading), the extent is each frame's
+    axis-aligned bounding box (UsdGeom requires it to hold every point at every time).
+    """
+    from pxr import Usd, UsdGeom, Vt
+
+    from ..geometry import vertex_normals
+
+    def box(V):
+        return Vt.Vec3fArray.FromNumpy(np.stack([V.min(axis=0), V.max(axis=0)]).astype(np.float32))
+
+    pts = mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(template.V.astype(np.float32)))
+    nrm = mesh.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(vertex_normals(template.V, template.F).astype(np.float32)))
+    mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+    ext = mesh.CreateExtentAttr(box(template.V))
+    for i, Vi in enumerate(frames):
+        P = Vt.Vec3fArray.FromNumpy(Vi.astype(np.float32))
+        N = Vt.Vec3fArray.FromNumpy(vertex_normals(Vi, template.F).astype(np.float32))
+        E = box(Vi)
+        for c in range(i * hold, (i + 1) * hold):
+            t = Usd.TimeCode(c)
+            pts.Set(P, t)
+            nrm.Set(N, t)
+            ext.Set(E, t)
 
 
 def _texture_file(template: Mesh, usd_path: Path) -> str | None:
@@ -182,7 +206,13 @@ def read_usd_summary(path: str | Path) -> dict:
     times = pts.GetTimeSamples()
     st = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("st")
     samples = [np.array(pts.Get(Usd.TimeCode(t)), dtype=np.float64) for t in times]
+    nrm, ext = mesh.GetNormalsAttr(), mesh.GetExtentAttr()
     return {
+        "frames_per_second": stage.GetFramesPerSecond(),
+        "time_range": (stage.GetStartTimeCode(), stage.GetEndTimeCode()),
+        "normals": [np.array(nrm.Get(Usd.TimeCode(t)), dtype=np.float64) for t in times] if nrm.HasValue() else [],
+        "normals_interpolation": mesh.GetNormalsInterpolation(),
+        "extent": [np.array(ext.Get(Usd.TimeCode(t)), dtype=np.float64) for t in times] if ext.HasValue() else [],
         "time_samples": [float(t) for t in times],
         "points": samples,
         "fps": stage.GetTimeCodesPerSecond(),

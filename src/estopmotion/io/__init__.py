@@ -115,12 +115,14 @@ def _reason(exc: Exception) -> str:
     return msg
 
 
-def save_mesh(mesh: Mesh, path: str | Path, *, mtl_name: str | None = None, write_material: bool = True) -> Path:
+def save_mesh(mesh: Mesh, path: str | Path, *, mtl_name: str | None = None, write_material: bool = True,
+              normals: bool = False) -> Path:
     """Write ``mesh`` to ``path`` (format from the suffix), atomically.
 
     OBJ: writes ``v``/``vt``/``f`` with the mesh's own vertex order, plus an MTL file and a
     copy of the texture next to it (``write_material=False`` references ``mtl_name``
-    without writing it, for frame sequences that share one MTL).  PLY: positions (double)
+    without writing it, for frame sequences that share one MTL); ``normals=True`` adds ``vn``
+    per vertex and ``s 1`` (smooth shading; OBJ only).  PLY: positions (double)
     and faces.  GLB: via trimesh; vertices are split at UV seams there, as glTF requires.
     """
     path = Path(path)
@@ -128,5 +130,9 @@ def save_mesh(mesh: Mesh, path: str | Path, *, mtl_name: str | None = None, writ
     if fmt is None or fmt.write is None:
         raise MeshError(f"cannot write format '{path.suffix}' (writable: {', '.join(WRITE_FORMATS)})", path)
     options = {"mtl_name": mtl_name, "with_material": write_material} if fmt.material else {}
+    if normals:
+        if fmt.suffix != ".obj":
+            raise MeshError(f"normals=True is for OBJ files, not '{path.suffix}'", path)
+        options["normals"] = True
     fmt.write(mesh, path, **options)
     return path

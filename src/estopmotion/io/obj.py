@@ -422,9 +422,16 @@ def _rows(fmt: str, A: np.ndarray) -> str:
     return (fmt * len(A)) % tuple(A.ravel().tolist()) if len(A) else ""
 
 
-def write_obj(mesh: Mesh, path: Path, *, mtl_name: str | None = None, with_material: bool = True) -> None:
+def write_obj(mesh: Mesh, path: Path, *, mtl_name: str | None = None, with_material: bool = True,
+              normals: bool = False) -> None:
     """Write ``v``/``vt``/``f`` in the mesh's own vertex order, atomically, plus the MTL and
-    texture copy beside it unless ``with_material`` is False (frames sharing one MTL)."""
+    texture copy beside it unless ``with_material`` is False (frames sharing one MTL).
+
+    ``normals=True`` also writes one ``vn`` per vertex (area-weighted unit normals of this
+    very pose, :func:`estopmotion.geometry.vertex_normals`), ``s 1`` and faces ``v/vt/vn``,
+    so importers shade the mesh smooth (Blender's OBJ importer, Houdini, Maya); the default
+    output is unchanged.
+    """
     has_mat = mesh.material is not None
     mtl_name = mtl_name or (f"{path.stem}.mtl" if has_mat else None)
     buf = io.StringIO()
@@ -434,18 +441,28 @@ def write_obj(mesh: Mesh, path: Path, *, mtl_name: str | None = None, with_mater
     buf.write(_rows("v %.10g %.10g %.10g\n", mesh.V))
     if mesh.has_uv:
         buf.write(_rows("vt %.8g %.8g\n", mesh.UV))
+    if normals:
+        from ..geometry import vertex_normals
+
+        buf.write(_rows("vn %.6f %.6f %.6f\n", vertex_normals(mesh.V, mesh.F)))
     if mtl_name:
         buf.write(f"usemtl {(mesh.material or Material()).name}\n")
-    if mesh.has_uv:
-        corners = np.empty((mesh.n_faces, 6), dtype=np.int64)
-        corners[:, 0::2] = mesh.F + 1
-        corners[:, 1::2] = mesh.FUV + 1
-        buf.write(_rows("f %d/%d %d/%d %d/%d\n", corners))
-    else:
-        buf.write(_rows("f %d %d %d\n", mesh.F + 1))
+    if normals:
+        buf.write("s 1\n")
+    buf.write(_face_rows(mesh, normals))
     if mtl_name and with_material:  # (the flag must not shadow write_material())
         write_material(mesh, path.parent, mtl_name)
     with atomic_path(path) as tmp:
         tmp.write_text(buf.getvalue())
 
 
+def _face_rows(mesh: Mesh, normals: bool) -> str:
+    """The ``f`` lines: ``v``, ``v/vt``, ``v//vn`` or ``v/vt/vn`` (normal index = vertex index)."""
+    F = mesh.F + 1
+    if mesh.has_uv:
+        T = mesh.FUV + 1
+        parts, fmt = ((F, T, F), "%d/%d/%d") if normals else ((F, T), "%d/%d")
+    else:
+        parts, fmt = ((F, F), "%d//%d") if normals else ((F,), "%d")
+    corners = np.stack(parts, axis=2).reshape(mesh.n_faces, -1)  # per corner: its indices in order
+    return _rows("f " + " ".join([fmt] * 3) + "\n", corners)
