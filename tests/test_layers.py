@@ -16,7 +16,8 @@ ROOT = Path(estopmotion.__file__).resolve().parent
 CLI, WIRING, STAGE, FOUNDATION = 3, 2, 1, 0
 LAYER = {
     "cli": CLI,
-    **dict.fromkeys(["pipeline", "project", "inits", "clayreg", "demo", "picker"], WIRING),
+    # api: the top-level Python functions (estopmotion.register ...), which __init__ names lazily by string
+    **dict.fromkeys(["pipeline", "project", "inits", "clayreg", "demo", "picker", "api"], WIRING),
     **dict.fromkeys(["cleanup", "deform", "register", "interpolate", "export", "analysis"], STAGE),
     # stiffness: the plasticine material model (4.49-4.59), an array-in kernel that imports only errors;
     # virtual clay and NRICP's local stiffness (Enhancement 2) both build on it, so it is foundation
