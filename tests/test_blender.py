@@ -166,3 +166,120 @@ def test_blender_reads_usd_points_held_per_frame(tmp_path):
     s = np.linspace(1.0, 1.6, k)
     tall = np.array(info["extents"]).max(axis=1)  # the stretched axis, whatever Blender's up is
     np.testing.assert_allclose(tall, 2 * np.repeat(s, hold), rtol=1e-4)  # each frame held `hold` codes
+
+
+ADDON_SCRIPT = r"""
+import json, sys
+import bpy, mathutils
+zip_path, folder, render_path = sys.argv[1:4]
+bpy.ops.wm.read_factory_settings(use_empty=True)
+assert bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default",
+                                                enable_on_install=True) == {"FINISHED"}
+assert bpy.ops.import_scene.estopmotion(filepath=folder) == {"FINISHED"}  # the output folder, as a user picks it
+scene = bpy.context.scene
+o = [o for o in bpy.data.objects if o.type == "MESH"][0]
+me = o.data
+count = {}
+for p in me.polygons:
+    for k in p.edge_keys:
+        count[k] = count.get(k, 0) + 1
+
+
+def pose(frame, subframe=0.0):
+    scene.frame_set(frame, subframe=subframe)
+    ev = o.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    m = ev.to_mesh()
+    co = [list(v.co) for v in m.vertices]
+    ev.to_mesh_clear()
+    return co
+
+
+start, end = scene.frame_start, scene.frame_end
+hold = int(scene["estopmotion_current_hold"])
+frames = int(scene["estopmotion_frames"])
+info = {"fps": scene.render.fps / scene.render.fps_base, "start": start, "end": end, "hold": hold,
+        "frames": frames, "name": o.name, "vertices": len(me.vertices),
+        "open_edges": sum(1 for c in count.values() if c == 1), "smooth": all(p.use_smooth for p in me.polygons),
+        "poses": [pose(start + i * hold) for i in range(frames)],
+        "held": pose(start + 1)}  # on twos: scene frame 1 still shows frame 0
+scene.estopmotion_timing = "ONES"
+info["ones"] = {"end": scene.frame_end, "pose_3": pose(start + 3)}
+scene.estopmotion_timing = "TWOS"
+scene.estopmotion_timing = "SMOOTH"
+info["smooth"] = {"end": scene.frame_end, "between_0_1": pose(start + 1)}
+scene.estopmotion_timing = "TWOS"
+# one frame rendered with Cycles on the CPU (small, few samples): the textured fish at its first key
+cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
+scene.collection.objects.link(cam)
+scene.camera = cam
+scene.frame_set(start + 7 * hold)
+c = sum((o.matrix_world @ mathutils.Vector(b) for b in o.bound_box), mathutils.Vector()) / 8
+cam.location = c + mathutils.Vector((-1.9, -1.3, 0.8)) * max(o.dimensions)
+cam.rotation_euler = (c - cam.location).to_track_quat("-Z", "Y").to_euler()
+sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
+sun.data.energy = 3.0
+sun.rotation_euler = (0.7, 0.2, 0.6)
+scene.collection.objects.link(sun)
+world = bpy.data.worlds.new("world")
+world.color = (0.35, 0.37, 0.4)
+scene.world = world
+scene.render.engine = "CYCLES"
+scene.cycles.device = "CPU"
+scene.cycles.samples = 16
+scene.render.resolution_x, scene.render.resolution_y = 480, 320
+scene.render.filepath = render_path
+bpy.ops.render.render(write_still=True)
+print("JSON" + json.dumps(info))
+"""
+
+
+@pytest.mark.skipif(not BPY_PYTHON, reason="set ESTOPMOTION_BPY_PYTHON to a python with bpy==5.0.1 (opt-in)")
+def test_blender_addon_imports_the_demo_at_its_own_timing(tmp_path):
+    """The add-on zip installed into Blender, File > Import on the demo's output folder: nothing by hand."""
+    from scipy.spatial import cKDTree
+
+    from estopmotion import pipeline
+    from estopmotion.blender import build_addon
+    from estopmotion.demo import demo_project
+    from estopmotion.project import load_project
+
+    out = tmp_path / "demo-out"
+    anim, _ = pipeline.run(demo_project(), out)
+    settings = load_project(demo_project()).export
+    zip_path = build_addon(tmp_path / "addon")
+    render = tmp_path / "blender_import.png"
+    script = tmp_path / "addon_probe.py"
+    script.write_text(ADDON_SCRIPT)
+    env = {**os.environ, "BLENDER_USER_RESOURCES": str(tmp_path / "blender-user")}  # never the user's own config
+    res = subprocess.run([BPY_PYTHON, str(script), str(zip_path), str(out), str(render)], capture_output=True,
+                         text=True, timeout=900, env=env)
+    assert res.returncode == 0, res.stderr[-3000:]
+    info = json.loads(next(x for x in res.stdout.splitlines() if x.startswith("JSON"))[4:])
+    k, hold = len(anim.frames), settings.hold
+    assert info["fps"] == pytest.approx(settings.fps)  # the scene plays at the project's rate
+    assert (info["frames"], info["hold"]) == (k, hold)
+    assert info["start"] == 0 and info["end"] == k * hold - 1  # every frame held `hold` scene frames, all in range
+    assert info["name"] == anim.name and info["smooth"]
+    assert info["vertices"] == anim.template.n_vertices and info["open_edges"] == 0  # UV seams merged back
+
+    # key i shows frame i at scene frame i * hold: glTF's (x, y, z) is Blender's (x, -z, y)
+    def blender(V):
+        return np.stack([V[:, 0], -V[:, 2], V[:, 1]], axis=1)
+
+    got0 = np.array(info["poses"][0])
+    d, order = cKDTree(blender(anim.frames[0])).query(got0)
+    assert d.max() < 1e-6 and len(set(order.tolist())) == len(order)  # one Blender vertex per template vertex
+    for i in range(k):
+        np.testing.assert_allclose(np.array(info["poses"][i]), blender(anim.frames[i])[order], atol=1e-6)
+    np.testing.assert_allclose(np.array(info["held"]), blender(anim.frames[0])[order], atol=1e-6)
+    # on ones: frame i at scene frame i; smooth: half-way between keys the mean of the two frames
+    assert info["ones"]["end"] == k - 1
+    np.testing.assert_allclose(np.array(info["ones"]["pose_3"]), blender(anim.frames[3])[order], atol=1e-6)
+    assert info["smooth"]["end"] == k * hold - 1
+    mid = blender((anim.frames[0] + anim.frames[1]) / 2)[order]
+    np.testing.assert_allclose(np.array(info["smooth"]["between_0_1"]), mid, atol=1e-5)
+    img = np.asarray(Image.open(render).convert("RGB"), dtype=float)
+    assert img.std() > 10  # the textured fish, not an empty frame
+    keep = os.environ.get("ESTOPMOTION_KEEP_RENDER")  # docs/img/blender_import.png is made this way
+    if keep:
+        Image.open(render).save(keep)

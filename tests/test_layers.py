@@ -17,7 +17,7 @@ CLI, WIRING, STAGE, FOUNDATION = 3, 2, 1, 0
 LAYER = {
     "cli": CLI,
     # api: the top-level Python functions (estopmotion.register ...), which __init__ names lazily by string
-    **dict.fromkeys(["pipeline", "project", "inits", "clayreg", "demo", "picker", "api"], WIRING),
+    **dict.fromkeys(["pipeline", "project", "inits", "clayreg", "demo", "picker", "api", "blender"], WIRING),
     **dict.fromkeys(["cleanup", "deform", "register", "interpolate", "export", "analysis"], STAGE),
     # stiffness: the plasticine material model (4.49-4.59), an array-in kernel that imports only errors;
     # virtual clay and NRICP's local stiffness (Enhancement 2) both build on it, so it is foundation
