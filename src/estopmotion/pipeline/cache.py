@@ -52,7 +52,8 @@ def file_digest(path: str | Path) -> str:
 
 
 def source_digest(root: Path | None = None) -> str:
-    """SHA-256 over every ``.py`` file under the package (relative path and bytes) and ``__version__``.
+    """SHA-256 over every ``.py`` and ``.js`` file under the package (relative path and bytes) and
+    ``__version__`` (the ``.js`` files are code too: report.html's viewer and the three.js it embeds).
 
     Computed once per process (per ``root``; default the installed package).
     """
@@ -60,7 +61,7 @@ def source_digest(root: Path | None = None) -> str:
     k = str(root)
     if k not in _SOURCE_DIGEST:
         h = hashlib.sha256(__version__.encode())
-        for f in sorted(root.rglob("*.py")):
+        for f in sorted(p for p in root.rglob("*") if p.suffix in (".py", ".js")):
             if "__pycache__" in f.parts:
                 continue
             h.update(f.relative_to(root).as_posix().encode() + b"\0")

@@ -1,0 +1,76 @@
+"""report.html's 3D viewer in a real headless Chromium, opened from file:// with no network.
+
+Same browser set-up as the picker's tests (tests/tools/browser/install.sh; skipped with its
+reason when chromium or playwright cannot be installed).  The animation is the analytic
+squash-and-stretch of tests/test_export.py, so what the page must draw at frame ``i`` is
+known: GLB vertex ``j`` (split at UV seams) is frame ``i``'s template vertex ``vmap[j]``.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_export import squash_frames, uv_sphere
+from test_picker_browser import browser, chromium_path  # noqa: F401  (the shared browser fixtures)
+
+from estopmotion.animation import Animation, ExportSettings
+from estopmotion.export import report as rep
+from estopmotion.io import split_at_seams
+
+
+def _report(tmp_path, k=5, hold=2):
+    m = uv_sphere()
+    frames = squash_frames(m.V, k)
+    anim = Animation(name="ball <&>", template=m, frames=frames, key_index=np.array([0, k - 1]),
+                     times=np.linspace(0, 1, k), poses=(), stats=[{}] * k, method="linear", timings={}, cached={},
+                     align="none")
+    path = rep.write_report(anim, tmp_path / "report.html", settings=ExportSettings(fps=12, hold=hold,
+                                                                                     formats=("obj",)))
+    return path, m, frames
+
+
+def test_report_viewer_plays_the_glb_offline_and_the_slider_changes_the_mesh(tmp_path, browser):  # noqa: F811
+    path, m, frames = _report(tmp_path)
+    vmap = split_at_seams(m)[3]
+    page = browser.new_page(viewport={"width": 1100, "height": 900})
+    requests: list[str] = []
+    page.on("request", lambda r: requests.append(r.url))
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    try:
+        page.goto(path.as_uri())
+        page.wait_for_function("window.estopmotionViewer !== undefined", timeout=60000)
+        state = page.evaluate("({ready: estopmotionViewer.ready, error: estopmotionViewer.error || null, "
+                              "frames: estopmotionViewer.frames, fps: estopmotionViewer.fps, hold: estopmotionViewer.hold})")
+        assert state["ready"], (state, errors)
+        assert (state["frames"], state["fps"], state["hold"]) == (len(frames), 12, 2)
+        assert all(u.startswith(("file:", "blob:", "data:")) for u in requests), requests  # offline: nothing fetched
+        probe = [0, int(np.argmax(frames[-1][vmap][:, 2])), len(vmap) - 1]
+
+        def drawn():
+            return np.array([page.evaluate(f"estopmotionViewer.vertex({j})") for j in probe])
+
+        canvas = page.locator("#esm-viewer-canvas")
+        np.testing.assert_allclose(drawn(), frames[0][vmap[probe]], atol=1e-5)
+        shot0 = canvas.screenshot()
+        slider = page.locator("#esm-frame")
+        slider.focus()
+        page.keyboard.press("End")  # as a user would: the slider to the last frame
+        assert page.evaluate("estopmotionViewer.frame()") == len(frames) - 1
+        assert page.locator("#esm-frame-label").inner_text() == f"frame {len(frames)} / {len(frames)}"
+        np.testing.assert_allclose(drawn(), frames[-1][vmap[probe]], atol=1e-5)  # the mesh changed, to frame k-1
+        page.keyboard.press("ArrowLeft")
+        np.testing.assert_allclose(drawn(), frames[-2][vmap[probe]], atol=1e-5)
+        page.wait_for_timeout(200)
+        assert canvas.screenshot() != shot0  # and what is drawn changed with it
+        assert not errors, errors
+    finally:
+        page.close()
+
+
+def test_report_viewer_section_is_escaped_and_self_contained(tmp_path):
+    path, _, _ = _report(tmp_path, k=3, hold=1)
+    text = path.read_text()
+    assert "<h2>3D viewer</h2>" in text and 'aria-label="ball &lt;&amp;&gt; in 3D"' in text
+    assert text.index("<h2>Animation</h2>") < text.index("<h2>3D viewer</h2>") < text.index("<h2>Stages</h2>")
+    assert "http://" not in text.split('id="esm-glb"')[0].split("<h2>3D viewer</h2>")[1]
+    assert text.count("<script") == text.count("</script>") == 8  # the GLB, six three.js modules, the viewer
