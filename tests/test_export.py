@@ -432,3 +432,41 @@ def test_a_report_section_is_one_function_plus_one_table_entry(tmp_path, monkeyp
     assert "<h2>Extra</h2><p>2 frames &amp; tet</p>" in html_text
     assert html_text.index("<h2>Registration</h2>") < html_text.index("<h2>Extra</h2>") < \
         html_text.index("<h2>Interpolation</h2>")
+
+
+def test_rasterize_covers_a_triangle_by_its_area_and_keeps_the_nearest():
+    from estopmotion.export.preview import rasterize
+
+    W = 100
+    P2 = np.array([[10.0, 10], [90, 10], [10, 90], [20, 20], [60, 20], [20, 60]])
+    F = np.array([[0, 1, 2], [3, 4, 5]])
+    pix, face, bary = rasterize(P2, np.array([0, 0, 0, 1.0, 1, 1]), F, W)  # the small one is nearer
+    assert abs(len(pix) - 0.5 * 80 * 80) < 80 * 2  # area, give or take the edge pixels
+    assert abs((face == 1).sum() - 0.5 * 40 * 40) < 40 * 2
+    np.testing.assert_allclose(bary.sum(axis=1), 1.0)
+    assert (bary >= -1e-9).all()
+    x, y = pix % W + 0.5, pix // W + 0.5
+    np.testing.assert_allclose(np.einsum("pk,pkj->pj", bary, P2[F[face]]), np.stack([x, y], 1), atol=1e-9)
+    pix2, face2, _ = rasterize(P2, np.array([1.0, 1, 1, 0, 0, 0]), F, W)  # now the big one is nearer
+    assert (face2 == 0).all() and len(pix2) == len(pix)
+
+
+def test_preview_samples_the_texture_per_pixel_not_per_face():
+    """A square whose two triangles both straddle the texture's red | blue edge at u = 1/2."""
+    from estopmotion.export.preview import BACKGROUND, Texture, render
+
+    V = np.array([[-1.0, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]])
+    F = np.array([[0, 1, 2], [0, 2, 3]])
+    UV = (V[:, :2] + 1) / 2
+    img = np.zeros((256, 256, 3), np.float32)  # (bilinear filtering blends one texel at the edges: < 1 px here)
+    img[:, :128] = [1, 0, 0]
+    img[:, 128:] = [0, 0, 1]
+    tex = Texture(UV, F.copy(), img)
+    out = render(V, F, size=64, elev=0, azim=0, bounds=(np.zeros(3), np.sqrt(2)), texture=tex).astype(int)
+    row = out[32]
+    covered = np.abs(row - np.array(BACKGROUND)).sum(1) > 30
+    cols = np.flatnonzero(covered)
+    mid = (cols[0] + cols[-1]) / 2
+    left, right = row[cols[cols < mid - 3]], row[cols[cols > mid + 3]]
+    assert (left[:, 0] > 3 * left[:, 2]).all() and (right[:, 2] > 3 * right[:, 0]).all()
+    # one colour per face could not do this: both triangles are half red, half blue

@@ -1,12 +1,13 @@
 """Previews rendered headless: a PNG contact sheet and a GIF/MP4 playback (or turntable).
 
-Rendering is a painter's algorithm drawn with PIL (no display, no OpenGL): faces are
-projected by a fixed orthographic camera, sorted back to front and filled with two-sided
-Lambert shading, at twice the size and downsampled for antialiasing (matplotlib's Agg
-polygons did the same about 20x slower).  The camera frames the bounding box of ALL frames so
-the character does not jitter between frames.  Large meshes are drawn from a random (seeded)
-subset of the front-facing faces above ``max_faces`` so a preview stays a few tenths of a
-second per frame; the exports themselves are never decimated.
+Rendering is a z-buffer rasteriser in numpy (no display, no OpenGL; :func:`rasterize`): a
+fixed orthographic camera, per pixel the nearest face, its barycentric coordinates, and from
+them the interpolated vertex normal (smooth, two-sided Lambert shading) and the interpolated
+UV, at which the texture is sampled bilinearly -- eyes and fins keep their painted edges --
+at twice the size and downsampled for antialiasing.  (The first renderer, :func:`render_flat`,
+a painter's algorithm with PIL and one colour per face, is kept as the benchmark's baseline:
+bench/previews.py, docs/benchmarks.md.)  The camera frames the bounding box of ALL frames so
+the character does not jitter between frames.
 
 Playback holds each frame ``hold`` video frames at ``fps`` (stop motion "on twos" with
 ``hold=2``), exactly like the GLB animation.
@@ -14,6 +15,7 @@ Playback holds each frame ``hold`` video frames at ``fps`` (stop motion "on twos
 from __future__ import annotations
 
 import io
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +37,158 @@ def view_matrix(elev_deg: float, azim_deg: float) -> np.ndarray:
     return Rx @ Ry
 
 
+@dataclass(frozen=True)
+class Texture:
+    """What per-pixel texturing needs: per-corner UVs and the image as ``(h, w, 3)`` floats in [0, 1]."""
+
+    UV: np.ndarray  # (k, 2), v up (OBJ convention)
+    FUV: np.ndarray  # (m, 3) index into UV per face corner
+    image: np.ndarray  # (h, w, 3) float
+
+    @classmethod
+    def of(cls, mesh) -> "Texture | None":
+        """The mesh's texture, or None without UVs or image."""
+        from ..io import texture_image
+
+        if not mesh.has_uv:
+            return None
+        img = texture_image(mesh)
+        if img is None:
+            return None
+        return cls(mesh.UV, mesh.FUV, np.asarray(img.convert("RGB"), dtype=np.float32) / 255.0)
+
+    def sample(self, uv: np.ndarray) -> np.ndarray:
+        """Bilinear lookup (wrapping, as glTF's REPEAT) at ``(p, 2)`` UVs; ``(p, 3)`` colours."""
+        h, w = self.image.shape[:2]
+        x = (uv[:, 0] % 1.0) * w - 0.5
+        y = (1.0 - uv[:, 1] % 1.0) * h - 0.5  # image rows go down, v goes up
+        x0, y0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
+        fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+        im = self.image
+
+        def px(yy, xx):
+            return im[yy % h, xx % w]
+
+        top = px(y0, x0) * (1 - fx) + px(y0, x0 + 1) * fx
+        bot = px(y0 + 1, x0) * (1 - fx) + px(y0 + 1, x0 + 1) * fx
+        return top * (1 - fy) + bot * fy
+
+
+def rasterize(P2: np.ndarray, depth: np.ndarray, F: np.ndarray, W: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Z-buffer coverage of triangles on a ``W x W`` pixel grid, vectorised over faces.
+
+    ``P2`` ``(n, 2)`` vertex positions in pixels (x right, y down), ``depth`` ``(n,)`` (larger =
+    nearer).  Every pixel centre ``(x + 0.5, y + 0.5)`` inside a triangle's bounding box is a
+    candidate; its barycentric coordinates (edge functions) decide if it is inside (edges are
+    inclusive, so shared edges leave no pinholes) and the nearest candidate per pixel wins.
+    Returns ``(pixel, face, bary)``: flat pixel indices, the face drawn there and its
+    ``(p, 3)`` barycentric weights.
+    """
+    T = P2[F]  # (m, 3, 2)
+    lo = np.clip(np.floor(T.min(axis=1) - 0.5).astype(np.int64) + 1, 0, W)
+    hi = np.clip(np.floor(T.max(axis=1) - 0.5).astype(np.int64) + 1, 0, W)  # exclusive
+    wx, wy = hi[:, 0] - lo[:, 0], hi[:, 1] - lo[:, 1]
+    area = wx * wy
+    keep = np.flatnonzero(area > 0)
+    if len(keep) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3))
+    n = area[keep]
+    face = np.repeat(keep, n)
+    local = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)  # index within the face's box
+    x = lo[face, 0] + local % wx[face]
+    y = lo[face, 1] + local // wx[face]
+    cx, cy = x + 0.5, y + 0.5
+    a, b, c = T[face, 0], T[face, 1], T[face, 2]
+    d = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    ok = np.abs(d) > 1e-12
+    d = np.where(ok, d, 1.0)
+    w1 = ((cx - a[:, 0]) * (c[:, 1] - a[:, 1]) - (cy - a[:, 1]) * (c[:, 0] - a[:, 0])) / d
+    w2 = ((b[:, 0] - a[:, 0]) * (cy - a[:, 1]) - (b[:, 1] - a[:, 1]) * (cx - a[:, 0])) / d
+    w0 = 1.0 - w1 - w2
+    eps = -1e-9
+    inside = ok & (w0 >= eps) & (w1 >= eps) & (w2 >= eps)
+    face, x, y = face[inside], x[inside], y[inside]
+    bary = np.stack([w0[inside], w1[inside], w2[inside]], axis=1)
+    z = np.einsum("pk,pk->p", bary, depth[F[face]])
+    pix = y * W + x
+    # one sort on pixel + (0..0.5 by depth, nearest first): per pixel the winner comes first
+    zr = (z.max() - z) / max(float(np.ptp(z)), 1e-300) * 0.5 if len(z) else z
+    order = np.argsort(pix + zr, kind="stable")
+    ps = pix[order]
+    first = np.ones(len(ps), dtype=bool)
+    first[1:] = ps[1:] != ps[:-1]
+    win = order[first]
+    return ps[first], face[win], bary[win]
+
+
+def _closed(F: np.ndarray) -> bool:
+    """Every edge shared by exactly two faces (then back faces are never visible)."""
+    e = np.sort(F[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    _, counts = np.unique(e[:, 0] * (int(F.max()) + 1) + e[:, 1], return_counts=True)
+    return bool((counts == 2).all())
+
+
 def render(
+    V: np.ndarray,
+    F: np.ndarray,
+    *,
+    size: int = 320,
+    elev: float = 55.0,
+    azim: float = 25.0,
+    bounds: tuple[np.ndarray, float] | None = None,
+    color: np.ndarray = CLAY,
+    face_colors: np.ndarray | None = None,
+    texture: "Texture | None" = None,
+    smooth: bool = True,
+) -> np.ndarray:
+    """Render one mesh to an ``(size, size, 3) uint8`` image (per-pixel z-buffer, :func:`rasterize`).
+
+    ``bounds = (centre, radius)`` fixes the camera (shared by all frames of an animation);
+    ``texture`` (:class:`Texture`) colours every pixel from the texture at its interpolated
+    UV; else ``face_colors`` ``(m, 3)`` in [0, 1], else the plain clay ``color``.  ``smooth``
+    shades with interpolated vertex normals (else per face).
+    """
+    from PIL import Image
+
+    from ..geometry import vertex_normals
+
+    R = view_matrix(elev, azim)
+    if bounds is None:
+        lo, hi = V.min(0), V.max(0)
+        bounds = ((lo + hi) / 2, float(np.linalg.norm(hi - lo)) / 2)
+    centre, radius = bounds
+    ss = 2
+    W = size * ss
+    half = radius * 0.9
+    P = (V - centre) @ R.T  # camera coordinates: x right, y up, z toward the viewer
+    P2 = np.stack([(P[:, 0] + half) / (2 * half) * W, (half - P[:, 1]) / (2 * half) * W], axis=1)
+    FN = face_normals(V, F) @ R.T
+    # a closed surface hides its back faces: not rasterising them halves the work
+    drawn = np.flatnonzero(FN[:, 2] > 0) if _closed(F) else np.arange(len(F))
+    pix, face, bary = rasterize(P2, P[:, 2], F[drawn], W)
+    face = drawn[face]
+    if smooth:
+        N = np.einsum("pk,pkj->pj", bary, (vertex_normals(V, F) @ R.T)[F[face]])
+        N /= np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-12)
+    else:
+        N = FN[face]
+    light = np.array([0.35, 0.55, 0.75])
+    light /= np.linalg.norm(light)
+    shade = 0.25 + 0.75 * np.abs(N @ light)
+    if texture is not None:
+        uv = np.einsum("pk,pkj->pj", bary, texture.UV[texture.FUV[face]])
+        base = texture.sample(uv)
+    elif face_colors is not None:
+        base = np.asarray(face_colors)[face]
+    else:
+        base = np.broadcast_to(np.asarray(color, dtype=np.float64), (len(face), 3))
+    img = np.empty((W * W, 3), dtype=np.uint8)
+    img[:] = BACKGROUND
+    img[pix] = (np.clip(base * shade[:, None], 0, 1) * 255 + 0.5).astype(np.uint8)
+    return np.asarray(Image.fromarray(img.reshape(W, W, 3)).resize((size, size), Image.Resampling.LANCZOS))
+
+
+def render_flat(
     V: np.ndarray,
     F: np.ndarray,
     *,
@@ -48,7 +201,10 @@ def render(
     max_faces: int = 40000,
     seed: int = 0,
 ) -> np.ndarray:
-    """Render one mesh to an ``(size, size, 3) uint8`` image.
+    """The first renderer (benchmark baseline): painter's algorithm with PIL, one colour per face.
+
+    Faces sorted back to front and filled with flat two-sided Lambert shading; above
+    ``max_faces`` a seeded random subset of the front-facing faces is drawn.
 
     ``bounds = (centre, radius)`` fixes the camera (shared by all frames of an animation);
     ``face_colors`` ``(m, 3)`` in [0, 1] (e.g. from :func:`texture_face_colors`) replaces the
@@ -125,6 +281,7 @@ def render_frames(
     elev: float = 55.0,
     azim: float = 25.0,
     face_colors: np.ndarray | None = None,
+    texture: Texture | None = None,
 ) -> list[np.ndarray]:
     """One image per frame with a shared camera; ``turntable`` turns it once over the animation."""
     bounds = frame_bounds(frames)
@@ -132,7 +289,8 @@ def render_frames(
     out = []
     for i in range(k):
         a = azim + (360.0 * i / k if turntable else 0.0)
-        out.append(render(frames[i], F, size=size, elev=elev, azim=a, bounds=bounds, face_colors=face_colors))
+        out.append(render(frames[i], F, size=size, elev=elev, azim=a, bounds=bounds, face_colors=face_colors,
+                          texture=texture))
     return out
 
 
@@ -227,17 +385,19 @@ def write_previews(
     size: int = 320,
     mp4: bool = True,
     face_colors: np.ndarray | None = None,
+    texture: Texture | None = None,
 ) -> dict[str, Path]:
     """Write ``contact_sheet.png``, ``playback.gif`` and ``playback.mp4`` into ``out_dir``."""
     out = Path(out_dir)
     frames = np.asarray(frames, dtype=np.float64)
-    imgs = render_frames(F, frames, size=size, face_colors=face_colors)
+    imgs = render_frames(F, frames, size=size, face_colors=face_colors, texture=texture)
     sheet = contact_sheet(imgs, key_index, labels)
     paths: dict[str, Path] = {}
     with atomic_path(out / "contact_sheet.png") as tmp:
         tmp.write_bytes(_png_bytes(sheet))
     paths["contact_sheet"] = out / "contact_sheet.png"
-    play = render_frames(F, frames, size=size, turntable=True, face_colors=face_colors) if turntable else imgs
+    play = render_frames(F, frames, size=size, turntable=True, face_colors=face_colors,
+                         texture=texture) if turntable else imgs
     paths["playback_gif"] = write_gif(play, out / "playback.gif", fps=fps, hold=hold)
     if mp4:
         p = write_mp4(play, out / "playback.mp4", fps=fps, hold=hold)
@@ -259,5 +419,5 @@ def write(animation: Animation, out_dir: str | Path, settings: ExportSettings) -
     """Export step ``preview``: contact sheet, playback GIF and (with ffmpeg) MP4."""
     pv = write_previews(animation.template.F, animation.frames, animation.key_index, out_dir, fps=settings.fps,
                         hold=settings.hold, turntable=settings.turntable, labels=animation.frame_names(),
-                        face_colors=texture_face_colors(animation.template))
+                        texture=Texture.of(animation.template))
     return list(pv.values())
