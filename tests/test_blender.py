@@ -208,6 +208,25 @@ scene.estopmotion_timing = "TWOS"
 scene.estopmotion_timing = "SMOOTH"
 info["smooth"] = {"end": scene.frame_end, "between_0_1": pose(start + 1)}
 scene.estopmotion_timing = "TWOS"
+# the USD through the add-on, in a fresh file: the fps Blender's USD importer ignores
+usd = {}
+if len(sys.argv) > 4:
+    bpy.ops.wm.read_homefile(use_empty=True)
+    assert bpy.ops.import_scene.estopmotion(filepath=sys.argv[4]) == {"FINISHED"}
+    s2 = bpy.context.scene
+    u = [x for x in bpy.data.objects if x.type == "MESH"][0]
+    usd = {"fps": s2.render.fps / s2.render.fps_base, "start": s2.frame_start, "end": s2.frame_end, "name": u.name,
+           "modifiers": [m.type for m in u.modifiers]}
+    s2.frame_set(3)
+    ev = u.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    m3 = ev.to_mesh()
+    usd["pose_3"] = [list(v.co) for v in m3.vertices]
+    ev.to_mesh_clear()
+    bpy.ops.wm.read_homefile(use_empty=True)
+    assert bpy.ops.import_scene.estopmotion(filepath=folder) == {"FINISHED"}
+    scene = bpy.context.scene
+    o = [x for x in bpy.data.objects if x.type == "MESH"][0]
+info["usd"] = usd
 # one frame rendered with Cycles on the CPU (small, few samples): the textured fish at its first key
 cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
 scene.collection.objects.link(cam)
@@ -251,7 +270,8 @@ def test_blender_addon_imports_the_demo_at_its_own_timing(tmp_path):
     script = tmp_path / "addon_probe.py"
     script.write_text(ADDON_SCRIPT)
     env = {**os.environ, "BLENDER_USER_RESOURCES": str(tmp_path / "blender-user")}  # never the user's own config
-    res = subprocess.run([BPY_PYTHON, str(script), str(zip_path), str(out), str(render)], capture_output=True,
+    res = subprocess.run([BPY_PYTHON, str(script), str(zip_path), str(out), str(render),
+                          str(out / f"{anim.safe_name}.usd")], capture_output=True,
                          text=True, timeout=900, env=env)
     assert res.returncode == 0, res.stderr[-3000:]
     info = json.loads(next(x for x in res.stdout.splitlines() if x.startswith("JSON"))[4:])
@@ -278,6 +298,13 @@ def test_blender_addon_imports_the_demo_at_its_own_timing(tmp_path):
     assert info["smooth"]["end"] == k * hold - 1
     mid = blender((anim.frames[0] + anim.frames[1]) / 2)[order]
     np.testing.assert_allclose(np.array(info["smooth"]["between_0_1"]), mid, atol=1e-5)
+    # the USD through the add-on: the project's fps (which Blender's own USD import leaves at 24),
+    # one time code per scene frame, frame c showing frame c // hold (the template's own vertex order)
+    usd = info["usd"]
+    assert usd["fps"] == pytest.approx(settings.fps) and (usd["start"], usd["end"]) == (0, k * hold - 1)
+    assert usd["name"] == anim.name and "MESH_SEQUENCE_CACHE" in usd["modifiers"]
+    # (local coordinates: the USD's own; the importer turns Y-up to Z-up by the object's rotation)
+    np.testing.assert_allclose(np.array(usd["pose_3"]), anim.frames[3 // hold], atol=1e-5)
     img = np.asarray(Image.open(render).convert("RGB"), dtype=float)
     assert img.std() > 10  # the textured fish, not an empty frame
     keep = os.environ.get("ESTOPMOTION_KEEP_RENDER")  # docs/img/blender_import.png is made this way

@@ -341,6 +341,7 @@ def test_usd_plays_at_the_project_rate_with_normals_and_extent(tmp_path):
     r = read_usd_summary(tmp_path / "c.usd")
     assert r["fps"] == fps and r["frames_per_second"] == fps  # timeCodesPerSecond and framesPerSecond
     assert r["time_range"] == (0, k * hold - 1)
+    assert r["custom_layer_data"]["estopmotion"]["fps"] == fps and r["custom_layer_data"]["estopmotion"]["hold"] == hold
     assert r["normals_interpolation"] == "vertex" and len(r["normals"]) == k * hold
     s = np.linspace(1.0, 1.6, k)
     for c in range(k * hold):

@@ -90,6 +90,7 @@ def write_usd(
         safe = "_" + safe
     root = UsdGeom.Xform.Define(stage, f"/{safe}")
     stage.SetDefaultPrim(root.GetPrim())
+    _author_timing(stage, root.GetPrim(), fps, hold, k, name)
     mesh = UsdGeom.Mesh.Define(stage, f"/{safe}/mesh")
     mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(template.n_faces, 3, dtype=np.int32)))
     mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(template.F.astype(np.int32).ravel()))
@@ -132,6 +133,21 @@ def write_usd(
             raise OptionError("USD export failed", str(path))
     return UsdSummary(path=path, frames=k, time_codes=n_codes, fps=float(fps), hold=int(hold), textured=textured,
                       texture=path.parent / tex_name if tex_name else None)
+
+
+def _author_timing(stage, prim, fps: float, hold: int, k: int, name: str) -> None:
+    """The playback timing where readers look: the layer's ``customLayerData`` and, on the root
+    prim, ``userProperties:estopmotion_*`` attributes (Blender's USD importer turns
+    ``userProperties:`` into custom properties of the object: the add-on reads the fps there,
+    since Blender ignores the stage's ``framesPerSecond``)."""
+    from pxr import Sdf
+
+    timing = {"fps": float(fps), "hold": int(hold), "frames": int(k), "frame_start": 0, "frame_end": int(k * hold - 1)}
+    stage.GetRootLayer().customLayerData = {"estopmotion": {**timing, "character": name}}
+    for key, value in timing.items():
+        kind = Sdf.ValueTypeNames.Double if isinstance(value, float) else Sdf.ValueTypeNames.Int
+        prim.CreateAttribute(f"userProperties:estopmotion_{key}", kind, custom=True).Set(value)
+    prim.CreateAttribute("userProperties:estopmotion_character", Sdf.ValueTypeNames.String, custom=True).Set(name)
 
 
 def _author_samples(mesh, template: Mesh, frames: np.ndarray, hold: int) -> None:
@@ -208,6 +224,7 @@ def read_usd_summary(path: str | Path) -> dict:
     samples = [np.array(pts.Get(Usd.TimeCode(t)), dtype=np.float64) for t in times]
     nrm, ext = mesh.GetNormalsAttr(), mesh.GetExtentAttr()
     return {
+        "custom_layer_data": dict(stage.GetRootLayer().customLayerData),
         "frames_per_second": stage.GetFramesPerSecond(),
         "time_range": (stage.GetStartTimeCode(), stage.GetEndTimeCode()),
         "normals": [np.array(nrm.Get(Usd.TimeCode(t)), dtype=np.float64) for t in times] if nrm.HasValue() else [],

@@ -1,7 +1,7 @@
 """E-StopMotion animation importer for Blender 4.2+ (an extension; built by ``estopmotion blender-addon``).
 
-File > Import > E-StopMotion animation (.glb) reads a GLB written by E-StopMotion, or its
-output folder (the ``<name>.glb`` beside ``manifest.json``), and leaves nothing to do by hand:
+File > Import > E-StopMotion animation reads a GLB written by E-StopMotion, or its output
+folder (the ``<name>.glb`` beside ``manifest.json``), and leaves nothing to do by hand:
 
 * the scene plays at the file's fps (``scenes[0].extras.fps``, set *before* the glTF importer
   runs, so key times in seconds land on whole scene frames), frame ``i`` of the animation on
@@ -11,6 +11,11 @@ output folder (the ``<name>.glb`` beside ``manifest.json``), and leaves nothing 
 * the 3D view's sidebar (N) > E-StopMotion switches the timing: on ones, on twos (each
   frame held one or two scene frames, constant) or smooth (cross-fades between frames),
   retiming the shape-key action in place.
+
+A ``.usd`` file goes through Blender's USD importer (a Mesh Sequence Cache: one time code
+per scene frame, its frame range set by the importer); Blender ignores the stage's
+``framesPerSecond``, so the fps comes from the ``userProperties:estopmotion_fps`` the
+exporter authors on the root prim (a custom property of the object after import).
 
 Pure Blender Python (``bpy``): it does not import the estopmotion package.
 """
@@ -126,14 +131,42 @@ def retime(obj, scene, timing: str) -> None:
     scene.frame_end = max(start, int(last) - 1)  # the closing key repeats the last frame
 
 
+USD_SUFFIXES = (".usd", ".usda", ".usdc")
+
+
+def set_fps(scene, fps: float) -> None:
+    """Scene frame rate ``fps`` (Blender: an integer ``fps`` over ``fps_base``)."""
+    scene.render.fps = max(1, round(fps))
+    scene.render.fps_base = scene.render.fps / fps
+
+
+def import_usd(context, path: str) -> "bpy.types.Object":
+    """Import an E-StopMotion USD: Blender's importer, then the fps it ignores and the object's name."""
+    scene = context.scene
+    before = set(bpy.data.objects)
+    bpy.ops.wm.usd_import(filepath=path, set_frame_range=True)
+    meshes = [o for o in bpy.data.objects if o not in before and o.type == "MESH"]
+    if not meshes:
+        raise ValueError(f"{path} holds no mesh")
+    obj = meshes[0]
+    if "estopmotion_fps" in obj:
+        set_fps(scene, float(obj["estopmotion_fps"]))
+        scene.frame_start = int(obj.get("estopmotion_frame_start", scene.frame_start))
+        scene.frame_end = int(obj.get("estopmotion_frame_end", scene.frame_end))
+    name = str(obj.get("estopmotion_character") or os.path.splitext(os.path.basename(path))[0])
+    obj.name = obj.data.name = name
+    scene.frame_set(scene.frame_start)
+    return obj
+
+
 def import_animation(context, path: str) -> "bpy.types.Object":
-    """Import an E-StopMotion GLB (or output folder) into the current scene; see the module docstring."""
+    """Import an E-StopMotion GLB, USD or output folder into the current scene (module docstring)."""
+    if os.path.isfile(path) and path.lower().endswith(USD_SUFFIXES):
+        return import_usd(context, path)
     glb = find_glb(path)
     extras = glb_extras(glb)
     scene = context.scene
-    fps = float(extras.get("fps", scene.render.fps / scene.render.fps_base))
-    scene.render.fps = max(1, round(fps))
-    scene.render.fps_base = scene.render.fps / fps
+    set_fps(scene, float(extras.get("fps", scene.render.fps / scene.render.fps_base)))
     before = set(bpy.data.objects)
     bpy.ops.import_scene.gltf(filepath=glb, merge_vertices=True, import_shading="SMOOTH")
     meshes = [o for o in bpy.data.objects if o not in before and o.type == "MESH"]
@@ -169,7 +202,7 @@ class IMPORT_SCENE_OT_estopmotion(bpy.types.Operator, ImportHelper):
     bl_label = "Import E-StopMotion animation"
     bl_options = {"REGISTER", "UNDO"}
     filename_ext = ".glb"
-    filter_glob: StringProperty(default="*.glb", options={"HIDDEN"})
+    filter_glob: StringProperty(default="*.glb;*.usd;*.usda;*.usdc", options={"HIDDEN"})
 
     def execute(self, context):
         try:
@@ -204,7 +237,7 @@ class VIEW3D_PT_estopmotion(bpy.types.Panel):
 
 
 def menu_import(self, context):
-    self.layout.operator(IMPORT_SCENE_OT_estopmotion.bl_idname, text="E-StopMotion animation (.glb)")
+    self.layout.operator(IMPORT_SCENE_OT_estopmotion.bl_idname, text="E-StopMotion animation (.glb, .usd)")
 
 
 CLASSES = (IMPORT_SCENE_OT_estopmotion, VIEW3D_PT_estopmotion)
