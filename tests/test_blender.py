@@ -310,3 +310,27 @@ def test_blender_addon_imports_the_demo_at_its_own_timing(tmp_path):
     keep = os.environ.get("ESTOPMOTION_KEEP_RENDER")  # docs/img/blender_import.png is made this way
     if keep:
         Image.open(render).save(keep)
+
+
+@pytest.mark.skipif(not BPY_PYTHON, reason="set ESTOPMOTION_BPY_PYTHON to a python with bpy==5.0.1 (opt-in)")
+def test_blend_export_saves_the_scene_the_addon_sets_up(tmp_path):
+    from estopmotion import pipeline
+    from estopmotion.blender import write_blend
+    from estopmotion.demo import demo_project
+
+    out = tmp_path / "demo-out"
+    anim, _ = pipeline.run(demo_project(), out)
+    blend = write_blend(out / f"{anim.safe_name}.glb", tmp_path / "blub.blend", python=BPY_PYTHON)
+    probe = tmp_path / "open.py"
+    probe.write_text("import bpy, json, sys\nbpy.ops.wm.open_mainfile(filepath=sys.argv[-1])\ns = bpy.context.scene\n"
+                     "o = [x for x in bpy.data.objects if x.type == 'MESH'][0]\n"
+                     "print('JSON' + json.dumps({'fps': s.render.fps / s.render.fps_base, 'end': s.frame_end, "
+                     "'name': o.name, 'keys': len(o.data.shape_keys.key_blocks)}))\n")
+    r = subprocess.run([BPY_PYTHON, str(probe), str(blend)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    info = json.loads(next(x for x in r.stdout.splitlines() if x.startswith("JSON"))[4:])
+    from estopmotion.project import load_project
+
+    ex = load_project(demo_project()).export
+    assert info == {"fps": ex.fps, "end": len(anim.frames) * ex.hold - 1, "name": anim.name,
+                    "keys": len(anim.frames) + 1}  # the basis and one shape key per frame

@@ -40,3 +40,16 @@ def test_cli_builds_the_zip_and_rejects_a_file_as_out(tmp_path):
     assert r.returncode == 2 and r.stderr.startswith("error: ") and r.stderr.count("\n") == 1, r.stderr
     assert "file" in r.stderr and "Traceback" not in r.stderr
     assert (tmp_path / "file").read_text() == "x"
+
+
+def test_blend_without_a_bpy_python_is_one_error_line_and_writes_nothing(tmp_path):
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k != "ESTOPMOTION_BPY_PYTHON"}
+    (tmp_path / "out").mkdir()
+    for extra, words in (([], "ESTOPMOTION_BPY_PYTHON"), (["--bpy", str(tmp_path / "no-python")], "not an executable")):
+        r = subprocess.run([sys.executable, "-m", "estopmotion.cli", "blend", str(tmp_path / "out"), "--out",
+                            str(tmp_path / "x.blend"), *extra], capture_output=True, text=True, env=env)
+        assert r.returncode == 2 and r.stderr.startswith("error: ") and r.stderr.count("\n") == 1, r.stderr
+        assert words in r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]

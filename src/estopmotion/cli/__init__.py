@@ -29,6 +29,7 @@ COMMANDS: dict[str, str] = {
     "interpolate": "estopmotion.cli.interpolate:interpolate",
     "pick": "estopmotion.cli.pick:pick",
     "blender-addon": "estopmotion.cli.blender:blender_addon",
+    "blend": "estopmotion.cli.blender:blend",
 }
 
 

@@ -28,3 +28,31 @@ def blender_addon(out: Path, quiet: bool) -> int:
     if not quiet:
         click.echo(f"{path}: install with Blender > Edit > Preferences > Get Extensions > Install from Disk")
     return 0
+
+
+@click.command("blend")
+@click.argument("animation", type=click.Path(exists=True, path_type=Path))
+@click.option("--out", "out", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="The .blend file to write.")
+@click.option("--bpy", "bpy", type=str, default=None,
+              help="Python with bpy (Blender as a module, in its own venv); default $ESTOPMOTION_BPY_PYTHON.")
+@quiet_option
+def blend(animation: Path, out: Path, bpy: str | None, quiet: bool) -> int:
+    """Save ANIMATION (an output folder, its GLB or USD) as a .blend, imported by the add-on.
+
+    The scene is set up as File > Import > E-StopMotion animation leaves it: the project's fps
+    and frame range, seams merged, smooth shading, the object named after the character.
+    Needs Blender as a Python module (bpy==5.0.1, which needs numpy<2: install it in its own
+    venv and give that venv's python with --bpy or ESTOPMOTION_BPY_PYTHON).
+    """
+    from ..blender import bpy_python, write_blend
+    from ..errors import OptionError
+
+    if out.suffix.lower() != ".blend":
+        raise OptionError("the output must be a .blend file", str(out))
+    check_outputs([out], [animation])
+    exe = bpy_python(bpy)  # before any work: a missing interpreter is one error line
+    path = write_blend(animation, out, python=exe)
+    if not quiet:
+        click.echo(f"{path}: open it in Blender 4.2+")
+    return 0
