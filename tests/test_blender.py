@@ -334,3 +334,44 @@ def test_blend_export_saves_the_scene_the_addon_sets_up(tmp_path):
     ex = load_project(demo_project()).export
     assert info == {"fps": ex.fps, "end": len(anim.frames) * ex.hold - 1, "name": anim.name,
                     "keys": len(anim.frames) + 1}  # the basis and one shape key per frame
+
+
+RECONSTRUCT_SCRIPT = r"""
+import json, sys
+import bpy
+zip_path, toml, out, command = sys.argv[-4:]
+bpy.ops.wm.read_factory_settings(use_empty=True)
+assert bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default",
+                                                enable_on_install=True) == {"FINISHED"}
+r = bpy.ops.estopmotion.reconstruct(filepath=toml, out_dir=out, command=command)
+s = bpy.context.scene
+o = [x for x in bpy.data.objects if x.type == "MESH"]
+print("JSON" + json.dumps({"result": sorted(r), "objects": [x.name for x in o],
+                           "fps": s.render.fps / s.render.fps_base, "end": s.frame_end}))
+"""
+
+
+@pytest.mark.skipif(not BPY_PYTHON, reason="set ESTOPMOTION_BPY_PYTHON to a python with bpy==5.0.1 (opt-in)")
+def test_addon_reconstructs_a_character_toml_and_imports_it(tmp_path):
+    """The sidebar's Reconstruct: the project's own CLI (this interpreter) run from Blender, then imported."""
+    import shlex
+    import sys
+
+    from estopmotion.blender import build_addon
+    from estopmotion.demo import demo_project
+    from estopmotion.project import load_project
+
+    script = tmp_path / "rec.py"
+    script.write_text(RECONSTRUCT_SCRIPT)
+    out = tmp_path / "out"
+    command = f"{shlex.quote(sys.executable)} -m estopmotion.cli"
+    env = {**os.environ, "BLENDER_USER_RESOURCES": str(tmp_path / "blender-user"),
+           "PYTHONPATH": os.pathsep.join(p for p in sys.path if p.endswith("src"))}
+    res = subprocess.run([BPY_PYTHON, str(script), str(build_addon(tmp_path)), str(demo_project()), str(out), command],
+                         capture_output=True, text=True, timeout=900, env=env)
+    assert res.returncode == 0, res.stderr[-3000:]
+    info = json.loads(next(x for x in res.stdout.splitlines() if x.startswith("JSON"))[4:])
+    proj = load_project(demo_project())
+    frames = len(proj.poses) + (len(proj.poses) - 1) * proj.interpolate.frames  # keys + in-betweens
+    assert info["result"] == ["FINISHED"] and info["objects"] == [proj.name] and info["fps"] == proj.export.fps
+    assert (out / f"{proj.name}.glb").is_file() and info["end"] == frames * proj.export.hold - 1

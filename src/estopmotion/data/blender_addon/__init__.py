@@ -12,6 +12,10 @@ folder (the ``<name>.glb`` beside ``manifest.json``), and leaves nothing to do b
   frame held one or two scene frames, constant) or smooth (cross-fades between frames),
   retiming the shape-key action in place.
 
+The sidebar's *Reconstruct...* runs ``estopmotion reconstruct`` on a ``character.toml``
+(the command is set in the add-on's preferences; Blender waits while it runs) and imports
+its output folder.
+
 A ``.usd`` file goes through Blender's USD importer (a Mesh Sequence Cache: one time code
 per scene frame, its frame range set by the importer); Blender ignores the stage's
 ``framesPerSecond``, so the fps comes from the ``userProperties:estopmotion_fps`` the
@@ -23,7 +27,9 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import struct
+import subprocess
 
 import bpy
 from bpy.props import EnumProperty, StringProperty
@@ -215,6 +221,57 @@ class IMPORT_SCENE_OT_estopmotion(bpy.types.Operator, ImportHelper):
         return {"FINISHED"}
 
 
+def reconstruct(command: str, project: str, out: str) -> None:
+    """Run ``<command> reconstruct PROJECT --out OUT -q``; ValueError with its error line on failure."""
+    args = shlex.split(command) + ["reconstruct", project, "--out", out, "-q"]
+    try:
+        r = subprocess.run(args, capture_output=True, text=True)
+    except OSError as exc:
+        raise ValueError(f"cannot run {args[0]!r} ({exc.strerror or exc}): set the estopmotion command in the "
+                         "add-on's preferences") from None
+    if r.returncode != 0:
+        lines = (r.stderr.strip() or r.stdout.strip() or f"exit code {r.returncode}").splitlines()
+        raise ValueError(lines[-1])
+
+
+class ESTOPMOTION_OT_reconstruct(bpy.types.Operator, ImportHelper):
+    """Run 'estopmotion reconstruct' on a character.toml, then import the result"""
+
+    bl_idname = "estopmotion.reconstruct"
+    bl_label = "Reconstruct and import"
+    bl_options = {"REGISTER", "UNDO"}
+    filename_ext = ".toml"
+    filter_glob: StringProperty(default="*.toml", options={"HIDDEN"})
+    out_dir: StringProperty(name="Output folder", description="Default: 'out' next to the character.toml",
+                            subtype="DIR_PATH", default="")
+    command: StringProperty(name="estopmotion command", description="Default: the add-on's preferences",
+                            default="")
+
+    def execute(self, context):
+        prefs = context.preferences.addons[__package__].preferences if __package__ in context.preferences.addons \
+            else None
+        command = self.command or (prefs.command if prefs else "estopmotion")
+        out = self.out_dir or os.path.join(os.path.dirname(self.filepath), "out")
+        try:
+            reconstruct(command, self.filepath, out)
+            obj = import_animation(context, out)
+        except (OSError, ValueError) as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"{obj.name}: reconstructed into {out}")
+        return {"FINISHED"}
+
+
+class EStopMotionPreferences(bpy.types.AddonPreferences):
+    bl_idname = __package__
+
+    command: StringProperty(name="estopmotion command", default="estopmotion",
+                            description="How to run E-StopMotion, e.g. /path/to/.venv/bin/estopmotion")
+
+    def draw(self, context):
+        self.layout.prop(self, "command")
+
+
 def _timing_changed(scene, context):
     obj = bpy.data.objects.get(scene.get("estopmotion_object", ""))
     if obj is not None:
@@ -231,6 +288,7 @@ class VIEW3D_PT_estopmotion(bpy.types.Panel):
         scene = context.scene
         col = self.layout.column()
         col.operator(IMPORT_SCENE_OT_estopmotion.bl_idname, text="Import animation...")
+        col.operator(ESTOPMOTION_OT_reconstruct.bl_idname, text="Reconstruct character.toml...")
         if "estopmotion_object" in scene:
             col.label(text=f"{scene['estopmotion_object']}: {scene.get('estopmotion_frames', '?')} frames")
             col.prop(scene, "estopmotion_timing", expand=True)
@@ -240,7 +298,7 @@ def menu_import(self, context):
     self.layout.operator(IMPORT_SCENE_OT_estopmotion.bl_idname, text="E-StopMotion animation (.glb, .usd)")
 
 
-CLASSES = (IMPORT_SCENE_OT_estopmotion, VIEW3D_PT_estopmotion)
+CLASSES = (IMPORT_SCENE_OT_estopmotion, ESTOPMOTION_OT_reconstruct, EStopMotionPreferences, VIEW3D_PT_estopmotion)
 
 
 def register():
