@@ -18,9 +18,16 @@ functions directly (``from conftest import icosphere``; pytest puts ``tests/`` o
 
 ``shared_data`` is ``<repo>/../shared/data``; tests that use it are skipped when the folder
 is absent.  ``thesis_scans`` is its ``thesis-scans`` subfolder.
+
+``chromium_path`` and ``browser`` (session): Debian's chromium driven by playwright, installed
+by ``tests/tools/browser/install.sh`` when missing, or every test using them skipped with the
+reason (the picker's and report.html's browser tests share one browser).
 """
 from __future__ import annotations
 
+import shutil
+import subprocess
+import sys
 import types
 from pathlib import Path
 
@@ -163,3 +170,38 @@ def write_text(tmp_path):
         return p
 
     return _write
+
+
+BROWSER_INSTALL = REPO / "tests" / "tools" / "browser" / "install.sh"
+
+
+@pytest.fixture(scope="session")
+def chromium_path() -> str:
+    if shutil.which("bash") is None:
+        pytest.skip("browser tests: no bash to run tests/tools/browser/install.sh")
+    try:
+        r = subprocess.run(["bash", str(BROWSER_INSTALL), sys.executable], capture_output=True, text=True, timeout=1200)
+    except subprocess.TimeoutExpired:
+        pytest.skip("browser tests: installing chromium/playwright took more than 20 minutes")
+    if r.returncode != 0:
+        reason = (r.stderr.strip().splitlines() or [f"install.sh exited {r.returncode}"])[-1]
+        pytest.skip(reason)
+    return r.stdout.strip().splitlines()[-1]
+
+
+@pytest.fixture(scope="session")
+def browser(chromium_path):
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError as exc:
+        pytest.skip(f"browser tests: playwright cannot be imported ({exc})")
+    pw = sync_playwright().start()
+    try:
+        b = pw.chromium.launch(executable_path=chromium_path,
+                               args=["--use-angle=swiftshader", "--enable-unsafe-swiftshader"])
+    except Exception as exc:  # noqa: BLE001 - any launch failure means: cannot test here
+        pw.stop()
+        pytest.skip(f"browser tests: chromium does not start here ({str(exc).splitlines()[0]})")
+    yield b
+    b.close()
+    pw.stop()

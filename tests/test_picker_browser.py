@@ -12,8 +12,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import subprocess
-import sys
 import threading
 from pathlib import Path
 
@@ -26,43 +24,13 @@ from estopmotion.picker import PickerSession, serve, url_of
 
 REPO = Path(__file__).resolve().parents[1]
 DEMO = REPO / "src" / "estopmotion" / "data" / "demo"
-INSTALL = REPO / "tests" / "tools" / "browser" / "install.sh"
 LANDMARKS = DEMO / "template_to_pose_0.landmarks.json"
 VIEWPORT = {"width": 1400, "height": 700}
 GRAB_PX = 14  # the page grabs a marker within 12 px: keep new clicks farther than that
 ROUND_TRIP_MS = 50.0
 
 
-@pytest.fixture(scope="session")
-def chromium_path() -> str:
-    if shutil.which("bash") is None:
-        pytest.skip("browser tests: no bash to run tests/tools/browser/install.sh")
-    try:
-        r = subprocess.run(["bash", str(INSTALL), sys.executable], capture_output=True, text=True, timeout=1200)
-    except subprocess.TimeoutExpired:
-        pytest.skip("browser tests: installing chromium/playwright took more than 20 minutes")
-    if r.returncode != 0:
-        reason = (r.stderr.strip().splitlines() or [f"install.sh exited {r.returncode}"])[-1]
-        pytest.skip(reason)
-    return r.stdout.strip().splitlines()[-1]
-
-
-@pytest.fixture(scope="session")
-def browser(chromium_path):
-    try:
-        from playwright.sync_api import sync_playwright
-    except ImportError as exc:
-        pytest.skip(f"browser tests: playwright cannot be imported ({exc})")
-    pw = sync_playwright().start()
-    try:
-        b = pw.chromium.launch(executable_path=chromium_path,
-                               args=["--use-angle=swiftshader", "--enable-unsafe-swiftshader"])
-    except Exception as exc:  # noqa: BLE001 - any launch failure means: cannot test here
-        pw.stop()
-        pytest.skip(f"browser tests: chromium does not start here ({str(exc).splitlines()[0]})")
-    yield b
-    b.close()
-    pw.stop()
+# chromium_path and browser: tests/conftest.py (shared with the report viewer's browser test)
 
 
 @pytest.fixture(scope="module")

@@ -1,7 +1,8 @@
 """report.html's 3D viewer in a real headless Chromium, opened from file:// with no network.
 
-Same browser set-up as the picker's tests (tests/tools/browser/install.sh; skipped with its
-reason when chromium or playwright cannot be installed).  The animation is the analytic
+The picker's browser (the ``browser`` fixture of tests/conftest.py, installed by
+tests/tools/browser/install.sh; skipped with its reason when chromium or playwright cannot be
+installed).  The animation is the analytic
 squash-and-stretch of tests/test_export.py, so what the page must draw at frame ``i`` is
 known: GLB vertex ``j`` (split at UV seams) is frame ``i``'s template vertex ``vmap[j]``.
 """
@@ -10,7 +11,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from test_export import squash_frames, uv_sphere
-from test_picker_browser import browser, chromium_path  # noqa: F401  (the shared browser fixtures)
 
 from estopmotion.animation import Animation, ExportSettings
 from estopmotion.export import report as rep
@@ -28,7 +28,7 @@ def _report(tmp_path, k=5, hold=2):
     return path, m, frames
 
 
-def test_report_viewer_plays_the_glb_offline_and_the_slider_changes_the_mesh(tmp_path, browser):  # noqa: F811
+def test_report_viewer_plays_the_glb_offline_and_the_slider_changes_the_mesh(tmp_path, browser):
     path, m, frames = _report(tmp_path)
     vmap = split_at_seams(m)[3]
     page = browser.new_page(viewport={"width": 1100, "height": 900})
