@@ -445,9 +445,9 @@ def test_rasterize_covers_a_triangle_by_its_area_and_keeps_the_nearest():
     assert abs(len(pix) - 0.5 * 80 * 80) < 80 * 2  # area, give or take the edge pixels
     assert abs((face == 1).sum() - 0.5 * 40 * 40) < 40 * 2
     np.testing.assert_allclose(bary.sum(axis=1), 1.0)
-    assert (bary >= -1e-9).all()
-    x, y = pix % W + 0.5, pix // W + 0.5
-    np.testing.assert_allclose(np.einsum("pk,pkj->pj", bary, P2[F[face]]), np.stack([x, y], 1), atol=1e-9)
+    assert (bary >= -1e-5).all()  # (edge functions in float32)
+    x, y = pix % W + 0.5, pix // W + 0.5  # the barycentric weights give back the pixel centre
+    np.testing.assert_allclose(np.einsum("pk,pkj->pj", bary, P2[F[face]]), np.stack([x, y], 1), atol=1e-3)
     pix2, face2, _ = rasterize(P2, np.array([1.0, 1, 1, 0, 0, 0]), F, W)  # now the big one is nearer
     assert (face2 == 0).all() and len(pix2) == len(pix)
 

@@ -79,36 +79,44 @@ def rasterize(P2: np.ndarray, depth: np.ndarray, F: np.ndarray, W: int) -> tuple
 
     ``P2`` ``(n, 2)`` vertex positions in pixels (x right, y down), ``depth`` ``(n,)`` (larger =
     nearer).  Every pixel centre ``(x + 0.5, y + 0.5)`` inside a triangle's bounding box is a
-    candidate; its barycentric coordinates (edge functions) decide if it is inside (edges are
-    inclusive, so shared edges leave no pinholes) and the nearest candidate per pixel wins.
+    candidate; its barycentric coordinates (per face, planes ``w = A x + B y + C`` evaluated in
+    float32) decide if it is inside (edges are inclusive, so shared edges leave no pinholes) and
+    the nearest candidate per pixel wins.
     Returns ``(pixel, face, bary)``: flat pixel indices, the face drawn there and its
     ``(p, 3)`` barycentric weights.
     """
-    T = P2[F]  # (m, 3, 2)
+    T = P2[F].astype(np.float64)  # (m, 3, 2)
+    a, b, c = T[:, 0], T[:, 1], T[:, 2]
+    d = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
     lo = np.clip(np.floor(T.min(axis=1) - 0.5).astype(np.int64) + 1, 0, W)
     hi = np.clip(np.floor(T.max(axis=1) - 0.5).astype(np.int64) + 1, 0, W)  # exclusive
     wx, wy = hi[:, 0] - lo[:, 0], hi[:, 1] - lo[:, 1]
     area = wx * wy
-    keep = np.flatnonzero(area > 0)
+    keep = np.flatnonzero((area > 0) & (np.abs(d) > 1e-12))
     if len(keep) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3))
+    # per face, the barycentric weights as planes over the pixel grid: w = A x + B y + C
+    a, b, c, d = a[keep], b[keep], c[keep], d[keep]
+    A1, B1 = (c[:, 1] - a[:, 1]) / d, -(c[:, 0] - a[:, 0]) / d
+    A2, B2 = -(b[:, 1] - a[:, 1]) / d, (b[:, 0] - a[:, 0]) / d
+    C1 = -(A1 * a[:, 0] + B1 * a[:, 1])
+    C2 = -(A2 * a[:, 0] + B2 * a[:, 1])
+    coef = np.stack([A1, B1, C1, A2, B2, C2], axis=1).astype(np.float32)
     n = area[keep]
-    face = np.repeat(keep, n)
-    local = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)  # index within the face's box
-    x = lo[face, 0] + local % wx[face]
-    y = lo[face, 1] + local // wx[face]
-    cx, cy = x + 0.5, y + 0.5
-    a, b, c = T[face, 0], T[face, 1], T[face, 2]
-    d = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
-    ok = np.abs(d) > 1e-12
-    d = np.where(ok, d, 1.0)
-    w1 = ((cx - a[:, 0]) * (c[:, 1] - a[:, 1]) - (cy - a[:, 1]) * (c[:, 0] - a[:, 0])) / d
-    w2 = ((b[:, 0] - a[:, 0]) * (cy - a[:, 1]) - (b[:, 1] - a[:, 1]) * (cx - a[:, 0])) / d
-    w0 = 1.0 - w1 - w2
-    eps = -1e-9
-    inside = ok & (w0 >= eps) & (w1 >= eps) & (w2 >= eps)
-    face, x, y = face[inside], x[inside], y[inside]
-    bary = np.stack([w0[inside], w1[inside], w2[inside]], axis=1)
+    rep = np.repeat(np.arange(len(keep)), n)  # candidate -> kept face
+    local = np.arange(int(n.sum()), dtype=np.int64) - np.repeat(np.cumsum(n) - n, n)
+    wxr = wx[keep][rep]
+    x = lo[keep, 0][rep] + local % wxr
+    y = lo[keep, 1][rep] + local // wxr
+    cx, cy = (x + 0.5).astype(np.float32), (y + 0.5).astype(np.float32)
+    k = coef[rep]
+    w1 = k[:, 0] * cx + k[:, 1] * cy + k[:, 2]
+    w2 = k[:, 3] * cx + k[:, 4] * cy + k[:, 5]
+    eps = np.float32(-1e-6)
+    inside = (w1 >= eps) & (w2 >= eps) & (w1 + w2 <= 1 - eps)
+    rep, x, y, w1, w2 = rep[inside], x[inside], y[inside], w1[inside], w2[inside]
+    face = keep[rep]
+    bary = np.stack([1.0 - w1 - w2, w1, w2], axis=1).astype(np.float64)
     z = np.einsum("pk,pk->p", bary, depth[F[face]])
     pix = y * W + x
     # one sort on pixel + (0..0.5 by depth, nearest first): per pixel the winner comes first
