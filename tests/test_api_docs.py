@@ -99,3 +99,13 @@ def test_interpolate_linear_midpoint_is_the_mean_of_the_keys():
     res = esm.interpolate([(V, F), V * 3.0], frames=1, method="linear", keep_volume=False)
     assert res.V.shape == (3, 4, 3) and res.report["key_index"] == [0, 2]
     np.testing.assert_allclose(res.V[1], V * 2.0)
+
+
+def test_stage_subpackages_stay_importable_beside_the_functions():
+    code = ("import importlib, sys, estopmotion as e; f = e.register; from estopmotion.register import NricpOptions; "
+            "from estopmotion.deform import DeformOptions; import estopmotion.interpolate; "
+            "print(callable(e.register) and e.register is f, callable(e.deform), callable(e.interpolate), "
+            "type(sys.modules['estopmotion.register']).__name__, "
+            "importlib.import_module('estopmotion.register').NricpOptions is NricpOptions)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["True", "True", "True", "module", "True"]
