@@ -1,13 +1,15 @@
-"""Opt-in: Blender imports the stop-motion GLB with one shape key per frame and keyframes.
+"""Opt-in: Blender imports the stop-motion GLB and USD; the add-on sets everything up.
 
-Needs Blender as a Python module (``bpy==5.0.1``, ~870 MB, Python 3.11, numpy < 2) in its OWN
-virtual environment, never the project's::
+Needs Blender as a Python module (``bpy==5.0.1``, ~400 MB download, Python 3.11, numpy < 2) in
+its OWN virtual environment, never the project's::
 
-    python3.11 -m venv /tmp/bpyvenv && /tmp/bpyvenv/bin/pip install bpy==5.0.1
-    ESTOPMOTION_BPY_PYTHON=/tmp/bpyvenv/bin/python pytest tests/test_blender.py
+    python3.11 -m venv /work/bpy-venv && /work/bpy-venv/bin/pip install bpy==5.0.1 'numpy<2'
+    ESTOPMOTION_BPY_PYTHON=/work/bpy-venv/bin/python pytest tests/test_blender.py
 
-Skipped unless ``ESTOPMOTION_BPY_PYTHON`` names that interpreter.  The GLB is written here
-(project venv) and imported there (Blender's venv) in a subprocess that prints JSON.
+Skipped unless ``ESTOPMOTION_BPY_PYTHON`` names that interpreter.  Files are written here
+(project venv) and imported there (Blender's venv) in a subprocess that prints JSON; the
+add-on is installed into a temporary Blender user folder (``BLENDER_USER_RESOURCES``).
+``ESTOPMOTION_KEEP_RENDER=docs/img/blender_import.png`` keeps the add-on test's Cycles render.
 """
 from __future__ import annotations
 
