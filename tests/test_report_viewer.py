@@ -73,4 +73,58 @@ def test_report_viewer_section_is_escaped_and_self_contained(tmp_path):
     assert "<h2>3D viewer</h2>" in text and 'aria-label="ball &lt;&amp;&gt; in 3D"' in text
     assert text.index("<h2>Animation</h2>") < text.index("<h2>3D viewer</h2>") < text.index("<h2>Stages</h2>")
     assert "http://" not in text.split('id="esm-glb"')[0].split("<h2>3D viewer</h2>")[1]
-    assert text.count("<script") == text.count("</script>") == 8  # the GLB, six three.js modules, the viewer
+    # the GLB, the fit-map data, six three.js modules, the viewer
+    assert text.count("<script") == text.count("</script>") == 9
+    assert 'id="esm-fit"' not in text  # no fit map in these poses: no switch
+
+
+def test_report_viewer_fit_map_switch_colours_by_the_last_key_pose(tmp_path, browser):
+    """Key poses with per-face distances to their scans: the switch paints them, pose by pose."""
+    import dataclasses
+
+    from estopmotion.animation import PoseResult
+    from estopmotion.export.viewer import fit_colors
+
+    @dataclasses.dataclass(frozen=True)
+    class FitPose(PoseResult):  # PoseResult with the parts issue's per-face fit (face_distance)
+        face_distance: np.ndarray | None = None
+
+    m = uv_sphere()
+    k = 5
+    frames = squash_frames(m.V, k)
+    near = np.zeros(m.n_faces)
+    far = np.where(m.V[m.F].mean(axis=1)[:, 2] > 0, 0.05, 0.0)  # the upper half 5 % of the unit box off
+
+    def pose(name, d):
+        return FitPose(name=name, scan=f"{name}.obj", V=m.V, V_aligned=m.V, alignment={}, hausdorff=0.01,
+                       chamfer=0.001, landmark_residual=0.0, energies=[], iterations=1, seconds=0.1,
+                       scan_vertices=m.n_vertices, scan_faces=m.n_faces, face_distance=d)
+
+    anim = Animation(name="ball & <fit>", template=m, frames=frames, key_index=np.array([0, 3]),
+                     times=np.linspace(0, 1, k), poses=(pose("a<b>", near), pose("far", far)), stats=[{}] * k,
+                     method="linear", timings={}, cached={}, align="none")
+    path = rep.write_report(anim, tmp_path / "report.html", settings=ExportSettings(fps=12, hold=1, formats=("obj",)))
+    expected = fit_colors(anim)
+    assert [f["frame"] for f in expected] == [0, 3]
+    vmap = split_at_seams(m)[3]
+    top = int(np.argmax(m.V[vmap][:, 2]))  # a GLB vertex at the north pole: on the 'far' half
+    page = browser.new_page(viewport={"width": 1000, "height": 900})
+    try:
+        page.goto(path.as_uri())
+        page.wait_for_function("window.estopmotionViewer && window.estopmotionViewer.ready !== undefined",
+                               timeout=60000)
+        assert page.evaluate("estopmotionViewer.ready && estopmotionViewer.fitMaps") == 2
+        assert page.evaluate(f"estopmotionViewer.color({top})") is None  # off: the texture
+        page.locator("#esm-fit").check()
+        assert page.evaluate("estopmotionViewer.fitShown()")
+        assert page.locator("#esm-fit-label").inner_text() == "(pose a<b>)"  # names as text, not HTML
+        got = page.evaluate(f"estopmotionViewer.color({top})")
+        np.testing.assert_allclose(got, expected[0]["rgb"][top] / 255, atol=1e-6)
+        page.evaluate("estopmotionViewer.show(4)")  # past key 3: its map
+        got = page.evaluate(f"estopmotionViewer.color({top})")
+        np.testing.assert_allclose(got, expected[1]["rgb"][top] / 255, atol=1e-6)
+        assert not np.allclose(expected[0]["rgb"][top], expected[1]["rgb"][top])
+        page.locator("#esm-fit").uncheck()
+        assert page.evaluate(f"estopmotionViewer.color({top})") is None
+    finally:
+        page.close()

@@ -7,12 +7,20 @@ already ships (``picker/static/vendor/``, three.js 0.187.0 from npm, unmodified;
 vendored twice) -- as text that ``data/viewer/viewer.js`` turns into ``blob:`` modules.
 The slider shows frame ``i`` by setting the GLB's own animation to key time
 ``i * hold / fps``; Play runs that animation at its own speed.
+
+When the key poses carry a fit map (``PoseResult.face_distance``, each registered face's
+distance to its scan in the scan's unit box, from the parts issue's fit metrics), a "Fit map"
+switch colours the mesh by it: frame ``i`` shows the map of the last key pose at or before
+``i``, per vertex the mean of its faces' distances, on the fit map's fixed colour scale.
 """
 from __future__ import annotations
 
 import base64
 import html
+import json
 from pathlib import Path
+
+import numpy as np
 
 from ..animation import Animation, ExportSettings
 
@@ -39,6 +47,12 @@ def _script_text(code: str) -> str:
     return code.replace("</script", "<\\/script").replace("<!--", "<\\!--")
 
 
+def _json_in_script(text: str) -> str:
+    """JSON safe inside a ``<script>`` element (whose content is not HTML-decoded): ``<``, ``>``
+    and ``&`` as JSON's own ``\\u`` escapes, which ``JSON.parse`` turns back."""
+    return text.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
+
+
 def glb_for_report(anim: Animation, out_dir: Path, settings: ExportSettings) -> bytes:
     """The GLB this run wrote (``OUT/<name>.glb``), or the same built in memory when ``glb`` is not a format."""
     from .gltf import glb_bytes
@@ -51,12 +65,54 @@ def glb_for_report(anim: Animation, out_dir: Path, settings: ExportSettings) -> 
     return data
 
 
+#: top of the fit map's colour scale (scan unit box) when the fit-map module does not give one
+FIT_SCALE_MAX = 0.05
+
+
+def _fit_ramp(d: np.ndarray) -> np.ndarray:
+    """RGB in [0, 1] for distances: the fit map's own scale (``export.fitmap``) when it exists."""
+    try:
+        from .fitmap import face_colors  # the report's fit-map section (parts issue), one scale for both
+    except ImportError:
+        from matplotlib import colormaps
+
+        t = np.clip(np.nan_to_num(d, nan=FIT_SCALE_MAX) / FIT_SCALE_MAX, 0.0, 1.0)
+        return colormaps["inferno_r"](0.08 + 0.92 * t)[:, :3]
+    return face_colors(d)
+
+
+def fit_colors(anim: Animation) -> list[dict]:
+    """Per key pose with a fit map: its frame, name and ``(n_glb, 3)`` uint8 colours (GLB vertex order)."""
+    from ..io import split_at_seams
+
+    F = anim.template.F
+    keyed = [(int(k), p) for k, p in zip(anim.key_index, anim.poses)
+             if getattr(p, "face_distance", None) is not None and len(p.face_distance) == len(F)]
+    if not keyed:
+        return []
+    vmap = split_at_seams(anim.template)[3]
+    count = np.bincount(F.ravel(), minlength=anim.template.n_vertices).astype(np.float64)
+    out = []
+    for frame, p in keyed:
+        d = np.asarray(p.face_distance, dtype=np.float64)
+        per_vertex = np.bincount(F.ravel(), weights=np.repeat(d, 3), minlength=len(count)) / np.maximum(count, 1)
+        rgb = (np.clip(_fit_ramp(per_vertex[vmap]), 0, 1) * 255 + 0.5).astype(np.uint8)
+        out.append({"frame": frame, "name": p.name, "rgb": rgb})
+    return out
+
+
 def section(anim: Animation, out_dir: Path, settings: ExportSettings) -> str | None:
     """The viewer's HTML: a canvas, a frame slider, Play, and the embedded GLB and modules."""
     glb = base64.b64encode(glb_for_report(anim, out_dir, settings)).decode("ascii")
     modules = "\n".join(f'<script type="text/plain" id="{i}">{_script_text((VENDOR / f).read_text("utf-8"))}</script>'
                         for i, f in MODULES.items())
     k = len(anim.frames)
+    fits = fit_colors(anim)
+    fit_json = json.dumps([{"frame": f["frame"], "name": f["name"], "rgb": base64.b64encode(f["rgb"].tobytes()).decode()}
+                           for f in fits])
+    fit_switch = ('<label title="Colour by each key pose\'s distance to its scan (fit map)">'
+                  '<input type="checkbox" id="esm-fit"> Fit map <span id="esm-fit-label"></span></label>'
+                  if fits else "")
     return "\n".join([
         f"<style>{CSS}</style>",
         "<h2>3D viewer</h2>",
@@ -64,10 +120,11 @@ def section(anim: Animation, out_dir: Path, settings: ExportSettings) -> str | N
         f'<canvas id="esm-viewer-canvas" aria-label="{html.escape(anim.name)} in 3D"></canvas>',
         '<div class="controls"><button id="esm-play" type="button">Play</button>',
         f'<input id="esm-frame" type="range" min="0" max="{k - 1}" step="1" value="0" aria-label="frame">',
-        f'<span id="esm-frame-label">frame 1 / {k}</span></div>',
+        f'<span id="esm-frame-label">frame 1 / {k}</span>{fit_switch}</div>',
         '<p class="note" id="esm-viewer-status">Loading the 3D viewer (needs JavaScript and WebGL)...</p>',
         "</div>",
         f'<script type="application/octet-stream" id="esm-glb">{glb}</script>',
+        f'<script type="application/json" id="esm-fit-data">{_json_in_script(fit_json)}</script>',
         modules,
         f'<script type="module">{_script_text(VIEWER_JS.read_text("utf-8"))}</script>',
     ])

@@ -59,13 +59,13 @@ try {
   if (action) action.play();
   let playing = false, current = 0, last = null;
 
-  function show(i) {  // frame i exactly: the GLB's own animation at key time i * hold / fps
+  let show = function (i) {  // frame i exactly: the GLB's own animation at key time i * hold / fps
     current = Math.max(0, Math.min(k - 1, Math.round(i)));
     if (action) mixer.setTime(current * hold / fps + 1e-6);
     else mesh.morphTargetInfluences.forEach((_, j, w) => { w[j] = j === current ? 1 : 0; });
     slider.value = String(current);
     label.textContent = `frame ${current + 1} / ${k}`;
-  }
+  };
   function resize() {
     const w = canvas.clientWidth, h = canvas.clientHeight;
     if (canvas.width !== Math.floor(w * renderer.getPixelRatio()) || canvas.height !== Math.floor(h * renderer.getPixelRatio())) {
@@ -81,6 +81,7 @@ try {
       current = Math.floor((action.time * fps) / hold + 1e-6) % k;
       slider.value = String(current);
       label.textContent = `frame ${current + 1} / ${k}`;
+      paintFit();
     }
     last = t;
     resize();
@@ -93,6 +94,38 @@ try {
     play.textContent = playing ? "Pause" : "Play";
     if (playing) mixer.setTime(current * hold / fps + 1e-6);
   });
+  // fit map (when the key poses carry one): colours of the last key pose at or before the frame shown
+  const fits = JSON.parse(text("esm-fit-data") || "[]").map((f) => ({
+    frame: f.frame, name: f.name,
+    rgb: Float32Array.from(atob(f.rgb), (c) => c.charCodeAt(0) / 255),
+  }));
+  const fitBox = document.getElementById("esm-fit");
+  const fitLabel = document.getElementById("esm-fit-label");
+  const texMap = mesh.material.map;
+  let fitOn = false;
+  function fitFor(i) {
+    let f = fits[0];
+    for (const g of fits) if (g.frame <= i) f = g;
+    return f;
+  }
+  function paintFit() {
+    if (!fitOn || !fits.length) return;
+    const f = fitFor(current);
+    mesh.geometry.setAttribute("color", new THREE.BufferAttribute(f.rgb, 3));
+    if (fitLabel) fitLabel.textContent = `(pose ${f.name})`;
+  }
+  function setFit(on) {
+    fitOn = Boolean(on) && fits.length > 0;
+    mesh.material.vertexColors = fitOn;
+    mesh.material.map = fitOn ? null : texMap;
+    mesh.material.needsUpdate = true;
+    if (fitOn) paintFit();
+    else if (fitLabel) fitLabel.textContent = "";
+    if (fitBox) fitBox.checked = fitOn;
+  }
+  if (fitBox) fitBox.addEventListener("change", () => setFit(fitBox.checked));
+  const showFrame = show;
+  show = (i) => { showFrame(i); paintFit(); };
   show(0);
   requestAnimationFrame(tick);
   status.textContent = `${k} frames at ${fps} fps, ${hold === 1 ? "on ones" : hold === 2 ? "on twos" : `held ${hold}`}; drag to turn, scroll to zoom.`;
@@ -100,7 +133,11 @@ try {
   window.estopmotionViewer = {
     ready: true, frames: k, fps, hold,
     frame: () => current,
-    show,
+    show: (i) => show(i),
+    fitMaps: fits.length,
+    fitMap: (on) => setFit(on),
+    fitShown: () => fitOn,
+    color: (j) => { const c = mesh.geometry.getAttribute("color"); return fitOn && c ? [c.getX(j), c.getY(j), c.getZ(j)] : null; },
     vertex: (j) => mesh.getVertexPosition(j, new THREE.Vector3()).toArray(),
     render: () => renderer.render(scene, camera),
   };
