@@ -29,6 +29,8 @@ COMMANDS: dict[str, str] = {
     "interpolate": "estopmotion.cli.interpolate:interpolate",
     "pick": "estopmotion.cli.pick:pick",
     "segment": "estopmotion.cli.segment:segment",
+    "blender-addon": "estopmotion.cli.blender:blender_addon",
+    "blend": "estopmotion.cli.blender:blend",
 }
 
 

@@ -221,6 +221,7 @@ class ReportSection:
 #: Extra report sections, one entry each (a 3D viewer, a fit map, the character analysis...):
 #: a new section is one function in its own module plus one entry here.
 SECTIONS: list[ReportSection] = [
+    ReportSection("viewer", "estopmotion.export.viewer:section", after="animation"),
     ReportSection("fit", "estopmotion.export.fitmap:section"),  # fit, fold guard and fit map per pose (issue 12)
 ]
 
