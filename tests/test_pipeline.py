@@ -298,6 +298,7 @@ def test_report_names_every_stage_and_embeds_images(demo_run):
         assert f"<td>{stage}</td>" in html, stage
     assert "Hausdorff" in html and "landmark residual" in html
     assert html.count("data:image/") >= 4  # contact sheet, playback, distortion plots
+    assert "<h2>Fit and folds</h2>" in html and html.count("alt=\"fit map of ") == 3  # issue 12: one per pose
     assert "src=\"http" not in html and "href=\"http" not in html  # self-contained
 
 
