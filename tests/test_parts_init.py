@@ -140,9 +140,16 @@ def test_cli_register_with_parts_and_its_bad_input(tmp_path, capsys):
     assert main(base + ["--init", "parts", "--parts", str(tmp_path / "three.json")]) == 2
     err = capsys.readouterr().err
     assert "part 'tip' has no landmark" in err and err.count("\n") == 1 and not (tmp_path / "r.obj").exists()
-    assert main(base + ["--init", "parts", "--parts", str(tmp_path / "p.json"), "--report", str(tmp_path / "r.json")]) == 0
+    save_parts(tmp_path / "sp.json", make_parts((Vt[:, 2] > 0.25).astype(int), ["body", "head"]), F)
+    assert main(base + ["--init", "parts", "--parts", str(tmp_path / "p.json"), "--scan-parts",
+                        str(tmp_path / "sp.json")]) == 2
+    assert "scan part 'head' is not a part of the template" in capsys.readouterr().err
+    save_parts(tmp_path / "sp.json", make_parts((Vt[:, 2] > 0.25).astype(int), ["body", "top"]), F)
+    assert main(base + ["--init", "parts", "--parts", str(tmp_path / "p.json"), "--scan-parts",
+                        str(tmp_path / "sp.json"), "--report", str(tmp_path / "r.json")]) == 0
     rep = json.loads((tmp_path / "r.json").read_text())
     assert rep["init"] == "parts" and rep["solver"]["parts"]["parts"] == ["body", "top"]
+    assert rep["solver"]["parts"]["scan_parts"] == ["body", "top"]
 
 
 def test_project_parts_key_is_checked_before_any_work(tmp_path):
@@ -178,3 +185,32 @@ def test_project_parts_key_is_checked_before_any_work(tmp_path):
         prepare(toml)
     toml.write_text(text.replace('init = "deform"', 'init = "parts"\nparts = "auto"'))
     assert prepare(toml).options["parts"].parts == "auto"
+
+
+def test_part_rejection_cancels_exactly_the_pairs_on_other_parts():
+    """Every scan face labelled with the other part: all data pairs are rejected, which is what
+    ``max_distance`` = 1e-12 does (the reverse term is left in both)."""
+    from estopmotion.inits.parts import part_rejection_term
+    from estopmotion.register import NricpOptions, register
+    from estopmotion.register import nricp as nr
+
+    V, F = lobed(16, 12)
+    Vt = twist(V, 30) * 1.05
+    li = farthest_point_sample(V, 8)
+    opts = NricpOptions(coarse_faces=None)
+    nr.EXTRA_TERMS["part_rejection"] = part_rejection_term(np.zeros(len(V), int), np.ones(len(F), int))
+    try:
+        rejected = register(V, F, Vt, F, li, Vt[li], options=opts, compute_metrics=False)
+    finally:
+        nr.EXTRA_TERMS.pop("part_rejection")
+    alone = register(V, F, Vt, F, li, Vt[li], options=NricpOptions(coarse_faces=None, max_distance=1e-12),
+                     compute_metrics=False)
+    free = register(V, F, Vt, F, li, Vt[li], options=opts, compute_metrics=False)
+    assert np.allclose(rejected.V, alone.V, atol=1e-7)
+    assert not np.allclose(free.V, alone.V, atol=1e-4)
+    nr.EXTRA_TERMS["part_rejection"] = part_rejection_term(np.zeros(len(V), int), np.zeros(len(F), int))
+    try:  # every pair on its own part: nothing rejected
+        same = register(V, F, Vt, F, li, Vt[li], options=opts, compute_metrics=False)
+    finally:
+        nr.EXTRA_TERMS.pop("part_rejection")
+    assert np.allclose(same.V, free.V, atol=1e-10)

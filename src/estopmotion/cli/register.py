@@ -63,13 +63,17 @@ def _init_help() -> str:
 @click.option("--parts", "parts", type=str, default=None,
               help="With --init parts: the template's parts file (estopmotion segment) or 'auto' (default: auto, "
                    "parts found by motion from a first registration).")
+@click.option("--scan-parts", "scan_parts", type=PATH, default=None,
+              help="With --init parts: TARGET's parts file, its parts named like the template's; correspondences "
+                   "landing on another part are rejected.")
 @click.option("--fit-map", "fit_map", type=PATH, default=None,
               help="PNG: the registered template coloured by its distance to TARGET, front and back.")
 @quiet_option
 def register(source: Path, target: Path, landmarks: Path, out: Path, report_path: Path | None,
              final_landmark_weight: float | None, stiffness_schedule: str | None, gamma: float | None,
              normal_threshold: float | None, reverse_weight: float | None, rigid_icp: bool | None,
-             reject_crossing: bool | None, init: str | None, parts: str | None, fit_map: Path | None, quiet: bool) -> int:
+             reject_crossing: bool | None, init: str | None, parts: str | None, scan_parts: Path | None, fit_map: Path | None,
+             quiet: bool) -> int:
     """Register SOURCE (the template) onto TARGET (a scan) with landmark-guided NRICP.
 
     OUT has exactly SOURCE's vertices (count and order), faces, UVs and texture, placed on
@@ -86,10 +90,10 @@ def register(source: Path, target: Path, landmarks: Path, out: Path, report_path
         raise OptionError("the report must be a .json file", str(report_path))
     if fit_map is not None and fit_map.suffix.lower() != ".png":
         raise OptionError("the fit map must be a .png file", str(fit_map))
-    if parts is not None and entry.name != "parts":
-        raise OptionError("--parts is for --init parts")
+    if (parts is not None or scan_parts is not None) and entry.name != "parts":
+        raise OptionError(f"{'--parts' if parts is not None else '--scan-parts'} is for --init parts")
     parts_file = Path(parts) if parts not in (None, "auto") else None
-    check_outputs([out, report_path, fit_map], [source, target, landmarks, parts_file])  # before any work; inputs never overwritten
+    check_outputs([out, report_path, fit_map], [source, target, landmarks, parts_file, scan_parts])  # before any work; inputs never overwritten
     opts = NricpOptions(**given(stiffness=_schedule(stiffness_schedule), final_landmark_weight=final_landmark_weight,
                                 gamma=gamma, normal_threshold_deg=normal_threshold, reverse_weight=reverse_weight,
                                 rigid_icp=rigid_icp, reject_crossing=reject_crossing))
@@ -105,9 +109,17 @@ def register(source: Path, target: Path, landmarks: Path, out: Path, report_path
         from ..inits.parts import PartsOptions, check_part_landmarks
         from ..segment import load_parts
 
-        options["parts"] = PartsOptions(parts=str(parts_file) if parts_file else "auto")
+        options["parts"] = PartsOptions(parts=str(parts_file) if parts_file else "auto",
+                                        scan_parts=None if scan_parts is None else str(scan_parts))
         if parts_file is not None:  # before any work: a file for another mesh, a part without landmarks
-            check_part_landmarks(load_parts(parts_file, src.n_vertices, src.F), pairs, str(parts_file))
+            tparts = load_parts(parts_file, src.n_vertices, src.F)
+            check_part_landmarks(tparts, pairs, str(parts_file))
+            if scan_parts is not None:
+                from ..inits.parts import scan_face_parts
+
+                scan_face_parts(tparts, load_parts(scan_parts, tgt.n_vertices, tgt.F), tgt.F, str(scan_parts))
+        elif scan_parts is not None:
+            raise OptionError("--scan-parts needs --parts PARTS.json (the template's parts, named like the scan's)")
     with progress_bar("register", quiet) as cb:
         mesh, res = entry.load()(src, tgt, pairs, options, cb)
     save_mesh(mesh.with_vertices(mesh.V, path=str(out)), out)

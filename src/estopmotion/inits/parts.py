@@ -44,13 +44,16 @@ class PartsOptions:
     segmentation of a first registration); ``transition``: width of the blend between parts as a
     fraction of the template's bounding-box diagonal (recommended 0.05); ``max_parts``: at most
     this many parts with ``"auto"`` (recommended 4); ``digest``: the parts file's SHA-256 (set by
-    the CLI and the pipeline so the cache follows the file's content).
+    the CLI and the pipeline so the cache follows the file's content); ``scan_parts``: a parts
+    file of the scan whose part names are the template's: NRICP then rejects every
+    correspondence that lands on another part than its template vertex's (CLI ``--scan-parts``).
     """
 
     parts: str = "auto"
     transition: float = 0.05
     max_parts: int = 4
     digest: str = ""
+    scan_parts: str | None = None
 
     def validate(self) -> None:
         if not isinstance(self.parts, str) or not self.parts:
@@ -196,6 +199,44 @@ def _auto_parts(source: Mesh, target: Mesh, pairs: LandmarkPairs, opts, register
     return parts
 
 
+def scan_face_parts(parts, scan_parts, scan_F: np.ndarray, where: str | None = None) -> np.ndarray:
+    """``(m_scan,)`` the template's part id of every scan face (the scan parts matched by name)."""
+    from ..segment import PartsError
+
+    unknown = [n for n in scan_parts.names if n not in parts.names]
+    if unknown:
+        raise PartsError(f"scan part {unknown[0]!r} is not a part of the template ({', '.join(parts.names)}): "
+                         "name the scan's parts like the template's", where)
+    remap = np.array([parts.names.index(n) for n in scan_parts.names])
+    return remap[scan_parts.face_labels(scan_F)]
+
+
+def part_rejection_term(template_labels: np.ndarray, scan_face_labels: np.ndarray):
+    """An :data:`estopmotion.register.nricp.EXTRA_TERMS` function that cancels the data term of every
+    correspondence landing on a scan face of another part than its template vertex's.
+
+    The data term is linear in its 0/1 weights, so the same closest points with weight ``-1``
+    where the parts differ remove those pairs exactly (a rejection, as the built-in ones: the
+    vertex then follows its neighbours).  It recomputes the iteration's closest points and
+    rejections (deterministic, so they are the data term's own); on the coarse pass of a large
+    template (other vertices) it does nothing.
+    """
+    from ..register import nricp as nr
+
+    def term(state):
+        if len(state.P) != len(template_labels) or state.level < state.options.landmark_only_steps:
+            return None
+        cp, nt = state.target.query(state.P)
+        cos_t = np.cos(np.radians(state.options.normal_threshold_deg))
+        wf = nr._correspondence_weights(state.P, state.F, cp, nt, state.target, state.options, cos_t, False)
+        wrong = wf * (scan_face_labels[cp.faces] != template_labels)
+        if not wrong.any():
+            return None
+        return nr._data_term(state.pat, state.outer, state.Dh, -wrong, cp.points)
+
+    return term
+
+
 def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progress: ProgressFn | None = None):
     """The table's signature: part-based start (``options["parts"]``) then NRICP (``options["register"]``)."""
     from ..register import NricpOptions, register
@@ -213,8 +254,25 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
     report(progress, 1, 3, "blend")
     V_init, info = parts_start(source, pairs, parts, transition=popt.transition)
     report(progress, 2, 3, "nricp")
-    res = register(source.V, source.F, target.V, target.F, pairs.source_vertex, pairs.target_point, options=ropt,
-                   V_init=V_init)
+    from ..register import nricp as nr
+
+    hook = None
+    if popt.scan_parts is not None:
+        scan = load_parts(popt.scan_parts, target.n_vertices, target.F)
+        hook = part_rejection_term(parts.labels, scan_face_parts(parts, scan, target.F, popt.scan_parts))
+        info_scan = {"scan_parts": list(scan.names)}
+    else:
+        info_scan = {}
+    # the hook is in the table only while this registration runs (registrations run one at a time)
+    if hook is not None:
+        nr.EXTRA_TERMS["part_rejection"] = hook
+    try:
+        res = register(source.V, source.F, target.V, target.F, pairs.source_vertex, pairs.target_point, options=ropt,
+                       V_init=V_init)
+    finally:
+        if hook is not None:
+            nr.EXTRA_TERMS.pop("part_rejection", None)
+    info.update(info_scan)
     res = dataclasses.replace(res, history=[V_init] + list(res.history), solver={**res.solver, "parts": info})
     report(progress, 3, 3, "done")
     return source.with_vertices(res.V), res
