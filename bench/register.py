@@ -324,6 +324,9 @@ def twist(V, angle, z0=-0.5, z1=1.0):
     return np.einsum("nij,nj->ni", R, V)
 
 
+SCAN_PARTS: dict = {}  # case name prefix -> the scan's parts file (the twists: the analytic split)
+
+
 def parts_cases():
     """(name, template Mesh, target Mesh, pairs, parts file or None, ground truth or None)."""
     import tempfile
@@ -351,8 +354,11 @@ def parts_cases():
                Mesh(c["Vs"], c["Fs"]), Mesh(c["Vt"], c["Ft"]),
                LandmarkPairs(c["li"], c["lt"], np.full(len(c["li"]), -1)), "auto-only", gt)
     li = fps(V, 12)
+    spf = tmp / "twist-scan.parts.json"
+    save_parts(spf, make_parts((Vt[:, 2] > 0.25).astype(int), ["body", "top"]), Ft)  # a twist about z keeps z
     for ang in (60, 90, 150):
         gt = twist(V, ang)
+        SCAN_PARTS[f"twist {ang}"] = spf
         yield (f"twist {ang} deg ({len(F)}/{len(Ft)} faces, 12 FPS landmarks)", Mesh(V, F), Mesh(twist(Vt, ang), Ft),
                LandmarkPairs(li, gt[li], np.full(len(li), -1)), pf, gt)
 
@@ -372,6 +378,9 @@ def run_parts_bench() -> int:
         runs = [("rigid", {}), ("deform", {}), ("parts", None), ("parts auto", {"parts": PartsOptions()})]
         if pf == "auto-only":
             runs = [runs[0], runs[3]]
+        spf = next((v for k, v in SCAN_PARTS.items() if name.startswith(k + " ")), None)
+        if spf is not None:
+            runs.append(("parts + scan parts", {"parts": PartsOptions(parts=str(pf), scan_parts=str(spf))}))
         first = None
         for init, opt in runs:
             if init == "parts":
