@@ -311,11 +311,12 @@ def test_a_new_stage_is_one_function_and_one_entry(small_run, tmp_path, monkeypa
     monkeypatch.setitem(sys.modules, mod.__name__, mod)
     runmod = sys.modules["estopmotion.pipeline.run"]
     monkeypatch.setattr(runmod, "STAGES", list(runmod.STAGES))
-    runmod.add_stage(pipeline.Stage("analyse", f"{mod.__name__}:run", "test stage", key="none",
+    runmod.add_stage(pipeline.Stage("count_frames", f"{mod.__name__}:run", "test stage", key="none",
                                     extras=("frame_count",)), after="interpolate")
-    assert [s.name for s in runmod.STAGES] == ["clean", "register", "align", "interpolate", "analyse", "export"]
+    assert [s.name for s in runmod.STAGES] == ["clean", "register", "align", "analyse", "interpolate", "count_frames",
+                                               "export"]
     anim = pipeline.reconstruct(toml, tmp_path / "out")
-    assert anim.extras == {"frame_count": len(anim.frames)} and len(anim.frames) == 5
+    assert anim.extras["frame_count"] == len(anim.frames) and len(anim.frames) == 5
 
 
 def test_project_and_cli_read_the_tables():

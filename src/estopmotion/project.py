@@ -14,6 +14,7 @@ file per pose (template to pose), options per stage and export settings::
     [register]     # NricpOptions fields, plus init = "rigid" | "deform"
     [interpolate]  # method = "arap" | "linear", frames, easing, align, keep_volume
     [export]       # fps, hold, smooth, formats, preview
+    [analyse]      # enabled, parts, grid: thesis 2.2's character analysis (report.html section)
 
 :func:`load_project` checks the file's structure (unknown sections and keys, value types,
 option values through each stage's own options class) and resolves paths; it reads no mesh.
@@ -54,7 +55,8 @@ _CLEAN_OWN = {"template", "scans"}
 _REGISTER_OWN = {"init"}
 _INTERP_KEYS = {"method", "frames", "easing", "align", "keep_volume"}
 _EXPORT_KEYS = {"fps", "hold", "smooth", "formats", "preview", "turntable"}
-_SECTIONS = {"character", "poses", "clean", "deform", "register", "interpolate", "export"}
+_ANALYSE_KEYS = {"enabled", "parts", "grid"}
+_SECTIONS = {"character", "poses", "clean", "deform", "register", "interpolate", "export", "analyse"}
 
 # where each stage's options class lives: section -> (module, class)
 STAGE_OPTIONS = {
@@ -88,6 +90,22 @@ class InterpolateSettings:
 
 
 @dataclass(frozen=True)
+class AnalyseSettings:
+    """``[analyse]``: the character analysis stage (thesis 2.2; :mod:`estopmotion.pipeline.analyse`).
+
+    ``enabled``: ``None`` (default) runs it and turns a failure into a warning (it costs
+    ~0.4 s on the demo: docs/benchmarks.md), ``True`` runs it and fails the run on a
+    problem, ``False`` leaves it out; ``parts``: a parts file (``estopmotion.parts/1``) of the template, else
+    the whole character is one part; ``grid``: cells along the longest side for per-part
+    volumes and overlaps (recommended 48).
+    """
+
+    enabled: bool | None = None
+    parts: Path | None = None
+    grid: int = 48
+
+
+@dataclass(frozen=True)
 class Project:
     """A validated ``character.toml`` with absolute paths; stage tables are plain dicts."""
 
@@ -103,6 +121,7 @@ class Project:
     register_init: str = "rigid"
     interpolate: InterpolateSettings = InterpolateSettings()
     export: ExportSettings = ExportSettings()
+    analyse: AnalyseSettings = AnalyseSettings()
 
     @property
     def directory(self) -> Path:
@@ -115,6 +134,8 @@ class Project:
             files.append(p.scan)
             if p.landmarks is not None:
                 files.append(p.landmarks)
+        if self.analyse.enabled is not False and self.analyse.parts is not None:
+            files.append(self.analyse.parts)
         return files
 
 
@@ -234,10 +255,12 @@ def load_project(path: str | Path, *, check_options: bool = True) -> Project:
     _check_keys(path, "[export]", ex, _EXPORT_KEYS)
     export = _export_settings(path, ex)
 
+    analyse = _analyse_settings(path, base, data.get("analyse", {}))
+
     project = Project(
         path=path, name=name, template=template, poses=tuple(poses), clean=clean,
         clean_template=clean_template, clean_scans=clean_scans, deform=deform, register=register,
-        register_init=register_init, interpolate=interp, export=export,
+        register_init=register_init, interpolate=interp, export=export, analyse=analyse,
     )
     if check_options:
         stage_options(project)
@@ -259,6 +282,19 @@ def _interpolate_settings(path: Path, it: dict) -> InterpolateSettings:
         align=_choice(path, "[interpolate]", "align", it.get("align", d.align), ALIGN_MODES),
         keep_volume=_bool(path, "[interpolate]", "keep_volume", it.get("keep_volume", d.keep_volume)),
     )
+
+
+def _analyse_settings(path: Path, base: Path, an: dict) -> AnalyseSettings:
+    _check_keys(path, "[analyse]", an, _ANALYSE_KEYS)
+    d = AnalyseSettings()
+    grid = an.get("grid", d.grid)
+    if isinstance(grid, bool) or not isinstance(grid, int) or not 4 <= grid <= 256:
+        raise _err(path, f"[analyse] grid must be a whole number in 4..256 (cells along the longest side), got {grid!r}")
+    parts = an.get("parts")
+    enabled = an.get("enabled")
+    return AnalyseSettings(enabled=None if enabled is None else _bool(path, "[analyse]", "enabled", enabled),
+                           parts=None if parts is None else _resolve(base, _str(path, "[analyse]", "parts", parts)),
+                           grid=grid)
 
 
 def _export_settings(path: Path, ex: dict) -> ExportSettings:

@@ -199,7 +199,12 @@ def analyse(meshes, pairs=None, parts=None, *, classes: dict | None = None, scal
     for i, j, lm in norm:
         ov = measure_overlap(ms[i], ms[j], lm, scale=scale)
         Q = inside0 if i == 0 else _grid_inside(ms[i], grid)
-        own = owner if i == 0 else ids[cKDTree(ms[i].V).query(Q)[1]]
+        if i == 0:
+            own = owner
+        elif shared:
+            own = ids[cKDTree(ms[i].V).query(Q)[1]]
+        else:  # another connectivity: the whole mesh is part 0 (ids index pose 0's vertices only)
+            own = np.zeros(len(Q), dtype=np.int64)
         hit = _inside(ms[j], apply_transform(ov.alignment.T, Q))
         part_ov = {k: float(hit[own == k].mean()) if np.any(own == k) else float("nan") for k in names}
         motions = measure_motion(ms[i].V, ms[j].V, ms[i].F, ids, names) if shared else None

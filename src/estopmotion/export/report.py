@@ -220,7 +220,9 @@ class ReportSection:
 
 #: Extra report sections, one entry each (a 3D viewer, a fit map, the character analysis...):
 #: a new section is one function in its own module plus one entry here.
-SECTIONS: list[ReportSection] = []
+SECTIONS: list[ReportSection] = [
+    ReportSection("analysis", "estopmotion.export.analysis_section:section", after="registration"),
+]
 
 
 def _extra(after: str, anim: Animation, base: Path, settings: ExportSettings) -> list[str]:

@@ -73,6 +73,10 @@ def prepare(project: Project | str | Path) -> Inputs:
         check_fit(lp, template, scan, pose.landmarks)
         pairs.append(lp)
     _check_scales(project, template, pairs)
+    if project.analyse.enabled is not False:  # the parts file fits the template (checked now, not after registration)
+        from .analyse import check_parts
+
+        check_parts(project, template)
     n_frames = (len(project.poses) - 1) * (project.interpolate.frames + 1) + 1
     check_frames(n_frames, template.n_vertices, str(project.path))  # [interpolate] frames = 100000 ran on
     if not init.available():
