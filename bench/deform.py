@@ -130,6 +130,12 @@ def run_pair(name, faces, n_landmarks, methods):
             bad = (max(s.folded_edges for s in r.steps), max(s.collapsed_faces for s in r.steps),
                    max(abs(v) for v in r.volume_change))
             rows.append((m, metrics(apply_transform(T, r.V), time.perf_counter() - t0, bad)))
+        elif m.startswith("init-"):  # an INITS entry as the pipeline runs it (rigid, deform, auto)
+            from estopmotion.inits import get_init
+
+            _, res = get_init(m[5:]).load()(src, tgt, pairs, {"register": ropt, "deform": None}, None)
+            picked = res.solver.get("auto", {}).get("picked")
+            rows.append((m + (f"->{picked}" if picked else ""), metrics(res.V, time.perf_counter() - t0)))
         elif m.startswith("clay+nricp-"):
             o = opts[m[11:]]
             _, res = deform_then_register(src, tgt, pairs, deform_options=o, register_options=ropt,

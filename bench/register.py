@@ -187,6 +187,20 @@ def run_ours(c: dict):
     return res.V, res.seconds, res
 
 
+def run_init(c: dict, name: str):
+    """The registration initialisation ``name`` of the INITS table (rigid, deform, auto, ...), as the
+    pipeline runs it; returns what auto picked (or the init's name) as the third value."""
+    from estopmotion.inits import get_init
+    from estopmotion.landmarks import LandmarkPairs
+    from estopmotion.mesh import Mesh
+
+    opts = {"register": NricpOptions(**{**c.get("options", {}), **OPTIONS}), "deform": None}
+    pairs = LandmarkPairs(np.asarray(c["li"]), np.asarray(c["lt"], dtype=float), np.full(len(c["li"]), -1), None)
+    t = time.perf_counter()
+    mesh, res = get_init(name).load()(Mesh(c["Vs"], c["Fs"]), Mesh(c["Vt"], c["Ft"]), pairs, opts, None)
+    return mesh.V, time.perf_counter() - t, res.solver.get("auto", {}).get("picked", name)
+
+
 def run_trimesh(c: dict, which: str):
     import trimesh
     from trimesh import registration
@@ -232,6 +246,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cases", default=None, help="comma-separated case names (default: all)")
     ap.add_argument("--quick", action="store_true", help="skip the 100k-face case")
     ap.add_argument("--no-trimesh", action="store_true")
+    ap.add_argument("--inits", default=None,
+                    help="comma-separated INITS entries to compare instead of ours/trimesh, e.g. rigid,deform,auto")
     ap.add_argument("--thesis-landmarks", default=None,
                     help="folder with the thesis prototype's landmarks_template.txt / landmarks_target.txt")
     ap.add_argument("--options", default="{}", help="NricpOptions fields as JSON, e.g. '{\"tol\": 1e-4}'")
@@ -256,6 +272,17 @@ def main(argv=None) -> int:
     for name in names:
         c = CASES[name]()
         methods = ["ours"]
+        if args.inits:
+            for m in args.inits.split(","):
+                peak_reset()
+                V, sec, picked = run_init(c, m)
+                r = measure(c, V)
+                gt = f"{100 * r['gt_mean']:.2f}" if "gt_mean" in r else "n/a"
+                gt95 = f"{100 * r['gt_p95']:.2f}" if "gt_p95" in r else "n/a"
+                label = f"init {m}" + (f" -> {picked}" if picked != m else "")
+                print(f"| {name} | {len(c['Fs'])}/{len(c['Ft'])} | {label} | {sec:.2f} | {gt} | {gt95} | "
+                      f"{r['hausdorff']:.4f} ({r['h_ab']:.4f}) | {r['landmark']:.4f} | {peak_mb():.0f} | |", flush=True)
+            continue
         try:
             import rtree  # noqa: F401  (trimesh's closest points on faces need it)
         except ImportError:

@@ -319,3 +319,29 @@ def measure_overlap(source: Mesh, target: Mesh, landmarks: LandmarkPairs | str |
     ov = min(max(inter / vs, 0.0), 1.0)
     return OverlapResult(ov, scale_of_deformation(ov), vs, vt, inter, al, time.perf_counter() - t0,
                          source.name, target.name, tuple(notes))
+
+
+def sampled_overlap(Vs: np.ndarray, Fs: np.ndarray, Vt: np.ndarray, Ft: np.ndarray, T: np.ndarray,
+                    cells: int = 24) -> float | None:
+    """Overlap (thesis 2.2.1) sampled on a grid: the fraction of cell centres inside the source
+    that, moved by ``T`` (source -> target), fall inside the target.
+
+    Inside tests by libigl's fast generalized winding number (>= 0.5), which also answers for
+    an open or slightly broken scan (a raw scan before ``clean``), where the exact booleans of
+    :func:`measure_overlap` refuse.  ``cells`` along the source's longest side (24: ~2 %
+    sampling error on the demo against the exact value).  None when the source holds no cell.
+    """
+    import igl
+
+    lo, hi = Vs.min(axis=0), Vs.max(axis=0)
+    h = float((hi - lo).max()) / int(cells)
+    axes = [np.arange(lo[i] + h / 2, hi[i], h) for i in range(3)]
+    Q = np.ascontiguousarray(np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3))
+    Vs, Fs = np.ascontiguousarray(Vs, dtype=np.float64), np.ascontiguousarray(Fs, dtype=np.int64)
+    w = igl.fast_winding_number(Vs, Fs, Q)
+    Q = Q[np.abs(w) >= 0.5]  # |w|: an inward-facing template counts the same
+    if len(Q) == 0:
+        return None
+    X = np.ascontiguousarray(apply_transform(T, Q))
+    wt = igl.fast_winding_number(np.ascontiguousarray(Vt, dtype=np.float64), np.ascontiguousarray(Ft, dtype=np.int64), X)
+    return float(np.mean(np.abs(wt) >= 0.5))

@@ -111,4 +111,9 @@ def section(anim: Animation, out_dir: Path, settings: ExportSettings) -> str | N
     out.append("<pre>" + html.escape("\n".join(score_lines(d))) + "</pre>")
     for n in d.get("notes") or []:
         out.append(f"<p class='note'>{html.escape(str(n))}</p>")
+    rows = [[pose, c.get("picked", "?"), "; ".join(str(w) for w in c.get("why", []))]
+            for pose, c in (d.get("init_choices") or {}).items()]
+    if rows:
+        out.append("<p>Registration init chosen by <b>auto</b> (inits/auto.py) per pose:</p>")
+        out.append(_table(["pose", "picked", "why (measured before registering)"], rows))
     return "\n".join(out)

@@ -69,6 +69,9 @@ add_init(Init("rigid", "estopmotion.inits.rigid:run",
 add_init(Init("deform", "estopmotion.inits.deform:run",
               "deform the template like clay toward the landmarks first, then non-rigid ICP (thesis Alg. 3)",
               sections=("deform", "register")))
+add_init(Init("auto", "estopmotion.inits.auto:run",
+              "pick rigid, deform (local stiffness for a squash) or parts from a quick analysis of the pair "
+              "(overlap, landmark motion; thesis 2.2)", sections=("deform", "register")))
 
 
 def names(*, aliases: bool = False) -> tuple[str, ...]:

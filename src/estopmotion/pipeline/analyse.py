@@ -231,4 +231,8 @@ def run(ctx: RunContext, products: dict) -> dict:
         d["parts_file"] = None if ppath is None else str(ppath)
         hit = ctx.cache.save("analyse", key, {}, {"seconds": sec, "analysis": d})
     ctx.timings["analyse"] = float(hit["meta"]["seconds"])
-    return {"analysis": hit["meta"]["analysis"]}
+    d = dict(hit["meta"]["analysis"])
+    # what [register] init = "auto" picked per pose and why (inits/auto.py), for the report
+    d["init_choices"] = {p.name: r["meta"].get("init_choice") for p, r in zip(proj.poses, products["registered"])
+                         if r["meta"].get("init_choice")}
+    return {"analysis": d}

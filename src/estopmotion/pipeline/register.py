@@ -40,7 +40,7 @@ def run(ctx: RunContext, products: dict) -> dict:
                 sec = time.perf_counter() - t0
             meta = {"seconds": sec, "hausdorff": res.hausdorff, "chamfer": res.chamfer,
                     "landmark_residual": res.landmark_residual, "energies": res.energies or [],
-                    "iterations": res.iterations}
+                    "iterations": res.iterations, "init_choice": res.solver.get("auto")}
             hit = ctx.cache.save("register", key, {"V": mesh.V}, meta)
         results.append(hit)
         t_total += float(hit["meta"]["seconds"])

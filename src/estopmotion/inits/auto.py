@@ -1,0 +1,177 @@
+"""Init ``auto``: the initialisation the character's deformation calls for (thesis 2.2 -> 5.3).
+
+Section 5.3 asks for the helper choice to follow the character's class automatically.  Before
+registering, :func:`choose` makes a quick analysis of the pair -- the template aligned onto the
+scan by the landmark similarity (Umeyama), then:
+
+* **overlap** ``volume(T(template) & scan) / volume(T(template))`` sampled on a grid inside
+  the template (:func:`estopmotion.analysis.overlap.sampled_overlap`; generalized winding
+  numbers, so an open raw scan is fine) and its scale of deformation (thesis 2.2.1);
+* **whole-mesh motion from the landmark pairs** (the only correspondences before
+  registration): the residual of the similarity, of an affine map (its singular values are
+  the principal stretches, as :mod:`estopmotion.analysis.motion` measures them, here over
+  their geometric mean) and of the
+  best rigid motion of every small group of neighbouring landmarks (a part that is almost
+  rigid but turns against the rest), all over the template's RMS radius;
+
+and picks (thresholds are the module constants, every number goes into the result):
+
+1. similarity residual <= :data:`SMALL_RESIDUAL` and small overlap (>= 0.8): **rigid** --
+   the similarity is already close and NRICP alone does the rest (fastest);
+2. a group of landmarks moves rigidly (residual <= :data:`PART_RIGID_TOL`) but turned by at
+   least :data:`PART_TURN_DEG` against the global fit, and the table has an init named
+   ``parts`` (looked up at run time): **parts**;
+3. otherwise non-rigid: **deform** (virtual clay, thesis Algorithm 3), with local stiffness
+   (``stiffness = "idw"``, thesis 4.58) when the motion is a squash -- the affine fit explains
+   it (residual <= :data:`AFFINE_FIT`) and a stretch differs from 1 by more than
+   :data:`SQUASH_STRETCH` -- and the user left the global default; a large deformation
+   (overlap < 0.4) also notes that more landmarks would help.
+
+The choice and why are recorded in ``RegistrationResult.solver["auto"]``.  Measured against
+the fixed choices in docs/benchmarks.md ("Init auto").
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from ..landmarks import LandmarkPairs
+from ..mesh import Mesh
+from ..progress import ProgressFn
+
+#: Similarity residual (over the template's RMS radius) at or below which the deformation is small.
+SMALL_RESIDUAL = 0.05
+#: Overlap at or above which the deformation is small (thesis 2.2.1, Table 2.2's small).
+SMALL_OVERLAP = 0.8
+#: Overlap below which the deformation is large.
+LARGE_OVERLAP = 0.4
+#: Affine residual (over the RMS radius) at or below which the motion is one linear map.
+AFFINE_FIT = 0.03
+#: A principal stretch further than this from 1 makes an affine motion a squash.
+SQUASH_STRETCH = 0.05
+#: Landmarks per neighbourhood tested for a rigid part (the landmark and its nearest ones).
+PART_LANDMARKS = 4
+#: Rigid residual of a neighbourhood (over its own RMS radius) at or below which it moves rigidly.
+PART_RIGID_TOL = 0.03
+#: Turn (degrees) of a rigid neighbourhood against the global fit from which it is a turning part.
+PART_TURN_DEG = 15.0
+#: Grid cells along the template's longest side for the sampled overlap.
+OVERLAP_GRID = 24
+
+
+def _rms(X: np.ndarray) -> float:
+    return float(np.sqrt(((X - X.mean(axis=0)) ** 2).sum(axis=1).mean()))
+
+
+def _affine(P: np.ndarray, Q: np.ndarray) -> tuple[float, tuple[float, float, float]]:
+    """RMS residual of the least-squares affine map P -> Q and its principal stretches, divided
+    by their geometric mean (a uniform scale -- other units -- gives 1, 1, 1; a volume-keeping
+    squash by ``a`` gives ``a, a^-1/2, a^-1/2``)."""
+    if len(P) < 4 or np.linalg.matrix_rank(P - P.mean(axis=0), tol=1e-9 * max(_rms(P), 1e-300)) < 3:
+        return float("nan"), (float("nan"),) * 3
+    X = np.c_[P, np.ones(len(P))]
+    M, *_ = np.linalg.lstsq(X, Q, rcond=None)
+    res = float(np.sqrt(((X @ M - Q) ** 2).sum(axis=1).mean()))
+    sv = np.linalg.svd(M[:3].T, compute_uv=False)
+    sv = sv / np.cbrt(np.prod(sv)) if np.prod(sv) > 0 else sv
+    return res, tuple(float(s) for s in sv)
+
+
+def _turning_parts(P: np.ndarray, Q: np.ndarray, R_global: np.ndarray, scale: float) -> list[dict]:
+    """Neighbourhoods of landmarks that move rigidly but turn against the global rotation."""
+    from scipy.spatial import cKDTree
+    from scipy.spatial.transform import Rotation
+
+    from ..transforms import apply_transform, decompose_similarity, similarity_transform
+
+    k = min(PART_LANDMARKS, len(P))
+    if len(P) < PART_LANDMARKS + 3 or k < 3:
+        return []
+    _, nbr = cKDTree(P).query(P, k=k)
+    found = []
+    for i, idx in enumerate(nbr):
+        p, q = P[idx], Q[idx]
+        size = _rms(p)
+        if size <= 0 or np.linalg.matrix_rank(p - p.mean(axis=0), tol=1e-6 * size) < 2:
+            continue
+        # a similarity of the group (scans in other units scale it), its residual over its size
+        T = similarity_transform(p, q)
+        s_part, R, _ = decompose_similarity(T)
+        res = float(np.sqrt(((apply_transform(T, p) - q) ** 2).sum(axis=1).mean())) / (size * s_part)
+        if abs(s_part / scale - 1) > 0.1:  # a group that changes size is not a rigid part
+            continue
+        turn = float(np.degrees(Rotation.from_matrix(R @ R_global.T).magnitude()))
+        if res <= PART_RIGID_TOL and turn >= PART_TURN_DEG:
+            found.append({"landmarks": [int(j) for j in idx], "rigid_residual": res, "turn_deg": turn})
+    return found
+
+
+def measure(source: Mesh, target: Mesh, pairs: LandmarkPairs) -> dict:
+    """The quick analysis of :func:`choose`: overlap and landmark-pair motion, numbers only."""
+    from ..analysis.heuristic import scale_of_deformation
+    from ..analysis.overlap import sampled_overlap
+    from ..transforms import apply_transform, decompose_similarity, similarity_transform
+
+    t0 = time.perf_counter()
+    P = source.V[np.asarray(pairs.source_vertex)]
+    Q = np.asarray(pairs.target_point, dtype=np.float64)
+    T = similarity_transform(P, Q)
+    s, R, _ = decompose_similarity(T)
+    size = _rms(source.V) * s
+    sim_res = float(np.sqrt(((apply_transform(T, P) - Q) ** 2).sum(axis=1).mean())) / size
+    aff_res, stretches = _affine(P, Q)
+    ov = sampled_overlap(source.V, source.F, target.V, target.F, T, OVERLAP_GRID)
+    parts = _turning_parts(P, Q, R, s) if sim_res > SMALL_RESIDUAL else []
+    return {"overlap": ov, "scale_of_deformation": None if ov is None else scale_of_deformation(ov).value,
+            "similarity_scale": s, "similarity_residual": sim_res, "affine_residual": aff_res / size,
+            "stretches": list(stretches), "turning_parts": parts, "landmarks": int(len(P)),
+            "seconds": time.perf_counter() - t0}
+
+
+def choose(m: dict, available: tuple[str, ...], deform_stiffness: str = "global") -> tuple[str, dict, list[str]]:
+    """``(init name, option changes, reasons)`` from :func:`measure`'s numbers (module docstring rules)."""
+    ov, sim = m["overlap"], m["similarity_residual"]
+    ovs = "n/a" if ov is None else f"{ov:.3f}"
+    if sim <= SMALL_RESIDUAL and (ov is None or ov >= SMALL_OVERLAP):
+        return "rigid", {}, [f"small deformation: landmark similarity residual {sim:.3f} <= {SMALL_RESIDUAL} of the "
+                             f"size and overlap {ovs} >= {SMALL_OVERLAP}: the similarity + NRICP suffices"]
+    why = [f"landmark similarity residual {sim:.3f} > {SMALL_RESIDUAL} of the size or overlap {ovs} < {SMALL_OVERLAP}"]
+    if m["turning_parts"]:
+        best = max(m["turning_parts"], key=lambda p: p["turn_deg"])
+        part = (f"landmarks {best['landmarks']} move rigidly (residual {best['rigid_residual']:.3f}) but turn "
+                f"{best['turn_deg']:.0f} deg against the rest: an almost-rigid part that turns")
+        if "parts" in available:
+            return "parts", {}, why + [part + " -> parts"]
+        why.append(part + "; no 'parts' init in the table, so clay")
+    changes = {}
+    st = [abs(x - 1) for x in m["stretches"] if np.isfinite(x)]
+    if np.isfinite(m["affine_residual"]) and m["affine_residual"] <= AFFINE_FIT and st and max(st) > SQUASH_STRETCH:
+        why.append(f"affine fit residual {m['affine_residual']:.3f} <= {AFFINE_FIT} with stretches "
+                   f"{', '.join(f'{x:.3f}' for x in m['stretches'])}: a squash")
+        if deform_stiffness == "global":
+            changes["stiffness"] = "idw"
+            why.append("local stiffness (IDW, thesis 4.58) for the squash")
+    else:
+        why.append("non-rigid: virtual clay first (thesis Algorithm 3)")
+    if ov is not None and ov < LARGE_OVERLAP:
+        why.append(f"large deformation (overlap {ov:.3f} < {LARGE_OVERLAP}): more landmarks would help "
+                   f"({m['landmarks']} given)")
+    return "deform", changes, why
+
+
+def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progress: ProgressFn | None = None):
+    """The table's signature: measure, choose, run the chosen init; ``solver["auto"]`` says what and why."""
+    from ..deform import DeformOptions
+    from . import INITS, get_init
+
+    m = measure(source, target, pairs)
+    dopt = options.get("deform") or DeformOptions()
+    name, changes, why = choose(m, tuple(n for n in INITS if n != "auto"), dopt.stiffness)
+    opts = dict(options)
+    if changes:
+        opts["deform"] = dataclasses.replace(dopt, **changes)
+    mesh, res = get_init(name).load()(source, target, pairs, opts, progress)
+    record = {"picked": name, "options": changes, "why": why, "measurements": m}
+    return mesh, dataclasses.replace(res, solver={**res.solver, "auto": record})

@@ -1,0 +1,103 @@
+"""[register] init = "auto" (inits/auto.py): the initialisation the measured deformation calls for."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import types
+
+import numpy as np
+import pytest
+from conftest import icosphere
+
+from estopmotion.inits import INITS, Init, auto
+from estopmotion.landmarks import LandmarkPairs
+from estopmotion.mesh import Mesh
+
+
+def _pairs(src_ids, points):
+    return LandmarkPairs(np.asarray(src_ids), np.asarray(points, dtype=float), np.full(len(src_ids), -1), None)
+
+
+def _rot_z(deg):
+    a = np.radians(deg)
+    return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+
+
+def test_rigidly_moved_sphere_is_small_and_picks_rigid():
+    V, F = icosphere(3)
+    W = 2.0 * V @ _rot_z(30).T + [5, 1, 0]  # a similarity: no deformation at all
+    ids = np.arange(0, len(V), 37)
+    m = auto.measure(Mesh(V, F), Mesh(W, F), _pairs(ids, W[ids]))
+    assert m["similarity_residual"] == pytest.approx(0, abs=1e-9) and m["similarity_scale"] == pytest.approx(2.0)
+    assert m["overlap"] == pytest.approx(1.0, abs=0.02)  # grid sampling of the same solid
+    assert auto.choose(m, ("rigid", "deform"))[0] == "rigid"
+
+
+def test_volume_keeping_squash_picks_clay_with_local_stiffness():
+    V, F = icosphere(3)
+    a = 1.3
+    W = V * [a, a ** -0.5, a ** -0.5]
+    ids = np.arange(0, len(V), 23)
+    m = auto.measure(Mesh(V, F), Mesh(W, F), _pairs(ids, W[ids]))
+    # the affine fit of the landmarks is exact; its singular values are the stretches
+    assert m["affine_residual"] == pytest.approx(0, abs=1e-9)
+    assert sorted(m["stretches"]) == pytest.approx(sorted([a, a ** -0.5, a ** -0.5]), rel=1e-9)
+    name, changes, why = auto.choose(m, ("rigid", "deform"))
+    assert name == "deform" and changes == {"stiffness": "idw"} and any("squash" in w for w in why)
+    assert auto.choose(m, ("rigid", "deform"), deform_stiffness="gauss")[1] == {}  # the user's choice is kept
+
+
+def _bent_bar(turn_deg=50.0):
+    """A box bar along x in [-2, 2]; the half x > 0 turned about z through the joint at the origin."""
+    import trimesh
+
+    m = trimesh.creation.box(extents=[4, 0.6, 0.6]).subdivide().subdivide().subdivide()
+    V, F = np.asarray(m.vertices, float), np.asarray(m.faces, np.int64)
+    W = V.copy()
+    right = V[:, 0] > 0
+    W[right] = V[right] @ _rot_z(turn_deg).T
+    return V, F, W
+
+
+def test_a_turning_rigid_part_picks_parts_when_the_table_has_it(monkeypatch):
+    V, F, W = _bent_bar()
+    from estopmotion.landmarks import farthest_point_sample
+
+    ids = farthest_point_sample(V, 16, 0)
+    m = auto.measure(Mesh(V, F), Mesh(W, F), _pairs(ids, W[ids]))
+    assert m["similarity_residual"] > auto.SMALL_RESIDUAL and m["turning_parts"]
+    assert max(p["turn_deg"] for p in m["turning_parts"]) >= auto.PART_TURN_DEG
+    assert all(p["rigid_residual"] <= auto.PART_RIGID_TOL for p in m["turning_parts"])
+    assert auto.choose(m, ("rigid", "deform"))[0] == "deform"  # no parts init: clay, and it says so
+    assert auto.choose(m, ("rigid", "deform", "parts"))[0] == "parts"
+
+    @dataclasses.dataclass(frozen=True)
+    class Result:
+        solver: dict
+
+    calls = []
+    mod = types.ModuleType("estopmotion_test_parts_init")
+    mod.run = lambda s, t, p, o, prog: (calls.append(o) or s, Result({"backend": "test"}))
+    monkeypatch.setitem(sys.modules, mod.__name__, mod)
+    monkeypatch.setitem(INITS, "parts", Init("parts", f"{mod.__name__}:run", "test"))
+    _, res = auto.run(Mesh(V, F), Mesh(W, F), _pairs(ids, W[ids]), {}, None)
+    assert calls and res.solver["auto"]["picked"] == "parts" and res.solver["backend"] == "test"
+    assert "turn" in " ".join(res.solver["auto"]["why"])
+
+
+def test_register_cli_init_auto_reports_the_choice(tmp_path):
+    from estopmotion.cli import main
+    from estopmotion.io import save_mesh
+    from estopmotion.landmarks import save_landmarks
+
+    V, F = icosphere(2)
+    save_mesh(Mesh(V, F), tmp_path / "t.obj")
+    save_mesh(Mesh(V * 1.02 + [0.1, 0, 0], F), tmp_path / "s.obj")
+    ids = np.arange(0, len(V), 11)
+    save_landmarks(tmp_path / "l.json", ids, target_vertex=ids)
+    assert main(["register", str(tmp_path / "t.obj"), str(tmp_path / "s.obj"), "--landmarks", str(tmp_path / "l.json"),
+                 "--out", str(tmp_path / "r.obj"), "--report", str(tmp_path / "r.json"), "--init", "auto", "-q"]) == 0
+    rep = json.loads((tmp_path / "r.json").read_text())
+    assert rep["init"] == "auto" and rep["solver"]["auto"]["picked"] == "rigid"
+    assert rep["hausdorff"] < 0.01 and rep["solver"]["auto"]["measurements"]["overlap"] > 0.95
