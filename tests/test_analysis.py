@@ -470,3 +470,16 @@ def test_overlap_refuses_the_raw_rob_scan(thesis_scans):
     rob = load_mesh(thesis_scans / "Rob_Obj_Frame2_LowRes.obj")
     with pytest.raises(MeshError, match=r"Rob_Obj_Frame2_LowRes\.obj.*estopmotion clean"):
         O.measure_overlap(rob, rob)
+
+
+def test_motion_bend_that_grows_the_volume_is_not_a_skeleton():
+    """A bent bar that also inflates by 20 % (radius x sqrt(1.2)) is non-rigid, not a bend:
+    bending about joints keeps the volume (ISOMETRY_TOL)."""
+    from estopmotion.interpolate import rig_rotate, smooth_weights
+
+    V, F = _bar()
+    W = V * [1.0, np.sqrt(1.2), np.sqrt(1.2)]
+    W = rig_rotate(W, [0, 0, 0], [0, 0, 1], smooth_weights(V[:, 0], -1.5, 1.5), 60.0)
+    (pm,) = Mo.measure_motion(V, W, F)
+    assert pm.volume_ratio == pytest.approx(1.2, abs=0.02) and pm.bend_deg >= Mo.BEND_DEG
+    assert pm.animation_class is AnimationClass.INFLATE_DEFLATE

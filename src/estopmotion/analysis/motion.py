@@ -28,7 +28,8 @@ Verdict (thresholds are the module constants; every number is kept next to it in
    least :data:`ROTATE_DEG`, else *translate* (also for no measurable motion at all: the
    three almost-rigid rows of Table 2.2 score alike);
 2. similarity residual <= :data:`SIMILARITY_TOL` and ``|s - 1| > SCALE_TOL``: *scale*;
-3. affine residual > :data:`AFFINE_TOL` and bend angle >= :data:`BEND_DEG`: skeleton -- *furl/unfurl* above :data:`FURL_DEG`,
+3. affine residual > :data:`AFFINE_TOL`, bend angle >= :data:`BEND_DEG` and the volume (area
+   of an open part) kept within :data:`ISOMETRY_TOL`: skeleton -- *furl/unfurl* above :data:`FURL_DEG`,
    *harmonic* if the angle profile turns, *large bend* when the end-to-end turn exceeds
    :data:`LARGE_BEND_DEG`, else *small bend* (discrete skeleton).  Single-face rotation
    angles are known modulo a full turn (at most 180 degrees each), so a curl past a half
@@ -71,6 +72,11 @@ FURL_DEG = 180.0
 VOLUME_TOL = 0.03
 #: Principal stretches within this of 1 count as unstretched (protract/retract test).
 STRETCH_TOL = 0.03
+#: Relative volume change (area change for an open part) up to which a bend counts as a
+#: skeleton motion: bending about joints keeps the volume (a skinned gallop: -0.6 %; a 200
+#: degree blended bend of a bar: -1 %, although it stretches the area by 14 %), an elastic
+#: blob that bends while it grows (pcow 1 -> 50: volume +13 %) is non-rigid.
+ISOMETRY_TOL = 0.1
 #: Bins along the long axis for the bend-angle profile (turning points -> harmonic).
 PROFILE_BINS = 10
 
@@ -175,7 +181,12 @@ def _classify(m: dict) -> tuple[AnimationClass, list[str]]:
         why.append(f"similarity residual {m['similarity_residual']:.3g} <= {SIMILARITY_TOL}, "
                    f"scale {m['scale']:.4g}: scale")
         return AnimationClass.SCALE, why
-    if m["affine_residual"] > AFFINE_TOL and m["bend_deg"] >= BEND_DEG:
+    iso = abs((m["volume_ratio"] if m["volume_ratio"] is not None else m["area_ratio"]) - 1)
+    if m["affine_residual"] > AFFINE_TOL and m["bend_deg"] >= BEND_DEG and iso > ISOMETRY_TOL:
+        what = "volume" if m["volume_ratio"] is not None else "area"
+        why.append(f"rotation range {m['bend_deg']:.3g} deg, but {what} change {iso:.3g} > {ISOMETRY_TOL}: "
+                   "not a bend about a skeleton")
+    elif m["affine_residual"] > AFFINE_TOL and m["bend_deg"] >= BEND_DEG:
         why.append(f"affine fit residual {m['affine_residual']:.3g} > {AFFINE_TOL} and rotation range "
                    f"{m['bend_deg']:.3g} deg >= {BEND_DEG}: skeleton")
         if m["bend_deg"] > FURL_DEG:

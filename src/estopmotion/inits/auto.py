@@ -21,7 +21,7 @@ and picks (thresholds are the module constants, every number goes into the resul
 2. a group of landmarks moves rigidly (residual <= :data:`PART_RIGID_TOL`) but turned by at
    least :data:`PART_TURN_DEG` against the global fit, and the table has an init named
    ``parts`` (looked up at run time): **parts**;
-3. otherwise non-rigid: **deform** (virtual clay, thesis Algorithm 3), with local stiffness
+3. otherwise non-rigid: **deform** (virtual clay, thesis Algorithm 3, all its steps), with local stiffness
    (``stiffness = "idw"``, thesis 4.58) when the motion is a squash -- the affine fit explains
    it (residual <= :data:`AFFINE_FIT`) and a stretch differs from 1 by more than
    :data:`SQUASH_STRETCH` -- and the user left the global default; a large deformation
@@ -172,6 +172,17 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
     opts = dict(options)
     if changes:
         opts["deform"] = dataclasses.replace(dopt, **changes)
-    mesh, res = get_init(name).load()(source, target, pairs, opts, progress)
+    if name == "deform":
+        # the analysis already says the deformation is not small: the clay runs all its steps
+        # (threshold 0) instead of stopping at the "close enough" Hausdorff 0.09 of the deform
+        # init -- measured better on the gallop horse (bench/deform.py, docs/benchmarks.md)
+        from .deform import deform_then_register
+
+        why.append("clay runs all its steps (no early 'close enough' stop): the deformation is not small")
+        mesh, res = deform_then_register(source, target, pairs, deform_options=opts.get("deform"),
+                                         register_options=opts.get("register"), hausdorff_threshold=0.0,
+                                         progress=progress)
+    else:
+        mesh, res = get_init(name).load()(source, target, pairs, opts, progress)
     record = {"picked": name, "options": changes, "why": why, "measurements": m}
     return mesh, dataclasses.replace(res, solver={**res.solver, "auto": record})
