@@ -129,3 +129,13 @@ def test_stage_off_and_parts_file(tmp_path):
     (tmp_path / "parts.json").write_text(json.dumps({"format": "estopmotion.parts/1", "parts": {"cap": [0, 99999]}}))
     with pytest.raises(Exception, match="outside"):
         pipeline.prepare(toml)
+
+
+def test_a_project_with_one_pose_is_refused(tmp_path, capsys):
+    toml, _ = _project(tmp_path)
+    text = toml.read_text()
+    toml.write_text(text[:text.index("[[poses]]\nname = \"squash\"")] + text[text.index("[interpolate]"):])
+    out = tmp_path / "a.json"
+    assert main(["analyse", str(toml), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "one pose only" in err[0] and not out.exists()
