@@ -101,3 +101,30 @@ def test_register_cli_init_auto_reports_the_choice(tmp_path):
     rep = json.loads((tmp_path / "r.json").read_text())
     assert rep["init"] == "auto" and rep["solver"]["auto"]["picked"] == "rigid"
     assert rep["hausdorff"] < 0.01 and rep["solver"]["auto"]["measurements"]["overlap"] > 0.95
+
+
+def test_after_the_clay_a_clearly_better_plain_registration_is_kept(monkeypatch):
+    """CHECK_MARGIN: the clay result is replaced by the plain one only when that one's Hausdorff
+    is lower by more than the margin."""
+    from estopmotion.inits import deform as deform_init
+
+    @dataclasses.dataclass(frozen=True)
+    class Result:
+        hausdorff: float
+        solver: dict
+
+    V, F = icosphere(3)
+    a = 1.3
+    W = V * [a, a ** -0.5, a ** -0.5]  # a squash: auto picks the clay
+    ids = np.arange(0, len(V), 23)
+    for h_clay, h_plain, kept in ((0.04, 0.02, "rigid"), (0.04, 0.035, "deform")):
+        monkeypatch.setattr(deform_init, "deform_then_register",
+                            lambda *a_, **k: (Mesh(V, F), Result(h_clay, {"clay": {}})))
+        mod = types.ModuleType("estopmotion_test_plain")
+        mod.run = lambda *a_, **k: (Mesh(V, F), Result(h_plain, {}))
+        monkeypatch.setitem(sys.modules, mod.__name__, mod)
+        monkeypatch.setitem(INITS, "rigid", Init("rigid", f"{mod.__name__}:run", "test"))
+        _, res = auto.run(Mesh(V, F), Mesh(W, F), _pairs(ids, W[ids]), {}, None)
+        assert res.solver["auto"]["picked"] == kept
+        assert res.hausdorff == (h_plain if kept == "rigid" else h_clay)
+        assert "checked" in res.solver["auto"]["why"][-1]

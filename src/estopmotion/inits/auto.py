@@ -27,7 +27,9 @@ and picks (thresholds are the module constants, every number goes into the resul
    :data:`SQUASH_STRETCH` -- and the user left the global default; a large deformation
    (overlap < 0.4) also notes that more landmarks would help.
 
-The choice and why are recorded in ``RegistrationResult.solver["auto"]``.  Measured against
+After a clay registration the plain one is run as well and kept instead when its Hausdorff
+distance is lower by more than :data:`CHECK_MARGIN`.  The choice and why are recorded in
+``RegistrationResult.solver["auto"]``.  Measured against
 the fixed choices in docs/benchmarks.md ("Init auto").
 """
 from __future__ import annotations
@@ -57,6 +59,13 @@ PART_LANDMARKS = 4
 PART_RIGID_TOL = 0.03
 #: Turn (degrees) of a rigid neighbourhood against the global fit from which it is a turning part.
 PART_TURN_DEG = 15.0
+#: After the clay, the plain registration (init rigid, 5-20x cheaper) is run too and kept when its
+#: Hausdorff distance to the scan (the thesis' measure, Table 5.4) is lower by more than this
+#: fraction: the clay is there to improve on it, and a clearly worse surface fit means it did
+#: not (elastic cow 1 -> 25: 0.032 against 0.018).  Chosen on bench/register.py and
+#: bench/deform.py (docs/benchmarks.md, "Init auto"); the clay's better correspondence is kept
+#: for smaller Hausdorff differences (TOSCA horse: +14 % Hausdorff, -28 % ground-truth error).
+CHECK_MARGIN = 0.25
 #: Grid cells along the template's longest side for the sampled overlap.
 OVERLAP_GRID = 24
 
@@ -182,6 +191,15 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
         mesh, res = deform_then_register(source, target, pairs, deform_options=opts.get("deform"),
                                          register_options=opts.get("register"), hausdorff_threshold=0.0,
                                          progress=progress)
+        plain_mesh, plain = get_init("rigid").load()(source, target, pairs, opts, progress)
+        h_clay, h_plain = res.hausdorff, plain.hausdorff
+        if h_clay is not None and h_plain is not None and h_plain < (1 - CHECK_MARGIN) * h_clay:
+            why.append(f"checked: the plain registration's Hausdorff {h_plain:.4f} is more than {CHECK_MARGIN:.0%} "
+                       f"below the clay's {h_clay:.4f}: kept the plain one (rigid)")
+            name, mesh, res = "rigid", plain_mesh, plain
+        elif h_clay is not None and h_plain is not None:
+            why.append(f"checked: clay Hausdorff {h_clay:.4f}, plain {h_plain:.4f} (kept the clay unless the plain one "
+                       f"is more than {CHECK_MARGIN:.0%} lower)")
     else:
         mesh, res = get_init(name).load()(source, target, pairs, opts, progress)
     record = {"picked": name, "options": changes, "why": why, "measurements": m}
