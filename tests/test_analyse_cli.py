@@ -139,3 +139,11 @@ def test_a_project_with_one_pose_is_refused(tmp_path, capsys):
     assert main(["analyse", str(toml), "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "one pose only" in err[0] and not out.exists()
+
+
+def test_out_never_overwrites_a_project_input(tmp_path, capsys):
+    toml, _ = _project(tmp_path)
+    lm = tmp_path / "template_to_squash.landmarks.json"
+    before = lm.read_bytes()
+    assert main(["analyse", str(toml), "--out", str(lm)]) == 2
+    assert "error:" in capsys.readouterr().err and lm.read_bytes() == before

@@ -71,7 +71,7 @@ def human(d: dict) -> str:
     return "\n".join(out)
 
 
-def _parts(path: Path | None, n: int, where: str):
+def _parts(path: Path | None, n: int):
     if path is None:
         return None
     from ..pipeline.analyse import load_parts
@@ -121,6 +121,10 @@ def analyse(inputs: tuple[Path, ...], landmarks: Path | None, out: Path | None, 
     if grid is not None and not 4 <= grid <= 256:
         raise OptionError(f"--grid {grid}: give 4..256 cells along the longest side (recommended 48)")
     ins = list(inputs) + [p for p in (landmarks, parts_file) if p is not None]
+    if project is not None and out is not None:  # the project's scans and landmark files are inputs too
+        from ..project import load_project
+
+        ins += load_project(project, check_options=False).input_files()
     check_outputs([out], ins)
     if project is not None:
         d = _analyse_project(project, out_dir, parts_file, grid, quiet)
@@ -158,7 +162,7 @@ def _analyse_pair(source: Path, target: Path, landmarks: Path | None, parts_file
     if parts_file is not None and not shared:
         raise OptionError("parts need one connectivity (SOURCE and TARGET with the same vertices and faces, e.g. "
                           "the template and its registration): register SOURCE onto TARGET first", str(parts_file))
-    parts = _parts(parts_file, src.n_vertices, str(parts_file))
+    parts = _parts(parts_file, src.n_vertices)
     a = run_analysis([src, tgt], [(0, 1) if pairs is None else (0, 1, pairs)], parts,
                      **({"grid": grid} if grid else {}), name=source.stem)
     d = a.to_dict()
@@ -185,10 +189,10 @@ def _analyse_project(project: Path, out_dir: Path | None, parts_file: Path | Non
         pipeline.check_out_dir(out_dir)
         pipeline.check_outputs(inputs, out_dir)
         if ppath is not None:
-            _parts(ppath, inputs.template.n_vertices, str(ppath))  # fits the template: checked before registering
+            _parts(ppath, inputs.template.n_vertices)  # fits the template: checked before registering
         products = registered_products(inputs, out_dir, lambda s: progress_bar(s, quiet))
         tpl = products["template"]
-        a = analyse_registered(tpl, list(products["aligned"]), names, parts=_parts(ppath, tpl.n_vertices, str(ppath)),
+        a = analyse_registered(tpl, list(products["aligned"]), names, parts=_parts(ppath, tpl.n_vertices),
                                align=proj.interpolate.align, grid=grid, name=proj.name)
         d = a.to_dict()
         d["registration"] = str(out_dir)
