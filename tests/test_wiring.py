@@ -299,7 +299,7 @@ def test_a_new_init_is_one_function_and_one_entry(small_run, tmp_path, monkeypat
 
 def test_init_aliases_and_names():
     assert inits.get_init("procrustes") is inits.INITS["rigid"]
-    assert inits.names() == ("rigid", "deform")
+    assert inits.names()[0] == "rigid" and {"rigid", "deform", "auto"} <= set(inits.names())
     with pytest.raises(OptionError, match="choose one of rigid, deform"):
         inits.get_init("parts_by_magic")
 
