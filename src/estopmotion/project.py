@@ -11,7 +11,7 @@ file per pose (template to pose), options per stage and export settings::
     landmarks = "template_to_pose_0.landmarks.json"
     [clean]        # optional: clean template and scans first (CleanOptions fields)
     [deform]       # options of the virtual-clay stage, used when [register] init = "deform"
-    [register]     # NricpOptions fields, plus init = "rigid" | "deform"
+    [register]     # NricpOptions fields, plus init = "rigid" | "deform" | "auto"
     [interpolate]  # method = "arap" | "linear", frames, easing, align, keep_volume
     [export]       # fps, hold, smooth, formats, preview
     [analyse]      # enabled, parts, grid: thesis 2.2's character analysis (report.html section)
@@ -423,7 +423,7 @@ def project_text(
         "# scans = true",
         "",
         "[register]                 # non-rigid ICP of the template onto every pose (thesis 5.2)",
-        "init = \"deform\"            # clay toward the landmarks first (thesis Alg. 3); \"rigid\": straight from the landmark alignment (faster)",
+        "init = \"deform\"            # clay toward the landmarks first (thesis Alg. 3); \"rigid\": straight from the landmark alignment (faster); \"auto\": chosen per pose from a quick analysis",
         "",
         "# [deform]                 # virtual clay options, used with init = \"deform\"",
         "",
@@ -439,6 +439,10 @@ def project_text(
         "smooth = false             # true: cross-fade between frames instead of stop-motion steps",
         "formats = [\"glb\", \"obj\", \"usd\"]",
         "preview = true             # contact sheet, playback GIF/MP4 and report.html",
+        "",
+        "# [analyse]                # character analysis in report.html (thesis 2.2), on by default",
+        "# parts = \"parts.json\"     # estopmotion.parts/1 file of the template; default: one part",
+        "# enabled = false",
         "",
     ]
     return "\n".join(L)
