@@ -20,7 +20,7 @@ STAGES: list[Stage] = [
           key="template and scan keys, landmark file SHA-256, init name, options of the init's sections"),
     Stage("align", "estopmotion.pipeline.align:run", "every pose into the first pose's frame",
           key="not cached"),
-    Stage("analyse", "estopmotion.pipeline.analyse:run", "thesis 2.2 character analysis ([analyse] enabled)",
+    Stage("analyse", "estopmotion.pipeline.analyse:run", "thesis 2.2 character analysis (on unless [analyse] enabled = false)",
           key="register keys, align mode, [analyse], parts file SHA-256", extras=("analysis",)),
     Stage("interpolate", "estopmotion.pipeline.interpolate:run", "in-betweens between the key poses",
           key="register keys, [interpolate], faces"),
