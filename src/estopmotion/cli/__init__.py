@@ -31,6 +31,7 @@ COMMANDS: dict[str, str] = {
     "segment": "estopmotion.cli.segment:segment",
     "blender-addon": "estopmotion.cli.blender:blender_addon",
     "blend": "estopmotion.cli.blender:blend",
+    "analyse": "estopmotion.cli.analyse:analyse",
 }
 
 

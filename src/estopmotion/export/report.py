@@ -223,6 +223,7 @@ class ReportSection:
 SECTIONS: list[ReportSection] = [
     ReportSection("viewer", "estopmotion.export.viewer:section", after="animation"),
     ReportSection("fit", "estopmotion.export.fitmap:section"),  # fit, fold guard and fit map per pose (issue 12)
+    ReportSection("analysis", "estopmotion.export.analysis_section:section", after="registration"),
 ]
 
 

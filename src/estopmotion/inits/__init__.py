@@ -73,6 +73,10 @@ add_init(Init("parts", "estopmotion.inits.parts:run",
               "every part starts from the similarity of its own landmarks, blended across part borders, then "
               "non-rigid ICP (thesis Enhancement 4; --parts PARTS.json or auto)", sections=("parts", "register")))
 
+add_init(Init("auto", "estopmotion.inits.auto:run",
+              "pick rigid, deform (local stiffness for a squash) or parts from a quick analysis of the pair "
+              "(overlap, landmark motion; thesis 2.2)", sections=("deform", "register")))
+
 
 def names(*, aliases: bool = False) -> tuple[str, ...]:
     """Init names in table order (with their old spellings after them when ``aliases``)."""
