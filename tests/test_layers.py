@@ -17,11 +17,11 @@ CLI, WIRING, STAGE, FOUNDATION = 3, 2, 1, 0
 LAYER = {
     "cli": CLI,
     **dict.fromkeys(["pipeline", "project", "inits", "clayreg", "demo", "picker"], WIRING),
-    **dict.fromkeys(["cleanup", "deform", "register", "interpolate", "export", "analysis"], STAGE),
+    **dict.fromkeys(["cleanup", "deform", "register", "interpolate", "export", "analysis", "correspond"], STAGE),
     # stiffness: the plasticine material model (4.49-4.59), an array-in kernel that imports only errors;
     # virtual clay and NRICP's local stiffness (Enhancement 2) both build on it, so it is foundation
     **dict.fromkeys(["mesh", "io", "validate", "geometry", "closest", "metrics", "landmarks", "sparse", "errors",
-                     "fileio", "limits", "progress", "transforms", "coarse", "animation", "stiffness", "__init__",
+                     "fileio", "limits", "progress", "transforms", "coarse", "animation", "stiffness", "dense", "__init__",
                      "__version__"], FOUNDATION),
 }
 ALLOWED_STAGE_EDGES: set[tuple[str, str]] = set()

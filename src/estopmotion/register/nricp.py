@@ -120,6 +120,10 @@ class NricpOptions:
         fine_steps: stiffness levels re-run on the full template after the coarse pass; 2.
         solver: sparse backend ("cholmod", "cholespy", "splu"); None: the fastest installed
             (:mod:`estopmotion.register.solve`).
+        dense_weight: weight of the dense-correspondence term (thesis Enhancement 3;
+            :mod:`estopmotion.register.dense_term`): every vertex pulled towards its
+            geodesic-coordinate match from the landmarks, times that match's confidence;
+            0 (off: results bit-identical to before the term existed).
     """
 
     stiffness: tuple[float, ...] = (50.0, 20.0, 8.0, 3.0, 1.2, 0.4)
@@ -142,6 +146,7 @@ class NricpOptions:
     coarse_faces: int | None = 8000
     fine_steps: int = 2
     solver: str | None = None
+    dense_weight: float = 0.0
 
     def validate(self) -> None:
         """Raise :class:`OptionError` for values the algorithm cannot use."""
@@ -183,6 +188,8 @@ class NricpOptions:
             raise OptionError(f"coarse_faces must be at least 100 (or None), got {self.coarse_faces}")
         if not 1 <= int(self.fine_steps) <= len(a):
             raise OptionError(f"fine_steps must be in 1..{len(a)}, got {self.fine_steps}")
+        if not (np.isfinite(self.dense_weight) and self.dense_weight >= 0):
+            raise OptionError(f"dense_weight must be >= 0, got {self.dense_weight}")
         if self.solver is not None and self.solver not in available_backends():
             raise OptionError(f"solver {self.solver!r} is not available (have {', '.join(available_backends())})")
 
@@ -446,7 +453,8 @@ class TermState:
     ``pat`` the block pattern, ``outer`` ``(n, 16)`` the blocks ``[v_i, 1]^T [v_i, 1]``, ``Dh``
     ``(n, 4)`` the rows ``[v_i, 1]``, ``P`` ``(n, 3)`` the current positions, ``X`` ``(4 n, 3)``
     the current transforms, ``F`` the faces, ``target`` the target surface, ``alpha`` and
-    ``level`` the stiffness step, ``options`` the :class:`NricpOptions`.
+    ``level`` the stiffness step, ``options`` the :class:`NricpOptions`, ``landmarks`` the
+    ``(src_idx (k,), tgt_points (k, 3))`` pairs of this run (unit box).
     """
 
     pat: "_Pattern"
@@ -459,14 +467,28 @@ class TermState:
     alpha: float
     level: int
     options: "NricpOptions"
+    landmarks: tuple | None = None
 
 
 #: Energy terms beyond thesis (5.5)'s, one entry each (the one table of this extension point):
 #: name -> ``fn(state: TermState) -> _Term | None``, evaluated every inner iteration after the
 #: built-in terms and added to the normal equations and to the reported energy.  A new term
 #: (e.g. dense correspondences, part-consistent pulls) is one function in its own module plus
-#: ``EXTRA_TERMS["name"] = fn``; None skips it for that iteration.  Empty by default.
+#: ``EXTRA_TERMS["name"] = fn``; None skips it for that iteration.  Entries: ``dense`` (off unless
+#: ``NricpOptions.dense_weight > 0``, so that default results stay bit-identical).
 EXTRA_TERMS: dict[str, Callable[[TermState], "_Term | None"]] = {}
+
+
+def _dense_entry(state: TermState) -> "_Term | None":
+    """``NricpOptions.dense_weight``'s term (:mod:`.dense_term`); nothing is imported while it is 0."""
+    if not state.options.dense_weight > 0:
+        return None
+    from .dense_term import dense_term
+
+    return dense_term(state)
+
+
+EXTRA_TERMS["dense"] = _dense_entry
 
 
 def _extra_terms(state: TermState) -> list[_Term]:
@@ -601,7 +623,8 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
             if rev is not None:
                 _add_matrix(data, rev)
                 _add_rhs(B, rev)
-            extra = _extra_terms(TermState(pat, outer, Dh, P, X, F, target, float(alpha), lev, options)) \
+            extra = _extra_terms(TermState(pat, outer, Dh, P, X, F, target, float(alpha), lev, options,
+                                           (src_idx, tgt_points))) \
                 if EXTRA_TERMS else []
             for t in extra:
                 _add_matrix(data, t)
