@@ -7,7 +7,8 @@ File format (see shared/DESIGN.md)::
                {"source_vertex": 80, "target_point": [0.1, 0.5, -0.2]}]}
 
 Indices are 0-based positions in the file as written; a target point is in the target
-file's coordinates.
+file's coordinates.  A pair may carry an optional ``"confidence"`` (0..1, written by
+``estopmotion landmarks suggest``); reading accepts and ignores it.
 """
 from __future__ import annotations
 
@@ -234,8 +235,12 @@ def load_landmarks(path: str | Path, n_source: int, target_V: np.ndarray) -> Lan
     return resolve_landmarks(parse_landmarks(data, str(path)), n_source, target_V, str(path))
 
 
-def save_landmarks(path: str | Path, source_vertex, target_vertex=None, target_point=None) -> None:
-    """Write a landmark file (atomically).  Give ``target_vertex`` or ``target_point`` per pair."""
+def save_landmarks(path: str | Path, source_vertex, target_vertex=None, target_point=None, confidence=None) -> None:
+    """Write a landmark file (atomically).  Give ``target_vertex`` or ``target_point`` per pair.
+
+    ``confidence`` (optional, one value in 0..1 per pair) is written as each pair's
+    ``"confidence"`` (suggested pairs); readers ignore it.
+    """
     src = np.asarray(source_vertex, dtype=np.int64)
     pairs = []
     for i, s in enumerate(src.tolist()):
@@ -243,4 +248,6 @@ def save_landmarks(path: str | Path, source_vertex, target_vertex=None, target_p
             pairs.append({"source_vertex": s, "target_vertex": int(np.asarray(target_vertex)[i])})
         else:
             pairs.append({"source_vertex": s, "target_point": [float(x) for x in np.asarray(target_point)[i]]})
+        if confidence is not None:
+            pairs[-1]["confidence"] = round(float(np.asarray(confidence)[i]), 4)
     write_json_atomic(path, {"format": FORMAT, "pairs": pairs})

@@ -28,6 +28,7 @@ COMMANDS: dict[str, str] = {
     "deform": "estopmotion.cli.deform:deform",
     "interpolate": "estopmotion.cli.interpolate:interpolate",
     "pick": "estopmotion.cli.pick:pick",
+    "landmarks": "estopmotion.cli.landmarks:landmarks",
 }
 
 

@@ -1,0 +1,239 @@
+"""Suggested landmark pairs: salient points matched consistently with one pose change (thesis 5.3).
+
+Thesis 5.3: "landmark selection could also be replaced by salient point detection".  Steps:
+
+1. Salient points and descriptors on both meshes (:mod:`.descriptors`: extremities and HKS
+   feature points; wave- and heat-kernel signatures).
+2. Candidate matches: every template salient point with its ``CANDIDATES`` scan salient
+   points of most similar descriptor.
+3. RANSAC (Fischler & Bolles 1981) over three candidate matches: a hypothesis is kept only
+   when its three pairs preserve geodesic distances (relative error below ``geo_tol``: a pose
+   change of clay bends it but barely stretches it); it fixes a similarity (Umeyama), and a
+   candidate is an inlier when it lands within ``extrinsic_tol`` of the bounding-box diagonal
+   under that similarity *and* preserves its geodesic distances to the three.  The geodesic
+   test alone cannot tell left from right on a symmetric character (a mirror map is an
+   isometry too); the extrinsic one can (a proper similarity cannot mirror), and it is loose
+   so that bent limbs still count.  The hypothesis with the largest weighted inlier count wins.
+4. Pruning: pairs whose mean relative geodesic distortion to the others exceeds ``geo_tol``
+   are dropped one at a time (worst first); the others are re-admitted when consistent.
+5. Optional filling up to ``count`` pairs: farthest-point template vertices matched by the
+   dense geodesic coordinates of the kept pairs (:func:`estopmotion.dense.dense_correspondence`).
+
+Confidence per pair, 0..1: ``exp(-(c / sigma_c)^2) * exp(-(g / geo_tol)^2)`` with ``c`` the
+descriptor distance of the pair and ``g`` its mean geodesic distortion; filled pairs get their
+dense confidence times the same geodesic factor.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import LandmarkError, OptionError
+from ..transforms import apply_transform, similarity_transform
+from .descriptors import ShapeInfo, shape_info
+
+CANDIDATES = 5  # scan salient points considered per template salient point
+
+
+@dataclass(frozen=True)
+class SuggestOptions:
+    """Knobs of :func:`suggest_pairs` (distances relative to the scan's bounding-box diagonal).
+
+    Attributes:
+        count: pairs to return at most (0: every consistent salient pair); 15 (thesis: 10-15).
+        fill: top up to ``count`` with dense geodesic-coordinate matches of farthest-point
+            template vertices when fewer salient pairs are consistent; True.
+        geo_tol: relative geodesic distortion a consistent pair may have; 0.15.
+        extrinsic_tol: distance under the RANSAC similarity an inlier may have; 0.25
+            (loose: bent limbs move far, a mirrored match moves farther).
+        iterations: RANSAC hypotheses; 3000.
+        nms_radius: one salient point per this fraction of the diagonal; 0.06.
+        seed: RANSAC seed (deterministic results); 0.
+    """
+
+    count: int = 15
+    fill: bool = True
+    geo_tol: float = 0.15
+    extrinsic_tol: float = 0.25
+    iterations: int = 3000
+    nms_radius: float = 0.06
+    seed: int = 0
+
+    def validate(self) -> None:
+        if isinstance(self.count, bool) or not isinstance(self.count, int) or not 0 <= self.count <= 1000:
+            raise OptionError(f"count must be a whole number in 0..1000 (0: all consistent pairs), got {self.count!r}")
+        for name in ("geo_tol", "extrinsic_tol", "nms_radius"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and 0 < v < 1):
+                raise OptionError(f"{name} must be in (0, 1), got {v}")
+        if int(self.iterations) < 1:
+            raise OptionError(f"iterations must be >= 1, got {self.iterations}")
+
+
+@dataclass(frozen=True)
+class Suggestions:
+    """Suggested pairs, most confident first: source vertices, target vertices and points, confidences."""
+
+    source_vertex: np.ndarray
+    target_vertex: np.ndarray
+    target_point: np.ndarray
+    confidence: np.ndarray
+    kind: tuple[str, ...]  # "salient" or "dense" per pair
+    transform: np.ndarray  # 4x4 similarity template -> scan fitted to the pairs
+
+    def __len__(self) -> int:
+        return int(len(self.source_vertex))
+
+
+def _geo_matrix(info: ShapeInfo, idx: np.ndarray) -> np.ndarray:
+    return info.geo.distances(idx)[:, idx] / np.sqrt(info.geo.area)
+
+
+def _rel(ga: np.ndarray, gb: np.ndarray) -> np.ndarray:
+    """Relative geodesic distortion ``|ga - gb| / max(ga, gb)`` (0 where both vanish)."""
+    return np.abs(ga - gb) / np.maximum(np.maximum(ga, gb), 1e-12)
+
+
+def _one_to_one(order: np.ndarray, ci: np.ndarray, cj: np.ndarray) -> np.ndarray:
+    """Greedy one-to-one selection of candidates in ``order`` (each i and each j once)."""
+    used_i, used_j, out = set(), set(), []
+    for c in order:
+        if ci[c] in used_i or cj[c] in used_j:
+            continue
+        used_i.add(ci[c])
+        used_j.add(cj[c])
+        out.append(int(c))
+    return np.asarray(out, dtype=np.int64)
+
+
+def _ransac(A: ShapeInfo, B: ShapeInfo, ci, cj, cost, GA, GB, opts: SuggestOptions) -> np.ndarray:
+    """Candidate ids of the best hypothesis' inliers (one-to-one)."""
+    rng = np.random.default_rng(opts.seed)
+    pa, pb = A.V[A.salient[ci]], B.V[B.salient[cj]]
+    sig = max(float(np.median(cost)), 1e-6)
+    p = np.exp(-(cost / sig) ** 2)
+    p = p / p.sum()
+    best, best_score = np.zeros(0, dtype=np.int64), -1.0
+    nc = len(ci)
+    for _ in range(int(opts.iterations)):
+        s = rng.choice(nc, 3, replace=False, p=p)
+        if len(set(ci[s].tolist())) < 3 or len(set(cj[s].tolist())) < 3:
+            continue
+        g = _rel(GA[np.ix_(ci[s], ci[s])], GB[np.ix_(cj[s], cj[s])])
+        if g.max() > opts.geo_tol:
+            continue
+        T = similarity_transform(pa[s], pb[s], scale=True)
+        res = np.linalg.norm(apply_transform(T, pa) - pb, axis=1) / B.diag
+        ge = _rel(GA[np.ix_(ci, ci[s])], GB[np.ix_(cj, cj[s])])  # (nc, 3)
+        ge[s] = 0.0
+        gerr = ge.max(axis=1)
+        ok = np.flatnonzero((res < opts.extrinsic_tol) & (gerr < opts.geo_tol))
+        if len(ok) < 3:
+            continue
+        w = (1 - res[ok] / opts.extrinsic_tol) * (1 - gerr[ok] / opts.geo_tol)
+        sel = _one_to_one(ok[np.argsort(-w, kind="stable")], ci, cj)
+        score = float(((1 - res[sel] / opts.extrinsic_tol) * (1 - gerr[sel] / opts.geo_tol)).sum())
+        if score > best_score:
+            best, best_score = sel, score
+    return best
+
+
+def _prune(sel: np.ndarray, ci, cj, GA, GB, geo_tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """Drop the most distorting pair while any exceeds ``geo_tol``; return (kept, their mean distortion)."""
+    sel = np.asarray(sel, dtype=np.int64)
+    while len(sel) > 3:
+        D = _rel(GA[np.ix_(ci[sel], ci[sel])], GB[np.ix_(cj[sel], cj[sel])])
+        m = D.sum(axis=1) / (len(sel) - 1)
+        worst = int(np.argmax(m))
+        if m[worst] <= geo_tol:
+            return sel, m
+        sel = np.delete(sel, worst)
+    D = _rel(GA[np.ix_(ci[sel], ci[sel])], GB[np.ix_(cj[sel], cj[sel])])
+    return sel, D.sum(axis=1) / max(len(sel) - 1, 1)
+
+
+def _readmit(sel, ci, cj, cost, GA, GB, T, A, B, opts) -> np.ndarray:
+    """Add candidates consistent with the kept pairs (geodesically and under ``T``), best first."""
+    pa, pb = A.V[A.salient[ci]], B.V[B.salient[cj]]
+    res = np.linalg.norm(apply_transform(T, pa) - pb, axis=1) / B.diag
+    gerr = _rel(GA[np.ix_(ci, ci[sel])], GB[np.ix_(cj, cj[sel])]).mean(axis=1)
+    ok = np.flatnonzero((res < opts.extrinsic_tol) & (gerr < opts.geo_tol))
+    order = np.concatenate([sel, ok[np.argsort(gerr[ok] + cost[ok], kind="stable")]])
+    return _one_to_one(order, ci, cj)
+
+
+def suggest_pairs(template_V, template_F, scan_V, scan_F, options: SuggestOptions = SuggestOptions()) -> Suggestions:
+    """Suggested landmark pairs template -> scan with a confidence each (see the module docstring).
+
+    Parameters
+    ----------
+    template_V, template_F, scan_V, scan_F : arrays
+        The template and the scan, each a cleaned, reasonably even mesh; any relative placement,
+        orientation and scale.
+    options : SuggestOptions
+
+    Returns
+    -------
+    Suggestions
+        At least 3 pairs, most confident first.  Raises :class:`LandmarkError` when fewer than
+        three consistent pairs are found (pick them by hand: ``estopmotion pick``).
+    """
+    options.validate()
+    A = shape_info(template_V, template_F, nms_radius=options.nms_radius)
+    B = shape_info(scan_V, scan_F, nms_radius=options.nms_radius)
+    if len(A.salient) < 3 or len(B.salient) < 3:
+        raise LandmarkError(f"{len(A.salient)} salient points on the template and {len(B.salient)} on the scan: "
+                            "at least 3 each are needed to suggest pairs; pick them by hand (estopmotion pick)")
+    da, db = A.descriptor[A.salient], B.descriptor[B.salient]
+    Dd = np.linalg.norm(da[:, None, :] - db[None, :, :], axis=2)  # (ma, mb)
+    m = min(CANDIDATES, len(B.salient))
+    top = np.argsort(Dd, axis=1, kind="stable")[:, :m]
+    ci = np.repeat(np.arange(len(A.salient)), m)
+    cj = top.ravel()
+    cost = Dd[ci, cj]
+    GA, GB = _geo_matrix(A, A.salient), _geo_matrix(B, B.salient)
+    sel = _ransac(A, B, ci, cj, cost, GA, GB, options)
+    if len(sel) < 3:
+        raise LandmarkError("no three salient points of the template and the scan match consistently "
+                            "(different characters, or a scan too broken for geodesics): pick pairs by hand "
+                            "(estopmotion pick)")
+    sel, _ = _prune(sel, ci, cj, GA, GB, options.geo_tol)
+    T = similarity_transform(A.V[A.salient[ci[sel]]], B.V[B.salient[cj[sel]]], scale=True)
+    sel = _readmit(sel, ci, cj, cost, GA, GB, T, A, B, options)
+    sel, gerr = _prune(sel, ci, cj, GA, GB, options.geo_tol)
+    sig_c = max(float(np.median(cost)), 1e-6)
+    conf = np.exp(-(cost[sel] / sig_c) ** 2) * np.exp(-(gerr / options.geo_tol) ** 2)
+    src = A.salient[ci[sel]]
+    tv = B.salient[cj[sel]]
+    kinds = ["salient"] * len(sel)
+    order = np.argsort(-conf, kind="stable")
+    src, tv, conf = src[order], tv[order], conf[order]
+    if options.count and len(src) > options.count:
+        src, tv, conf = src[: options.count], tv[: options.count], conf[: options.count]
+        kinds = kinds[: options.count]
+    elif options.fill and options.count and len(src) < options.count:
+        src, tv, conf, kinds = _fill(A, B, src, tv, conf, kinds, options)
+    T = similarity_transform(A.V[src], B.V[tv], scale=True)
+    return Suggestions(src.astype(np.int64), tv.astype(np.int64), B.V[tv].copy(), conf, tuple(kinds), T)
+
+
+def _fill(A: ShapeInfo, B: ShapeInfo, src, tv, conf, kinds, opts: SuggestOptions):
+    """Top up with dense matches of farthest-point template vertices away from the kept pairs."""
+    from ..dense import dense_correspondence
+    from ..landmarks import farthest_point_sample
+
+    dc = dense_correspondence(A.V, A.F, B.V, B.F, src, B.V[tv], source_solver=A.geo, target_solver=B.geo)
+    extra = farthest_point_sample(A.V, 4 * opts.count)
+    R = opts.nms_radius * A.diag
+    src_l, tv_l, conf_l, kinds = list(src), list(tv), list(conf), list(kinds)
+    for v in extra:
+        if len(src_l) >= opts.count:
+            break
+        if np.min(np.linalg.norm(A.V[src_l] - A.V[v], axis=1)) <= R or int(dc.target_vertex[v]) in tv_l:
+            continue
+        src_l.append(int(v))
+        tv_l.append(int(dc.target_vertex[v]))
+        conf_l.append(float(dc.confidence[v]) * float(min(conf)))  # never above the salient pairs
+        kinds.append("dense")
+    return np.asarray(src_l), np.asarray(tv_l), np.asarray(conf_l), kinds

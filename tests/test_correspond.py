@@ -1,0 +1,144 @@
+"""Suggested pairs, dense correspondences and their NRICP term: closed-form facts.
+
+The shape is the bundled demo fish (2k vertices; asymmetric enough along its length, mirror
+symmetric left/right, which the suggestions must not confuse), rotated, scaled, moved and
+isotropically remeshed, so that the truth of every pair is known: the rotated template vertex.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from estopmotion.cli import main
+from estopmotion.io import load_mesh
+
+DEMO = Path(__file__).resolve().parents[1] / "src" / "estopmotion" / "data" / "demo"
+ROT = Rotation.from_euler("xyz", [35, -60, 20], degrees=True).as_matrix()
+SCALE, SHIFT = 1.7, np.array([3.0, -1.0, 0.5])
+
+
+@pytest.fixture(scope="module")
+def moved_pair():
+    """(template, scan, truth): the scan is the template rotated/scaled/moved and remeshed (own triangles)."""
+    pymeshlab = pytest.importorskip("pymeshlab")
+    t = load_mesh(DEMO / "template.obj")
+    Vm = SCALE * t.V @ ROT.T + SHIFT
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(Vm, t.F))
+    ms.meshing_isotropic_explicit_remeshing(iterations=4, targetlen=pymeshlab.PercentageValue(1.2))
+    m = ms.current_mesh()
+    return t, (np.asarray(m.vertex_matrix(), float), np.asarray(m.face_matrix(), np.int64)), Vm
+
+
+def test_suggestions_follow_the_known_rotation(moved_pair):
+    from estopmotion.correspond import suggest_pairs
+    from estopmotion.transforms import decompose_similarity
+
+    t, (Vs, Fs), Vm = moved_pair
+    sg = suggest_pairs(t.V, t.F, Vs, Fs)
+    assert len(sg) >= 10
+    diag = np.linalg.norm(Vs.max(0) - Vs.min(0))
+    err = np.linalg.norm(sg.target_point - Vm[sg.source_vertex], axis=1) / diag
+    assert np.median(err) < 0.02  # on the scan within 2 % of the diagonal from the truth
+    s, R, _ = decompose_similarity(sg.transform)
+    angle = np.degrees(np.arccos(np.clip((np.trace(R.T @ ROT) - 1) / 2, -1, 1)))
+    assert angle < 3.0 and abs(s / SCALE - 1) < 0.03  # not the mirror image: the known rotation
+    assert ((sg.confidence >= 0) & (sg.confidence <= 1)).all()
+    assert (np.diff(sg.confidence[np.array(sg.kind) == "salient"]) <= 1e-12).all()  # most confident first
+
+
+def test_dense_correspondence_of_a_moved_copy_is_near_the_truth(moved_pair):
+    from estopmotion.dense import dense_correspondence
+    from estopmotion.landmarks import farthest_point_sample
+
+    t, (Vs, Fs), Vm = moved_pair
+    li = farthest_point_sample(t.V, 12)
+    dc = dense_correspondence(t.V, t.F, Vs, Fs, li, Vm[li])
+    diag = np.linalg.norm(Vs.max(0) - Vs.min(0))
+    err = np.linalg.norm(dc.points - Vm, axis=1) / diag
+    # an isometry: every vertex's geodesic coordinates are kept, up to the remeshing (edge 1.2 %)
+    assert np.median(err) < 0.015 and np.mean(err < 0.03) > 0.9
+    assert dc.confidence.shape == (len(t.V),) and ((dc.confidence >= 0) & (dc.confidence <= 1)).all()
+
+
+def test_dense_term_with_exact_matches_lowers_the_error(monkeypatch):
+    """Demo pose 2 (tail bent 40 degrees, squashed) from only 4 landmarks: with exact dense
+    matches as the extra term the ground-truth error drops; with dense_weight 0 nothing changes."""
+    from estopmotion.dense import DenseCorrespondence
+    from estopmotion.register import NricpOptions, register
+    from estopmotion.register import dense_term
+
+    t = load_mesh(DEMO / "template.obj")
+    s = load_mesh(DEMO / "pose_2.obj")
+    gt = np.load(DEMO / "pose_2.gt.npy")
+    li = np.array([0, 500, 1000, 1500])
+    captured = {}
+
+    def exact(V0, F, Vt, Ft, src, tgt):
+        # the truth in the unit box the term works in: the target's box maps scan units linearly
+        lo, hi = s.V.min(0), s.V.max(0)
+        c, sc = (lo + hi) / 2, 1.0 / float((hi - lo).max())
+        captured["n"] = len(V0)
+        return DenseCorrespondence((gt - c) * sc, np.zeros(len(gt), np.int64), np.ones(len(gt)))
+
+    monkeypatch.setattr(dense_term, "correspondences", exact)
+    diag = np.linalg.norm(s.V.max(0) - s.V.min(0))
+    errs = {}
+    for w in (0.0, 1.0):
+        r = register(t.V, t.F, s.V, s.F, li, gt[li], options=NricpOptions(dense_weight=w), compute_metrics=False)
+        errs[w] = np.linalg.norm(r.V - gt, axis=1).mean() / diag
+    assert captured["n"] == len(t.V)
+    assert errs[1.0] < 0.75 * errs[0.0]
+
+
+def test_default_options_never_build_the_dense_term(monkeypatch):
+    from estopmotion.register import NricpOptions
+    from estopmotion.register import nricp
+
+    state = type("S", (), {"options": NricpOptions()})()
+    assert nricp.EXTRA_TERMS["dense"](state) is None
+
+
+def test_cli_suggest_writes_pairs_with_confidence(tmp_path, moved_pair):
+    from estopmotion.io import save_mesh
+    from estopmotion.landmarks import load_landmarks
+    from estopmotion.mesh import Mesh
+
+    t, (Vs, Fs), _ = moved_pair
+    scan = tmp_path / "scan.obj"
+    save_mesh(Mesh(Vs, Fs), scan)
+    out = tmp_path / "s.json"
+    assert main(["landmarks", "suggest", str(DEMO / "template.obj"), str(scan), "--out", str(out), "--count", "8"]) == 0
+    data = json.loads(out.read_text())
+    assert len(data["pairs"]) == 8 and all(0 <= p["confidence"] <= 1 for p in data["pairs"])
+    lp = load_landmarks(out, t.n_vertices, Vs)  # the confidence field is accepted and ignored
+    assert len(lp) == 8
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--count", "-3"], "count must be"),
+    (["--count", "x"], "is not a valid integer"),
+])
+def test_cli_suggest_bad_input_is_one_error_line(tmp_path, capsys, args, needle):
+    out = tmp_path / "s.json"
+    code = main(["landmarks", "suggest", str(DEMO / "template.obj"), str(DEMO / "pose_1.obj"), "--out", str(out),
+                 *args])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and err[0].startswith("error:") and needle in err[0]
+    assert not out.exists()
+
+
+def test_cli_suggest_missing_scan_and_bad_out(tmp_path, capsys):
+    code = main(["landmarks", "suggest", str(DEMO / "template.obj"), str(tmp_path / "none.obj"),
+                 "--out", str(tmp_path / "s.json")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "none.obj" in err[0]
+    code = main(["landmarks", "suggest", str(DEMO / "template.obj"), str(DEMO / "pose_1.obj"),
+                 "--out", str(DEMO / "pose_1.obj")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and err[0].startswith("error:")
+    assert not (tmp_path / "s.json").exists()
