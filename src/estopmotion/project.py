@@ -11,7 +11,7 @@ file per pose (template to pose), options per stage and export settings::
     landmarks = "template_to_pose_0.landmarks.json"
     [clean]        # optional: clean template and scans first (CleanOptions fields)
     [deform]       # options of the virtual-clay stage, used when [register] init = "deform"
-    [register]     # NricpOptions fields, plus init = "rigid" | "deform"
+    [register]     # NricpOptions fields, plus init = "rigid" | "deform" and landmarks = "given" | "carry"
     [interpolate]  # method = "arap" | "linear", frames, easing, align, keep_volume
     [export]       # fps, hold, smooth, formats, preview
 
@@ -51,7 +51,10 @@ def __getattr__(name: str):
 _CHARACTER_KEYS = {"name", "template", "format"}
 _POSE_KEYS = {"scan", "landmarks", "name"}
 _CLEAN_OWN = {"template", "scans"}
-_REGISTER_OWN = {"init"}
+_REGISTER_OWN = {"init", "landmarks"}
+# [register] landmarks: "given" (every pose has its file) or "carry" (poses without one get pairs
+# carried from the neighbouring pose's registration: estopmotion.pipeline.carry)
+LANDMARK_MODES = ("given", "carry")
 _INTERP_KEYS = {"method", "frames", "easing", "align", "keep_volume"}
 _EXPORT_KEYS = {"fps", "hold", "smooth", "formats", "preview", "turntable"}
 _SECTIONS = {"character", "poses", "clean", "deform", "register", "interpolate", "export"}
@@ -101,6 +104,7 @@ class Project:
     deform: dict = field(default_factory=dict)
     register: dict = field(default_factory=dict)
     register_init: str = "rigid"
+    register_landmarks: str = "given"
     interpolate: InterpolateSettings = InterpolateSettings()
     export: ExportSettings = ExportSettings()
 
@@ -224,6 +228,7 @@ def load_project(path: str | Path, *, check_options: bool = True) -> Project:
 
     register = dict(data.get("register", {}))
     register_init = _choice(path, "[register]", "init", register.pop("init", "rigid"), _inits.names())
+    register_landmarks = _choice(path, "[register]", "landmarks", register.pop("landmarks", "given"), LANDMARK_MODES)
     deform = dict(data.get("deform", {}))
 
     it = data.get("interpolate", {})
@@ -237,7 +242,7 @@ def load_project(path: str | Path, *, check_options: bool = True) -> Project:
     project = Project(
         path=path, name=name, template=template, poses=tuple(poses), clean=clean,
         clean_template=clean_template, clean_scans=clean_scans, deform=deform, register=register,
-        register_init=register_init, interpolate=interp, export=export,
+        register_init=register_init, register_landmarks=register_landmarks, interpolate=interp, export=export,
     )
     if check_options:
         stage_options(project)

@@ -63,6 +63,9 @@ def prepare(project: Project | str | Path) -> Inputs:
             pairs.append(None)  # the template itself: registered exactly as it is, no landmarks needed
             continue
         if pose.landmarks is None:
+            if project.register_landmarks == "carry":
+                pairs.append(None)  # carried from a neighbouring pose (estopmotion.pipeline.carry)
+                continue
             if init.needs_landmarks:
                 raise ProjectError(
                     f"pose '{pose.name}' has no landmarks: add landmarks = \"template_to_{pose.scan.stem}.landmarks.json\" "
@@ -72,6 +75,8 @@ def prepare(project: Project | str | Path) -> Inputs:
         lp = load_landmarks(pose.landmarks, template.n_vertices, scan.V)
         check_fit(lp, template, scan, pose.landmarks)
         pairs.append(lp)
+    if project.register_landmarks == "carry":
+        _check_carry_anchor(project, pairs, t_digest)
     _check_scales(project, template, pairs)
     n_frames = (len(project.poses) - 1) * (project.interpolate.frames + 1) + 1
     check_frames(n_frames, template.n_vertices, str(project.path))  # [interpolate] frames = 100000 ran on
@@ -101,6 +106,15 @@ def _require_closed_template(template: Mesh, project: Project) -> None:
     except MeshError as exc:
         raise MeshError(f"{exc.problem}; the template must be a closed 2-manifold: run 'estopmotion clean' on it, or "
                         "add a [clean] section to the project", exc.path) from None
+
+
+def _check_carry_anchor(project: Project, pairs: list, template_digest: str) -> None:
+    """``[register] landmarks = "carry"`` needs one pose with landmarks (or the template itself as a pose)."""
+    if any(lp is not None for lp in pairs) or any(_is_template(p.scan, template_digest, project) for p in project.poses):
+        return
+    raise ProjectError('[register] landmarks = "carry" needs landmarks for at least one pose (the others are carried '
+                       'from it): add landmarks = "..." to one [[poses]] (estopmotion landmarks suggest or pick)',
+                       str(project.path))
 
 
 def _is_template(scan: Path, template_digest: str, project: Project) -> bool:

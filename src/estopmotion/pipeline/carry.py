@@ -1,0 +1,159 @@
+"""Landmarks carried along a sequence: pose k+1's pairs from pose k's registration (``[register] landmarks = "carry"``).
+
+The artist labels one pose; for the next one :func:`carry_landmarks`
+
+1. places pose k's registered template (template connectivity, on scan k) onto scan k+1 by a
+   similarity: the suggested pairs between the two (:func:`estopmotion.correspond.suggest_pairs`,
+   robust to the scans' own turntable placement) refined by similarity ICP
+   (:func:`estopmotion.register.initial_alignment`);
+2. lets it bend onto scan k+1 by NRICP from that start, guided by those suggested pairs
+   (consecutive key poses differ by one pose change);
+3. projects the landmark vertices of the result onto scan k+1 (closest surface points).
+
+Reliability (:class:`CarryReport`): the largest projection distance (the non-rigid start did
+not reach the scan there) and the correlation of the pairwise landmark distances on pose k
+with those of the carried points (the measure of :func:`estopmotion.landmarks.check_fit`;
+bending keeps it near 1).  A pose is flagged when the projection exceeds
+:data:`MAX_PROJECTION` of the scan diagonal or the correlation is below
+:data:`MIN_LAYOUT_CORRELATION`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import LandmarkError
+from ..landmarks import LandmarkPairs
+from ..mesh import Mesh
+
+#: projection distance (fraction of the scan diagonal) above which a carried pair is doubtful
+MAX_PROJECTION = 0.02
+#: landmark-layout correlation (pose k vs carried) below which the carried set is doubtful
+MIN_LAYOUT_CORRELATION = 0.95
+
+
+@dataclass(frozen=True)
+class CarryReport:
+    """How far the carried landmarks had to be projected and how well their layout was kept."""
+
+    max_projection: float  # fraction of the scan's bbox diagonal
+    mean_projection: float
+    layout_correlation: float
+    alignment: str  # "suggested" or "identity" start, then "free" or "guided" non-rigid start
+
+    @property
+    def unreliable(self) -> bool:
+        return self.max_projection > MAX_PROJECTION or self.layout_correlation < MIN_LAYOUT_CORRELATION
+
+    def to_dict(self) -> dict:
+        return {"max_projection": self.max_projection, "mean_projection": self.mean_projection,
+                "layout_correlation": self.layout_correlation, "alignment": self.alignment,
+                "unreliable": self.unreliable}
+
+    def describe(self) -> str:
+        return (f"projected up to {100 * self.max_projection:.1f} % of the scan diagonal, layout correlation "
+                f"{self.layout_correlation:.3f}")
+
+
+def _start_similarity(previous: Mesh, scan: Mesh):
+    """Similarity placing ``previous`` on ``scan`` (suggested pairs + similarity ICP, else ICP alone), and the pairs."""
+    from ..correspond import SuggestOptions, suggest_pairs
+    from ..register import initial_alignment
+
+    try:
+        sg = suggest_pairs(previous.V, previous.F, scan.V, scan.F, SuggestOptions(count=0, fill=False))
+        src, tgt, how = sg.source_vertex, sg.target_point, "suggested"
+    except LandmarkError:  # no consistent salient pairs: assume the scans share a frame
+        src = np.arange(0, previous.n_vertices, max(1, previous.n_vertices // 8))[:8]
+        tgt, how = previous.V[src], "identity"
+    T = initial_alignment(previous.V, scan.V, scan.F, src, tgt, rigid_icp_refine=True, source_F=previous.F)
+    return T, how, (src, tgt)
+
+
+#: share of the stiffness levels (the stiff first ones) in which the suggested pairs pull
+GUIDED_SHARE = 0.5
+
+
+def _released(opts):
+    """``opts`` with the landmark pull on for the first :data:`GUIDED_SHARE` of the levels, then off.
+
+    The suggested pairs are off by about 1 % of the diagonal: they should decide where each
+    part goes (stiff levels), not pin the fine fit (soft levels), which the surface decides.
+    """
+    import dataclasses
+
+    a = np.asarray(opts.stiffness, dtype=float)
+    beta = opts.landmark_schedule()
+    k = max(1, int(round(GUIDED_SHARE * len(a))))
+    lw = tuple(float(b) if i < k else 0.0 for i, b in enumerate(beta))
+    return dataclasses.replace(opts, landmark_weight=lw, final_landmark_weight=0.0)
+
+
+def stretch(V0: np.ndarray, V: np.ndarray, F: np.ndarray) -> float:
+    """Mean relative edge-length change from ``V0`` to ``V`` after the median scale (0: only bent)."""
+    from ..geometry import edge_lengths, unique_edges
+
+    E = unique_edges(F)
+    r = edge_lengths(V, E) / np.maximum(edge_lengths(V0, E), 1e-300)
+    return float(np.abs(r / np.median(r) - 1).mean())
+
+
+def layout_correlation(A: np.ndarray, B: np.ndarray) -> float:
+    """Correlation of the pairwise distances of point sets ``A`` and ``B`` (``(k, 3)`` each; 1: same layout)."""
+    from scipy.spatial.distance import pdist
+
+    da, db = pdist(A), pdist(B)
+    if len(da) < 2 or da.std() == 0 or db.std() == 0:
+        return 1.0
+    return float(np.corrcoef(da, db)[0, 1])
+
+
+def carry_landmarks(previous: Mesh, scan: Mesh, source_vertex, options=None) -> tuple[LandmarkPairs, CarryReport]:
+    """Pairs for ``scan`` from ``previous`` (the template registered onto the previous pose).
+
+    Parameters
+    ----------
+    previous : Mesh
+        The template's connectivity placed on the previous key pose (its registration).
+    scan : Mesh
+        The next key-pose scan.
+    source_vertex : (k,) int
+        Template landmark vertices to carry (k >= 3).
+    options : NricpOptions, optional
+        Options of the non-rigid start (the suggested pairs between the two poses are its landmarks).
+
+    Returns
+    -------
+    (LandmarkPairs, CarryReport)
+        Target points on ``scan`` (``target_vertex`` -1) and the reliability measures.
+    """
+    from ..closest import SurfaceIndex
+    from ..register import NricpOptions, register
+    from ..transforms import apply_transform
+
+    src = np.asarray(source_vertex, dtype=np.int64)
+    T, how, (ps, pt) = _start_similarity(previous, scan)
+    V0 = apply_transform(T, previous.V)
+    opts = options if options is not None else NricpOptions()
+    none = (np.zeros(0, np.int64), np.zeros((0, 3)))
+    # two non-rigid starts: free (surface only) and guided by the suggested pairs in the stiff
+    # levels; clay bends without stretching, so the less stretched one is kept.  Measured:
+    # a rigidly moved remesh is matched to 0.08 % of the diagonal free but 0.44 % guided (the
+    # pairs are off by ~1 %), the demo's 40-degree tail swings better guided (docs/benchmarks.md)
+    runs = [("free", opts, none)]
+    if how == "suggested":
+        runs.append(("guided", _released(opts), (ps, pt)))
+    best = None
+    for name, o, (a, b) in runs:
+        r = register(previous.V, previous.F, scan.V, scan.F, a, b, options=o, V_init=V0, compute_metrics=False)
+        st = stretch(previous.V, r.V, previous.F)
+        if best is None or st < best[0]:
+            best = (st, name, r)
+    _, start, res = best
+    cp = SurfaceIndex(scan.V, scan.F).query(res.V[src])
+    diag = float(np.linalg.norm(scan.V.max(0) - scan.V.min(0)))
+    d = cp.distances / diag
+    rep = CarryReport(float(d.max()), float(d.mean()), layout_correlation(previous.V[src], cp.points),
+                      f"{how}, {start}")
+    return LandmarkPairs(src, cp.points.copy(), np.full(len(src), -1, np.int64)), rep
