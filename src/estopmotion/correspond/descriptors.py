@@ -56,7 +56,8 @@ def eigenpairs(V: np.ndarray, F: np.ndarray, k: int = EIGENPAIRS) -> tuple[np.nd
     Vu = (V - V.mean(0)) / np.sqrt(face_areas(V, F).sum())
     L, M = robust_laplacian.mesh_laplacian(np.ascontiguousarray(Vu), np.ascontiguousarray(F))
     k = int(min(k + 1, len(V) - 2))
-    lam, phi = sla.eigsh(L, k, M, sigma=-1e-8, which="LM")
+    v0 = np.random.default_rng(0).standard_normal(len(V))  # ARPACK's start: fixed, so results repeat
+    lam, phi = sla.eigsh(L, k, M, sigma=-1e-8, which="LM", v0=v0)
     order = np.argsort(lam)
     lam, phi = lam[order][1:], phi[:, order][:, 1:]
     return np.maximum(lam, 1e-12), phi, np.asarray(M.diagonal())

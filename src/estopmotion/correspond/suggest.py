@@ -50,6 +50,9 @@ class SuggestOptions:
         iterations: RANSAC hypotheses; 3000.
         nms_radius: one salient point per this fraction of the diagonal; 0.06.
         seed: RANSAC seed (deterministic results); 0.
+        refine: move each kept pair's scan point, within ``nms_radius``, to the vertex whose
+            descriptor and leave-one-out geodesic coordinates best match (salient points of
+            two meshings are not at the same spot); True.
     """
 
     count: int = 15
@@ -59,6 +62,7 @@ class SuggestOptions:
     iterations: int = 3000
     nms_radius: float = 0.06
     seed: int = 0
+    refine: bool = True
 
     def validate(self) -> None:
         if isinstance(self.count, bool) or not isinstance(self.count, int) or not 0 <= self.count <= 1000:
@@ -206,6 +210,8 @@ def suggest_pairs(template_V, template_F, scan_V, scan_F, options: SuggestOption
     conf = np.exp(-(cost[sel] / sig_c) ** 2) * np.exp(-(gerr / options.geo_tol) ** 2)
     src = A.salient[ci[sel]]
     tv = B.salient[cj[sel]]
+    if options.refine and len(src) >= 4:
+        tv = _refine(A, B, src, tv, options)
     kinds = ["salient"] * len(sel)
     order = np.argsort(-conf, kind="stable")
     src, tv, conf = src[order], tv[order], conf[order]
@@ -218,22 +224,67 @@ def suggest_pairs(template_V, template_F, scan_V, scan_F, options: SuggestOption
     return Suggestions(src.astype(np.int64), tv.astype(np.int64), B.V[tv].copy(), conf, tuple(kinds), T)
 
 
+def _refine(A: ShapeInfo, B: ShapeInfo, src: np.ndarray, tv: np.ndarray, opts: SuggestOptions) -> np.ndarray:
+    """Each pair's scan vertex moved within ``nms_radius`` to the best descriptor + geodesic-coordinate match.
+
+    Cost of a scan vertex ``y`` for template vertex ``a``: ``|D_A(a) - D_B(y)|^2 / s_d^2 +
+    |g_A(a) - g_B(y)|^2 / s_g^2`` with ``g`` the geodesic coordinates to the *other* pairs
+    (leave-one-out) over ``sqrt(area)``, both normalised by their median over the ball.
+    """
+    from scipy.spatial import cKDTree
+
+    ga = A.geo.distances(src)[:, src].T / np.sqrt(A.geo.area)  # (k, k): a_i to a_l
+    gB = B.geo.distances(tv) / np.sqrt(B.geo.area)  # (k, nB)
+    tree = cKDTree(B.V)
+    out = tv.copy()
+    k = len(src)
+    for i in range(k):
+        ball = np.asarray(tree.query_ball_point(B.V[tv[i]], opts.nms_radius * B.diag), dtype=np.int64)
+        others = np.delete(np.arange(k), i)
+        cd = np.linalg.norm(B.descriptor[ball] - A.descriptor[src[i]], axis=1) ** 2
+        cg = ((gB[others][:, ball] - ga[i, others][:, None]) ** 2).sum(axis=0)
+        cost = cd / max(float(np.median(cd)), 1e-12) + cg / max(float(np.median(cg)), 1e-12)
+        out[i] = ball[int(np.argmin(cost))]
+    return out
+
+
 def _fill(A: ShapeInfo, B: ShapeInfo, src, tv, conf, kinds, opts: SuggestOptions):
-    """Top up with dense matches of farthest-point template vertices away from the kept pairs."""
-    from ..dense import dense_correspondence
+    """Top up with dense matches of farthest-point template vertices away from the kept pairs.
+
+    Geodesic coordinates to the kept pairs (:mod:`estopmotion.dense`), searched only among the
+    scan vertices within ``extrinsic_tol`` of where the pairs' similarity puts the vertex: with
+    few pairs a mirror-symmetric character has two equally good matches, the similarity tells
+    which side is which.
+    """
+    from scipy.spatial import cKDTree
+
+    from ..dense import CONFIDENCE_SIGMA
     from ..landmarks import farthest_point_sample
 
-    dc = dense_correspondence(A.V, A.F, B.V, B.F, src, B.V[tv], source_solver=A.geo, target_solver=B.geo)
+    T = similarity_transform(A.V[src], B.V[tv], scale=True)
+    ga = A.geo.distances(src).T / np.sqrt(A.geo.area)  # (nA, k)
+    gb = B.geo.distances(tv).T / np.sqrt(B.geo.area)  # (nB, k)
+    tree = cKDTree(B.V)
     extra = farthest_point_sample(A.V, 4 * opts.count)
     R = opts.nms_radius * A.diag
     src_l, tv_l, conf_l, kinds = list(src), list(tv), list(conf), list(kinds)
+    floor = float(min(conf))
     for v in extra:
         if len(src_l) >= opts.count:
             break
-        if np.min(np.linalg.norm(A.V[src_l] - A.V[v], axis=1)) <= R or int(dc.target_vertex[v]) in tv_l:
+        if np.min(np.linalg.norm(A.V[src_l] - A.V[v], axis=1)) <= R:
             continue
+        ball = np.asarray(tree.query_ball_point(apply_transform(T, A.V[v][None])[0], opts.extrinsic_tol * B.diag),
+                          dtype=np.int64)
+        if len(ball) == 0:
+            continue
+        r = np.linalg.norm(gb[ball] - ga[v], axis=1)
+        j = int(ball[int(np.argmin(r))])
+        if j in tv_l:
+            continue
+        rel = float(r.min()) / max(float(np.linalg.norm(ga[v])), 1e-12)
         src_l.append(int(v))
-        tv_l.append(int(dc.target_vertex[v]))
-        conf_l.append(float(dc.confidence[v]) * float(min(conf)))  # never above the salient pairs
+        tv_l.append(j)
+        conf_l.append(float(np.exp(-(rel / CONFIDENCE_SIGMA) ** 2)) * floor)  # never above the salient pairs
         kinds.append("dense")
     return np.asarray(src_l), np.asarray(tv_l), np.asarray(conf_l), kinds
