@@ -288,3 +288,34 @@ def test_loads_existing_pairs_and_screenshot(browser, meshes, tmp_path):
         server.shutdown()
         server.server_close()
     assert ready_ms < 5000, ready_ms  # target 2 s (docs/benchmarks.md); loose here for a loaded CI machine
+
+
+def test_suggestions_are_added_then_accepted_or_rejected(browser, meshes, tmp_path):
+    """pick --suggest: the Suggestions button adds the served pairs in one undoable step; a check
+    mark accepts one, a cross rejects one; Save writes the others, without the confidence field."""
+    demo = json.loads(LANDMARKS.read_text())["pairs"][:5]
+    sug = tuple({**p, "confidence": 0.5} for p in demo)
+    out = tmp_path / "picked.json"
+    session = PickerSession(meshes[0], meshes[1], out, suggested=sug)
+    server = serve(session, 0)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    pg = browser.new_page(viewport=VIEWPORT)
+    try:
+        pg.goto(url_of(server))
+        _wait_ready(pg)
+        assert pg.is_visible("#suggest")
+        pg.click("#suggest")
+        pg.wait_for_function("() => window.picker.pairs().length === 5")
+        assert sorted(pg.evaluate("window.picker.suggested()")) == sorted(p["source_vertex"] for p in demo)
+        pg.click("#pairs li:nth-child(1) button.ok")
+        assert len(pg.evaluate("window.picker.suggested()")) == 4
+        pg.click("#pairs li:nth-child(2) button.x")
+        assert len(pg.evaluate("window.picker.pairs()")) == 4
+        assert _save(pg)[0] == "ok"
+        saved = json.loads(out.read_text())["pairs"]
+        keep = [demo[0]] + demo[2:]
+        assert saved == [{"source_vertex": p["source_vertex"], "target_vertex": p["target_vertex"]} for p in keep]
+    finally:
+        pg.close()
+        server.shutdown()
+        server.server_close()

@@ -353,3 +353,23 @@ def test_cli_ctrl_c_stops_cleanly(tmp_path):
     assert proc.returncode == 0, stderr
     assert "picker: stopped" in stdout and "not written" in stdout
     assert not out.exists()
+
+
+def test_suggestions_endpoint_serves_the_sessions_suggestions(meshes, tmp_path):
+    """GET /api/suggestions: the session's suggested pairs (empty without); never a write."""
+    tpl, scn = meshes
+    sug = ({"source_vertex": 1263, "target_vertex": 1142, "confidence": 0.9},)
+    for given, expect in (((), []), (sug, list(sug))):
+        session = PickerSession(tpl, scn, tmp_path / "out.json", suggested=given)
+        server = serve(session)
+        threading.Thread(target=server.serve_forever, daemon=True).start()
+        try:
+            c = Client(session, server)
+            status, _, body = c.request("GET", "/api/suggestions", headers={"Host": f"127.0.0.1:{c.port}"})
+            assert status == 200 and json.loads(body)["pairs"] == expect
+            _, _, info = c.request("GET", "/api/session", headers={"Host": f"127.0.0.1:{c.port}"})
+            assert json.loads(info)["n_suggested"] == len(expect)
+        finally:
+            server.shutdown()
+            server.server_close()
+        assert not (tmp_path / "out.json").exists()

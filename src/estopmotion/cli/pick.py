@@ -29,7 +29,10 @@ def _check_out(out: Path, inputs: tuple[Path, ...]) -> None:
 @click.option("--port", type=int, default=0, show_default="a free port",
               help="Port on 127.0.0.1 to serve the page on.")
 @click.option("--no-browser", is_flag=True, help="Only print the URL (for scripts, tests and remote shells).")
-def pick(template: Path, scan: Path, landmarks: Path | None, out: Path, port: int, no_browser: bool) -> int:
+@click.option("--suggest", is_flag=True,
+              help="Offer suggested pairs (as `estopmotion landmarks suggest`) to accept or reject in the page.")
+def pick(template: Path, scan: Path, landmarks: Path | None, out: Path, port: int, no_browser: bool,
+         suggest: bool = False) -> int:
     """Pick landmark pairs between TEMPLATE and SCAN in the browser, written to --out.
 
     Serves a page on 127.0.0.1 only showing both meshes side by side: click a point on the
@@ -46,7 +49,13 @@ def pick(template: Path, scan: Path, landmarks: Path | None, out: Path, port: in
     tpl = load_checked(template)
     scn = load_checked(scan)
     initial = load_landmarks(landmarks, tpl.n_vertices, scn.V) if landmarks is not None else None
-    server = serve(PickerSession(tpl, scn, out, initial), port)
+    suggested = ()
+    if suggest:
+        from ..correspond import suggest_pairs
+        from ..picker import suggestions_for_page
+
+        suggested = suggestions_for_page(suggest_pairs(tpl.V, tpl.F, scn.V, scn.F))
+    server = serve(PickerSession(tpl, scn, out, initial, suggested=suggested), port)
     session = server.RequestHandlerClass.session
     url = url_of(server)
     worker = threading.Thread(target=server.serve_forever, name="picker-http", daemon=True)

@@ -13,6 +13,8 @@ Endpoints (all but ``/`` and ``/static/...`` are under ``/api``)::
     GET  /api/session           JSON: both meshes' names and sizes, the pairs to start from
     GET  /api/mesh/<side>       binary mesh, see :func:`encode_mesh` (side: template | scan)
     GET  /api/texture/<side>    the texture image, 404 when the mesh has none
+    GET  /api/suggestions       JSON {"pairs": [...]}: suggested pairs with a "confidence" each
+                                (``pick --suggest``; empty without), for the page to accept or reject
     POST /api/save              body {"format": ..., "pairs": [...]}: validate, write, 200/400
     POST /api/done              the user is finished: :attr:`PickerSession.done` is set
 
@@ -113,6 +115,8 @@ class PickerSession:
         token: secret the page sends with every POST.
         done: set when the page says Done.
         lock: serialises Saves, so the last complete write wins and none is torn.
+        suggested: suggested pairs (``{"source_vertex", "target_vertex", "confidence"}`` each,
+            from :func:`estopmotion.correspond.suggest_pairs`) the page offers; empty: none.
     """
 
     template: Mesh
@@ -122,6 +126,7 @@ class PickerSession:
     token: str = field(default_factory=lambda: secrets.token_urlsafe(24))
     done: threading.Event = field(default_factory=threading.Event, repr=False)
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+    suggested: tuple = ()
     _cache: dict = field(default_factory=dict, repr=False)
 
     def mesh(self, side: str) -> Mesh:
@@ -147,7 +152,7 @@ class PickerSession:
             return {"name": Path(m.name).name, "n_vertices": m.n_vertices, "n_faces": m.n_faces,
                     "has_uv": m.has_uv, "has_texture": self.texture(side) is not None}
         return {"format": FORMAT, "template": one("template"), "scan": one("scan"), "out": self.out.name,
-                "pairs": pairs_for_page(self.initial)}
+                "pairs": pairs_for_page(self.initial), "n_suggested": len(self.suggested)}
 
     def validate(self, body: bytes) -> dict:
         """Check a Save body and return the landmark document to write (raises :class:`SaveError`)."""
@@ -197,6 +202,12 @@ class PickerSession:
         with self.lock:
             write_json_atomic(self.out, doc)
         return doc
+
+
+def suggestions_for_page(suggestions) -> tuple:
+    """:class:`estopmotion.correspond.Suggestions` as the page's pair dicts (with ``confidence``)."""
+    return tuple({"source_vertex": int(s), "target_vertex": int(t), "confidence": round(float(c), 4)}
+                 for s, t, c in zip(suggestions.source_vertex, suggestions.target_vertex, suggestions.confidence))
 
 
 def _three_numbers(value) -> bool:
@@ -267,6 +278,8 @@ class _Handler(BaseHTTPRequestHandler):
             return self._send(HTTPStatus.NO_CONTENT, b"", "image/x-icon", cache=True)
         if path == "/api/session":
             return self._json(200, self.session.info())
+        if path == "/api/suggestions":
+            return self._json(200, {"pairs": [dict(p) for p in self.session.suggested]})
         for side in SIDES:
             if path == f"/api/mesh/{side}":
                 return self._send(200, self.session.mesh_bytes(side), "application/octet-stream")

@@ -263,6 +263,7 @@ class Picker {
     this.dirty = false;
     this.pairMs = [];
     this.lastPairMs = null;
+    this.suggested = new Map();  // source_vertex -> confidence of suggested pairs not yet accepted
   }
 
   get snap() { return $('#snap').checked; }
@@ -295,6 +296,22 @@ class Picker {
     this.dirty = true;
     this.refresh();
     say(`redone: ${this.pairs.length} pairs`);
+  }
+
+  // suggested pairs (GET /api/suggestions): added in one undoable step, marked until accepted
+  async addSuggestions() {
+    const reply = await (await fetch('/api/suggestions')).json();
+    const used = new Set(this.pairs.map((p) => p.source_vertex));
+    const fresh = reply.pairs.filter((p) => !used.has(p.source_vertex));
+    for (const p of fresh) this.suggested.set(p.source_vertex, p.confidence);
+    if (!fresh.length) { say('no new suggestions'); return; }
+    this.commit([...this.pairs, ...fresh.map((p) => ({ source_vertex: p.source_vertex, target_vertex: p.target_vertex }))]);
+    say(`${fresh.length} suggested pairs added: accept (\u2713) or reject (\u00d7) each`);
+  }
+
+  accept(i) {
+    this.suggested.delete(this.pairs[i]?.source_vertex);
+    this.refresh();
   }
 
   remove(i) {
@@ -397,7 +414,15 @@ class Picker {
       txt.textContent = `T ${p.source_vertex} \u2192 S ${describeTarget(p)}`;
       const x = document.createElement('button'); x.className = 'x'; x.textContent = '\u00d7'; x.title = 'Delete this pair';
       x.addEventListener('click', (e) => { e.stopPropagation(); this.remove(i); });
-      li.append(sw, num, txt, x);
+      li.append(sw, num, txt);
+      if (this.suggested.has(p.source_vertex)) {
+        li.classList.add('suggested');
+        txt.textContent += ` (suggested, confidence ${this.suggested.get(p.source_vertex).toFixed(2)})`;
+        const ok = document.createElement('button'); ok.className = 'ok'; ok.textContent = '\u2713'; ok.title = 'Accept this suggestion';
+        ok.addEventListener('click', (e) => { e.stopPropagation(); this.accept(i); });
+        li.append(ok);
+      }
+      li.append(x);
       li.addEventListener('click', () => this.select(i));
       return li;
     });
@@ -534,6 +559,7 @@ function wireKeys(picker) {
   $('#redo').addEventListener('click', () => picker.redo());
   $('#delete').addEventListener('click', () => picker.remove(picker.selected));
   $('#save').addEventListener('click', () => picker.save());
+  $('#suggest').addEventListener('click', () => picker.addSuggestions());
   $('#done').addEventListener('click', () => picker.done());
   window.addEventListener('beforeunload', (e) => { if (picker.dirty) e.preventDefault(); });
 }
@@ -556,6 +582,7 @@ async function main() {
     loadTexture('template', info.template.has_texture), loadTexture('scan', info.scan.has_texture)]);
   const views = { template: new View('template', $('#view-template'), tm, tt), scan: new View('scan', $('#view-scan'), sm, st) };
   const picker = new Picker(views, info.pairs);
+  $('#suggest').hidden = !info.n_suggested;
   for (const v of Object.values(views)) { wirePointer(picker, v); v.attachControls(); }
   wireCameras(views);
   wireKeys(picker);
@@ -574,6 +601,7 @@ async function main() {
     // the vertex a click at (x, y) would snap to, or null
     snapAt: (side, x, y) => views[side].hit(x, y)?.vertex ?? null,
     pairs: () => JSON.parse(JSON.stringify(picker.pairs)),
+    suggested: () => [...picker.suggested.keys()],
     count: (side) => views[side].data.nv,
     state: () => ({ pending: picker.pending, selected: picker.selected, dirty: picker.dirty,
       undo: picker.undoStack.length, redo: picker.redoStack.length }),
