@@ -93,27 +93,28 @@ def fps_pairs(c: dict, k: int):
     return li, G[li]
 
 
-def part_a(names) -> None:
-    print("\n### (a) suggested pairs\n")
-    print("| case | pairs (salient + dense) | within 2 % diag | median error % diag | seconds | "
+def part_a(names, fill: bool = True) -> None:
+    print(f"\n### (a) suggested pairs (fill-up by dense matches: {fill})\n")
+    print("| case | pairs (salient + dense) | within 2 % diag (salient only) | median error % diag | seconds | "
           "GT error from suggested pairs % | from 15 FPS true pairs % | ratio |")
     print("|" + "---|" * 8)
     for name in names:
         c = PAIR_CASES[name]()
         diag = float(np.linalg.norm(c["Vt"].max(0) - c["Vt"].min(0)))
         t0 = time.perf_counter()
-        sg = suggest_pairs(c["Vs"], c["Fs"], c["Vt"], c["Ft"], SuggestOptions(count=COUNT))
+        sg = suggest_pairs(c["Vs"], c["Fs"], c["Vt"], c["Ft"], SuggestOptions(count=COUNT, fill=fill))
         sec = time.perf_counter() - t0
         has, G = gt_full(c)
         ok = has[sg.source_vertex]
         e = np.linalg.norm(sg.target_point[ok] - G[sg.source_vertex[ok]], axis=1) / diag
         n_sal = sum(k == "salient" for k in sg.kind)
+        sal = (np.array(sg.kind) == "salient")[ok]
         r_s = register(c["Vs"], c["Fs"], c["Vt"], c["Ft"], sg.source_vertex, sg.target_point, compute_metrics=False)
         li, lt = fps_pairs(c, COUNT)
         r_t = register(c["Vs"], c["Fs"], c["Vt"], c["Ft"], li, lt, compute_metrics=False)
         es, et = gt_error(c, r_s.V), gt_error(c, r_t.V)
         print(f"| {name} | {len(sg)} ({n_sal} + {len(sg) - n_sal}) | {100 * np.mean(e < 0.02):.0f} % "
-              f"({int(ok.sum())} with truth) | {100 * np.median(e):.2f} | {sec:.1f} | {100 * es:.2f} | "
+              f"({100 * np.mean(e[sal] < 0.02):.0f} %; {int(ok.sum())} with truth) | {100 * np.median(e):.2f} | {sec:.1f} | {100 * es:.2f} | "
               f"{100 * et:.2f} | {es / et:.2f}x |", flush=True)
 
 
@@ -203,13 +204,14 @@ def main(argv=None) -> int:
     ap.add_argument("--cases", default=None, help="comma-separated pair cases for parts a and c")
     ap.add_argument("--sequences", default=None, help="comma-separated sequences for part b")
     ap.add_argument("--weights", default="1", help="dense weights for part c, comma-separated")
+    ap.add_argument("--no-fill", action="store_true", help="part a without the dense fill-up")
     args = ap.parse_args(argv)
     print(rb.machine())
     print(f"uptime: {os.popen('uptime').read().strip()}")
     cases = args.cases.split(",") if args.cases else list(PAIR_CASES)
     parts = args.parts.split(",")
     if "a" in parts:
-        part_a(cases)
+        part_a(cases, fill=not args.no_fill)
     if "b" in parts:
         part_b(args.sequences.split(",") if args.sequences else list(SEQUENCES))
     if "c" in parts:
