@@ -84,3 +84,29 @@ def test_order_carries_forward_then_backward():
     prods = {"pairs": [None, None, object(), None], "scan_keys": ["a", "b", "c", "d"], "template_key": "t"}
     assert _order(prods, True) == [(2, None), (3, 2), (1, 2), (0, 1)]
     assert _order(prods, False) == [(0, None), (1, None), (2, None), (3, None)]
+
+
+def test_reconstruct_carries_and_names_unreliable_poses(tmp_path, monkeypatch):
+    """reconstruct with one labelled pose: the others are carried (their meta says from where) and
+    a carry judged unreliable is named in the animation's warnings (report.html shows them)."""
+    import estopmotion.pipeline.carry as carry
+    from estopmotion.pipeline import reconstruct
+
+    real = carry.carry_landmarks
+
+    def doubtful(previous, scan, source_vertex, options=None):
+        lp, rep = real(previous, scan, source_vertex, options)
+        if scan.n_vertices == load_mesh(DEMO / "pose_2.obj").n_vertices:  # pose 2 only: a low layout correlation
+            rep = carry.CarryReport(rep.max_projection, rep.mean_projection, 0.5, rep.alignment)
+        return lp, rep
+
+    monkeypatch.setattr(carry, "carry_landmarks", doubtful)
+    p = _project(tmp_path, 'landmarks = "carry"')
+    p.write_text(p.read_text().replace("frames = 6", "frames = 0"))
+    anim = reconstruct(p, tmp_path / "out")
+    gts = [np.load(DEMO / f"pose_{k}.gt.npy") for k in range(3)]
+    for k, pose in enumerate(anim.poses):
+        diag = np.linalg.norm(gts[k].max(0) - gts[k].min(0))
+        assert np.linalg.norm(pose.V - gts[k], axis=1).mean() / diag < 0.015  # carried poses still fit
+    warned = [w for w in anim.warnings if "carried" in w]
+    assert len(warned) == 1 and "tail_right_squash" in warned[0] and "straight" in warned[0]
