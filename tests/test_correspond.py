@@ -142,3 +142,18 @@ def test_cli_suggest_missing_scan_and_bad_out(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and err[0].startswith("error:")
     assert not (tmp_path / "s.json").exists()
+
+
+def test_cli_suggest_on_a_too_small_scan_names_it(tmp_path, capsys):
+    from conftest import icosphere
+
+    from estopmotion.io import save_mesh
+    from estopmotion.mesh import Mesh
+
+    small = tmp_path / "small.obj"
+    save_mesh(Mesh(*icosphere(1)), small)  # 42 vertices
+    out = tmp_path / "s.json"
+    code = main(["landmarks", "suggest", str(DEMO / "template.obj"), str(small), "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "small.obj" in err[0] and "too few" in err[0]
+    assert not out.exists()

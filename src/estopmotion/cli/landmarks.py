@@ -5,6 +5,7 @@ from pathlib import Path
 
 import click
 
+from ..errors import MeshError
 from ._common import PATH, given, load_checked
 
 
@@ -38,7 +39,11 @@ def suggest(template: Path, scan: Path, out: Path, count: int | None, seed: int 
     _check_out(out, (template, scan))
     tpl = load_checked(template)
     scn = load_checked(scan)
-    sg = suggest_pairs(tpl.V, tpl.F, scn.V, scn.F, opts)
+    try:
+        sg = suggest_pairs(tpl.V, tpl.F, scn.V, scn.F, opts)
+    except MeshError as exc:  # name the file the problem is in
+        bad = template if exc.problem.startswith("template") else scan
+        raise MeshError(exc.problem, str(bad)) from None
     save_landmarks(out, sg.source_vertex, sg.target_vertex, confidence=sg.confidence)
     n_low = int((sg.confidence < 0.5).sum())
     click.echo(f"{out}: {len(sg)} suggested pairs ({sum(k == 'salient' for k in sg.kind)} salient, "

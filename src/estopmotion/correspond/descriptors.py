@@ -103,7 +103,8 @@ def nms(V: np.ndarray, order: np.ndarray, radius: float, kept: list[int] | None 
     return kept
 
 
-def shape_info(V: np.ndarray, F: np.ndarray, *, nms_radius: float = 0.06, max_salient: int = 40) -> ShapeInfo:
+def shape_info(V: np.ndarray, F: np.ndarray, *, nms_radius: float = 0.06, max_salient: int = 40,
+               what: str = "mesh") -> ShapeInfo:
     """Descriptors, geodesic solver and salient points of one mesh (see the module docstring).
 
     ``nms_radius``: suppression radius as a fraction of the bbox diagonal (0.06: one point per
@@ -112,16 +113,20 @@ def shape_info(V: np.ndarray, F: np.ndarray, *, nms_radius: float = 0.06, max_sa
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
     if len(V) < 50:
-        raise MeshError(f"{len(V)} vertices: too few to detect salient points (remesh the scan first)")
+        raise MeshError(f"{what}: {len(V)} vertices, too few to detect salient points (remesh it first)")
     diag = bounding_box_diagonal(V)
-    lam, phi, _ = eigenpairs(V, F)
+    try:
+        lam, phi, _ = eigenpairs(V, F)
+        geo = GeodesicSolver(V, F)
+    except (RuntimeError, ValueError, ArithmeticError) as exc:  # ARPACK / geometry-central on a broken mesh
+        raise MeshError(f"{what}: no Laplacian spectrum or geodesics ({type(exc).__name__}: {exc}); clean the "
+                        "mesh first (estopmotion clean)") from None
     wks = wave_kernel(lam, phi)
     hks = heat_kernel(lam, phi)
     # per-dimension log scale, then unit rows: the descriptor compares shapes of signatures
     desc = np.concatenate([np.log(wks + 1e-12), np.log(hks + 1e-12)], axis=1)
     desc = (desc - desc.mean(0)) / np.maximum(desc.std(0), 1e-12)
     desc /= np.maximum(np.linalg.norm(desc, axis=1, keepdims=True), 1e-12)
-    geo = GeodesicSolver(V, F)
     src = farthest_point_sample(V, min(AGD_SOURCES, len(V)))
     agd = geo.distances(src).mean(axis=0)
     agd = agd / max(float(agd.min()), 1e-12)

@@ -184,8 +184,8 @@ def suggest_pairs(template_V, template_F, scan_V, scan_F, options: SuggestOption
         three consistent pairs are found (pick them by hand: ``estopmotion pick``).
     """
     options.validate()
-    A = shape_info(template_V, template_F, nms_radius=options.nms_radius)
-    B = shape_info(scan_V, scan_F, nms_radius=options.nms_radius)
+    A = shape_info(template_V, template_F, nms_radius=options.nms_radius, what="template")
+    B = shape_info(scan_V, scan_F, nms_radius=options.nms_radius, what="scan")
     if len(A.salient) < 3 or len(B.salient) < 3:
         raise LandmarkError(f"{len(A.salient)} salient points on the template and {len(B.salient)} on the scan: "
                             "at least 3 each are needed to suggest pairs; pick them by hand (estopmotion pick)")
