@@ -393,7 +393,7 @@ def project_text(
         "",
         "[register]                 # non-rigid ICP of the template onto every pose (thesis 5.2)",
         "init = \"deform\"            # clay toward the landmarks first (thesis Alg. 3); \"rigid\": straight from the landmark alignment (faster)",
-        "# landmarks = \"carry\"     # landmark files for one pose only: the others get pairs carried from their neighbour",
+        "# landmarks = 'carry'      # landmark files for one pose only: the others get pairs carried from their neighbour",
         "",
         "# [deform]                 # virtual clay options, used with init = \"deform\"",
         "",
