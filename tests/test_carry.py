@@ -8,7 +8,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from estopmotion.cli import main
-from estopmotion.io import load_mesh, save_mesh
+from estopmotion.io import load_mesh
 from estopmotion.mesh import Mesh
 
 DEMO = Path(__file__).resolve().parents[1] / "src" / "estopmotion" / "data" / "demo"
