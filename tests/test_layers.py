@@ -18,11 +18,12 @@ LAYER = {
     "cli": CLI,
     # api: the top-level Python functions (estopmotion.register ...), which __init__ names lazily by string
     **dict.fromkeys(["pipeline", "project", "inits", "clayreg", "demo", "picker", "api", "blender"], WIRING),
-    **dict.fromkeys(["cleanup", "deform", "register", "interpolate", "export", "analysis", "segment"], STAGE),
+    **dict.fromkeys(["cleanup", "deform", "register", "interpolate", "export", "analysis", "segment", "correspond"],
+                    STAGE),
     # stiffness: the plasticine material model (4.49-4.59), an array-in kernel that imports only errors;
     # virtual clay and NRICP's local stiffness (Enhancement 2) both build on it, so it is foundation
     **dict.fromkeys(["mesh", "io", "validate", "geometry", "closest", "metrics", "landmarks", "sparse", "errors",
-                     "fileio", "limits", "progress", "transforms", "coarse", "animation", "stiffness", "__init__",
+                     "fileio", "limits", "progress", "transforms", "coarse", "animation", "stiffness", "dense", "__init__",
                      "__version__"], FOUNDATION),
 }
 ALLOWED_STAGE_EDGES: set[tuple[str, str]] = set()

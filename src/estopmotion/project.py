@@ -11,7 +11,8 @@ file per pose (template to pose), options per stage and export settings::
     landmarks = "template_to_pose_0.landmarks.json"
     [clean]        # optional: clean template and scans first (CleanOptions fields)
     [deform]       # options of the virtual-clay stage, used when [register] init = "deform"
-    [register]     # NricpOptions fields, plus init = "rigid" | "deform" | "parts" | "auto" and parts = "P.json" | "auto"
+    [register]     # NricpOptions fields, plus init = "rigid" | "deform" | "parts" | "auto",
+                   # parts = "P.json" | "auto" and landmarks = "given" | "carry"
     [interpolate]  # method = "arap" | "linear", frames, easing, align, keep_volume
     [export]       # fps, hold, smooth, formats, preview
     [analyse]      # enabled, parts, grid: thesis 2.2's character analysis (report.html section)
@@ -52,7 +53,10 @@ def __getattr__(name: str):
 _CHARACTER_KEYS = {"name", "template", "format"}
 _POSE_KEYS = {"scan", "landmarks", "name"}
 _CLEAN_OWN = {"template", "scans"}
-_REGISTER_OWN = {"init", "parts"}
+_REGISTER_OWN = {"init", "parts", "landmarks"}
+# [register] landmarks: "given" (every pose has its file) or "carry" (poses without one get pairs
+# carried from the neighbouring pose's registration: estopmotion.pipeline.carry)
+LANDMARK_MODES = ("given", "carry")
 _INTERP_KEYS = {"method", "frames", "easing", "align", "keep_volume"}
 _EXPORT_KEYS = {"fps", "hold", "smooth", "formats", "preview", "turntable"}
 _ANALYSE_KEYS = {"enabled", "parts", "grid"}
@@ -120,6 +124,7 @@ class Project:
     register: dict = field(default_factory=dict)
     register_init: str = "rigid"
     register_parts: Path | str | None = None  # [register] parts: the template's parts file or "auto" (init parts)
+    register_landmarks: str = "given"
     interpolate: InterpolateSettings = InterpolateSettings()
     export: ExportSettings = ExportSettings()
     analyse: AnalyseSettings = AnalyseSettings()
@@ -255,6 +260,7 @@ def load_project(path: str | Path, *, check_options: bool = True) -> Project:
             raise _err(path, "[register] parts is for init = \"parts\"")
         if register_parts != "auto":
             register_parts = _resolve(base, register_parts)
+    register_landmarks = _choice(path, "[register]", "landmarks", register.pop("landmarks", "given"), LANDMARK_MODES)
     deform = dict(data.get("deform", {}))
 
     it = data.get("interpolate", {})
@@ -270,8 +276,8 @@ def load_project(path: str | Path, *, check_options: bool = True) -> Project:
     project = Project(
         path=path, name=name, template=template, poses=tuple(poses), clean=clean,
         clean_template=clean_template, clean_scans=clean_scans, deform=deform, register=register,
-        register_init=register_init, register_parts=register_parts, interpolate=interp, export=export,
-        analyse=analyse,
+        register_init=register_init, register_parts=register_parts, register_landmarks=register_landmarks,
+        interpolate=interp, export=export, analyse=analyse,
     )
     if check_options:
         stage_options(project)
@@ -448,6 +454,7 @@ def project_text(
         "",
         "[register]                 # non-rigid ICP of the template onto every pose (thesis 5.2)",
         "init = \"deform\"            # clay toward the landmarks first (thesis Alg. 3); \"rigid\": straight from the landmark alignment (faster); \"auto\": chosen per pose from a quick analysis",
+        "# landmarks = 'carry'      # landmark files for one pose only: the others get pairs carried from their neighbour",
         "",
         "# [deform]                 # virtual clay options, used with init = \"deform\"",
         "",

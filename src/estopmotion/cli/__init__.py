@@ -32,6 +32,7 @@ COMMANDS: dict[str, str] = {
     "blender-addon": "estopmotion.cli.blender:blender_addon",
     "blend": "estopmotion.cli.blender:blend",
     "analyse": "estopmotion.cli.analyse:analyse",
+    "landmarks": "estopmotion.cli.landmarks:landmarks",
 }
 
 
