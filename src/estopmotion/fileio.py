@@ -343,3 +343,23 @@ def decode_text(data: bytes, path: Path, what: str, error: type[Exception], *, s
         line = data.count(b"\n", 0, exc.start) + 1
         raise error(f"is not UTF-8 text (byte 0x{data[exc.start]:02x} on line {line}), so cannot read it as "
                     f"{what}: save it as UTF-8", path) from None
+
+
+def read_json(path: str | os.PathLike, error: type[Exception], what: str, expected: str = ""):
+    """The JSON value of the text file ``path`` (a ``what``: "landmark file", "parts file").
+
+    Every problem is ``error(problem, path)``: missing or unreadable, binary or not UTF-8 (a BOM is
+    fine), not valid JSON (with the line), or nested too deeply to be one (``expected``, e.g.
+    ``{"format": ..., "pairs": [...]}``, is named then).
+    """
+    path = Path(path)
+    check_input_path(path, error, what)
+    kind = what.replace(" file", "") + " JSON"
+    text = decode_text(read_input_bytes(path, error), path, kind, error)
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise error(f"not valid JSON: {exc.msg} at line {exc.lineno}", path) from None
+    except RecursionError:
+        hint = f" (expected {expected})" if expected else ""
+        raise error(f"not a {what}: JSON nested too deeply{hint}", path) from None

@@ -12,14 +12,13 @@ file's coordinates.  A pair may carry an optional ``"confidence"`` (0..1, writte
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .errors import LandmarkError, first_few
-from .fileio import check_input_path, decode_text, read_input_bytes, write_json_atomic
+from .fileio import read_json, write_json_atomic
 
 FORMAT = "estopmotion.landmarks/1"
 MIN_PAIRS = 3
@@ -222,16 +221,7 @@ def _check_not_collinear(P: np.ndarray, path: str | None) -> None:
 def load_landmarks(path: str | Path, n_source: int, target_V: np.ndarray) -> LandmarkPairs:
     """Read and validate a landmark file against the source vertex count and target mesh."""
     path = Path(path)
-    check_input_path(path, LandmarkError, "landmark file")
-    # utf-8-sig semantics: a byte-order mark (Windows editors write one) is not part of the JSON
-    text = decode_text(read_input_bytes(path, LandmarkError), path, "landmark JSON", LandmarkError)
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise LandmarkError(f"not valid JSON: {exc.msg} at line {exc.lineno}", path) from None
-    except RecursionError:
-        raise LandmarkError("not a landmark file: JSON nested too deeply (expected "
-                            "{\"format\": ..., \"pairs\": [...]})", path) from None
+    data = read_json(path, LandmarkError, "landmark file", '{"format": ..., "pairs": [...]}')
     return resolve_landmarks(parse_landmarks(data, str(path)), n_source, target_V, str(path))
 
 

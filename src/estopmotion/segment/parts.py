@@ -16,14 +16,13 @@ rejected instead of silently mislabelling it.
 from __future__ import annotations
 
 import hashlib
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import EStopMotionError, first_few
-from ..fileio import check_input_path, decode_text, read_input_bytes, write_json_atomic
+from ..fileio import read_json, write_json_atomic
 
 FORMAT = "estopmotion.parts/1"
 
@@ -118,12 +117,5 @@ def parse_parts(data, n_vertices: int, F: np.ndarray, path: str | None = None) -
 def load_parts(path: str | Path, n_vertices: int, F: np.ndarray) -> Parts:
     """Read and validate a parts file against its mesh (vertex count and faces)."""
     path = Path(path)
-    check_input_path(path, PartsError, "parts file")
-    text = decode_text(read_input_bytes(path, PartsError), path, "parts JSON", PartsError)
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise PartsError(f"not valid JSON: {exc.msg} at line {exc.lineno}", path) from None
-    except RecursionError:
-        raise PartsError("not a parts file: JSON nested too deeply", path) from None
+    data = read_json(path, PartsError, "parts file", '{"format": ..., "names": [...], "labels": [...]}')
     return parse_parts(data, n_vertices, F, str(path))
