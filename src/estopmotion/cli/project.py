@@ -42,16 +42,73 @@ def init(directory: Path, template: Path, poses: tuple[Path, ...], more_poses: t
 
 
 @click.command()
-@click.argument("project", type=click.Path(path_type=Path))
-@click.option("--out", "out", type=OUT_DIR, required=True, help="Output folder (created; its .cache/ makes re-runs fast).")
+@click.argument("projects", nargs=-1, required=True, type=click.Path(path_type=Path), metavar="PROJECT...")
+@click.option("--out", "out", type=OUT_DIR, required=True,
+              help="Output folder (created; its .cache/ makes re-runs fast).  Several projects, or a folder of "
+                   "projects: each character into OUT/<name>/.")
 @click.option("--fresh", is_flag=True, help="Ignore cached stage results and recompute everything.")
+@click.option("--workers", type=int, default=None,
+              help="Run the poses' clean/register tasks on a local Dask cluster of N processes (127.0.0.1 only; "
+                   "default: in this process, one after another).")
+@click.option("--scheduler", default=None, metavar="tcp://HOST:PORT",
+              help="Run the tasks on an existing Dask cluster (inputs and OUT on a filesystem its workers share; "
+                   "see docs/batch.md).")
 @quiet_option
-def reconstruct(project: Path, out: Path, fresh: bool, quiet: bool) -> int:
+def reconstruct(projects: tuple[Path, ...], out: Path, fresh: bool, workers: int | None, scheduler: str | None,
+                quiet: bool) -> int:
     """Register the template onto every key pose, interpolate, and export GLB/OBJ/USD, previews and a report.
 
-    Everything is validated before any work; nothing is written into OUT when validation fails.
+    PROJECT is a character.toml (or a folder holding one); several of them, or a folder of
+    project folders, make a batch: every character into OUT/<name>/, a failing one reported
+    and the others finished (exit code 2 when any failed).  Everything is validated before
+    any work; nothing is written into OUT for a character that fails validation.
     """
-    return run_project(project, out, fresh=fresh, quiet=quiet)
+    from ..pipeline.batch import find_projects
+
+    files = find_projects(list(projects))
+    single = len(projects) == 1 and len(files) == 1 and (projects[0].is_file()
+                                                        or (projects[0] / "character.toml").is_file())
+    if single and workers is None and scheduler is None:
+        return run_project(files[0], out, fresh=fresh, quiet=quiet)
+    return run_batch_cli(files, out, per_character=not single, fresh=fresh, workers=workers, scheduler=scheduler,
+                         quiet=quiet)
+
+
+def run_batch_cli(files: list[Path], out: Path, *, per_character: bool, fresh: bool, workers: int | None,
+                  scheduler: str | None, quiet: bool) -> int:
+    """Validate every character, run the batch (one progress bar), then one line per character."""
+    from ..pipeline import batch
+
+    if workers is not None and workers < 1:
+        raise batch.OptionError(f"--workers {workers}: give at least 1 worker process")
+    if scheduler is not None:
+        batch.check_address(scheduler)
+    jobs = batch.plan(files, out, per_character=per_character)
+    invalid = [j for j in jobs if not j.ok]
+    for job in invalid:  # reported before any work
+        click.echo(f"error: {_who(job)}: {job.error}", err=True)
+    if len(invalid) < len(jobs):
+        with progress_bar(f"batch ({len(jobs) - len(invalid)} characters)", quiet) as cb:
+            batch.run_batch(jobs, workers=workers, scheduler=scheduler, fresh=fresh, progress=cb)
+    for job in jobs:
+        if job.ok and not quiet:
+            s = job.summary
+            reused = f"; reused from cache: {', '.join(s['reused'])}" if s["reused"] else ""
+            click.echo(f"{job.name}: {len(s['poses'])} key poses -> {s['frames']} frames ({s['method']}){reused}; "
+                       f"wrote {job.out}/")
+            for w in s["warnings"]:
+                click.echo(f"  warning: {w}")
+        elif not job.ok and job not in invalid:
+            click.echo(f"error: {_who(job)}: {job.error}", err=True)
+    n_failed = sum(not j.ok for j in jobs)
+    if not quiet:
+        click.echo(f"batch: {len(jobs) - n_failed} of {len(jobs)} characters done into {out}/"
+                   + (f"; {n_failed} failed" if n_failed else ""))
+    return 2 if n_failed else 0
+
+
+def _who(job) -> str:
+    return f"character '{job.name}' ({job.source})" if job.name else str(job.source)
 
 
 def run_project(project: Path, out: Path, *, fresh: bool = False, quiet: bool = False, label: str | None = None) -> int:

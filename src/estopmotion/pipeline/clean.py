@@ -23,8 +23,6 @@ def run(ctx: RunContext, products: dict) -> dict:
     if proj.clean is None:
         return {"template": inputs.template, "scans": inputs.scans, "pairs": inputs.pairs, "clean_reports": {},
                 "template_key": tkey, "scan_keys": skeys}
-    from ..cleanup import clean_mesh
-
     todo = []
     if proj.clean_template:
         todo.append(("template", inputs.template, proj.template))
@@ -33,23 +31,9 @@ def run(ctx: RunContext, products: dict) -> dict:
     done: dict[str, Mesh] = {}
     reports, t_total, all_cached = {}, 0.0, True
     for role, mesh, path in todo:
-        key = ctx.key("clean", inputs.digests[str(path)], opts)
-        hit = ctx.cache.load("clean", key)
-        if hit is None:
-            all_cached = False
-            with ctx.bars(f"clean {role}") as cb:
-                t0 = time.perf_counter()
-                cleaned, rep = clean_mesh(mesh, opts, progress=cb)
-                sec = time.perf_counter() - t0
-            arrays = {"V": cleaned.V, "F": cleaned.F}
-            if cleaned.has_uv:
-                arrays |= {"UV": cleaned.UV, "FUV": cleaned.FUV}
-            hit = ctx.cache.save("clean", key, arrays, {"seconds": sec, "report": rep.to_dict()})
-        UV, FUV = hit.get("UV"), hit.get("FUV")
-        done[role] = Mesh(hit["V"], hit["F"], UV, FUV, mesh.material if UV is not None else None, path=mesh.path,
-                          units=mesh.units)
-        reports[role] = hit["meta"].get("report")
-        t_total += float(hit["meta"]["seconds"])
+        done[role], reports[role], sec, was_cached = clean_one(ctx, role, mesh, path, opts)
+        all_cached = all_cached and was_cached
+        t_total += sec
     ctx.timings["clean"] = t_total
     ctx.cached["clean"] = all_cached
     template = done.get("template", inputs.template)
@@ -62,6 +46,54 @@ def run(ctx: RunContext, products: dict) -> dict:
         skeys = [ctx.key("clean", k, opts) for k in skeys]
     return {"template": template, "scans": scans, "pairs": pairs, "clean_reports": reports,
             "template_key": tkey, "scan_keys": skeys}
+
+
+def clean_one(ctx: RunContext, role: str, mesh: Mesh, path, opts) -> tuple[Mesh, dict | None, float, bool]:
+    """One mesh through :func:`~estopmotion.cleanup.clean_mesh`, cached under its file's SHA-256 and ``opts``.
+
+    Returns ``(cleaned mesh, report dict, seconds the cleaning took, reused from the cache)``.
+    One batch task (:mod:`.batch`) calls this for one pose's scan.
+    """
+    key = ctx.key("clean", ctx.inputs.digests[str(path)], opts)
+    hit = ctx.cache.load("clean", key)
+    was_cached = hit is not None
+    if hit is None:
+        from ..cleanup import clean_mesh
+
+        with ctx.bars(f"clean {role}") as cb:
+            t0 = time.perf_counter()
+            cleaned, rep = clean_mesh(mesh, opts, progress=cb)
+            sec = time.perf_counter() - t0
+        arrays = {"V": cleaned.V, "F": cleaned.F}
+        if cleaned.has_uv:
+            arrays |= {"UV": cleaned.UV, "FUV": cleaned.FUV}
+        hit = ctx.cache.save("clean", key, arrays, {"seconds": sec, "report": rep.to_dict()})
+    UV, FUV = hit.get("UV"), hit.get("FUV")
+    out = Mesh(hit["V"], hit["F"], UV, FUV, mesh.material if UV is not None else None, path=mesh.path,
+               units=mesh.units)
+    return out, hit["meta"].get("report"), float(hit["meta"]["seconds"]), was_cached
+
+
+def pose_products(ctx: RunContext, i: int) -> dict:
+    """What :mod:`.register` needs for pose ``i`` alone: the (cleaned) template and scan, their keys, the pairs.
+
+    The same meshes and keys as :func:`run` gives for that pose (a batch task registers one
+    pose without cleaning the others).
+    """
+    inputs, proj = ctx.inputs, ctx.inputs.project
+    opts = inputs.options.get("clean")
+    pose, scan, lp = proj.poses[i], inputs.scans[i], inputs.pairs[i]
+    tkey, skey = inputs.digests[str(proj.template)], inputs.digests[str(pose.scan)]
+    template, new_scan = inputs.template, scan
+    if proj.clean is not None and proj.clean_template:
+        template = clean_one(ctx, "template", inputs.template, proj.template, opts)[0]
+        tkey = ctx.key("clean", tkey, opts)
+    if proj.clean is not None and proj.clean_scans:
+        new_scan = clean_one(ctx, pose.name, scan, pose.scan, opts)[0]
+        skey = ctx.key("clean", skey, opts)
+    if proj.clean is not None:
+        lp = follow_landmarks(lp, inputs.template, template, scan, new_scan)
+    return {"template": template, "template_key": tkey, "scan": new_scan, "scan_key": skey, "pair": lp}
 
 
 def follow_landmarks(lp: LandmarkPairs | None, tmpl_old: Mesh, tmpl_new: Mesh, scan_old: Mesh,

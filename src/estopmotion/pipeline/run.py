@@ -11,6 +11,7 @@ from ..animation import Animation, PoseResult
 from ..project import Project
 from .cache import Cache, out_lock
 from .stage import RunContext, Stage, StageProgress, no_progress
+from .threads import pipeline_threads
 from .validate import Inputs, check_outputs, prepare
 
 STAGES: list[Stage] = [
@@ -81,7 +82,18 @@ def reconstruct(project: Project | Inputs | str | Path, out_dir: str | Path, *,
     out = Path(out_dir)
     check_outputs(inputs, out)  # nothing of the user's can be lost: checked before any work or write
     with out_lock(out):
-        ctx = RunContext(inputs, out, Cache(out), progress or no_progress)
+        return reconstruct_held(inputs, out, progress=progress)
+
+
+def reconstruct_held(inputs: Inputs, out_dir: str | Path, *, progress: StageProgress | None = None) -> Animation:
+    """:func:`reconstruct` for a caller that already checked ``out_dir`` and holds its lock.
+
+    A batch (:mod:`.batch`) holds every character's lock in its driver while the tasks run
+    in worker processes, which call this.
+    """
+    out = Path(out_dir)
+    ctx = RunContext(inputs, out, Cache(out), progress or no_progress)
+    with pipeline_threads():  # the same bytes whatever the core count (see .threads)
         return _animation(ctx, _run_phase(ctx, "reconstruct", {}))
 
 
@@ -91,7 +103,15 @@ def write_outputs(inputs: Inputs, anim: Animation, out_dir: str | Path, *,
     out = Path(out_dir)
     check_outputs(inputs, out)
     with out_lock(out):
-        ctx = RunContext(inputs, out, Cache(out), progress or no_progress, timings=anim.timings, cached=anim.cached)
+        return write_outputs_held(inputs, anim, out, progress=progress)
+
+
+def write_outputs_held(inputs: Inputs, anim: Animation, out_dir: str | Path, *,
+                       progress: StageProgress | None = None) -> dict:
+    """:func:`write_outputs` for a caller that already checked ``out_dir`` and holds its lock (see :mod:`.batch`)."""
+    out = Path(out_dir)
+    ctx = RunContext(inputs, out, Cache(out), progress or no_progress, timings=anim.timings, cached=anim.cached)
+    with pipeline_threads():
         return _run_phase(ctx, "output", {"animation": anim})["manifest"]
 
 

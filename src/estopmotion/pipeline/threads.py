@@ -1,0 +1,50 @@
+"""Thread counts of the numerical libraries while the pipeline runs: the same bytes wherever it runs.
+
+CHOLMOD's supernodal factorisation (scikit-sparse, through the system OpenBLAS) splits its
+dense blocks over the BLAS threads, and the partial sums add up in another order: one
+registration of the demo fish with 2 BLAS threads and with 1 differs by 1e-12 after one
+solve and by 2.4e-4 (of a unit-sized fish) once the closest-point iterations amplify it.
+Measured (every combination of the four thread pools loaded in a registration, 1 or 2
+threads each): only that BLAS changes the result; numpy's OpenBLAS, SciPy's and libgomp
+do not.  At the demo's size the second thread saves nothing measurable (0.5-0.7 s per pose
+either way on this 2-core machine).  A batch worker must not use every core either (N
+workers x all cores oversubscribes the machine).  So, while a stage runs:
+
+- every BLAS pool runs at :data:`BLAS_THREADS` = 1, serial or on any worker, and a BLAS
+  first loaded meanwhile starts at 1 too (``OPENBLAS_NUM_THREADS`` and friends, read when
+  the library loads): results are byte-identical whatever the core count or the workers;
+- with ``share`` given (a worker's part of the cores), the OpenMP pools are capped at it.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator
+
+BLAS_THREADS = 1
+_ENV = ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def pipeline_threads(share: int | None = None) -> Iterator[None]:
+    """Every BLAS at :data:`BLAS_THREADS` and, when ``share`` is given, every OpenMP pool at ``share``."""
+    from threadpoolctl import ThreadpoolController
+
+    saved_env = {k: os.environ.get(k) for k in _ENV}
+    saved = []
+    try:
+        os.environ.update({k: str(BLAS_THREADS) for k in _ENV})
+        for lib in ThreadpoolController().lib_controllers:
+            want = BLAS_THREADS if lib.user_api == "blas" else share
+            if want is not None and lib.num_threads != want:
+                saved.append((lib, lib.num_threads))
+                lib.set_num_threads(max(1, int(want)))
+        yield
+    finally:
+        for lib, n in reversed(saved):
+            lib.set_num_threads(n)
+        for k, v in saved_env.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
