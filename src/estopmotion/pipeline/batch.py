@@ -320,12 +320,15 @@ def run_batch(jobs: list[Job], *, workers: int | None = None, scheduler: str | N
     progress = progress or (lambda done, total, message="": None)
     if scheduler is not None:
         check_address(scheduler)
-    with contextlib.ExitStack() as locks:
+    with contextlib.ExitStack() as stack:
+        client = None
+        if workers is not None or scheduler is not None:  # connect first: a dead scheduler writes nothing
+            client = stack.enter_context(dask_client(workers, scheduler))
         for job in jobs:
             if not job.ok:
                 continue
             try:  # one run per OUT; a locked OUT fails that character only
-                locks.enter_context(out_lock(job.out))
+                stack.enter_context(out_lock(job.out))
             except EStopMotionError as exc:
                 job.error, job.inputs = str(exc), None
                 continue
@@ -333,12 +336,10 @@ def run_batch(jobs: list[Job], *, workers: int | None = None, scheduler: str | N
                 shutil.rmtree(job.out / CACHE_DIR)
         if not any(j.ok for j in jobs):
             return jobs
-        if workers is None and scheduler is None:
+        if client is None:
             results = _run_inline(graph(jobs, None), progress)
         else:
-            with dask_client(workers, scheduler) as client:
-                blas = blas_threads(workers) if workers else None
-                results = _run_dask(client, graph(jobs, blas), progress)
+            results = _run_dask(client, graph(jobs, blas_threads(workers) if workers else None), progress)
     for j, job in enumerate(jobs):
         if job.ok:
             res = results.get(f"{j}/finish", {"error": "did not finish"})
