@@ -32,11 +32,26 @@ COMMANDS: dict[str, str] = {
 
 
 class LazyGroup(click.Group):
+    """Loads a command's module only to run it (or show its own help).
+
+    ``estopmotion --help`` lists every command with the first line of its docstring, read
+    from the module's source (:func:`_short_help`) rather than by importing it: a command
+    module's option defaults come from the library's dataclasses, whose modules pull in
+    numpy and SciPy (start-up, docs/benchmarks.md).
+    """
+
     def list_commands(self, ctx):
-        return [n for n in COMMANDS if self._load(n) is not None]
+        return [n for n in COMMANDS if _spec(n) is not None]
 
     def get_command(self, ctx, name):
         return self._load(name)
+
+    def format_commands(self, ctx, formatter):
+        rows = [(n, _short_help(n) or "") for n in self.list_commands(ctx)]
+        if rows:
+            width = formatter.width - 6 - max(len(n) for n, _ in rows)
+            with formatter.section("Commands"):
+                formatter.write_dl([(n, click.utils.make_default_short_help(h, width)) for n, h in rows])
 
     @staticmethod
     def _load(name):
@@ -51,6 +66,35 @@ class LazyGroup(click.Group):
                 return None
             raise
         return getattr(mod, attr, None)
+
+
+def _spec(name: str):
+    import importlib.util
+
+    mod_name = COMMANDS[name].split(":")[0]
+    try:
+        return importlib.util.find_spec(mod_name)
+    except ModuleNotFoundError:
+        return None
+
+
+def _short_help(name: str) -> str | None:
+    """The command function's docstring, first paragraph, from its module's source (no import)."""
+    import ast
+
+    spec = _spec(name)
+    attr = COMMANDS[name].split(":")[1]
+    try:
+        tree = ast.parse(open(spec.origin, encoding="utf-8").read())
+    except (OSError, SyntaxError, TypeError, AttributeError):
+        cmd = LazyGroup._load(name)
+        return cmd.get_short_help_str() if cmd is not None else None
+    for node in tree.body:
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.name == attr:
+            doc = ast.get_docstring(node) or ""
+            return " ".join(doc.split("\n\n")[0].split())
+    cmd = LazyGroup._load(name)  # defined some other way: ask the command itself
+    return cmd.get_short_help_str() if cmd is not None else None
 
 
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})

@@ -6,13 +6,17 @@ import sys
 from collections.abc import Iterator
 from pathlib import Path
 
+from typing import TYPE_CHECKING
+
 import click
 
 from ..errors import OptionError
-from ..fileio import write_json_atomic
-from ..io import load_mesh
-from ..mesh import Mesh
-from ..validate import require
+
+if TYPE_CHECKING:
+    from ..mesh import Mesh
+
+# Every library import below is inside the function that needs it: this module is loaded by
+# every command, including `--help` and the error paths (start-up, docs/benchmarks.md).
 
 # Reusable click types: existence is checked by our loader so the message names the file.
 PATH = click.Path(path_type=Path)  # no click-side checks: the loaders name the file and the problem
@@ -48,6 +52,9 @@ def given(**options) -> dict:
 
 def load_checked(path: Path, *, closed: bool = False, manifold: bool = False) -> Mesh:
     """Load a mesh and enforce a stage's requirements (raises MeshError naming the file)."""
+    from ..io import load_mesh
+    from ..validate import require
+
     mesh = load_mesh(path)
     if closed or manifold:
         require(mesh, closed=closed, manifold=manifold)
@@ -96,6 +103,8 @@ def check_outputs(files=(), inputs=(), folders: dict | None = None) -> None:
 
 def write_report(path: Path | None, data: dict) -> None:
     if path is not None:
+        from ..fileio import write_json_atomic
+
         write_json_atomic(path, data)
 
 

@@ -63,6 +63,11 @@ def reconstruct(projects: tuple[Path, ...], out: Path, fresh: bool, workers: int
     and the others finished (exit code 2 when any failed).  Everything is validated before
     any work; nothing is written into OUT for a character that fails validation.
     """
+    from ..errors import ProjectError
+
+    for p in projects:  # the commonest mistake answered before the pipeline (numpy, SciPy) is even imported
+        if not p.exists():
+            raise ProjectError("project file not found", str(p))
     from ..pipeline.batch import find_projects
 
     files = find_projects(list(projects))
