@@ -28,6 +28,7 @@ import contextlib
 import os
 import re
 import shutil
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -116,8 +117,9 @@ def plan(projects: list[Path], out_root: str | Path, *, per_character: bool = Tr
 
 
 def _guard(fn: Callable[[], dict]) -> dict:
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
-        return fn()
+        return {**fn(), "seconds": time.perf_counter() - t0, "cpu": time.process_time() - c0}
     except EStopMotionError as exc:
         return {"error": str(exc)}
     except Exception as exc:  # noqa: BLE001 - a bug in one task must not stop the batch

@@ -1,0 +1,90 @@
+"""Start-up benchmark: what the `estopmotion` command costs before it does any work.
+
+Run from the repository root::
+
+    .venv/bin/python bench/startup.py                   # this tree only
+    .venv/bin/python bench/startup.py --baseline 370540e # this tree against the sources of a revision
+
+Each command runs in a fresh interpreter (``-m estopmotion.cli``), best wall time of
+``--repeat`` runs, alternating baseline and current so that the machine's load hits both
+alike; then once more under ``python -X importtime`` to count the modules imported and the
+time of the top-level imports (importtime's own overhead inflates that figure).  The
+baseline's ``src/`` is taken with ``git archive`` into a temporary folder.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+COMMANDS = {
+    "--version": ["--version"],
+    "--help": ["--help"],
+    "reconstruct --help": ["reconstruct", "--help"],
+    "reconstruct missing.toml (an error line)": ["reconstruct", "/nonexistent/character.toml", "--out", "/tmp/x"],
+    "register --help (option defaults from the library)": ["register", "--help"],
+}
+HEAVY = ("numpy", "scipy", "trimesh", "igl", "rich", "dask")
+
+
+def wall(src: Path, args: list[str]) -> float:
+    env = {**os.environ, "PYTHONPATH": str(src)}
+    t = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "estopmotion.cli", *args], env=env, capture_output=True)
+    return time.perf_counter() - t
+
+
+def importtime(src: Path, args: list[str]) -> tuple[int, float, list[str]]:
+    env = {**os.environ, "PYTHONPATH": str(src)}
+    r = subprocess.run([sys.executable, "-X", "importtime", "-m", "estopmotion.cli", *args], env=env,
+                       capture_output=True, text=True)
+    n, top = 0, 0
+    for line in r.stderr.splitlines():
+        m = re.match(r"import time:\s+(\d+) \|\s+(\d+) \|( *)(\S+)", line)
+        if m:
+            n += 1
+            top += int(m.group(2)) if len(m.group(3)) == 1 else 0
+    heavy = [h for h in HEAVY if re.search(rf"\| +{h}$", r.stderr, re.M)]
+    return n, top / 1e6, heavy
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--baseline", default=None, help="git revision whose src/ is the baseline")
+    ap.add_argument("--repeat", type=int, default=7)
+    args = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        trees = {"current": REPO / "src"}
+        if args.baseline:
+            base = Path(tmp) / "base"
+            base.mkdir()
+            archive = subprocess.run(["git", "-C", str(REPO), "archive", args.baseline, "src"], check=True,
+                                     capture_output=True).stdout
+            subprocess.run(["tar", "-x", "-C", str(base)], input=archive, check=True)
+            trees = {f"baseline {args.baseline}": base / "src", **trees}
+        print(f"uptime: {os.popen('uptime').read().strip()}; python {sys.version.split()[0]}\n")
+        print("| command | tree | wall s (best of %d) | modules imported | top-level import s (-X importtime) "
+              "| heavy libraries imported |" % args.repeat)
+        print("| --- | --- | ---: | ---: | ---: | --- |")
+        for name, cmd in COMMANDS.items():
+            best = {t: float("inf") for t in trees}
+            for _ in range(args.repeat):
+                for t, src in trees.items():
+                    best[t] = min(best[t], wall(src, cmd))
+            for t, src in trees.items():
+                n, top, heavy = importtime(src, cmd)
+                print(f"| `{name}` | {t} | {best[t]:.3f} | {n} | {top:.3f} | {', '.join(heavy) or '-'} |")
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-c", "pass"])
+        print(f"\n`python -c pass`: {time.perf_counter() - t0:.3f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
