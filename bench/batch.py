@@ -9,10 +9,11 @@ The cast (built in a temporary folder; the meshes come from ``<repo>/../shared/d
 never copied into the repo):
 
 * ``blub``: the bundled demo as shipped (three key poses, virtual-clay start, 6 in-betweens);
-* ``pcow``: the elastic cow, pose 1 (5.8k faces) as the template, poses 25, 50 and 75 each
-  isotropically remeshed to about 5k faces (their own connectivity) as the key-pose scans;
-* ``cheburashka``: cheburashka-01 decimated to 5k faces as the template, -05, -09 and -11
-  remeshed to about 5k faces as the scans.
+* ``pcow``: the elastic cow, pose 1 as shipped (5.8k faces) as the template, poses 25, 50 and
+  75 each isotropically remeshed to about as many faces (their own connectivity) as the
+  key-pose scans;
+* ``cheburashka``: cheburashka-01 as shipped (13.3k faces) as the template, -05, -09 and -11
+  remeshed the same way as the scans.
 
 Landmarks as bench/register.py makes them: 20 farthest-point-sampled template vertices with
 their ground-truth positions on each pose (the same barycentric spot on the original pose
@@ -47,7 +48,6 @@ from estopmotion.landmarks import farthest_point_sample as fps  # noqa: E402
 from estopmotion.mesh import Mesh  # noqa: E402
 
 N_LANDMARKS = 20
-FACES = 5000
 
 _spec = importlib.util.spec_from_file_location("bench_register", REPO / "bench" / "register.py")
 bench_register = importlib.util.module_from_spec(_spec)
@@ -61,7 +61,7 @@ def _landmarks_json(li: np.ndarray, points: np.ndarray) -> str:
     return json.dumps({"format": "estopmotion.landmarks/1", "pairs": pairs}, indent=1)
 
 
-def make_character(root: Path, name: str, template_src: str, poses: list[str], template_faces: int | None) -> Path:
+def make_character(root: Path, name: str, template_src: str, poses: list[str], template_faces: int | None = None) -> Path:
     """``root/name/character.toml``: template, remeshed poses, ground-truth landmarks per pose."""
     d = root / name
     d.mkdir(parents=True)
@@ -74,7 +74,7 @@ def make_character(root: Path, name: str, template_src: str, poses: list[str], t
     for k, src in enumerate(poses):
         b = load_mesh(SKIN / src)
         gt = (b.V[a.F[cp.faces]] * cp.barycentric[:, :, None]).sum(axis=1)
-        Vt, Ft = bench_register._remesh(b.V, b.F, FACES)
+        Vt, Ft = bench_register._remesh(b.V, b.F, len(Fs))
         save_mesh(Mesh(Vt, Ft), d / f"pose_{k}.obj")
         (d / f"pose_{k}.landmarks.json").write_text(_landmarks_json(li, gt[li]))
         lines += ["[[poses]]", f'name = "{Path(src).stem}"', f'scan = "pose_{k}.obj"',
@@ -93,7 +93,7 @@ def make_cast(root: Path) -> list[Path]:
             make_character(root, "pcow", "pcow/1.obj", ["pcow/25.obj", "pcow/50.obj", "pcow/75.obj"], None),
             make_character(root, "cheburashka", "cheburashka/cheburashka-01.obj",
                            ["cheburashka/cheburashka-05.obj", "cheburashka/cheburashka-09.obj",
-                            "cheburashka/cheburashka-11.obj"], FACES)]
+                            "cheburashka/cheburashka-11.obj"])]
 
 
 def results(out: Path) -> dict:

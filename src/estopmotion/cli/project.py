@@ -82,19 +82,30 @@ def reconstruct(projects: tuple[Path, ...], out: Path, fresh: bool, workers: int
 def run_batch_cli(files: list[Path], out: Path, *, per_character: bool, fresh: bool, workers: int | None,
                   scheduler: str | None, quiet: bool) -> int:
     """Validate every character, run the batch (one progress bar), then one line per character."""
+    from concurrent.futures import ThreadPoolExecutor
+
     from ..pipeline import batch
 
     if workers is not None and workers < 1:
         raise batch.OptionError(f"--workers {workers}: give at least 1 worker process")
     if scheduler is not None:
         batch.check_address(scheduler)
-    jobs = batch.plan(files, out, per_character=per_character)
-    invalid = [j for j in jobs if not j.ok]
-    for job in invalid:  # reported before any work
-        click.echo(f"error: {_who(job)}: {job.error}", err=True)
-    if len(invalid) < len(jobs):
-        with progress_bar(f"batch ({len(jobs) - len(invalid)} characters)", quiet) as cb:
-            batch.run_batch(jobs, workers=workers, scheduler=scheduler, fresh=fresh, progress=cb)
+    cluster = starting = None
+    if workers is not None or scheduler is not None:  # the cluster starts while the characters are validated
+        cluster = batch.dask_client(workers, scheduler)
+        starting = ThreadPoolExecutor(1).submit(cluster.__enter__)
+    try:
+        jobs = batch.plan(files, out, per_character=per_character)
+        invalid = [j for j in jobs if not j.ok]
+        for job in invalid:  # reported before any work
+            click.echo(f"error: {_who(job)}: {job.error}", err=True)
+        client = starting.result() if starting is not None else None
+        if len(invalid) < len(jobs):
+            with progress_bar(f"batch ({len(jobs) - len(invalid)} characters)", quiet) as cb:
+                batch.run_batch(jobs, workers=workers, scheduler=scheduler, fresh=fresh, progress=cb, client=client)
+    finally:
+        if starting is not None and starting.exception() is None:
+            cluster.__exit__(None, None, None)
     for job in jobs:
         if job.ok and not quiet:
             s = job.summary

@@ -239,7 +239,9 @@ def _run_dask(client, tasks: list[Task], progress: BatchProgress) -> dict[str, d
             scattered[t.job] = client.scatter(t.args[0], hash=False)
         args = (scattered[t.job], *t.args[1:])
         futures[t.id] = client.submit(t.fn, *args, *(futures[d] for d in t.deps), key=f"estopmotion-{t.id}-{id(t)}",
-                                      pure=False, retries=0)
+                                      pure=False, retries=0, priority=1 if t.fn is task_finish else 0)
+    # a character's finish (the longest task) runs as soon as its poses are done, before other
+    # characters' poses: the longest-first order that leaves the least idle time at the end
     ids = {f.key: tid for tid, f in futures.items()}
     progress(0, len(tasks), "submitted")
     done = 0
@@ -288,8 +290,9 @@ def dask_client(workers: int | None = None, scheduler: str | None = None) -> Ite
         finally:
             client.close()
         return
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                           dashboard_address=None, silence_logs=logging.ERROR)
+    with _forkserver():
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address=None, silence_logs=logging.ERROR)
     try:
         client = Client(cluster)
         try:
@@ -300,6 +303,29 @@ def dask_client(workers: int | None = None, scheduler: str | None = None) -> Ite
         cluster.close()
 
 
+@contextlib.contextmanager
+def _forkserver() -> Iterator[None]:
+    """Start the LocalCluster's workers from a forkserver that preloaded the pipeline (:mod:`._preload`).
+
+    Dask's default starts each worker with ``spawn``: a fresh interpreter that imports the
+    registration and export stack again on its first task.  Forked from a server that
+    imported it once, the workers share those pages and skip that CPU.  The server starts
+    from this process's environment after Dask's nanny set ``OMP_NUM_THREADS=1`` and friends.
+    """
+    import multiprocessing
+
+    import dask
+    from distributed.utils import get_mp_context
+
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        yield
+        return
+    with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}):
+        get_mp_context()  # dask sets its own preload on the first call; ours replaces it (before the server starts)
+        multiprocessing.get_context("forkserver").set_forkserver_preload(["distributed", "estopmotion.pipeline._preload"])
+        yield
+
+
 def blas_threads(workers: int | None) -> int | None:
     """BLAS/OpenMP threads per task: the cores shared out among ``workers`` processes (None: in-process)."""
     if not workers:
@@ -308,12 +334,14 @@ def blas_threads(workers: int | None) -> int | None:
 
 
 def run_batch(jobs: list[Job], *, workers: int | None = None, scheduler: str | None = None, fresh: bool = False,
-              progress: BatchProgress | None = None) -> list[Job]:
+              progress: BatchProgress | None = None, client=None) -> list[Job]:
     """Run every valid job (see the module notes); fills :attr:`Job.summary` or :attr:`Job.error`.
 
     ``workers``: start a LocalCluster of that many processes; ``scheduler``: use that Dask
     scheduler; neither: in this process, in order.  ``fresh``: drop each character's cache
-    first.  Returns ``jobs``.
+    first.  ``client``: a :class:`dask.distributed.Client` already connected (from
+    :func:`dask_client`, e.g. started while the jobs were validated); ``workers`` then only
+    sets each task's thread share.  Returns ``jobs``.
     """
     if workers is not None and workers < 1:
         raise OptionError(f"--workers {workers}: give at least 1 worker process")
@@ -323,8 +351,7 @@ def run_batch(jobs: list[Job], *, workers: int | None = None, scheduler: str | N
     if scheduler is not None:
         check_address(scheduler)
     with contextlib.ExitStack() as stack:
-        client = None
-        if workers is not None or scheduler is not None:  # connect first: a dead scheduler writes nothing
+        if client is None and (workers is not None or scheduler is not None):  # connect first: a dead scheduler writes nothing
             client = stack.enter_context(dask_client(workers, scheduler))
         for job in jobs:
             if not job.ok:
