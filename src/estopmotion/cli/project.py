@@ -84,10 +84,11 @@ def run_batch_cli(files: list[Path], out: Path, *, per_character: bool, fresh: b
     """Validate every character, run the batch (one progress bar), then one line per character."""
     from concurrent.futures import ThreadPoolExecutor
 
+    from ..errors import OptionError
     from ..pipeline import batch
 
     if workers is not None and workers < 1:
-        raise batch.OptionError(f"--workers {workers}: give at least 1 worker process")
+        raise OptionError(f"--workers {workers}: give at least 1 worker process")
     if scheduler is not None:
         batch.check_address(scheduler)
     cluster = starting = None

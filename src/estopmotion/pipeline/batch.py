@@ -47,7 +47,7 @@ _ADDRESS = re.compile(r"^(tcp|tls)://[^\s/]+:\d+/?$")
 BatchProgress = Callable[[int, int, str], None]
 
 
-@dataclass
+@dataclass(eq=False)  # compared by identity: a job holds meshes
 class Job:
     """One character of a batch: where it came from, where it goes, its inputs or why it failed."""
 
