@@ -232,13 +232,16 @@ def _run_inline(tasks: list[Task], progress: BatchProgress) -> dict[str, dict]:
 def _run_dask(client, tasks: list[Task], progress: BatchProgress) -> dict[str, dict]:
     from dask.distributed import as_completed
 
+    import uuid
+
+    run = uuid.uuid4().hex  # task keys unique on a scheduler other drivers may share
     scattered: dict[int, object] = {}
     futures: dict[str, object] = {}
     for t in tasks:
         if t.job not in scattered:  # one copy of a character's inputs to the cluster, not one per task
             scattered[t.job] = client.scatter(t.args[0], hash=False)
         args = (scattered[t.job], *t.args[1:])
-        futures[t.id] = client.submit(t.fn, *args, *(futures[d] for d in t.deps), key=f"estopmotion-{t.id}-{id(t)}",
+        futures[t.id] = client.submit(t.fn, *args, *(futures[d] for d in t.deps), key=f"estopmotion-{run}-{t.id}",
                                       pure=False, retries=0, priority=1 if t.fn is task_finish else 0)
     # a character's finish (the longest task) runs as soon as its poses are done, before other
     # characters' poses: the longest-first order that leaves the least idle time at the end
