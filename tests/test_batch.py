@@ -171,3 +171,44 @@ def test_a_scheduler_that_does_not_answer_is_one_error_line(cast, tmp_path, caps
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: ") and address in lines[0]
     assert not (tmp_path / "o" / "fish_a.glb").exists()
+
+
+def test_every_blas_runs_one_thread_inside_the_pipeline_and_is_restored_after():
+    from threadpoolctl import threadpool_info
+
+    from estopmotion.pipeline.threads import BLAS_THREADS, pipeline_threads
+
+    before = {i["filepath"]: i["num_threads"] for i in threadpool_info()}
+    with pipeline_threads(share=1):
+        inside = threadpool_info()
+        assert all(i["num_threads"] == BLAS_THREADS for i in inside if i["user_api"] == "blas")
+        assert all(i["num_threads"] == 1 for i in inside)  # share=1: the OpenMP pools too
+        assert os.environ["OPENBLAS_NUM_THREADS"] == str(BLAS_THREADS)  # a BLAS loaded now starts at 1
+    after = {i["filepath"]: i["num_threads"] for i in threadpool_info()}
+    assert {k: v for k, v in after.items() if k in before} == before
+
+
+def test_the_task_graph_registers_every_pose_before_its_character_finishes(cast):
+    from estopmotion.pipeline import batch
+
+    _, a, b, broken = cast
+    jobs = batch.plan([a, broken, b], cast[0] / "plan-out")
+    assert [j.ok for j in jobs] == [True, False, True]
+    tasks = batch.graph(jobs, None)
+    ids = [t.id for t in tasks]
+    assert ids == ["0/pose0", "0/pose1", "0/finish", "2/pose0", "2/pose1", "2/finish"]  # no [clean]: no template task
+    finish = {t.id: t.deps for t in tasks if t.fn is batch.task_finish}
+    assert finish == {"0/finish": ("0/pose0", "0/pose1"), "2/finish": ("2/pose0", "2/pose1")}
+    assert not (cast[0] / "plan-out").exists()  # validation writes nothing
+
+
+def test_two_characters_with_one_name_are_refused_before_any_work(cast, tmp_path):
+    from estopmotion.pipeline import batch
+
+    root, a, _, _ = cast
+    twin = _character(tmp_path, "twin", (0, 2))
+    twin.write_text(twin.read_text().replace('name = "twin"', 'name = "fish_a"'))
+    jobs = batch.plan(batch.find_projects([a, twin.parent]), tmp_path / "out")
+    assert jobs[0].ok and not jobs[1].ok
+    assert str(twin) in jobs[1].error and "fish_a" in jobs[1].error and str(a) in jobs[1].error
+    assert batch.find_projects([root]) == sorted(root.glob("*/character.toml"))
