@@ -15,12 +15,13 @@ import types
 __version__ = "0.1.0"
 
 from .errors import EStopMotionError, LandmarkError, MeshError, OptionError, OutputError, ProjectError  # noqa: F401
-from .mesh import Mesh  # noqa: F401
-from .io import load_mesh, save_mesh  # noqa: F401
 
-#: API names resolved on first use (PEP 562), as "module" strings like the package's other tables
-_LAZY = dict.fromkeys(("register", "deform", "interpolate", "clean", "reconstruct", "Result", "as_mesh",
-                       "as_landmarks"), "estopmotion.api")
+#: Names resolved on first use (PEP 562), as "module" strings like the package's other tables:
+#: `import estopmotion.cli` must not pay for numpy and SciPy before a command needs them
+#: (`estopmotion --version` 0.17 s -> 0.06 s; docs/benchmarks.md, "Start-up").
+_LAZY = {**dict.fromkeys(("register", "deform", "interpolate", "clean", "reconstruct", "Result", "as_mesh",
+                          "as_landmarks"), "estopmotion.api"),
+         "Mesh": "estopmotion.mesh", "load_mesh": "estopmotion.io", "save_mesh": "estopmotion.io"}
 
 __all__ = ["register", "deform", "interpolate", "clean", "reconstruct", "load_mesh", "save_mesh", "Mesh", "Result",
            "as_mesh", "as_landmarks", "EStopMotionError", "MeshError", "LandmarkError", "OptionError",

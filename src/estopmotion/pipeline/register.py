@@ -1,21 +1,35 @@
 """Stage ``register``: the template onto every key pose through the project's init (:mod:`estopmotion.inits`).
 
 Key per pose: the (cleaned) template's and scan's keys, the landmark file's SHA-256, the
-init's name and the options of the sections it uses.  With ``[register] landmarks = "carry"``
-a pose without a landmark file gets pairs carried from its neighbour's registration
-(:mod:`.carry`; forward from the labelled pose, then backward); its key holds the neighbour's
-key instead of a file digest, and a pose whose carried pairs look unreliable is named in the
-run's warnings (report.html).
+init's name and the options of the sections it uses.  :func:`register_pose` is one pose
+(what a batch task of :mod:`.batch` runs); :func:`run` is every pose in turn.
+
+With ``[register] landmarks = "carry"`` a pose without a landmark file gets pairs carried from
+its neighbour's registration (:mod:`.carry`; forward from the labelled pose, then backward):
+its key holds the neighbour's key instead of a file digest, and a pose whose carried pairs
+look unreliable is named in the run's warnings (report.html).  Such a pose depends on its
+neighbour, so a batch registers it in the character's finishing task (:func:`needs_neighbour`).
 """
 from __future__ import annotations
 
 import time
 
 from ..inits import get_init
+from ..landmarks import LandmarkPairs
+from ..mesh import Mesh
 from .stage import RunContext
 
 #: landmark vertices carried when no pose has a landmark file (only the template is labelled)
 CARRY_VERTICES = 15
+
+
+def _carry(proj) -> bool:
+    return getattr(proj, "register_landmarks", "given") == "carry"
+
+
+def needs_neighbour(proj, i: int, lp: LandmarkPairs | None, scan_key: str, template_key: str) -> bool:
+    """Pose ``i`` is carried from a neighbour (no landmark file, not the template, carry mode)."""
+    return _carry(proj) and lp is None and scan_key != template_key
 
 
 def _order(products: dict, carry: bool) -> list[tuple[int, int | None]]:
@@ -36,68 +50,80 @@ def _order(products: dict, carry: bool) -> list[tuple[int, int | None]]:
     return order
 
 
-def _carried_vertices(products: dict):
-    for lp in products["pairs"]:
+def _carried_vertices(pairs, template: Mesh):
+    for lp in pairs:
         if lp is not None:
             return lp.source_vertex
     from ..landmarks import farthest_point_sample
 
-    return farthest_point_sample(products["template"].V, CARRY_VERTICES)
+    return farthest_point_sample(template.V, CARRY_VERTICES)
+
+
+def register_pose(ctx: RunContext, i: int, template: Mesh, template_key: str, scan: Mesh, scan_key: str,
+                  lp: LandmarkPairs | None, *, carry_from: tuple[str, Mesh, object] | None = None
+                  ) -> tuple[dict, str, bool]:
+    """Pose ``i`` registered (or read from the cache): ``(entry with V and meta, its key, reused)``.
+
+    ``carry_from``: ``(neighbour's key, neighbour's registered mesh, carried template vertices)``
+    when the pose's pairs are carried from a neighbour (no landmark file).
+    """
+    inputs, proj = ctx.inputs, ctx.inputs.project
+    pose = proj.poses[i]
+    if lp is None and scan_key == template_key:  # the template itself is this pose
+        key = ctx.key("register", [template_key], scan_key, "identity")
+        return ({"V": template.V.copy(), "meta": {"seconds": 0.0, "hausdorff": 0.0, "chamfer": 0.0,
+                                                   "landmark_residual": None, "energies": [], "iterations": 0}},
+                key, True)
+    init = get_init(proj.register_init, str(proj.path))
+    options = {sec: inputs.options.get(sec) for sec in init.sections}
+    if carry_from is not None:
+        lm_key = ["carry", carry_from[0], [int(v) for v in carry_from[2]]]
+    else:
+        lm_key = inputs.digests[str(pose.landmarks)] if pose.landmarks is not None else None
+    key = ctx.key("register", [template_key], scan_key, lm_key, init.name, [options[s] for s in init.sections])
+    hit = ctx.cache.load("register", key)
+    if hit is not None:
+        return hit, key, True
+    runner = init.load()
+    with ctx.bars(f"register {pose.name} ({i + 1}/{len(proj.poses)})") as cb:
+        t0 = time.perf_counter()
+        carried = None
+        if carry_from is not None:
+            from .carry import carry_landmarks
+
+            lp, carried = carry_landmarks(carry_from[1], scan, carry_from[2], inputs.options.get("register"))
+        mesh, res = runner(template, scan, lp, options, cb)
+        sec = time.perf_counter() - t0
+    meta = {"seconds": sec, "hausdorff": res.hausdorff, "chamfer": res.chamfer,
+            "landmark_residual": res.landmark_residual, "energies": res.energies or [],
+            "iterations": res.iterations, "fit": res.fit, "guard": res.guard,
+            "init_choice": res.solver.get("auto")}
+    if carried is not None:
+        meta["carried"] = {**carried.to_dict(), "describe": carried.describe()}
+    arrays = {"V": mesh.V} if res.face_distance is None else {"V": mesh.V, "face_distance": res.face_distance}
+    return ctx.cache.save("register", key, arrays, meta), key, False
 
 
 def run(ctx: RunContext, products: dict) -> dict:
     """Products: ``registered`` (per pose: ``V`` and ``meta``) and ``register_keys``."""
-    inputs, proj = ctx.inputs, ctx.inputs.project
-    init = get_init(proj.register_init, str(proj.path))
-    options = {sec: inputs.options.get(sec) for sec in init.sections}
-    carry = getattr(proj, "register_landmarks", "given") == "carry"
-    runner = None
+    proj = ctx.inputs.project
+    template, template_key = products["template"], products["template_key"]
     n = len(proj.poses)
     results, keys, t_total, all_cached = [None] * n, [None] * n, 0.0, True
-    for i, src in _order(products, carry):
-        pose, scan, lp, scan_key = proj.poses[i], products["scans"][i], products["pairs"][i], products["scan_keys"][i]
-        if lp is None and scan_key == products["template_key"]:  # the template itself is this pose
-            keys[i] = ctx.key("register", [products["template_key"]], scan_key, "identity")
-            results[i] = {"V": products["template"].V.copy(),
-                          "meta": {"seconds": 0.0, "hausdorff": 0.0, "chamfer": 0.0, "landmark_residual": None,
-                                   "energies": [], "iterations": 0}}
-            continue
-        if src is not None:  # carried from pose src
-            lm_key = ["carry", keys[src], [int(v) for v in _carried_vertices(products)]]
-        else:
-            lm_key = inputs.digests[str(pose.landmarks)] if pose.landmarks is not None else None
-        key = ctx.key("register", [products["template_key"]], scan_key, lm_key, init.name,
-                      [options[s] for s in init.sections])
-        keys[i] = key
-        hit = ctx.cache.load("register", key)
-        if hit is None:
-            all_cached = False
-            runner = runner or init.load()
-            with ctx.bars(f"register {pose.name} ({i + 1}/{n})") as cb:
-                t0 = time.perf_counter()
-                carried = None
-                if src is not None:
-                    from .carry import carry_landmarks
-
-                    previous = products["template"].with_vertices(results[src]["V"])
-                    lp, carried = carry_landmarks(previous, scan, _carried_vertices(products),
-                                                  inputs.options.get("register"))
-                mesh, res = runner(products["template"], scan, lp, options, cb)
-                sec = time.perf_counter() - t0
-            meta = {"seconds": sec, "hausdorff": res.hausdorff, "chamfer": res.chamfer,
-                    "landmark_residual": res.landmark_residual, "energies": res.energies or [],
-                    "iterations": res.iterations, "fit": res.fit, "guard": res.guard,
-                    "init_choice": res.solver.get("auto")}
-            if carried is not None:
-                meta["carried"] = {**carried.to_dict(), "from": proj.poses[src].name,
-                                   "describe": carried.describe()}
-            arrays = {"V": mesh.V} if res.face_distance is None else {"V": mesh.V, "face_distance": res.face_distance}
-            hit = ctx.cache.save("register", key, arrays, meta)
+    carried_vertices = _carried_vertices(products["pairs"], template) if _carry(proj) else None
+    for i, src in _order(products, _carry(proj)):
+        scan, lp, scan_key = products["scans"][i], products["pairs"][i], products["scan_keys"][i]
+        carry_from = None
+        if src is not None:
+            carry_from = (keys[src], template.with_vertices(results[src]["V"]), carried_vertices)
+        hit, key, reused = register_pose(ctx, i, template, template_key, scan, scan_key, lp, carry_from=carry_from)
         c = hit["meta"].get("carried")
         if c is not None and c.get("unreliable"):
-            ctx.warnings.append(f"pose '{pose.name}': landmarks carried from pose '{c['from']}' look unreliable "
-                                f"({c['describe']}); check them (estopmotion pick) or give this pose a landmark file")
-        results[i] = hit
+            ctx.warnings.append(f"pose '{proj.poses[i].name}': landmarks carried from pose '{proj.poses[src].name}' "
+                                f"look unreliable ({c['describe']}); check them (estopmotion pick) or give this pose "
+                                "a landmark file")
+        results[i], keys[i] = hit, key
+        all_cached = all_cached and reused
         t_total += float(hit["meta"]["seconds"])
     ctx.timings["register"] = t_total
     ctx.cached["register"] = all_cached
