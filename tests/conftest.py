@@ -205,3 +205,14 @@ def browser(chromium_path):
     yield b
     b.close()
     pw.stop()
+
+
+def one_error(capsys, *words) -> str:
+    """The one ``error:`` line a command printed (no traceback, no internal error), containing ``words``."""
+    cap = capsys.readouterr()
+    lines = cap.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), cap.err
+    assert "Traceback" not in cap.err and "internal error" not in cap.err
+    for w in words:
+        assert w in lines[0], lines[0]
+    return lines[0]

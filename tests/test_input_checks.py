@@ -7,21 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import one_error
 from estopmotion import pipeline
 from estopmotion.cli import main
 from estopmotion.demo import demo_dir
 from estopmotion.errors import EStopMotionError
 from estopmotion.io import load_mesh, save_mesh
-
-
-def _one_error(capsys, *words) -> str:
-    cap = capsys.readouterr()
-    lines = cap.err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: "), cap.err
-    assert "internal error" not in cap.err and "Traceback" not in cap.err
-    for w in words:
-        assert w in lines[0], lines[0]
-    return lines[0]
 
 
 def _demo(root: Path, frames: int = 0) -> Path:
@@ -39,7 +30,7 @@ def test_open_template_is_rejected_as_documented(tmp_path, capsys):
     save_mesh(t.__class__(t.V, t.F[1:], t.UV, t.FUV[1:] if t.FUV is not None else None, t.material),
               tmp_path / "p" / "template.obj")
     assert main(["reconstruct", str(toml), "--out", str(tmp_path / "out"), "-q"]) == 2
-    _one_error(capsys, "template.obj", "closed", "estopmotion clean")
+    one_error(capsys, "template.obj", "closed", "estopmotion clean")
     assert not (tmp_path / "out").exists()
 
 
@@ -50,7 +41,7 @@ def test_a_pose_in_centimetres_is_an_error_naming_the_ratio(tmp_path, capsys):
     m = load_mesh(scan)
     save_mesh(m.with_vertices(m.V * 100.0), scan)
     assert main(["reconstruct", str(toml), "--out", str(tmp_path / "out"), "-q"]) == 2
-    line = _one_error(capsys, "pose_1.obj", "align = \"similarity\"")
+    line = one_error(capsys, "pose_1.obj", "align = \"similarity\"")
     assert "100x" in line or "99." in line or "100." in line
     # with align = "similarity" the same project is accepted (every pose is scaled onto the first)
     toml.write_text(toml.read_text().replace('method = "arap"', 'method = "arap"\nalign = "similarity"'))
@@ -77,14 +68,14 @@ def test_init_loads_and_checks_what_it_is_given(tmp_path, capsys, bad):
     p.write_bytes(content)
     d = tmp_path / "proj"
     assert main(["init", str(d), "--template", str(demo_dir() / "template.obj"), "--poses", str(p)]) == 2
-    _one_error(capsys, str(p))
+    one_error(capsys, str(p))
     assert not (d / "character.toml").exists()
     # an open template too: the message says to clean it
     t = load_mesh(demo_dir() / "template.obj")
     open_t = tmp_path / "open.obj"
     save_mesh(t.__class__(t.V, t.F[1:]), open_t)
     assert main(["init", str(d), "--template", str(open_t), "--poses", str(demo_dir() / "pose_0.obj")]) == 2
-    _one_error(capsys, "open.obj", "clean")
+    one_error(capsys, "open.obj", "clean")
 
 
 def test_registration_api_refuses_another_scans_landmarks(tmp_path):

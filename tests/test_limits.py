@@ -6,18 +6,11 @@ import time
 import numpy as np
 import pytest
 
-from conftest import icosphere
+from conftest import icosphere, one_error
 from estopmotion import limits
 from estopmotion.cli import main
 from estopmotion.errors import OptionError
 from estopmotion.mesh import Mesh, save_mesh
-
-
-def _one_error(capsys, *words):
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("error: "), err
-    for w in words:
-        assert w in err[0], err[0]
 
 
 def test_interpolate_a_million_frames_is_refused_before_allocating(tmp_path, capsys):
@@ -28,7 +21,7 @@ def test_interpolate_a_million_frames_is_refused_before_allocating(tmp_path, cap
     t0 = time.perf_counter()
     code = main(["interpolate", str(a), str(b), "--frames", "1000000", "--out", str(tmp_path / "out"), "-q"])
     assert code == 2 and time.perf_counter() - t0 < 10
-    _one_error(capsys, "frames", "at most")
+    one_error(capsys, "frames", "at most")
     assert not (tmp_path / "out").exists()
 
 
@@ -45,7 +38,7 @@ def test_clean_to_a_billion_faces_is_refused(tmp_path, capsys):
     save_mesh(Mesh(V, F), p)
     code = main(["clean", str(p), "--out", str(tmp_path / "c.obj"), "--faces", "1000000000"])
     assert code == 2
-    _one_error(capsys, "faces", str(limits.MAX_CLEAN_FACES))
+    one_error(capsys, "faces", str(limits.MAX_CLEAN_FACES))
     assert not (tmp_path / "c.obj").exists()
 
 
@@ -87,7 +80,7 @@ def test_deform_a_million_steps_is_refused_at_once(tmp_path, capsys):
     t0 = time.perf_counter()
     code = main(["deform", str(src), "--landmarks", str(lm), "--out", str(tmp_path / "o.obj"), "--steps", "1000000"])
     assert code == 2 and time.perf_counter() - t0 < 10
-    _one_error(capsys, "steps", str(limits.MAX_DEFORM_STEPS))
+    one_error(capsys, "steps", str(limits.MAX_DEFORM_STEPS))
     assert not (tmp_path / "o.obj").exists()
 
 

@@ -170,7 +170,7 @@ import subprocess  # noqa: E402
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from conftest import icosphere  # noqa: E402
+from conftest import icosphere, one_error  # noqa: E402
 from estopmotion.cli import main  # noqa: E402
 from estopmotion.demo import demo_dir  # noqa: E402
 from estopmotion.landmarks import farthest_point_sample, save_landmarks  # noqa: E402
@@ -180,16 +180,6 @@ from estopmotion.mesh import Mesh, save_mesh  # noqa: E402
 def _digests(root: Path) -> dict:
     return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
             for p in sorted(root.rglob("*")) if p.is_file() and not p.is_symlink()}
-
-
-def _one_error(capsys, *words) -> str:
-    cap = capsys.readouterr()
-    lines = cap.err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: "), cap.err
-    assert "Traceback" not in cap.err and "internal error" not in cap.err
-    for w in words:
-        assert w in lines[0], lines[0]
-    return lines[0]
 
 
 def _demo_project(root: Path, *, scans_dir: str = "", frames: int = 1) -> Path:
@@ -213,7 +203,7 @@ def test_reconstruct_never_replaces_the_users_folder_of_scans(tmp_path, capsys):
     before = _digests(fish)
     code = main(["reconstruct", str(toml), "--out", str(fish), "-q"])
     assert code == 2
-    _one_error(capsys, "obj")
+    one_error(capsys, "obj")
     assert _digests(fish) == before  # nothing deleted, nothing written, not even a cache
 
 
@@ -225,7 +215,7 @@ def test_reconstruct_never_overwrites_a_file_it_did_not_write(tmp_path, capsys):
     before = _digests(fish)
     code = main(["reconstruct", str(toml), "--out", str(fish), "-q"])
     assert code == 2
-    _one_error(capsys, "report.html")
+    one_error(capsys, "report.html")
     assert _digests(fish) == before
 
 
@@ -243,7 +233,7 @@ def test_glb_template_in_out_is_an_input_not_an_output(tmp_path, capsys):
     before = _digests(fish)
     code = main(["reconstruct", str(toml), "--out", str(fish), "-q"])
     assert code == 2
-    _one_error(capsys, "fish.glb", "input")
+    one_error(capsys, "fish.glb", "input")
     assert _digests(fish) == before
 
 
@@ -259,7 +249,7 @@ def test_symlinked_cache_or_export_folder_is_refused(tmp_path, capsys, link):
     (out / link).symlink_to(elsewhere, target_is_directory=True)
     code = main(["reconstruct", str(toml), "--out", str(out), "-q"])
     assert code == 2
-    _one_error(capsys, link, "symbolic link")
+    one_error(capsys, link, "symbolic link")
     assert sorted(p.name for p in elsewhere.iterdir()) == ["precious.txt"]
     assert not [p for p in out.iterdir() if p.name != link]
 
@@ -276,7 +266,7 @@ def test_interpolate_never_replaces_a_folder_of_user_files(tmp_path, capsys):
     (d / "pose.blend").write_text("y")
     code = main(["interpolate", str(a), str(b), "--frames", "2", "--out", str(d), "-q"])
     assert code == 2
-    _one_error(capsys, "mine", "did not write")
+    one_error(capsys, "mine", "did not write")
     assert sorted(p.name for p in d.iterdir()) == ["notes.txt", "pose.blend"]
     # its own output folder is replaced on a re-run, and an old-style folder without the marker too
     out = tmp_path / "frames"
@@ -311,7 +301,7 @@ def test_report_or_out_onto_an_input_is_refused(reg_files, tmp_path, capsys, com
                   ["--out", str(src)], ["--out", str(tgt)]):
         code = main(head + ["--landmarks", str(lm), "-q"] + extra)
         assert code == 2
-        _one_error(capsys, "input")
+        one_error(capsys, "input")
         assert _digests(tmp_path) == before
 
 
@@ -323,10 +313,10 @@ def test_out_or_report_that_is_a_folder_is_one_error_line(reg_files, tmp_path, c
     (tmp_path / "r.json").mkdir()
     head = [command, str(src), str(tgt)] if command == "register" else [command, str(src), "--target", str(tgt)]
     assert main(head + ["--landmarks", str(lm), "--out", str(tmp_path / "d.obj"), "-q"]) == 2
-    _one_error(capsys, "is a folder")
+    one_error(capsys, "is a folder")
     assert main(head + ["--landmarks", str(lm), "--out", str(tmp_path / "x.obj"), "--report",
                         str(tmp_path / "r.json"), "-q"]) == 2
-    _one_error(capsys, "is a folder")
+    one_error(capsys, "is a folder")
     assert not (tmp_path / "x.obj").exists()
 
 
@@ -344,10 +334,10 @@ def test_read_only_output_location_fails_before_any_work(reg_files, tmp_path, ca
 
         t0 = time.perf_counter()
         assert main(["register", str(src), str(tgt), "--landmarks", str(lm), "--out", str(ro / "o.obj"), "-q"]) == 2
-        _one_error(capsys, "read-only")
+        one_error(capsys, "read-only")
         toml = _demo_project(tmp_path / "proj")
         assert main(["reconstruct", str(toml), "--out", str(ro / "out"), "-q"]) == 2
-        _one_error(capsys, "read-only")
+        one_error(capsys, "read-only")
         assert time.perf_counter() - t0 < 20  # refused up front, not after registering
     finally:
         subprocess.call(["umount", str(ro)])
@@ -359,7 +349,7 @@ def test_a_300_character_name_is_refused_before_any_work(tmp_path, capsys):
     toml.write_text(toml.read_text().replace('name = "blub"', f'name = "{"b" * 300}"'))
     out = tmp_path / "out"
     assert main(["reconstruct", str(toml), "--out", str(out), "-q"]) == 2
-    _one_error(capsys, "name")
+    one_error(capsys, "name")
     assert not out.exists()
 
 
@@ -373,7 +363,7 @@ def test_interpolate_names_the_bad_key_even_when_it_comes_first(tmp_path, capsys
     V3, F3 = icosphere(3)
     save_mesh(Mesh(V3, F3), bad)
     assert main(["interpolate", str(bad), *map(str, good[1:]), "--out", str(tmp_path / "o"), "-q"]) == 2
-    line = _one_error(capsys, "connectivity differs", "2 of the 3 keys")
+    line = one_error(capsys, "connectivity differs", "2 of the 3 keys")
     assert line.startswith(f"error: {bad}:")
 
 
@@ -383,7 +373,7 @@ def test_a_damaged_manifest_is_one_line_saying_what_to_do(tmp_path, capsys):
     out.mkdir()
     (out / "manifest.json").write_bytes(b"\0" * 64)
     assert main(["reconstruct", str(toml), "--out", str(out), "-q"]) == 2
-    _one_error(capsys, "manifest.json", "damaged")
+    one_error(capsys, "manifest.json", "damaged")
 
 
 def test_an_obj_folder_of_an_older_release_is_still_replaced(tmp_path):
