@@ -87,3 +87,19 @@ def test_registration_api_refuses_another_scans_landmarks(tmp_path):
     wrong = load_landmarks(demo_dir() / "template_to_pose_0.landmarks.json", t.n_vertices, s2.V)
     with pytest.raises(EStopMotionError, match="another scan"):
         check_fit(wrong, t, s2, wrong.path)
+
+
+def test_a_glb_template_split_at_uv_seams_gets_a_message_that_says_so(tmp_path, capsys):
+    """glTF keeps one vertex per UV: the demo template saved as GLB is open exactly along its seams.
+    The refusal says that and how to get a closed template, instead of a bare 'not closed'."""
+    toml = _demo(tmp_path / "p")
+    t = load_mesh(tmp_path / "p" / "template.obj")
+    save_mesh(t, tmp_path / "p" / "template.glb")
+    toml.write_text(toml.read_text().replace('template = "template.obj"', 'template = "template.glb"'))
+    assert main(["reconstruct", str(toml), "--out", str(tmp_path / "out"), "-q"]) == 2
+    one_error(capsys, "template.glb", "UV seams", "OBJ")
+    # a genuinely open template still gets the plain message
+    save_mesh(t.__class__(t.V, t.F[1:]), tmp_path / "p" / "template.glb")
+    assert main(["reconstruct", str(toml), "--out", str(tmp_path / "out"), "-q"]) == 2
+    line = one_error(capsys, "template.glb", "closed")
+    assert "UV seams" not in line

@@ -7,6 +7,8 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from ..animation import MAX_STEM_BYTES, file_stem
 from ..errors import OptionError, OutputError, ProjectError
 from ..export import WRITERS, export_steps
@@ -125,8 +127,24 @@ def _require_closed_template(template: Mesh, project: Project) -> None:
     try:
         require(template, closed=True)
     except MeshError as exc:
+        if _open_only_at_seams(template):
+            raise MeshError("is open only where its vertices are split at UV seams (glTF/GLB keeps one vertex per "
+                            "UV, so the surface would tear there when it deforms): export the template as OBJ, "
+                            "which keeps one vertex per position, or add a [clean] section", exc.path) from None
         raise MeshError(f"{exc.problem}; the template must be a closed 2-manifold: run 'estopmotion clean' on it, or "
                         "add a [clean] section to the project", exc.path) from None
+
+
+def _open_only_at_seams(mesh: Mesh) -> bool:
+    """True when welding vertices at identical positions closes every boundary edge (a UV-seam split)."""
+    from ..geometry import edge_topology
+
+    _, first, inverse = np.unique(mesh.V, axis=0, return_index=True, return_inverse=True)
+    if len(first) == len(mesh.V):
+        return False
+    welded = inverse.ravel()[mesh.F]
+    ok = (welded[:, 0] != welded[:, 1]) & (welded[:, 1] != welded[:, 2]) & (welded[:, 0] != welded[:, 2])
+    return bool(ok.all() and (edge_topology(welded).edge_face_count == 2).all())
 
 
 def _check_carry_anchor(project: Project, pairs: list, template_digest: str) -> None:
