@@ -1,0 +1,144 @@
+"""Final relaxation of folded neighbourhoods toward the template's local shape (issue 12).
+
+Where the flips come from (measured on Hellidropter1 -> 2, docs/benchmarks.md, parts section):
+they appear only at the last two stiffness levels (1.2 and 0.4), on the squashed body (22-47 %
+of the height, 0.05-0.3 of the box away from the nearest landmark, not on the blades), in faces
+compressed to 2-20 % of their area: the body is shorter on the scan, several template vertices
+take closest points on the same strip of it, and once the stiffness is low nothing stops one
+of them from passing its neighbour.
+
+The fix (``NricpOptions.unfold``): after the registration, every connected region of flipped
+faces (:func:`estopmotion.metrics.flipped_faces`), grown by ``rings`` vertex rings, is re-solved
+with its outside ring fixed so that its edges match the template's edges turned and scaled by
+the region's best similarity (Umeyama) onto the fixed ring:
+
+    min_x  sum_{(i,j) in region} | (x_i - x_j) - s R (v_i - v_j) |^2,   x fixed outside,
+
+a sparse Poisson (graph Laplacian) system, closed form.  It reproduces the template's local
+shape exactly when the ring allows it, so the fold opens; the vertices outside are unchanged,
+so the rest of the fit is bit-identical.  Still flipped: the region grows by one ring and is
+solved again (``rounds`` times).  A mesh without flipped faces is returned unchanged.
+We chose this over a fold energy inside NRICP because the flips appear only where the last
+levels' correspondences pile up; a local closed-form fix touches nothing else.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from scipy.sparse.csgraph import connected_components
+
+from ..geometry import unique_edges, vertex_adjacency
+from ..metrics import flipped_faces
+from ..transforms import similarity_transform
+
+
+def _grow(mask: np.ndarray, A: sp.csr_matrix, rings: int) -> np.ndarray:
+    """``mask`` grown by ``rings`` rings of the adjacency ``A``."""
+    for _ in range(rings):
+        mask = mask | (A @ mask.astype(np.float64) > 0)
+    return mask
+
+
+def _relax_region(V0: np.ndarray, V: np.ndarray, E: np.ndarray, free: np.ndarray, A: sp.csr_matrix,
+                  goal: np.ndarray | None = None, mu: float = 0.0) -> np.ndarray:
+    """Positions of the ``free`` vertices (bool mask, one connected region) solving the Poisson
+    system above with every other vertex fixed at ``V``, plus ``mu |x_i - goal_i|^2`` per free
+    vertex when ``goal`` ``(n, 3)`` is given (the pull back onto the scan); returns a copy of ``V``."""
+    ring = _grow(free, A, 1) & ~free
+    idx = np.flatnonzero(free)
+    fit = np.flatnonzero(ring) if ring.sum() >= 3 else np.flatnonzero(free | ring)
+    T = similarity_transform(V0[fit], V[fit], scale=True)
+    M = T[:3, :3]
+    # edges with at least one free end
+    e = E[free[E[:, 0]] | free[E[:, 1]]]
+    n = len(V)
+    d = (V0[e[:, 0]] - V0[e[:, 1]]) @ M.T  # target edge vectors (k, 3)
+    k = len(e)
+    G = sp.coo_matrix((np.r_[np.ones(k), -np.ones(k)], (np.r_[np.arange(k), np.arange(k)], np.r_[e[:, 0], e[:, 1]])),
+                      shape=(k, n)).tocsc()
+    Gf, Gx = G[:, idx], G[:, np.flatnonzero(~free)]
+    rhs = d - Gx @ V[~free]
+    L = (Gf.T @ Gf).tocsc()
+    b = np.asarray(Gf.T @ rhs)
+    if goal is not None and mu > 0:
+        L = (L + mu * sp.identity(len(idx), format="csc")).tocsc()
+        b = b + mu * goal[idx]
+    out = V.copy()
+    out[idx] = spla.splu(L).solve(b)
+    return out
+
+
+def unfold(V0: np.ndarray, V: np.ndarray, F: np.ndarray, *, rings: int = 1, rounds: int = 4,
+           target: tuple[np.ndarray, np.ndarray] | None = None, refits: int = 4,
+           mu: tuple[float, ...] = (1.0, 0.3, 0.1)) -> tuple[np.ndarray, dict]:
+    """Open the folds of the registered template ``V`` (template ``V0``, faces ``F``).
+
+    ``V0``, ``V`` ``(n, 3)`` (any units: the per-region similarity absorbs the scale), ``F``
+    ``(m, 3)``.  ``rings``: how far around the flipped faces the first solve reaches
+    (recommended 1); ``rounds``: how often a region still flipped is grown by one ring and
+    solved again (recommended 4).  ``target`` ``(Vt, Ft)`` (same units as ``V``): the moved
+    vertices are then pulled back toward their closest points on it, ``refits`` times, with
+    the data weight ``mu`` (relative to the edge term; the first of the weights that keeps
+    every face unflipped is used, none: the unfolded positions stay).  Returns the new positions and ``{"flipped_before",
+    "flipped_after", "moved_vertices"}``.  Without flipped faces ``V`` comes back unchanged.
+    """
+    V0 = np.asarray(V0, dtype=np.float64)
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    flip = flipped_faces(V0, V, F)
+    info = {"flipped_before": int(flip.sum()), "flipped_after": int(flip.sum()), "moved_vertices": 0}
+    if not flip.any():
+        return V, info
+    n = len(V)
+    A = vertex_adjacency(F, n)
+    E = unique_edges(F)
+    out = V.copy()
+    moved = np.zeros(n, dtype=bool)
+    for r in range(int(rounds)):
+        seed = np.zeros(n, dtype=bool)
+        seed[F[flip].ravel()] = True
+        region = _grow(seed, A, int(rings) + r)
+        sub = A[region][:, region]
+        nc, lab = connected_components(sub, directed=False)
+        ids = np.flatnonzero(region)
+        for c in range(nc):
+            free = np.zeros(n, dtype=bool)
+            free[ids[lab == c]] = True
+            if free.all():  # nothing fixed to hold the region: leave it
+                continue
+            out = _relax_region(V0, out, E, free, A)
+            moved |= free
+        flip = flipped_faces(V0, out, F)
+        if not flip.any():
+            break
+    if target is not None and moved.any():
+        out = _refit(V0, out, F, E, A, moved, target, refits, mu, flip)
+        flip = flipped_faces(V0, out, F)
+    info.update(flipped_after=int(flip.sum()), moved_vertices=int(moved.sum()))
+    return out, info
+
+
+def _refit(V0, V, F, E, A, moved, target, refits, mu, flip0) -> np.ndarray:
+    """Pull the ``moved`` vertices back onto the scan without adding a flipped face."""
+    from ..closest import SurfaceIndex
+
+    index = SurfaceIndex(np.asarray(target[0], dtype=np.float64), np.asarray(target[1], dtype=np.int64))
+    nc, lab = connected_components(A[moved][:, moved], directed=False)
+    ids = np.flatnonzero(moved)
+    allowed = int(flip0.sum())
+    for _ in range(int(refits)):
+        goal = np.zeros_like(V)
+        goal[ids] = index.query(V[ids]).points
+        for m in mu:
+            trial = V
+            for c in range(nc):
+                free = np.zeros(len(V), dtype=bool)
+                free[ids[lab == c]] = True
+                trial = _relax_region(V0, trial, E, free, A, goal, m)
+            if int(flipped_faces(V0, trial, F).sum()) <= allowed:
+                V = trial
+                break
+        else:
+            break
+    return V
