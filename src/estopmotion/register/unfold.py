@@ -28,7 +28,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.sparse.csgraph import connected_components
 
-from ..geometry import unique_edges, vertex_adjacency
+from ..geometry import unique_edges, vertex_adjacency, vertex_normals
 from ..metrics import flipped_faces
 from ..transforms import similarity_transform
 
@@ -69,25 +69,41 @@ def _relax_region(V0: np.ndarray, V: np.ndarray, E: np.ndarray, free: np.ndarray
     return out
 
 
+def _smooth_on_scan(V0, V, F, A, free, index, iters: int) -> np.ndarray:
+    """Tangential relaxation of the ``free`` vertices on the scan: each step moves them half-way
+    to their neighbours' mean, then onto their closest scan points; stops at the first step
+    without flipped faces (returns the last positions)."""
+    deg = np.asarray(A.sum(axis=1)).ravel()
+    idx = np.flatnonzero(free)
+    out = V.copy()
+    for _ in range(int(iters)):
+        mean = (A[idx] @ out) / np.maximum(deg[idx], 1)[:, None]
+        out[idx] = index.query(0.5 * (out[idx] + mean)).points
+        if not flipped_faces(V0, out, F).any():
+            break
+    return out
+
+
 def unfold(V0: np.ndarray, V: np.ndarray, F: np.ndarray, *, rings: int = 1, rounds: int = 4,
-           target: tuple[np.ndarray, np.ndarray] | None = None, refits: int = 4,
-           mu: tuple[float, ...] = (1.0, 0.3, 0.1)) -> tuple[np.ndarray, dict]:
+           target: tuple[np.ndarray, np.ndarray] | None = None, iters: int = 20) -> tuple[np.ndarray, dict]:
     """Open the folds of the registered template ``V`` (template ``V0``, faces ``F``).
 
-    ``V0``, ``V`` ``(n, 3)`` (any units: the per-region similarity absorbs the scale), ``F``
-    ``(m, 3)``.  ``rings``: how far around the flipped faces the first solve reaches
-    (recommended 1); ``rounds``: how often a region still flipped is grown by one ring and
-    solved again (recommended 4).  ``target`` ``(Vt, Ft)`` (same units as ``V``): the moved
-    vertices are then pulled back toward their closest points on it, ``refits`` times, with
-    the data weight ``mu`` (relative to the edge term; the first of the weights that keeps
-    every face unflipped is used, none: the unfolded positions stay).  Returns the new positions and ``{"flipped_before",
-    "flipped_after", "moved_vertices"}``.  Without flipped faces ``V`` comes back unchanged.
+    ``V0``, ``V`` ``(n, 3)``, ``F`` ``(m, 3)``.  ``rings``: how far around the flipped faces the
+    first pass reaches (recommended 1); ``rounds``: how often a region still flipped is grown by
+    one ring and treated again (recommended 4).  With ``target`` ``(Vt, Ft)`` (the scan, same
+    units as ``V``) a region is first relaxed tangentially on the scan (:func:`_smooth_on_scan`,
+    ``iters`` steps, recommended 20: its vertices stay on the scan, so the fit is kept); what is
+    still flipped after that gets the Poisson solve toward the template's shape (module
+    docstring), which always opens it but may leave the scan.  Returns the new positions and
+    ``{"flipped_before", "flipped_after", "moved_vertices", "poisson_regions"}``.  Without
+    flipped faces ``V`` comes back unchanged (the same array).
     """
     V0 = np.asarray(V0, dtype=np.float64)
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
     flip = flipped_faces(V0, V, F)
-    info = {"flipped_before": int(flip.sum()), "flipped_after": int(flip.sum()), "moved_vertices": 0}
+    info = {"flipped_before": int(flip.sum()), "flipped_after": int(flip.sum()), "moved_vertices": 0,
+            "poisson_regions": 0}
     if not flip.any():
         return V, info
     n = len(V)
@@ -95,50 +111,32 @@ def unfold(V0: np.ndarray, V: np.ndarray, F: np.ndarray, *, rings: int = 1, roun
     E = unique_edges(F)
     out = V.copy()
     moved = np.zeros(n, dtype=bool)
-    for r in range(int(rounds)):
-        seed = np.zeros(n, dtype=bool)
-        seed[F[flip].ravel()] = True
-        region = _grow(seed, A, int(rings) + r)
-        sub = A[region][:, region]
-        nc, lab = connected_components(sub, directed=False)
-        ids = np.flatnonzero(region)
-        for c in range(nc):
-            free = np.zeros(n, dtype=bool)
-            free[ids[lab == c]] = True
-            if free.all():  # nothing fixed to hold the region: leave it
-                continue
-            out = _relax_region(V0, out, E, free, A)
-            moved |= free
-        flip = flipped_faces(V0, out, F)
+    index = None
+    if target is not None:
+        from ..closest import SurfaceIndex
+
+        index = SurfaceIndex(np.asarray(target[0], dtype=np.float64), np.asarray(target[1], dtype=np.int64))
+    for poisson in ((False, True) if index is not None else (True,)):
+        for r in range(int(rounds)):
+            seed = np.zeros(n, dtype=bool)
+            seed[F[flip].ravel()] = True
+            region = _grow(seed, A, int(rings) + r)
+            moved |= region
+            if not poisson:
+                out = _smooth_on_scan(V0, out, F, A, region, index, iters)
+            else:
+                nc, lab = connected_components(A[region][:, region], directed=False)
+                ids = np.flatnonzero(region)
+                for c in range(nc):
+                    free = np.zeros(n, dtype=bool)
+                    free[ids[lab == c]] = True
+                    if not free.all():  # something fixed must hold the region
+                        out = _relax_region(V0, out, E, free, A)
+                        info["poisson_regions"] += 1
+            flip = flipped_faces(V0, out, F)
+            if not flip.any():
+                break
         if not flip.any():
             break
-    if target is not None and moved.any():
-        out = _refit(V0, out, F, E, A, moved, target, refits, mu, flip)
-        flip = flipped_faces(V0, out, F)
     info.update(flipped_after=int(flip.sum()), moved_vertices=int(moved.sum()))
     return out, info
-
-
-def _refit(V0, V, F, E, A, moved, target, refits, mu, flip0) -> np.ndarray:
-    """Pull the ``moved`` vertices back onto the scan without adding a flipped face."""
-    from ..closest import SurfaceIndex
-
-    index = SurfaceIndex(np.asarray(target[0], dtype=np.float64), np.asarray(target[1], dtype=np.int64))
-    nc, lab = connected_components(A[moved][:, moved], directed=False)
-    ids = np.flatnonzero(moved)
-    allowed = int(flip0.sum())
-    for _ in range(int(refits)):
-        goal = np.zeros_like(V)
-        goal[ids] = index.query(V[ids]).points
-        for m in mu:
-            trial = V
-            for c in range(nc):
-                free = np.zeros(len(V), dtype=bool)
-                free[ids[lab == c]] = True
-                trial = _relax_region(V0, trial, E, free, A, goal, m)
-            if int(flipped_faces(V0, trial, F).sum()) <= allowed:
-                V = trial
-                break
-        else:
-            break
-    return V
