@@ -377,18 +377,24 @@ def parts_cases():
                LandmarkPairs(li, gt[li], np.full(len(li), -1)), pf, gt)
 
 
-def run_parts_bench() -> int:
+def run_parts_bench(unfold: bool = False) -> int:
     """Inits rigid, deform, parts (a parts file: motion segmentation of the rigid result for
-    Hellidropter, the analytic split for the twists) and parts auto, on :func:`parts_cases`."""
+    Hellidropter, the analytic split for the twists) and parts auto, on :func:`parts_cases`.
+
+    ``unfold``: every run twice, ``NricpOptions(unfold=False)`` then ``unfold=True``, in this
+    process (the TOSCA cases are skipped), with the far-area fractions at 1, 2 and 5 %."""
+    from estopmotion.register import NricpOptions
     from estopmotion.inits import get_init
     from estopmotion.inits.parts import PartsOptions
     from estopmotion.segment import save_parts, segment_motion
 
     print(machine())
     print("| case | init | seconds | GT mean % diag | GT max % diag | surface Hausdorff | vertex Hausdorff | "
-          "area > 2 % | flipped | collapsed |")
+          + ("area > 1 / 2 / 5 % | " if unfold else "area > 2 % | ") + "flipped | collapsed |")
     print("|" + "---|" * 10)
     for name, a, b, pairs, pf, gt in parts_cases():
+        if unfold and pf == "auto-only":
+            continue
         runs = [("rigid", {}), ("deform", {}), ("parts", None), ("parts auto", {"parts": PartsOptions()})]
         if pf == "auto-only":
             runs = [runs[0], runs[3]]
@@ -404,22 +410,31 @@ def run_parts_bench() -> int:
                     pf = Path(tempfile.mkdtemp(prefix="bench-parts-")) / "h.parts.json"
                     save_parts(pf, segment_motion(a.V, first.V, a.F), a.F)
                 opt = {"parts": PartsOptions(parts=str(pf))}
-            t = time.perf_counter()
-            mesh, res = get_init(init.split()[0]).load()(a, b, pairs, opt, None)
-            sec = time.perf_counter() - t
-            if init == "rigid":
-                first = mesh
-            f, g = res.fit, res.guard
-            if gt is not None:
-                ok = np.isfinite(gt[:, 0])  # TOSCA: the vertices with a ground-truth correspondence
-                e = correspondence_error(mesh.V[ok], gt[ok])
-                gm, gx = f"{100 * e['mean']:.2f}", f"{100 * e['max']:.2f}"
-            else:
-                gm = gx = "n/a"
-            print(f"| {name} | {init} | {sec:.2f} | {gm} | {gx} | {f['hausdorff_surface']:.4f} | "
-                  f"{f['hausdorff_vertex']:.4f} | {100 * f['far_area']['0.02']:.2f} % | {g['flipped_faces']} | "
-                  f"{g['collapsed_faces']} |", flush=True)
+            for uf in ((False, True) if unfold else (False,)):
+                o = {**opt, "register": NricpOptions(unfold=True)} if uf else opt
+                label = init + (" + unfold" if uf else "")
+                t = time.perf_counter()
+                mesh, res = get_init(init.split()[0]).load()(a, b, pairs, o, None)
+                sec = time.perf_counter() - t
+                if init == "rigid" and not uf:
+                    first = mesh
+                _parts_row(name, label, sec, mesh, res, gt, unfold)
     return 0
+
+
+def _parts_row(name, init, sec, mesh, res, gt, all_far: bool) -> None:
+    """One markdown row of :func:`run_parts_bench`."""
+    f, g = res.fit, res.guard
+    if gt is not None:
+        ok = np.isfinite(gt[:, 0])  # TOSCA: the vertices with a ground-truth correspondence
+        e = correspondence_error(mesh.V[ok], gt[ok])
+        gm, gx = f"{100 * e['mean']:.2f}", f"{100 * e['max']:.2f}"
+    else:
+        gm = gx = "n/a"
+    far = " / ".join(f"{100 * f['far_area'][k]:.2f}" for k in (("0.01", "0.02", "0.05") if all_far else ("0.02",)))
+    print(f"| {name} | {init} | {sec:.2f} | {gm} | {gx} | {f['hausdorff_surface']:.4f} | "
+          f"{f['hausdorff_vertex']:.4f} | {far} % | {g['flipped_faces']} | "
+          f"{g['collapsed_faces']} |", flush=True)
 
 
 def main(argv=None) -> int:
@@ -432,6 +447,8 @@ def main(argv=None) -> int:
     ap.add_argument("--thesis-landmarks", default=None,
                     help="folder with the thesis prototype's landmarks_template.txt / landmarks_target.txt")
     ap.add_argument("--options", default="{}", help="NricpOptions fields as JSON, e.g. '{\"tol\": 1e-4}'")
+    ap.add_argument("--unfold", action="store_true",
+                    help="with --parts: every run without and with NricpOptions(unfold=True) (no TOSCA cases)")
     ap.add_argument("--parts", action="store_true",
                     help="the part-based registration cases instead (issue 12): Hellidropter1->2 with 12 landmarks "
                          "and a synthetic part twisted 60/90/150 degrees, inits rigid/deform/parts/parts auto")
@@ -443,7 +460,7 @@ def main(argv=None) -> int:
         print(f"shared data not found at {DATA}", file=sys.stderr)
         return 1
     if args.parts:
-        return run_parts_bench()
+        return run_parts_bench(unfold=args.unfold)
     if args.thesis_landmarks:
         THESIS_LANDMARKS.append(args.thesis_landmarks)
     names = args.cases.split(",") if args.cases else [n for n in CASES if n != "hellidropter-thesis-landmarks"

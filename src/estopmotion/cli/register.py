@@ -58,6 +58,8 @@ def _init_help() -> str:
 @click.option("--rigid-icp", is_flag=True, default=None, help="Refine the landmark alignment by similarity ICP first.")
 @click.option("--reject-crossing", is_flag=True, default=None,
               help="Also reject correspondences whose segment crosses the template (slower).")
+@click.option("--unfold", is_flag=True, default=None,
+              help="Open faces the registration flipped: relax them on the scan (keeps the fit).")
 @click.option("--init", "init", type=click.Choice(inits.names(aliases=True)), default=None,
               help=f"How the template is brought onto TARGET (default: {inits.names()[0]}). {_init_help()}.")
 @click.option("--parts", "parts", type=str, default=None,
@@ -72,7 +74,7 @@ def _init_help() -> str:
 def register(source: Path, target: Path, landmarks: Path, out: Path, report_path: Path | None,
              final_landmark_weight: float | None, stiffness_schedule: str | None, gamma: float | None,
              normal_threshold: float | None, reverse_weight: float | None, rigid_icp: bool | None,
-             reject_crossing: bool | None, init: str | None, parts: str | None, scan_parts: Path | None, fit_map: Path | None,
+             reject_crossing: bool | None, unfold: bool | None, init: str | None, parts: str | None, scan_parts: Path | None, fit_map: Path | None,
              quiet: bool) -> int:
     """Register SOURCE (the template) onto TARGET (a scan) with landmark-guided NRICP.
 
@@ -96,7 +98,7 @@ def register(source: Path, target: Path, landmarks: Path, out: Path, report_path
     check_outputs([out, report_path, fit_map], [source, target, landmarks, parts_file, scan_parts])  # before any work; inputs never overwritten
     opts = NricpOptions(**given(stiffness=_schedule(stiffness_schedule), final_landmark_weight=final_landmark_weight,
                                 gamma=gamma, normal_threshold_deg=normal_threshold, reverse_weight=reverse_weight,
-                                rigid_icp=rigid_icp, reject_crossing=reject_crossing))
+                                rigid_icp=rigid_icp, reject_crossing=reject_crossing, unfold=unfold))
     opts.validate()
     src = load_checked(source, manifold=True)
     tgt = load_checked(target)

@@ -155,8 +155,14 @@ def register(source_V, source_F, target_V, target_F, src_idx, tgt_points, *,
     tr: NricpTrace = multires_nricp(box.to_unit(V_start), Fs, box.to_unit(Vt), Ft, src_idx, box.to_unit(tgt_points),
                            options, vertex_stiffness=vertex_stiffness, progress=progress)
     V = box.from_unit(tr.V)
+    solver = tr.solver
+    if options.unfold:  # issue 12: open the folds the last, softest levels left
+        from .unfold import unfold
+
+        V, uinfo = unfold(Vs, V, Fs, target=(Vt, Ft), fixed=src_idx)
+        solver = {**solver, "unfold": uinfo}
     seconds = time.perf_counter() - t0
-    lres = float(np.linalg.norm(tr.V[src_idx] - box.to_unit(tgt_points), axis=1).mean()) if len(src_idx) else 0.0
+    lres = float(np.linalg.norm(box.to_unit(V)[src_idx] - box.to_unit(tgt_points), axis=1).mean()) if len(src_idx) else 0.0
     fit, guard, fd = {}, {}, None
     if compute_metrics:
         from ..closest import SurfaceIndex
@@ -174,7 +180,7 @@ def register(source_V, source_F, target_V, target_F, src_idx, tgt_points, *,
         V=V, history=[box.from_unit(h) for h in tr.history], energies=list(tr.energies),
         iterations=tr.iterations, seconds=seconds, landmark_residual=lres, hausdorff=hd, chamfer=ch,
         alignment=T, level_iterations=tr.level_iterations, accepted_fraction=tr.accepted_fraction,
-        solver=tr.solver, fit=fit, guard=guard, face_distance=fd)
+        solver=solver, fit=fit, guard=guard, face_distance=fd)
 
 
 def register_meshes(source, target, pairs, **kw):

@@ -124,6 +124,11 @@ class NricpOptions:
             :mod:`estopmotion.register.dense_term`): every vertex pulled towards its
             geodesic-coordinate match from the landmarks, times that match's confidence;
             0 (off: results bit-identical to before the term existed).
+        unfold: after the registration, open every face that flipped against the template
+            (:func:`estopmotion.register.unfold.unfold`: tangential relaxation on the scan,
+            then a local Poisson solve toward the template's shape for what stays folded);
+            only vertices near flipped faces move.  False (off: results bit-identical); True
+            removed every flip on Hellidropter1 -> 2 at equal surface Hausdorff ([B], parts).
     """
 
     stiffness: tuple[float, ...] = (50.0, 20.0, 8.0, 3.0, 1.2, 0.4)
@@ -147,6 +152,7 @@ class NricpOptions:
     fine_steps: int = 2
     solver: str | None = None
     dense_weight: float = 0.0
+    unfold: bool = False
 
     def validate(self) -> None:
         """Raise :class:`OptionError` for values the algorithm cannot use."""

@@ -85,7 +85,8 @@ def _smooth_on_scan(V0, V, F, A, free, index, iters: int) -> np.ndarray:
 
 
 def unfold(V0: np.ndarray, V: np.ndarray, F: np.ndarray, *, rings: int = 1, rounds: int = 4,
-           target: tuple[np.ndarray, np.ndarray] | None = None, iters: int = 20) -> tuple[np.ndarray, dict]:
+           target: tuple[np.ndarray, np.ndarray] | None = None, iters: int = 20,
+           fixed: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
     """Open the folds of the registered template ``V`` (template ``V0``, faces ``F``).
 
     ``V0``, ``V`` ``(n, 3)``, ``F`` ``(m, 3)``.  ``rings``: how far around the flipped faces the
@@ -94,7 +95,8 @@ def unfold(V0: np.ndarray, V: np.ndarray, F: np.ndarray, *, rings: int = 1, roun
     units as ``V``) a region is first relaxed tangentially on the scan (:func:`_smooth_on_scan`,
     ``iters`` steps, recommended 20: its vertices stay on the scan, so the fit is kept); what is
     still flipped after that gets the Poisson solve toward the template's shape (module
-    docstring), which always opens it but may leave the scan.  Returns the new positions and
+    docstring), which always opens it but may leave the scan.  ``fixed``: vertex ids that never
+    move (the landmarks).  Returns the new positions and
     ``{"flipped_before", "flipped_after", "moved_vertices", "poisson_regions"}``.  Without
     flipped faces ``V`` comes back unchanged (the same array).
     """
@@ -121,6 +123,8 @@ def unfold(V0: np.ndarray, V: np.ndarray, F: np.ndarray, *, rings: int = 1, roun
             seed = np.zeros(n, dtype=bool)
             seed[F[flip].ravel()] = True
             region = _grow(seed, A, int(rings) + r)
+            if fixed is not None:
+                region[np.asarray(fixed, dtype=np.int64)] = False
             moved |= region
             if not poisson:
                 out = _smooth_on_scan(V0, out, F, A, region, index, iters)
