@@ -1,0 +1,53 @@
+"""The fold fix (issue 12): estopmotion.register.unfold and NricpOptions.unfold."""
+import numpy as np
+
+from estopmotion.metrics import flipped_faces
+from estopmotion.register import NricpOptions, register
+from estopmotion.register.unfold import unfold
+
+
+def _grid(k: int = 16):
+    """A flat ``k x k`` grid on the unit square (z = 0), two triangles per cell."""
+    x, y = np.meshgrid(np.linspace(0, 1, k), np.linspace(0, 1, k), indexing="ij")
+    V = np.stack([x.ravel(), y.ravel(), np.zeros(k * k)], 1)
+    i, j = np.meshgrid(np.arange(k - 1), np.arange(k - 1), indexing="ij")
+    a = (i * k + j).ravel()
+    F = np.r_[np.c_[a, a + k, a + k + 1], np.c_[a, a + k + 1, a + 1]]
+    return V, F
+
+
+def test_registration_fold_opened_on_the_plane():
+    """A landmark dragged two cells across its neighbours at low stiffness folds the plate
+    (target = the plate itself); with unfold no face is flipped, every vertex stays on the
+    plane z = 0 (the scan), the landmarks keep their residual, and vertices away from the
+    fold are bit-identical."""
+    k = 16
+    V, F = _grid(k)
+    c = 8 * k + 8
+    src = np.array([0, k - 1, k * k - 1, k * k - k, c])
+    tgt = V[src].copy()
+    tgt[-1] = V[c] + [2.0 / (k - 1), 0, 0]
+    base = dict(stiffness=(1.0, 0.1, 0.02), reverse_weight=0.0, coarse_faces=None)
+    plain = register(V, F, V, F, src, tgt, options=NricpOptions(**base))
+    fixed = register(V, F, V, F, src, tgt, options=NricpOptions(**base, unfold=True))
+    assert plain.guard["flipped_faces"] > 0
+    assert fixed.guard["flipped_faces"] == 0
+    assert np.abs(fixed.V[:, 2]).max() < 1e-9
+    assert np.array_equal(fixed.V[src], plain.V[src])
+    far = np.linalg.norm(V[:, :2] - V[c, :2], axis=1) > 0.4
+    assert np.array_equal(fixed.V[far], plain.V[far])
+    assert fixed.solver["unfold"]["flipped_before"] == plain.guard["flipped_faces"]
+
+
+def test_poisson_opens_a_pushed_vertex_without_a_scan():
+    """A vertex pushed through its neighbour (no scan given): the Poisson solve toward the
+    template's edges opens it; a mesh without folds comes back as the same array."""
+    V, F = _grid(8)
+    W = V.copy()
+    W[3 * 8 + 3, 0] += 2.2 / 7  # past the next vertex in x
+    assert flipped_faces(V, W, F).any()
+    out, info = unfold(V, W, F)
+    assert not flipped_faces(V, out, F).any()
+    assert info["flipped_after"] == 0 and info["poisson_regions"] >= 1
+    same, info0 = unfold(V, V * 2.0, F)
+    assert info0["moved_vertices"] == 0 and np.array_equal(same, V * 2.0)
