@@ -419,6 +419,9 @@ def run_parts_bench(unfold: bool = False) -> int:
                 if init == "rigid" and not uf:
                     first = mesh
                 _parts_row(name, label, sec, mesh, res, gt, unfold)
+                if uf:
+                    u = res.solver.get("unfold", {})
+                    print(f"<!-- unfold: {u}, landmark residual {res.landmark_residual:.2e} -->", flush=True)
     return 0
 
 

@@ -92,12 +92,12 @@ def unfold(V0: np.ndarray, V: np.ndarray, F: np.ndarray, *, rings: int = 1, roun
     ``V0``, ``V`` ``(n, 3)``, ``F`` ``(m, 3)``.  ``rings``: how far around the flipped faces the
     first pass reaches (recommended 1); ``rounds``: how often a region still flipped is grown by
     one ring and treated again (recommended 4).  With ``target`` ``(Vt, Ft)`` (the scan, same
-    units as ``V``) a region is first relaxed tangentially on the scan (:func:`_smooth_on_scan`,
-    ``iters`` steps, recommended 20: its vertices stay on the scan, so the fit is kept); what is
-    still flipped after that gets the Poisson solve toward the template's shape (module
-    docstring), which always opens it but may leave the scan.  ``fixed``: vertex ids that never
-    move (the landmarks).  Returns the new positions and
-    ``{"flipped_before", "flipped_after", "moved_vertices", "poisson_regions"}``.  Without
+    units as ``V``) a region is relaxed tangentially on the scan (:func:`_smooth_on_scan`,
+    ``iters`` steps, recommended 20: its vertices stay on the scan, so the fit is kept);
+    without it, by the Poisson solve toward the template's shape (module docstring).
+    ``fixed``: vertex ids (the landmarks) kept in place unless a fold cannot be opened around
+    them.  When the folds are not fewer afterwards, ``V`` comes back unchanged.  Returns the new positions and
+    ``{"flipped_before", "flipped_after", "moved_vertices", "poisson_regions", "landmarks_moved"}``.  Without
     flipped faces ``V`` comes back unchanged (the same array).
     """
     V0 = np.asarray(V0, dtype=np.float64)
@@ -105,7 +105,7 @@ def unfold(V0: np.ndarray, V: np.ndarray, F: np.ndarray, *, rings: int = 1, roun
     F = np.asarray(F, dtype=np.int64)
     flip = flipped_faces(V0, V, F)
     info = {"flipped_before": int(flip.sum()), "flipped_after": int(flip.sum()), "moved_vertices": 0,
-            "poisson_regions": 0}
+            "poisson_regions": 0, "landmarks_moved": 0}
     if not flip.any():
         return V, info
     n = len(V)
@@ -118,15 +118,21 @@ def unfold(V0: np.ndarray, V: np.ndarray, F: np.ndarray, *, rings: int = 1, roun
         from ..closest import SurfaceIndex
 
         index = SurfaceIndex(np.asarray(target[0], dtype=np.float64), np.asarray(target[1], dtype=np.int64))
-    for poisson in ((False, True) if index is not None else (True,)):
+    pinned = np.zeros(n, dtype=bool)
+    if fixed is not None:
+        pinned[np.asarray(fixed, dtype=np.int64)] = True
+    # with the scan: relax on it, landmarks pinned, then (a landmark inside the fold) free, again
+    # from the registration (the pinned pass' grown regions would only smear it);
+    # the Poisson solve leaves the scan, so it is only used without one
+    flip0 = flip
+    for pin in ((True, False) if pinned.any() else (False,)):
+        out, flip, moved = V.copy(), flip0, np.zeros(n, dtype=bool)  # each pass from the registration
         for r in range(int(rounds)):
             seed = np.zeros(n, dtype=bool)
             seed[F[flip].ravel()] = True
-            region = _grow(seed, A, int(rings) + r)
-            if fixed is not None:
-                region[np.asarray(fixed, dtype=np.int64)] = False
+            region = _grow(seed, A, int(rings) + r) & ~(pinned & pin)
             moved |= region
-            if not poisson:
+            if index is not None:
                 out = _smooth_on_scan(V0, out, F, A, region, index, iters)
             else:
                 nc, lab = connected_components(A[region][:, region], directed=False)
@@ -142,5 +148,8 @@ def unfold(V0: np.ndarray, V: np.ndarray, F: np.ndarray, *, rings: int = 1, roun
                 break
         if not flip.any():
             break
-    info.update(flipped_after=int(flip.sum()), moved_vertices=int(moved.sum()))
+    if int(flip.sum()) >= info["flipped_before"]:  # no better: keep the registration as it was
+        return V, {**info, "moved_vertices": 0}
+    info.update(flipped_after=int(flip.sum()), moved_vertices=int(moved.sum()),
+                landmarks_moved=int((moved & pinned).sum()))
     return out, info
