@@ -162,7 +162,8 @@ def register(source_V, source_F, target_V, target_F, src_idx, tgt_points, *,
         V, uinfo = unfold(Vs, V, Fs, target=(Vt, Ft), fixed=src_idx)
         solver = {**solver, "unfold": uinfo}
     seconds = time.perf_counter() - t0
-    lres = float(np.linalg.norm(box.to_unit(V)[src_idx] - box.to_unit(tgt_points), axis=1).mean()) if len(src_idx) else 0.0
+    V_u = box.to_unit(V) if options.unfold else tr.V  # off: the residual exactly as before
+    lres = float(np.linalg.norm(V_u[src_idx] - box.to_unit(tgt_points), axis=1).mean()) if len(src_idx) else 0.0
     fit, guard, fd = {}, {}, None
     if compute_metrics:
         from ..closest import SurfaceIndex

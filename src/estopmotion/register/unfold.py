@@ -7,19 +7,30 @@ compressed to 2-20 % of their area: the body is shorter on the scan, several tem
 take closest points on the same strip of it, and once the stiffness is low nothing stops one
 of them from passing its neighbour.
 
-The fix (``NricpOptions.unfold``): after the registration, every connected region of flipped
-faces (:func:`estopmotion.metrics.flipped_faces`), grown by ``rings`` vertex rings, is re-solved
-with its outside ring fixed so that its edges match the template's edges turned and scaled by
-the region's best similarity (Umeyama) onto the fixed ring:
+Not the cause (same measurements): correspondences crossing the template
+(``reject_crossing=True`` changes nothing), the reverse term (flips stay without it), landmarks
+pulling across a blade.  The five vertices of the three flipped faces of the rigid run take
+closest points on only four scan faces: the pile-up.  Stopping the schedule at stiffness 1.2
+leaves one flip but costs surface Hausdorff (0.0468 -> 0.0527).
+
+The fix (``NricpOptions.unfold``), after the registration, in the scan's units: every connected
+region of flipped faces (:func:`estopmotion.metrics.flipped_faces`), grown by ``rings`` vertex
+rings, is relaxed tangentially on the scan (each step: half-way to the neighbours' mean, then
+onto the closest scan point), growing by a ring while folds remain.  Its vertices stay on the
+scan, so the surface fit is kept; the vertices outside are bit-identical.  Landmarks are
+pinned first, and freed (from the registration again) only when no fold opens around them.
+Without a scan (``target=None``) a region is instead re-solved with its outside ring fixed so
+that its edges match the template's edges turned and scaled by the region's best similarity
+(Umeyama) onto that ring:
 
     min_x  sum_{(i,j) in region} | (x_i - x_j) - s R (v_i - v_j) |^2,   x fixed outside,
 
-a sparse Poisson (graph Laplacian) system, closed form.  It reproduces the template's local
-shape exactly when the ring allows it, so the fold opens; the vertices outside are unchanged,
-so the rest of the fit is bit-identical.  Still flipped: the region grows by one ring and is
-solved again (``rounds`` times).  A mesh without flipped faces is returned unchanged.
-We chose this over a fold energy inside NRICP because the flips appear only where the last
-levels' correspondences pile up; a local closed-form fix touches nothing else.
+a sparse Poisson (graph Laplacian) system, closed form, which reproduces the template's local
+shape exactly when the ring allows it (it leaves the scan, hence not used with one: measured,
+it doubled the vertex Hausdorff on Hellidropter).  A result with no fewer flipped faces than
+the registration is discarded (the registration comes back unchanged), as is a mesh without
+flips.  We chose a local fix over a fold energy inside NRICP because the flips appear only
+where the last levels' correspondences pile up; it touches nothing else.
 """
 from __future__ import annotations
 
