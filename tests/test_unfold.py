@@ -1,5 +1,8 @@
 """The fold fix (issue 12): estopmotion.register.unfold and NricpOptions.unfold."""
 import numpy as np
+import pytest
+
+from estopmotion.errors import OptionError
 
 from estopmotion.metrics import flipped_faces
 from estopmotion.register import NricpOptions, register
@@ -51,3 +54,9 @@ def test_poisson_opens_a_pushed_vertex_without_a_scan():
     assert info["flipped_after"] == 0 and info["poisson_regions"] >= 1
     same, info0 = unfold(V, V * 2.0, F)
     assert info0["moved_vertices"] == 0 and np.array_equal(same, V * 2.0)
+
+
+def test_unfold_option_must_be_a_bool():
+    """character.toml's ``unfold = "yes"`` is refused with a typed error, not read as true."""
+    with pytest.raises(OptionError, match="unfold"):
+        NricpOptions(unfold="yes").validate()

@@ -196,6 +196,8 @@ class NricpOptions:
             raise OptionError(f"fine_steps must be in 1..{len(a)}, got {self.fine_steps}")
         if not (np.isfinite(self.dense_weight) and self.dense_weight >= 0):
             raise OptionError(f"dense_weight must be >= 0, got {self.dense_weight}")
+        if not isinstance(self.unfold, (bool, np.bool_)):
+            raise OptionError(f"unfold must be true or false, got {self.unfold!r}")
         if self.solver is not None and self.solver not in available_backends():
             raise OptionError(f"solver {self.solver!r} is not available (have {', '.join(available_backends())})")
 
