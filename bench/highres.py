@@ -1,0 +1,191 @@
+"""High-resolution scan benchmark (issue 16, item 4): a ~1M-face scan onto a ~20k-face template
+through the whole pipeline (load -> clean -> register -> align -> analyse -> interpolate -> export).
+
+    .venv/bin/python bench/highres.py                   # 1M-face scan, 20k-face template
+    .venv/bin/python bench/highres.py --scan-faces 200000 --profile register
+
+The case is built from shared data in a temporary folder (nothing is written into the repo):
+
+* the elastic cow (``cragl-hyperspectral-skinning/pcow``), pose 1 -> pose ``POSE`` (25): a
+  real non-rigid deformation with the same connectivity in both poses, so vertex i <-> i is
+  ground truth;
+* the "scan" is pose 25 midpoint-subdivided (which keeps it on pose 25's surface) and then
+  decimated to ``--scan-faces`` with fast_simplification, written as binary PLY;
+* the template file is pose 1 subdivided to about 23k faces; the pipeline's ``[clean]``
+  (template only, ``faces = --template-faces``) cleans and remeshes it, as a user would;
+* landmarks: ``N_LANDMARKS`` farthest-point samples on the template file, each with its
+  ground-truth position on pose 25 as target point (the pipeline carries them to the cleaned
+  template by nearest vertex).
+
+Per stage: wall seconds and peak RSS (VmHWM, reset before each stage through
+/proc/self/clear_refs, so a stage's peak includes everything still alive in the process).
+The ground-truth error of the registered template: each cleaned-template vertex's position on
+pose 1 (closest point, barycentric) carried to pose 25, against where the registration put it.
+"""
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io
+import os
+import pstats
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "src"))
+sys.path.insert(0, str(REPO / "bench"))
+DATA = REPO.parent / "shared" / "data"
+
+from register import _resample, peak_mb, peak_reset  # noqa: E402
+
+from estopmotion import pipeline  # noqa: E402
+from estopmotion.closest import SurfaceIndex  # noqa: E402
+from estopmotion.io import load_mesh, save_mesh  # noqa: E402
+from estopmotion.landmarks import farthest_point_sample, save_landmarks  # noqa: E402
+from estopmotion.mesh import Mesh  # noqa: E402
+from estopmotion.metrics import surface_distance_report  # noqa: E402
+import importlib  # noqa: E402
+
+run_mod = importlib.import_module("estopmotion.pipeline.run")  # the module (the package exports a run function)
+
+POSE = os.environ.get("PCOW_POSE", "25")
+N_LANDMARKS = int(os.environ.get("N_LANDMARKS", "20"))
+PCOW = DATA / "cragl-hyperspectral-skinning/pcow"
+
+
+def build_case(folder: Path, scan_faces: int, template_faces: int, frames: int) -> dict:
+    """Write template.obj, scan.ply, the landmark file and character.toml into ``folder``."""
+    a, b = load_mesh(PCOW / "1.obj"), load_mesh(PCOW / f"{POSE}.obj")
+    Vt, Ft = _resample(a.V, a.F, int(template_faces * 1.15))  # raw template, a bit over budget
+    Vs, Fs = _resample(b.V, b.F, scan_faces)
+    save_mesh(Mesh(Vt, Ft), folder / "template.obj")
+    save_mesh(Mesh(Vs, Fs), folder / "scan.ply")
+    li = farthest_point_sample(Vt, N_LANDMARKS)
+    cp = SurfaceIndex(a.V, a.F).query(Vt[li])
+    lt = (b.V[a.F[cp.faces]] * cp.barycentric[:, :, None]).sum(axis=1)
+    save_landmarks(folder / "lm.landmarks.json", li, target_point=lt)
+    (folder / "character.toml").write_text(f"""[character]
+name = "pcow"
+template = "template.obj"
+
+[[poses]]
+name = "pose{POSE}"
+scan = "scan.ply"
+landmarks = "lm.landmarks.json"
+
+[clean]
+template = true
+scans = false
+faces = {template_faces}
+
+[interpolate]
+frames = {frames}
+
+[export]
+formats = ["glb", "obj", "usd"]
+""")
+    return {"a": a, "b": b, "scan_faces": len(Fs), "scan_vertices": len(Vs), "raw_template_faces": len(Ft)}
+
+
+class StageMeter:
+    """Wraps :func:`estopmotion.pipeline.run._run_phase` to time and peak-measure every stage."""
+
+    def __init__(self, profile: str | None):
+        self.rows: list[tuple[str, float, float]] = []
+        self.profile, self.stats = profile, None
+        self._orig = run_mod._run_phase
+
+    def measure(self, name: str, fn, *args):
+        peak_reset()
+        prof = cProfile.Profile() if name == self.profile else None
+        t0 = time.perf_counter()
+        if prof:
+            prof.enable()
+        out = fn(*args)
+        if prof:
+            prof.disable()
+            s = io.StringIO()
+            pstats.Stats(prof, stream=s).sort_stats("cumulative").print_stats(30)
+            self.stats = s.getvalue()
+        self.rows.append((name, time.perf_counter() - t0, peak_mb()))
+        return out
+
+    def __enter__(self):
+        def phase(ctx, ph, products):
+            for stage in run_mod.STAGES:
+                if stage.phase == ph:
+                    products.update(self.measure(stage.name, stage.load(), ctx, products))
+            return products
+
+        run_mod._run_phase = phase
+        return self
+
+    def __exit__(self, *exc):
+        run_mod._run_phase = self._orig
+
+
+def gt_error(case: dict, anim) -> dict:
+    """Ground-truth and surface errors of the registered (cleaned) template against pose 25."""
+    a, b = case["a"], case["b"]
+    T = anim.template
+    cp = SurfaceIndex(a.V, a.F).query(T.V)
+    gt = (b.V[a.F[cp.faces]] * cp.barycentric[:, :, None]).sum(axis=1)
+    V = anim.poses[0].V
+    diag = float(np.linalg.norm(b.V.max(0) - b.V.min(0)))
+    err = np.linalg.norm(V - gt, axis=1) / diag
+    rep = surface_distance_report(V, T.F, b.V, b.F)
+    return {"gt_mean": float(err.mean()), "gt_p95": float(np.quantile(err, 0.95)), "gt_max": float(err.max()),
+            "hausdorff": rep["hausdorff"],  # already in the unit box of the scan "report": rep, "diag": diag}
+
+
+def run_once(toml: Path, out: Path, profile: str | None):
+    meter = StageMeter(profile)
+    t0 = time.perf_counter()
+    with meter:
+        inputs = meter.measure("load + validate", pipeline.prepare, toml)
+        pipeline.check_outputs(inputs, out)
+        anim = pipeline.reconstruct(inputs, out)
+        pipeline.write_outputs(inputs, anim, out)
+    return anim, meter, time.perf_counter() - t0
+
+
+def table(meter: StageMeter, total: float) -> str:
+    lines = ["| stage | seconds | peak RSS (MB) |", "|---|---:|---:|"]
+    lines += [f"| {n} | {s:.2f} | {m:.0f} |" for n, s, m in meter.rows]
+    lines.append(f"| **total** | **{total:.2f}** | **{max(m for _, _, m in meter.rows):.0f}** |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scan-faces", type=int, default=1_000_000)
+    ap.add_argument("--template-faces", type=int, default=20_000)
+    ap.add_argument("--frames", type=int, default=6)
+    ap.add_argument("--profile", default=None, help="cProfile this stage (e.g. register)")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / "p"
+        folder.mkdir()
+        t0 = time.perf_counter()
+        case = build_case(folder, args.scan_faces, args.template_faces, args.frames)
+        print(f"case built in {time.perf_counter() - t0:.1f} s: scan {case['scan_faces']} F / "
+              f"{case['scan_vertices']} V (pcow pose {POSE}), raw template {case['raw_template_faces']} F "
+              f"(pcow pose 1), {N_LANDMARKS} landmarks; scan.ply {os.path.getsize(folder / 'scan.ply') / 1e6:.0f} MB")
+        anim, meter, total = run_once(folder / "character.toml", Path(tmp) / "out", args.profile)
+        print(f"\ntemplate after [clean]: {anim.template.n_faces} F / {anim.template.n_vertices} V\n")
+        print(table(meter, total))
+        e = gt_error(case, anim)
+        print(f"\nregistration: GT error mean {e['gt_mean']:.5f}, p95 {e['gt_p95']:.5f}, max {e['gt_max']:.5f} "
+              f"(fraction of the diagonal {e['diag']:.3f}); Hausdorff {e['hausdorff']:.5f} (unit box of the scan)"))
+        if meter.stats:
+            print(f"\n## cProfile of {args.profile}\n")
+            print(meter.stats)
+
+
+if __name__ == "__main__":
+    main()
