@@ -140,7 +140,7 @@ def gt_error(case: dict, anim) -> dict:
     err = np.linalg.norm(V - gt, axis=1) / diag
     rep = surface_distance_report(V, T.F, b.V, b.F)
     return {"gt_mean": float(err.mean()), "gt_p95": float(np.quantile(err, 0.95)), "gt_max": float(err.max()),
-            "hausdorff": rep["hausdorff"],  # already in the unit box of the scan "report": rep, "diag": diag}
+            "hausdorff": rep["hausdorff"], "report": rep, "diag": diag}  # hausdorff: unit box of the scan
 
 
 def run_once(toml: Path, out: Path, profile: str | None):
@@ -181,7 +181,7 @@ def main() -> None:
         print(table(meter, total))
         e = gt_error(case, anim)
         print(f"\nregistration: GT error mean {e['gt_mean']:.5f}, p95 {e['gt_p95']:.5f}, max {e['gt_max']:.5f} "
-              f"(fraction of the diagonal {e['diag']:.3f}); Hausdorff {e['hausdorff']:.5f} (unit box of the scan)"))
+              f"(fraction of the diagonal {e['diag']:.3f}); Hausdorff {e['hausdorff']:.5f} (unit box of the scan)")
         if meter.stats:
             print(f"\n## cProfile of {args.profile}\n")
             print(meter.stats)
