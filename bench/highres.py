@@ -129,13 +129,11 @@ class StageMeter:
         run_mod._run_phase = self._orig
 
 
-def gt_error(case: dict, anim) -> dict:
-    """Ground-truth and surface errors of the registered (cleaned) template against pose 25."""
+def gt_error(case: dict, T: Mesh, V: np.ndarray) -> dict:
+    """Ground-truth and surface errors of the registered (cleaned) template ``T`` at ``V`` against pose 25."""
     a, b = case["a"], case["b"]
-    T = anim.template
     cp = SurfaceIndex(a.V, a.F).query(T.V)
     gt = (b.V[a.F[cp.faces]] * cp.barycentric[:, :, None]).sum(axis=1)
-    V = anim.poses[0].V
     diag = float(np.linalg.norm(b.V.max(0) - b.V.min(0)))
     err = np.linalg.norm(V - gt, axis=1) / diag
     rep = surface_distance_report(V, T.F, b.V, b.F)
@@ -151,7 +149,63 @@ def run_once(toml: Path, out: Path, profile: str | None):
         pipeline.check_outputs(inputs, out)
         anim = pipeline.reconstruct(inputs, out)
         pipeline.write_outputs(inputs, anim, out)
-    return anim, meter, time.perf_counter() - t0
+    return inputs, anim, meter, time.perf_counter() - t0
+
+
+def compare_index(case: dict, inputs, anim, repeats: int) -> str:
+    """The registration with one shared AABB of the scan against one per consumer, alternating, in this process.
+
+    "separate" reproduces the code before the sharing: check_fit, the NRICP target (unit box)
+    and the fit metrics each build their own index of the scan.
+    """
+    import estopmotion.closest as closest
+    reg = importlib.import_module("estopmotion.register")  # the package (its attribute register is the function)
+    from estopmotion.pipeline.clean import follow_landmarks
+
+    scan = inputs.scans[0]
+    pairs = follow_landmarks(inputs.pairs[0], inputs.template, anim.template, scan, scan)
+    builds = {"n": 0}
+    init = closest.SurfaceIndex.__init__
+
+    def counting(self, V, F):
+        builds["n"] += len(F) > 100_000
+        init(self, V, F)
+
+    def separate_scaled(self, center, scale):
+        return closest.SurfaceIndex((self.V - center) * scale, self.F)
+
+    shared_scaled, shared_fit = closest.SurfaceIndex.scaled, reg.check_fit
+    closest.SurfaceIndex.__init__ = counting
+    from estopmotion.pipeline.threads import pipeline_threads
+
+    rows, last = {"shared": [], "separate": []}, {}
+    try:
+        for _ in range(repeats):
+            for mode in ("separate", "shared"):
+                if mode == "separate":
+                    closest.SurfaceIndex.scaled = separate_scaled
+                    reg.check_fit = lambda *a, scan_index=None, **k: shared_fit(*a, **k)
+                builds["n"] = 0
+                peak_reset()
+                t0 = time.perf_counter()
+                with pipeline_threads():  # as the pipeline runs it
+                    mesh, res = reg.register_meshes(anim.template, scan, pairs)
+                sec, mb = time.perf_counter() - t0, peak_mb()
+                rows[mode].append((sec, mb, builds["n"], res.hausdorff, gt_error(case, anim.template, mesh.V)["gt_mean"]))
+                last[mode] = mesh.V
+                closest.SurfaceIndex.scaled, reg.check_fit = shared_scaled, shared_fit
+    finally:
+        closest.SurfaceIndex.__init__ = init
+        closest.SurfaceIndex.scaled, reg.check_fit = shared_scaled, shared_fit
+    lines = ["| scan AABB | register_meshes s (min of %d) | peak RSS MB | scan AABB builds | Hausdorff | GT error mean |" % repeats,
+             "|---|---:|---:|---:|---:|---:|"]
+    for mode, r in rows.items():
+        best = min(r)
+        lines.append(f"| {mode} | {best[0]:.2f} | {max(x[1] for x in r):.0f} | {best[2]} | {best[3]:.5f} | {best[4]:.5f} |")
+    diag = float(np.linalg.norm(scan.V.max(0) - scan.V.min(0)))
+    lines.append(f"\nlargest vertex difference shared vs separate: "
+                 f"{np.abs(last['shared'] - last['separate']).max() / diag:.2e} of the scan diagonal")
+    return "\n".join(lines)
 
 
 def table(meter: StageMeter, total: float) -> str:
@@ -166,6 +220,8 @@ def main() -> None:
     ap.add_argument("--scan-faces", type=int, default=1_000_000)
     ap.add_argument("--template-faces", type=int, default=20_000)
     ap.add_argument("--frames", type=int, default=6)
+    ap.add_argument("--compare-index", type=int, default=0, metavar="N",
+                    help="also time the registration N times with a shared / separate scan AABB")
     ap.add_argument("--profile", default=None, help="cProfile this stage (e.g. register)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
@@ -176,12 +232,14 @@ def main() -> None:
         print(f"case built in {time.perf_counter() - t0:.1f} s: scan {case['scan_faces']} F / "
               f"{case['scan_vertices']} V (pcow pose {POSE}), raw template {case['raw_template_faces']} F "
               f"(pcow pose 1), {N_LANDMARKS} landmarks; scan.ply {os.path.getsize(folder / 'scan.ply') / 1e6:.0f} MB")
-        anim, meter, total = run_once(folder / "character.toml", Path(tmp) / "out", args.profile)
+        inputs, anim, meter, total = run_once(folder / "character.toml", Path(tmp) / "out", args.profile)
         print(f"\ntemplate after [clean]: {anim.template.n_faces} F / {anim.template.n_vertices} V\n")
         print(table(meter, total))
-        e = gt_error(case, anim)
+        e = gt_error(case, anim.template, anim.poses[0].V)
         print(f"\nregistration: GT error mean {e['gt_mean']:.5f}, p95 {e['gt_p95']:.5f}, max {e['gt_max']:.5f} "
               f"(fraction of the diagonal {e['diag']:.3f}); Hausdorff {e['hausdorff']:.5f} (unit box of the scan)")
+        if args.compare_index:
+            print("\n" + compare_index(case, inputs, anim, args.compare_index))
         if meter.stats:
             print(f"\n## cProfile of {args.profile}\n")
             print(meter.stats)

@@ -38,6 +38,31 @@ class SurfaceIndex:
         fi = fi.astype(np.int64)
         return ClosestPoints(C, fi, np.sqrt(np.maximum(sq, 0.0)), barycentric(self.V, self.F, fi, C))
 
+    def scaled(self, center, scale: float) -> "ScaledIndex":
+        """This index seen in the coordinates ``(x - center) * scale`` (e.g. a unit box), without a rebuild."""
+        return ScaledIndex(self, np.asarray(center, dtype=np.float64), float(scale))
+
+
+class ScaledIndex:
+    """A built :class:`SurfaceIndex` queried in coordinates ``(x - center) * scale``.
+
+    Closest points commute with a translation and a uniform scale, so the AABB tree of the
+    original coordinates answers: queries are mapped back, the results forward (distances
+    times ``scale``, faces and barycentric coordinates unchanged).  Building the AABB of a
+    1M-face scan takes ~1 s (docs/benchmarks.md, "High-resolution scans"); this saves
+    building it twice for the registration and its fit metrics.
+    """
+
+    def __init__(self, index: SurfaceIndex, center: np.ndarray, scale: float):
+        self.index, self.center, self.scale = index, center, scale
+        self.V = (index.V - center) * scale
+        self.F = index.F
+
+    def query(self, P: np.ndarray) -> ClosestPoints:
+        cp = self.index.query(np.asarray(P, dtype=np.float64) / self.scale + self.center)
+        return ClosestPoints((cp.points - self.center) * self.scale, cp.faces, cp.distances * self.scale,
+                             cp.barycentric)
+
 
 def barycentric(V: np.ndarray, F: np.ndarray, faces: np.ndarray, P: np.ndarray) -> np.ndarray:
     """Barycentric coordinates of points ``P`` (assumed on/near) in triangles ``faces``."""

@@ -151,7 +151,7 @@ def check_pairs(src_idx, points, n_source: int, path: str | None = None, *, min_
 MIN_CORRELATION = 0.5
 
 
-def check_fit(pairs: LandmarkPairs, template, scan, path: str | Path | None = None) -> None:
+def check_fit(pairs: LandmarkPairs, template, scan, path: str | Path | None = None, *, scan_index=None) -> None:
     """Catch a landmark file made for another mesh whose indices happen to be in range.
 
     ``template`` and ``scan`` are :class:`~estopmotion.mesh.Mesh` values.  Two checks: target
@@ -162,6 +162,7 @@ def check_fit(pairs: LandmarkPairs, template, scan, path: str | Path | None = No
     folded by 90 degrees, -0.04-0.09 for another pose's file, and below 0.31 for 99 % of
     random vertex choices; so a limit of 0.5 (:data:`MIN_CORRELATION`) rejects wrong files
     and keeps strongly articulated poses.  The layout check needs at least 5 pairs.
+    ``scan_index``: a :class:`~estopmotion.closest.SurfaceIndex` of ``scan`` already built, or None.
     """
     from scipy.spatial.distance import pdist
 
@@ -169,7 +170,7 @@ def check_fit(pairs: LandmarkPairs, template, scan, path: str | Path | None = No
 
     path = path if path is not None else pairs.path
     diag = float(np.linalg.norm(scan.V.max(0) - scan.V.min(0)))
-    d = SurfaceIndex(scan.V, scan.F).query(pairs.target_point).distances
+    d = (scan_index or SurfaceIndex(scan.V, scan.F)).query(pairs.target_point).distances
     far = np.flatnonzero(d > 0.05 * diag)
     if len(far):
         raise LandmarkError(

@@ -126,13 +126,16 @@ def initial_alignment(source_V, target_V, target_F, src_idx, tgt_points, *, rigi
 
 def register(source_V, source_F, target_V, target_F, src_idx, tgt_points, *,
              options: NricpOptions = NricpOptions(), V_init=None, vertex_stiffness=None,
-             progress: ProgressFn | None = None, compute_metrics: bool = True) -> RegistrationResult:
+             progress: ProgressFn | None = None, compute_metrics: bool = True,
+             scan_index=None) -> RegistrationResult:
     """Register the source mesh onto the target surface; see the module docstring.
 
     ``src_idx`` (k,) source vertex indices and ``tgt_points`` (k, 3) their positions in target
     coordinates (k >= 3, not collinear).  ``V_init`` (n, 3), in target coordinates with source
     connectivity, replaces the landmark alignment.  ``vertex_stiffness`` (n,) scales the
     stiffness locally.  ``compute_metrics=False`` skips Hausdorff/Chamfer (NaN).
+    ``scan_index``: a :class:`~estopmotion.closest.SurfaceIndex` of the target already built
+    (else one is built here); the registration (in the unit box) and the fit metrics share it.
     """
     t0 = time.perf_counter()
     options.validate()
@@ -152,17 +155,21 @@ def register(source_V, source_F, target_V, target_F, src_idx, tgt_points, *,
             raise OptionError(f"V_init must be {Vs.shape} finite positions, got {V_start.shape}")
         T = np.eye(4)
     box = UnitBox.of(Vt)
-    tr: NricpTrace = multires_nricp(box.to_unit(V_start), Fs, box.to_unit(Vt), Ft, src_idx, box.to_unit(tgt_points),
-                           options, vertex_stiffness=vertex_stiffness, progress=progress)
+    if scan_index is None:
+        from ..closest import SurfaceIndex
+
+        scan_index = SurfaceIndex(Vt, Ft)  # one AABB of the scan for the registration and the metrics
+    Vt_u = box.to_unit(Vt)
+    target = _TargetSurface(Vt_u, Ft, index=scan_index.scaled(box.center, box.scale))
+    tr: NricpTrace = multires_nricp(box.to_unit(V_start), Fs, Vt_u, Ft, src_idx, box.to_unit(tgt_points),
+                           options, vertex_stiffness=vertex_stiffness, progress=progress, target=target)
     V = box.from_unit(tr.V)
     seconds = time.perf_counter() - t0
     lres = float(np.linalg.norm(tr.V[src_idx] - box.to_unit(tgt_points), axis=1).mean()) if len(src_idx) else 0.0
     fit, guard, fd = {}, {}, None
     if compute_metrics:
-        from ..closest import SurfaceIndex
         from ..metrics import fit_report, fold_guard, vertex_distances
 
-        scan_index = SurfaceIndex(Vt, Ft)  # built once for both measurements
         fit = fit_report(V, Fs, Vt, Ft, unit=box, scan_index=scan_index, vertex_distances=True)
         dv = fit.pop("vertex_distances")
         hd, ch = fit["hausdorff_surface"], fit["chamfer"]
@@ -183,6 +190,10 @@ def register_meshes(source, target, pairs, **kw):
     Returns ``(mesh, result)`` where ``mesh = source.with_vertices(result.V)``: the source's
     vertices (same count and order), faces, UVs and texture, placed on the target.
     """
-    check_fit(pairs, source, target, pairs.path)  # landmarks made for another scan (issue 17): one clear error
-    res = register(source.V, source.F, target.V, target.F, pairs.source_vertex, pairs.target_point, **kw)
+    from ..closest import SurfaceIndex
+
+    index = kw.pop("scan_index", None) or SurfaceIndex(target.V, target.F)  # one AABB for the check and the fit
+    check_fit(pairs, source, target, pairs.path, scan_index=index)  # landmarks made for another scan (issue 17)
+    res = register(source.V, source.F, target.V, target.F, pairs.source_vertex, pairs.target_point,
+                   scan_index=index, **kw)
     return source.with_vertices(res.V), res

@@ -287,8 +287,9 @@ class _Pattern:
 class _TargetSurface:
     """Closest points, interpolated normals and open-boundary tests on the fixed target."""
 
-    def __init__(self, V: np.ndarray, F: np.ndarray):
-        self.index = SurfaceIndex(V, F)
+    def __init__(self, V: np.ndarray, F: np.ndarray, index=None):
+        # ``index``: an index of this surface already built (SurfaceIndex or ScaledIndex)
+        self.index = index if index is not None else SurfaceIndex(V, F)
         self.V, self.F = self.index.V, self.index.F
         self.normals = vertex_normals(self.V, self.F)
         topo = edge_topology(self.F)
@@ -655,10 +656,12 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
 
 def multires_nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
                    src_idx: np.ndarray, tgt_points: np.ndarray, options: NricpOptions = NricpOptions(), *,
-                   vertex_stiffness: np.ndarray | None = None, progress: ProgressFn | None = None) -> NricpTrace:
+                   vertex_stiffness: np.ndarray | None = None, progress: ProgressFn | None = None,
+                   target: _TargetSurface | None = None) -> NricpTrace:
     """:func:`nricp`, coarse-to-fine when the template is big (see ``NricpOptions.coarse_faces``).
 
-    Same inputs and output as :func:`nricp`; small templates go straight to it.
+    Same inputs and output as :func:`nricp` (``target``: the target surface already built, or
+    None); small templates go straight to it.
     """
     import dataclasses
 
@@ -671,7 +674,7 @@ def multires_nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray
         options = dataclasses.replace(options, prebend=None)
     if options.coarse_faces is None or len(F) <= 2 * int(options.coarse_faces):
         return nricp(V0, F, Vt, Ft, src_idx, tgt_points, options, vertex_stiffness=vertex_stiffness,
-                     progress=progress)
+                     progress=progress, target=target)
     from ..coarse import CoarseProxy
 
     proxy = CoarseProxy.of(V0, F, int(options.coarse_faces))
@@ -682,7 +685,7 @@ def multires_nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray
     ks_c = None
     if vertex_stiffness is not None:
         ks_c = proxy.values_to_coarse(np.asarray(vertex_stiffness, dtype=np.float64))
-    target = _TargetSurface(Vt, Ft)
+    target = target if target is not None else _TargetSurface(Vt, Ft)
     k = int(options.fine_steps)
     L = len(options.stiffness)
 
