@@ -337,3 +337,28 @@ def test_unit_box_round_trip_and_extent():
     # a single point does not divide by zero
     one = G.UnitBox.of(np.array([[1.0, 2.0, 3.0]]))
     assert np.allclose(one.to_unit([[1.0, 2.0, 3.0]]), 0.0)
+
+
+def test_scaled_index_answers_like_an_index_built_in_the_scaled_coordinates():
+    """Closest points commute with a translation and a uniform scale: the AABB of the original
+    coordinates, queried through ScaledIndex, gives the points, faces, distances and barycentric
+    coordinates of an index built on the scaled mesh."""
+    import trimesh
+
+    from estopmotion.closest import SurfaceIndex
+
+    m = trimesh.creation.icosphere(subdivisions=2)
+    V, F = np.asarray(m.vertices) * 3.0 + [5.0, -2.0, 1.0], np.asarray(m.faces)
+    center, scale = np.array([5.0, -2.0, 1.0]), 0.25
+    P = np.random.default_rng(0).normal(size=(200, 3))  # in the scaled coordinates
+    got = SurfaceIndex(V, F).scaled(center, scale).query(P)
+    ref = SurfaceIndex((V - center) * scale, F).query(P)
+    np.testing.assert_allclose(got.points, ref.points, atol=1e-12)
+    np.testing.assert_allclose(got.distances, ref.distances, atol=1e-12)
+    # a point on a shared edge or vertex may name either face: the named face and its
+    # barycentric coordinates must give the point back, in the scaled coordinates
+    Vs = (V - center) * scale
+    back = (Vs[F[got.faces]] * got.barycentric[:, :, None]).sum(axis=1)
+    np.testing.assert_allclose(back, got.points, atol=1e-9)
+    # the scaled sphere has radius 0.75: a point's distance is | |p| - 0.75 | up to the tessellation
+    assert np.abs(got.distances - np.abs(np.linalg.norm(P, axis=1) - 0.75)).max() < 0.05
