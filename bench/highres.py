@@ -9,7 +9,8 @@ The case is built from shared data in a temporary folder (nothing is written int
 * the elastic cow (``cragl-hyperspectral-skinning/pcow``), pose 1 -> pose ``POSE`` (25): a
   real non-rigid deformation with the same connectivity in both poses, so vertex i <-> i is
   ground truth;
-* the "scan" is pose 25 midpoint-subdivided (which keeps it on pose 25's surface) and then
+* the "scan" of each key pose (``--poses``, default 25; 25,50 exercises the interpolation) is
+  that pose midpoint-subdivided (which keeps it on pose 25's surface) and then
   decimated to ``--scan-faces`` with fast_simplification, written as binary PLY;
 * the template file is pose 1 subdivided to about 23k faces; the pipeline's ``[clean]``
   (template only, ``faces = --template-faces``) cleans and remeshes it, as a user would;
@@ -58,26 +59,28 @@ N_LANDMARKS = int(os.environ.get("N_LANDMARKS", "20"))
 PCOW = DATA / "cragl-hyperspectral-skinning/pcow"
 
 
-def build_case(folder: Path, scan_faces: int, template_faces: int, frames: int) -> dict:
-    """Write template.obj, scan.ply, the landmark file and character.toml into ``folder``."""
-    a, b = load_mesh(PCOW / "1.obj"), load_mesh(PCOW / f"{POSE}.obj")
+def build_case(folder: Path, scan_faces: int, template_faces: int, frames: int, poses: list[str]) -> dict:
+    """Write template.obj, one scan_<pose>.ply and landmark file per pose and character.toml into ``folder``."""
+    a = load_mesh(PCOW / "1.obj")
     Vt, Ft = _resample(a.V, a.F, int(template_faces * 1.15))  # raw template, a bit over budget
-    Vs, Fs = _resample(b.V, b.F, scan_faces)
     save_mesh(Mesh(Vt, Ft), folder / "template.obj")
-    save_mesh(Mesh(Vs, Fs), folder / "scan.ply")
     li = farthest_point_sample(Vt, N_LANDMARKS)
     cp = SurfaceIndex(a.V, a.F).query(Vt[li])
-    lt = (b.V[a.F[cp.faces]] * cp.barycentric[:, :, None]).sum(axis=1)
-    save_landmarks(folder / "lm.landmarks.json", li, target_point=lt)
+    entries, bs = [], []
+    for pose in poses:
+        b = load_mesh(PCOW / f"{pose}.obj")
+        Vs, Fs = _resample(b.V, b.F, scan_faces)
+        save_mesh(Mesh(Vs, Fs), folder / f"scan_{pose}.ply")
+        lt = (b.V[a.F[cp.faces]] * cp.barycentric[:, :, None]).sum(axis=1)
+        save_landmarks(folder / f"lm_{pose}.landmarks.json", li, target_point=lt)
+        entries.append(f'[[poses]]\nname = "pose{pose}"\nscan = "scan_{pose}.ply"\nlandmarks = "lm_{pose}.landmarks.json"\n')
+        bs.append(b)
+    poses_toml = "\n".join(entries)
     (folder / "character.toml").write_text(f"""[character]
 name = "pcow"
 template = "template.obj"
 
-[[poses]]
-name = "pose{POSE}"
-scan = "scan.ply"
-landmarks = "lm.landmarks.json"
-
+{poses_toml}
 [clean]
 template = true
 scans = false
@@ -89,7 +92,7 @@ frames = {frames}
 [export]
 formats = ["glb", "obj", "usd"]
 """)
-    return {"a": a, "b": b, "scan_faces": len(Fs), "scan_vertices": len(Vs), "raw_template_faces": len(Ft)}
+    return {"a": a, "b": bs[0], "bs": bs, "scan_faces": len(Fs), "scan_vertices": len(Vs), "raw_template_faces": len(Ft)}
 
 
 class StageMeter:
@@ -129,9 +132,9 @@ class StageMeter:
         run_mod._run_phase = self._orig
 
 
-def gt_error(case: dict, T: Mesh, V: np.ndarray) -> dict:
-    """Ground-truth and surface errors of the registered (cleaned) template ``T`` at ``V`` against pose 25."""
-    a, b = case["a"], case["b"]
+def gt_error(case: dict, T: Mesh, V: np.ndarray, i: int = 0) -> dict:
+    """Ground-truth and surface errors of the registered (cleaned) template ``T`` at ``V`` against pose ``i``."""
+    a, b = case["a"], case["bs"][i]
     cp = SurfaceIndex(a.V, a.F).query(T.V)
     gt = (b.V[a.F[cp.faces]] * cp.barycentric[:, :, None]).sum(axis=1)
     diag = float(np.linalg.norm(b.V.max(0) - b.V.min(0)))
@@ -219,6 +222,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scan-faces", type=int, default=1_000_000)
     ap.add_argument("--template-faces", type=int, default=20_000)
+    ap.add_argument("--poses", default=POSE, help="pcow poses as key poses, comma-separated (1, 25, 50, 100)")
     ap.add_argument("--frames", type=int, default=6)
     ap.add_argument("--compare-index", type=int, default=0, metavar="N",
                     help="also time the registration N times with a shared / separate scan AABB")
@@ -228,15 +232,17 @@ def main() -> None:
         folder = Path(tmp) / "p"
         folder.mkdir()
         t0 = time.perf_counter()
-        case = build_case(folder, args.scan_faces, args.template_faces, args.frames)
+        poses = args.poses.split(",")
+        case = build_case(folder, args.scan_faces, args.template_faces, args.frames, poses)
         print(f"case built in {time.perf_counter() - t0:.1f} s: scan {case['scan_faces']} F / "
-              f"{case['scan_vertices']} V (pcow pose {POSE}), raw template {case['raw_template_faces']} F "
-              f"(pcow pose 1), {N_LANDMARKS} landmarks; scan.ply {os.path.getsize(folder / 'scan.ply') / 1e6:.0f} MB")
+              f"{case['scan_vertices']} V each (pcow poses {', '.join(poses)}), raw template {case['raw_template_faces']} F "
+              f"(pcow pose 1), {N_LANDMARKS} landmarks; scan PLY {os.path.getsize(folder / f'scan_{poses[0]}.ply') / 1e6:.0f} MB each")
         inputs, anim, meter, total = run_once(folder / "character.toml", Path(tmp) / "out", args.profile)
         print(f"\ntemplate after [clean]: {anim.template.n_faces} F / {anim.template.n_vertices} V\n")
         print(table(meter, total))
-        e = gt_error(case, anim.template, anim.poses[0].V)
-        print(f"\nregistration: GT error mean {e['gt_mean']:.5f}, p95 {e['gt_p95']:.5f}, max {e['gt_max']:.5f} "
+        for i, pose in enumerate(anim.poses):
+            e = gt_error(case, anim.template, pose.V, i)
+            print(f"\n{pose.name} registration: GT error mean {e['gt_mean']:.5f}, p95 {e['gt_p95']:.5f}, max {e['gt_max']:.5f} "
               f"(fraction of the diagonal {e['diag']:.3f}); Hausdorff {e['hausdorff']:.5f} (unit box of the scan)")
         if args.compare_index:
             print("\n" + compare_index(case, inputs, anim, args.compare_index))
