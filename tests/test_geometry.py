@@ -362,3 +362,22 @@ def test_scaled_index_answers_like_an_index_built_in_the_scaled_coordinates():
     np.testing.assert_allclose(back, got.points, atol=1e-9)
     # the scaled sphere has radius 0.75: a point's distance is | |p| - 0.75 | up to the tessellation
     assert np.abs(got.distances - np.abs(np.linalg.norm(P, axis=1) - 0.75)).max() < 0.05
+
+
+def test_vertex_areas_sum_to_the_surface_area():
+    """Barycentric vertex areas: a third of each face, so they add up to the mesh's area; on the
+    unit corner tetrahedron the corner gets (3 x 1/2) / 3 and the others (1/2 + 1/2 + sqrt(3)/2) / 3."""
+    V, F = icosphere(2)
+    assert np.isclose(G.vertex_areas(V, F).sum(), G.face_areas(V, F).sum(), rtol=1e-12)
+    T, FT = tetrahedron()
+    a = G.vertex_areas(T, FT)
+    corner = int(np.flatnonzero((T == 0).all(axis=1))[0])
+    assert np.isclose(a[corner], 0.5) and np.allclose(np.delete(a, corner), (1 + np.sqrt(3) / 2) / 3)
+
+
+def test_suppress_nearby_keeps_the_best_of_each_cluster():
+    from estopmotion.landmarks import suppress_nearby
+
+    V = np.array([[0.0, 0, 0], [0.05, 0, 0], [1, 0, 0], [1.04, 0, 0], [3, 0, 0]])
+    assert suppress_nearby(V, [1, 0, 3, 2, 4], 0.1) == [1, 3, 4]
+    assert suppress_nearby(V, [2, 4], 0.1, kept=[3]) == [3, 4]

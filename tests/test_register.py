@@ -290,3 +290,15 @@ def test_cli_rejects_empty_target_and_bad_options(cli_files, capsys):
     line = _error_case(capsys, d, [str(d / "template.obj"), str(d / "scan.obj"), "--landmarks", str(d / "pairs.json"),
                                    "--stiffness-schedule", "1,5,10"])
     assert "increase" in line
+
+
+def test_nearest_rotations_recover_known_rotations_and_flip_reflections():
+    """Kabsch for a stack: a rotation times an SPD stretch gives back the rotation; a reflection
+    gives a proper rotation (det +1)."""
+    from estopmotion.transforms import nearest_rotations
+
+    R = Rotation.from_euler("xyz", [[10, 20, 30], [90, 0, -45], [170, 5, 60]], degrees=True).as_matrix()
+    S = np.array([np.diag([1.5, 1.0, 0.7]), np.diag([1, 2, 3.0]), np.eye(3)])
+    assert np.allclose(nearest_rotations(R @ S), R, atol=1e-12)
+    out = nearest_rotations(np.diag([1.0, 1.0, -1.0])[None])
+    assert np.isclose(np.linalg.det(out[0]), 1.0) and np.allclose(out[0] @ out[0].T, np.eye(3))

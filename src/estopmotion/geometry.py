@@ -27,6 +27,11 @@ def face_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     return 0.5 * np.linalg.norm(face_cross(V, F), axis=1)
 
 
+def vertex_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Barycentric vertex areas ``(n,)``: a third of each incident face's area (units L^2)."""
+    return np.bincount(F.ravel(), weights=np.repeat(face_areas(V, F) / 3.0, 3), minlength=len(V))
+
+
 def face_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Unit face normals, ``(m, 3)`` (zero for degenerate faces)."""
     c = face_cross(V, F)

@@ -212,6 +212,19 @@ def farthest_point_sample(V: np.ndarray, k: int, seed: int = 0) -> np.ndarray:
     return np.array(idx, dtype=np.int64)
 
 
+def suppress_nearby(V: np.ndarray, order, radius: float, kept: list[int] | None = None) -> list[int]:
+    """Greedy non-maximum suppression: take the vertices of ``order`` (best first) in turn unless
+    one already kept (``kept`` first) lies within ``radius`` (Euclidean, V's units).
+
+    Salient points of the analysis and of the landmark suggestions are thinned this way.
+    """
+    kept = list(kept or [])
+    for i in order:
+        if not kept or np.min(np.linalg.norm(V[kept] - V[int(i)], axis=1)) > radius:
+            kept.append(int(i))
+    return kept
+
+
 def _check_not_collinear(P: np.ndarray, path: str | None) -> None:
     c = P - P.mean(axis=0)
     s = np.linalg.svd(c, compute_uv=False)

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import OptionError
+from .geometry import vertex_areas
 
 WEIGHTS = ("idw", "gauss")
 PROPAGATIONS = ("global", "radial")
@@ -251,13 +252,6 @@ def propagate(
 def edge_stiffness(k_vertex: np.ndarray, edges: np.ndarray) -> np.ndarray:
     """Per-edge stiffness: mean of the two end vertices (thesis: "averaged out per edge")."""
     return 0.5 * (k_vertex[edges[:, 0]] + k_vertex[edges[:, 1]])
-
-
-def vertex_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Barycentric vertex areas (a third of each incident face)."""
-    from .geometry import face_areas
-
-    return np.bincount(F.ravel(), weights=np.repeat(face_areas(V, F) / 3.0, 3), minlength=len(V))
 
 
 @dataclass(frozen=True)

@@ -60,6 +60,21 @@ def similarity_transform(P: np.ndarray, Q: np.ndarray, *, scale: bool = True,
     return T
 
 
+def nearest_rotations(M: np.ndarray) -> np.ndarray:
+    """The proper rotations nearest to a stack of 3x3 matrices ``M`` ``(..., 3, 3)`` (Frobenius norm).
+
+    Per matrix ``M = U S V^T``: ``R = U diag(1, 1, det(U V^T)) V^T`` (Kabsch 1976), the rotation
+    of the polar decomposition with a reflection flipped out.  For the best rotation taking points
+    ``p`` to ``q`` pass the cross-covariance ``sum q p^T``.
+    """
+    U, _, Vt = np.linalg.svd(np.asarray(M, dtype=np.float64))
+    d = np.sign(np.linalg.det(U @ Vt))
+    d = np.where(d == 0, 1.0, d)
+    U = U.copy()
+    U[..., :, 2] *= d[..., None]
+    return U @ Vt
+
+
 def decompose_similarity(T: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     """``(s, R, t)`` of a similarity ``T = [s R | t]`` (``s > 0``, ``R`` proper)."""
     M = np.asarray(T, dtype=np.float64)[:3, :3]

@@ -47,7 +47,7 @@ import numpy as np
 
 from ..errors import MeshError, OptionError
 from ..geometry import edge_topology, face_areas, signed_volume, surface_tetrahedra
-from ..transforms import apply_transform, decompose_similarity, similarity_transform
+from ..transforms import apply_transform, decompose_similarity, nearest_rotations, similarity_transform
 from .heuristic import AnimationClass
 
 #: Rigid-fit RMS residual over the part size at or below which the part is almost rigid.
@@ -279,10 +279,7 @@ def measure_part(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, name: str = "who
         E1 = D1[:, :3] - D1[:, 3:4]
         G = np.transpose(np.linalg.solve(E0, E1), (0, 2, 1))  # per-face gradient, column convention
         G = R.T @ G  # relative to the best rigid rotation: angles stay far from the 180 degree wrap
-        U, _, Vt = np.linalg.svd(G)
-        d = np.sign(np.linalg.det(U @ Vt))
-        U[:, :, 2] *= d[:, None]
-        r = np.degrees(_rotvecs(U @ Vt))
+        r = np.degrees(_rotvecs(nearest_rotations(G)))
         w = a0[good]
         rc = r - (w[:, None] * r).sum(0) / w.sum()
         ev, evec = np.linalg.eigh((w[:, None] * rc).T @ rc)

@@ -31,8 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import MeshError, OptionError
-from ..geometry import bounding_box_diagonal, edge_lengths, face_areas, gaussian_curvature, unique_edges
-from ..landmarks import farthest_point_sample
+from ..geometry import bounding_box_diagonal, edge_lengths, gaussian_curvature, unique_edges, vertex_areas
+from ..landmarks import farthest_point_sample, suppress_nearby
 
 #: Radius of the ball over which angle defects are summed, as a fraction of the bbox diagonal.
 CURVATURE_RADIUS = 0.03
@@ -78,19 +78,6 @@ class SalientPoints:
             "radius": float(self.radius), "nms_radius": float(self.nms_radius),
             "thresholds": {"defect_min_rad": float(DEFECT_MIN), "protrusion_min": PROTRUSION_MIN},
         }
-
-
-def _nms(V: np.ndarray, order: np.ndarray, radius: float, kept: list[int]) -> list[int]:
-    """Greedy suppression: take ``order``'s vertices in turn unless one already kept is within ``radius``."""
-    for i in order:
-        if not kept or np.min(np.linalg.norm(V[kept] - V[i], axis=1)) > radius:
-            kept.append(int(i))
-    return kept
-
-
-def vertex_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """A third of the incident face areas per vertex (the area (5.8) divides by), units L^2."""
-    return np.bincount(F.ravel(), weights=np.repeat(face_areas(V, F), 3), minlength=len(V)) / 3.0
 
 
 def angle_defects(V: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -184,9 +171,9 @@ def salient_points(V: np.ndarray, F: np.ndarray, parts: np.ndarray | None = None
     r, R = CURVATURE_RADIUS * diag, NMS_RADIUS * diag
     ev, es = extremities(V, F, R)
     cv, cs = curvature_points(V, F, r)
-    kept = _nms(V, ev, R, [])
+    kept = suppress_nearby(V, ev, R)
     n_ext = len(kept)
-    kept = _nms(V, cv, R, kept)
+    kept = suppress_nearby(V, cv, R, kept)
     score = dict(zip(ev.tolist(), es.tolist()))
     score_c = dict(zip(cv.tolist(), cs.tolist()))
     kinds = tuple("extremity" if i < n_ext else "curvature" for i in range(len(kept)))

@@ -24,7 +24,7 @@ import numpy as np
 from ..dense import GeodesicSolver
 from ..errors import MeshError
 from ..geometry import bounding_box_diagonal, vertex_adjacency
-from ..landmarks import farthest_point_sample
+from ..landmarks import farthest_point_sample, suppress_nearby
 
 EIGENPAIRS = 60  # Laplacian eigenpairs (recommended 50-100 for 5k-50k vertices)
 WKS_ENERGIES = 24
@@ -94,15 +94,6 @@ def _local_maxima(values: np.ndarray, V: np.ndarray, F: np.ndarray, radius: floa
     return cand[np.argsort(-values[cand], kind="stable")]
 
 
-def nms(V: np.ndarray, order: np.ndarray, radius: float, kept: list[int] | None = None) -> list[int]:
-    """Greedy non-maximum suppression: take ``order`` in turn unless one kept is within ``radius``."""
-    kept = list(kept or [])
-    for i in order:
-        if not kept or np.min(np.linalg.norm(V[kept] - V[int(i)], axis=1)) > radius:
-            kept.append(int(i))
-    return kept
-
-
 def shape_info(V: np.ndarray, F: np.ndarray, *, nms_radius: float = 0.06, max_salient: int = 40,
                what: str = "mesh") -> ShapeInfo:
     """Descriptors, geodesic solver and salient points of one mesh (see the module docstring).
@@ -134,6 +125,6 @@ def shape_info(V: np.ndarray, F: np.ndarray, *, nms_radius: float = 0.06, max_sa
     hmid = hks[:, HKS_TIMES // 2]
     ext = _local_maxima(agd, V, F, R)
     feat = _local_maxima(hmid, V, F, R)
-    kept = nms(V, ext, R)
-    kept = nms(V, feat, R, kept)[:max_salient]
+    kept = suppress_nearby(V, ext, R)
+    kept = suppress_nearby(V, feat, R, kept)[:max_salient]
     return ShapeInfo(V, F, diag, desc, hmid, agd, geo, np.asarray(kept, dtype=np.int64))

@@ -20,7 +20,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import OptionError
-from ..geometry import face_areas, gaussian_curvature, vertex_adjacency
+from ..geometry import face_areas, gaussian_curvature, vertex_adjacency, vertex_areas
 from .parts import Parts, make_parts
 
 
@@ -76,8 +76,7 @@ def segment_curvature(V: np.ndarray, F: np.ndarray, *, threshold: float = 1.0, s
     keep = sp.diags(inside.astype(float)) @ Adj @ sp.diags(inside.astype(float))
     _, comp = sp.csgraph.connected_components(keep, directed=False)
     labels = np.where(inside, comp, -1)
-    A = face_areas(V, F)
-    va = np.bincount(F.ravel(), weights=np.repeat(A / 3, 3), minlength=n)
+    va = vertex_areas(V, F)
     share = np.bincount(comp[inside], weights=va[inside], minlength=comp.max() + 1) / max(va.sum(), 1e-300)
     labels[(labels >= 0) & (share[np.maximum(labels, 0)] < min_area)] = -1
     if not (labels >= 0).any():  # nothing left: one part

@@ -25,8 +25,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import OptionError
-from ..geometry import UnitBox, face_areas, unique_edges, vertex_adjacency
-from ..transforms import apply_transform, similarity_transform
+from ..geometry import UnitBox, unique_edges, vertex_adjacency, vertex_areas
+from ..transforms import apply_transform, nearest_rotations, similarity_transform
 from .curvature import grow_labels
 from .parts import Parts, make_parts
 
@@ -44,13 +44,8 @@ def vertex_rotations(V0: np.ndarray, V: np.ndarray, F: np.ndarray, rings: int = 
     Adj = vertex_adjacency(F, n) + sp.identity(n, format="csr")
     for _ in range(max(rings - 1, 0)):
         H = Adj @ H
-    U, _, Wt = np.linalg.svd(H.reshape(n, 3, 3))
-    W, Ut = np.transpose(Wt, (0, 2, 1)), np.transpose(U, (0, 2, 1))
-    d = np.sign(np.linalg.det(W @ Ut))
-    d[d == 0] = 1.0
-    D = np.ones((n, 3))
-    D[:, 2] = d
-    return (W * D[:, None, :]) @ Ut
+    # H = sum e0 e^T; the rotation taking e0 to e is the one nearest to H^T
+    return nearest_rotations(np.transpose(H.reshape(n, 3, 3), (0, 2, 1)))
 
 
 def _fit(V0, V, labels, k):
@@ -154,8 +149,7 @@ def segment_motion(V0: np.ndarray, V: np.ndarray, F: np.ndarray, *, k: int = 4, 
         labels = new
     _, labels = np.unique(labels, return_inverse=True)
     labels = one_piece(F, labels)
-    A = face_areas(V0, F)
-    va = np.bincount(F.ravel(), weights=np.repeat(A / 3, 3), minlength=n)
+    va = vertex_areas(V0, F)
     share = np.bincount(labels, weights=va) / max(va.sum(), 1e-300)
     # a band of the transition between two parts (every vertex touching another part) is no part
     Adj = vertex_adjacency(F, n).tocoo()
