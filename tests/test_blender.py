@@ -1,12 +1,12 @@
-"""Opt-in: Blender imports the stop-motion GLB and USD; the add-on sets everything up.
+"""Blender imports the stop-motion GLB and USD; the add-on sets everything up.
 
 Needs Blender as a Python module (``bpy==5.0.1``, ~400 MB download, Python 3.11, numpy < 2) in
-its OWN virtual environment, never the project's::
-
-    python3.11 -m venv /work/bpy-venv && /work/bpy-venv/bin/pip install bpy==5.0.1 'numpy<2'
-    ESTOPMOTION_BPY_PYTHON=/work/bpy-venv/bin/python pytest tests/test_blender.py
-
-Skipped unless ``ESTOPMOTION_BPY_PYTHON`` names that interpreter.  Files are written here
+its OWN virtual environment, never the project's.  ``ESTOPMOTION_BPY_PYTHON`` may name such an
+interpreter; otherwise the first test runs ``tests/tools/blender/install.sh``, which makes
+``<repo>/.venv-bpy`` (and, as root on apt systems, installs the X/GL libraries bpy loads), so
+CI on a fresh machine runs these tests.  They are skipped, with the installer's reason, only
+where it cannot install (no Python 3.11, no network); ``ESTOPMOTION_NO_BLENDER=1`` skips them
+on purpose.  Files are written here
 (project venv) and imported there (Blender's venv) in a subprocess that prints JSON; the
 add-on is installed into a temporary Blender user folder (``BLENDER_USER_RESOURCES``).
 ``ESTOPMOTION_KEEP_RENDER=docs/img/blender_import.png`` keeps the add-on test's Cycles render.
@@ -29,7 +29,36 @@ from estopmotion.mesh import split_at_seams
 
 pytestmark = pytest.mark.blender
 
+REPO = Path(__file__).resolve().parents[1]
 BPY_PYTHON = os.environ.get("ESTOPMOTION_BPY_PYTHON")
+_INSTALL: dict = {}
+
+
+def _install_bpy() -> tuple[str | None, str]:
+    """``(interpreter, reason)``: the bpy venv made by tests/tools/blender/install.sh, once per session."""
+    if "result" not in _INSTALL:
+        try:
+            r = subprocess.run(["bash", str(REPO / "tests" / "tools" / "blender" / "install.sh"),
+                                str(REPO / ".venv-bpy")], capture_output=True, text=True, timeout=1800)
+            last = (r.stdout.strip().splitlines() or [""])[-1]
+            ok = r.returncode == 0 and Path(last).exists()
+            tail = (r.stderr.strip().splitlines() or ["no output"])[-1]
+            _INSTALL["result"] = (last, "") if ok else (None, f"bpy 5.0.1 could not be installed ({tail})")
+        except (OSError, subprocess.TimeoutExpired) as exc:
+            _INSTALL["result"] = (None, f"bpy 5.0.1 could not be installed ({type(exc).__name__})")
+    return _INSTALL["result"]
+
+
+@pytest.fixture(autouse=True)
+def _bpy_python():
+    """Every test here needs a bpy interpreter: the given one, or one installed for the tests."""
+    global BPY_PYTHON
+    if os.environ.get("ESTOPMOTION_NO_BLENDER"):
+        pytest.skip("ESTOPMOTION_NO_BLENDER is set")
+    if not BPY_PYTHON:
+        BPY_PYTHON, reason = _install_bpy()
+        if not BPY_PYTHON:
+            pytest.skip(reason)
 
 SCRIPT = r"""
 import json, sys
@@ -102,7 +131,6 @@ def _probe(tmp_path: Path, glb: Path, render: Path | None = None) -> dict:
     return json.loads(line[4:])
 
 
-@pytest.mark.skipif(not BPY_PYTHON, reason="set ESTOPMOTION_BPY_PYTHON to a python with bpy==5.0.1 (opt-in)")
 def test_blender_imports_morph_targets_as_shape_keys(tmp_path):
     m = uv_sphere()
     k, fps, hold = 5, 12, 2
@@ -149,7 +177,6 @@ print("JSON" + json.dumps({"vertices": len(o.data.vertices), "modifiers": [m.typ
 """
 
 
-@pytest.mark.skipif(not BPY_PYTHON, reason="set ESTOPMOTION_BPY_PYTHON to a python with bpy==5.0.1 (opt-in)")
 def test_blender_reads_usd_points_held_per_frame(tmp_path):
     pytest.importorskip("pxr")
     from estopmotion.export.usd import write_usd
@@ -254,7 +281,6 @@ print("JSON" + json.dumps(info))
 """
 
 
-@pytest.mark.skipif(not BPY_PYTHON, reason="set ESTOPMOTION_BPY_PYTHON to a python with bpy==5.0.1 (opt-in)")
 def test_blender_addon_imports_the_demo_at_its_own_timing(tmp_path):
     """The add-on zip installed into Blender, File > Import on the demo's output folder: nothing by hand."""
     from scipy.spatial import cKDTree
@@ -314,7 +340,6 @@ def test_blender_addon_imports_the_demo_at_its_own_timing(tmp_path):
         Image.open(render).save(keep)
 
 
-@pytest.mark.skipif(not BPY_PYTHON, reason="set ESTOPMOTION_BPY_PYTHON to a python with bpy==5.0.1 (opt-in)")
 def test_blend_export_saves_the_scene_the_addon_sets_up(tmp_path):
     from estopmotion import pipeline
     from estopmotion.blender import write_blend
@@ -353,7 +378,6 @@ print("JSON" + json.dumps({"result": sorted(r), "objects": [x.name for x in o],
 """
 
 
-@pytest.mark.skipif(not BPY_PYTHON, reason="set ESTOPMOTION_BPY_PYTHON to a python with bpy==5.0.1 (opt-in)")
 def test_addon_reconstructs_a_character_toml_and_imports_it(tmp_path):
     """The sidebar's Reconstruct: the project's own CLI (this interpreter) run from Blender, then imported."""
     import shlex
