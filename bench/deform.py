@@ -81,6 +81,16 @@ def make_pair(name, faces, n_landmarks):
         lm = fps(a.V, 10)
         return Mesh(V=a.V, F=a.F), b, lm, SurfaceIndex(b.V, b.F).query(a.V[lm]).points, None
 
+    if name == "cat":
+        # Sumner's cat, lying (cat-01) -> walking (cat-03), issue 16's "virtual clay at real
+        # template sizes": the template is the original 14,410-face / 7,207-vertex pose (a real
+        # template size, not remeshed), the *target* is remeshed to as many faces (not the same
+        # triangulation); the poses share connectivity, so vertex i's ground truth is vertex i
+        a, b = (load_mesh(DATA / f"sumner-deftransfer/cat-poses/cat-{k}.obj") for k in ("01", "03"))
+        Vt, Ft = remesh(b.V, b.F, len(b.F))
+        lm = fps(a.V, n_landmarks)
+        return Mesh(V=a.V, F=a.F), Mesh(V=Vt, F=Ft), lm, b.V[lm], b.V
+
     a, b = (load_mesh(DATA / p) for p in PAIRS[name])
     Vs, Fs = remesh(a.V, a.F, faces)
     cp = SurfaceIndex(a.V, a.F).query(Vs)
@@ -173,10 +183,39 @@ def survey(names=("bar", "cylinder")):
 BASELINE = dict(tolerance=1e-5, collapse=0.0)
 
 
-def timing(names, faces, n_landmarks, steps, repeats):
+class _AlwaysPcg:
+    """The thin-shell solver before :class:`estopmotion.deform.thinshell.PcgBackoff`: conjugate
+    gradients tried at every iteration after the first (``--timing --baseline solver``)."""
+
+    def try_pcg(self):
+        return True
+
+    def record(self, converged):
+        pass
+
+
+def _baseline_run(kind, fn):
+    """``fn()`` with the baseline of ``--baseline``: "options" (:data:`BASELINE` settings are
+    passed by the caller) or "solver" (the PCG policy before the backoff, patched in)."""
+    from estopmotion.deform import thinshell
+
+    if kind != "solver":
+        return fn()
+    keep = thinshell.PcgBackoff
+    thinshell.PcgBackoff = _AlwaysPcg
+    try:
+        return fn()
+    finally:
+        thinshell.PcgBackoff = keep
+
+
+def timing(names, faces, n_landmarks, steps, repeats, baseline="options", modes=("global", "idw", "gauss")):
     """Seconds of ``deform`` alone per stiffness mode on each pair's remeshed template (the best
     of ``repeats`` runs, imports and the first call's warm-up excluded), and of the same call
-    with the :data:`BASELINE` settings, interleaved so that both see the same machine load."""
+    with the baseline (``"options"``: the :data:`BASELINE` settings; ``"solver"``: the default
+    options with the linear-solver policy of main before the PCG backoff), interleaved so that
+    both see the same machine load.  Also the mean distance between the two final poses
+    (fraction of the bounding-box diagonal)."""
     import scipy.spatial  # noqa: F401  (import time out of the first measurement)
 
     from estopmotion.deform import DeformOptions, deform
@@ -188,18 +227,88 @@ def timing(names, faces, n_landmarks, steps, repeats):
         T = similarity_transform(src.V[lm], lt)
         t_src = apply_transform(np.linalg.inv(T), lt)
         deform(src.V, src.F, lm, t_src, options=DeformOptions(steps=1, max_iterations=1))  # warm-up
-        for mode in ("global", "idw", "gauss"):
+        base_opts = BASELINE if baseline == "options" else {}
+        diag = float(np.linalg.norm(np.ptp(src.V, axis=0)))
+        for mode in modes:
             best, base, r = float("inf"), float("inf"), None
             for _ in range(repeats):
                 t0 = time.perf_counter()
-                deform(src.V, src.F, lm, t_src, options=DeformOptions(stiffness=mode, steps=steps, **BASELINE))
+                rb = _baseline_run(baseline, lambda: deform(src.V, src.F, lm, t_src, options=DeformOptions(
+                    stiffness=mode, steps=steps, **base_opts)))
                 base = min(base, time.perf_counter() - t0)
                 t0 = time.perf_counter()
                 r = deform(src.V, src.F, lm, t_src, options=DeformOptions(stiffness=mode, steps=steps))
                 best = min(best, time.perf_counter() - t0)
             rows.append((name, len(src.F), steps, mode, best, base, sum(s.iterations for s in r.steps),
-                         sum(s.factorisations for s in r.steps), max(abs(v) for v in r.volume_change)))
+                         sum(s.factorisations for s in r.steps), max(abs(v) for v in r.volume_change),
+                         float(np.linalg.norm(r.V - rb.V, axis=1).mean()) / diag,
+                         sum(s.factorisations for s in rb.steps)))
     return rows
+
+
+#: ``--coarse`` variants: DeformOptions overrides, each run in the same process in turn.
+COARSE_VARIANTS = {
+    "full": dict(coarse_faces=None),
+    "coarse-unscaled": dict(coarse_faces=4000, coarse_scale=False, coarse_polish=0),
+    "coarse-scaled": dict(coarse_faces=4000, coarse_polish=0),
+    "coarse-scaled+polish": dict(coarse_faces=4000),
+    "tol-1e-3": dict(coarse_faces=None, tolerance=1e-3),
+    "tol-3e-3": dict(coarse_faces=None, tolerance=3e-3),
+}
+
+
+def coarse_table(names, faces, n_landmarks, modes, variants, repeats, with_nricp):
+    """Virtual clay on big templates, full resolution against the coarse-to-fine variants of
+    :data:`COARSE_VARIANTS` (one process, interleaved, best of ``repeats``): seconds of the clay
+    alone (``deform``) and, with ``with_nricp``, of the whole ``--init deform``
+    (``deform_then_register`` with the thesis' Hausdorff threshold, as the CLI runs it), with
+    the accuracy of each and the distance of each clay pose to the full-resolution one."""
+    from estopmotion.deform import DeformOptions, deform
+    from estopmotion.geometry import UnitBox
+    from estopmotion.inits.deform import deform_then_register
+    from estopmotion.landmarks import LandmarkPairs
+    from estopmotion.metrics import correspondence_error, surface_distance_report
+    from estopmotion.register import NricpOptions
+    from estopmotion.transforms import apply_transform, landmark_frame
+
+    out = []
+    for name in names:
+        src, tgt, lm, lt, gt = make_pair(name, faces, n_landmarks)
+        frame = landmark_frame(src.V[lm], lt)
+        box = UnitBox.of(tgt.V)
+        diag = float(np.linalg.norm(np.ptp(src.V, axis=0)))
+        pairs = LandmarkPairs(lm, lt, np.full(len(lm), -1), None)
+        deform(src.V, src.F, lm, frame.targets, options=DeformOptions(steps=1, max_iterations=1))  # warm-up
+        for mode in modes:
+            best = {v: [float("inf"), float("inf")] for v in variants}
+            res = {}
+            for _ in range(repeats):
+                for v in variants:
+                    o = DeformOptions(stiffness=mode, **COARSE_VARIANTS[v])
+                    t0 = time.perf_counter()
+                    r = deform(src.V, src.F, lm, frame.targets, options=o)
+                    best[v][0] = min(best[v][0], time.perf_counter() - t0)
+                    reg = None
+                    if with_nricp:
+                        t0 = time.perf_counter()
+                        _, reg = deform_then_register(src, tgt, pairs, deform_options=o, register_options=NricpOptions())
+                        best[v][1] = min(best[v][1], time.perf_counter() - t0)
+                    res[v] = (r, reg)
+            for v in variants:
+                r, reg = res[v]
+                Vc = apply_transform(frame.T, r.V)
+                d = surface_distance_report(Vc, src.F, tgt.V, tgt.F, unit=box, samples=10000)
+                row = dict(pair=name, faces=len(src.F), mode=mode, variant=v, clay_s=best[v][0],
+                           clay_h=d["hausdorff"], clay_corr=correspondence_error(Vc, gt)["mean"],
+                           to_full=float(np.linalg.norm(r.V - res[variants[0]][0].V, axis=1).mean()) / diag,
+                           it=sum(s.iterations for s in r.steps), dv=max(abs(x) for x in r.volume_change),
+                           folds=max(s.folded_edges for s in r.steps), collapsed=max(s.collapsed_faces for s in r.steps))
+                if reg is not None:
+                    d = surface_distance_report(reg.V, src.F, tgt.V, tgt.F, unit=box, samples=10000)
+                    row.update(init_s=best[v][1], reg_h=d["hausdorff"], reg_corr=correspondence_error(reg.V, gt)["mean"],
+                               clay_steps=reg.solver["clay"]["steps"])
+                out.append(row)
+                yield row
 
 
 def main():
@@ -211,22 +320,48 @@ def main():
     ap.add_argument("--survey", action="store_true", help="also the full-resolution bar / cylinder benchmarks")
     ap.add_argument("--timing", action="store_true",
                     help="only the timing table: deform() seconds per stiffness mode (faces, steps, seconds)")
+    ap.add_argument("--coarse", action="store_true",
+                    help="only the big-template table: full resolution against the coarse-to-fine variants "
+                         "(use --pairs cat,cheburashka --faces 9800)")
+    ap.add_argument("--variants", default="full,coarse-unscaled,coarse-scaled,coarse-scaled+polish")
+    ap.add_argument("--modes", default="global,idw,gauss")
+    ap.add_argument("--nricp", action="store_true", help="with --coarse: also the whole --init deform")
+    ap.add_argument("--baseline", choices=("options", "solver"), default="options",
+                    help="with --timing: the BASELINE options, or main's PCG policy (before the backoff)")
     ap.add_argument("--steps", type=int, default=5)
     ap.add_argument("--repeats", type=int, default=1)
     a = ap.parse_args()
     if not DATA.exists():
         print(f"no data at {DATA}")
         return 1
+    if a.coarse:
+        import os
+
+        print(f"virtual clay on big templates, best of {a.repeats}, machine load {os.getloadavg()[0]:.2f}")
+        print(f"{'pair':12s} {'faces':>6s} {'stiff':6s} {'variant':21s} {'clay s':>7s} {'H':>7s} {'corr':>7s} "
+              f"{'to full':>8s} {'LM it':>5s} {'max|dV|':>8s} f/c  {'init s':>7s} {'H':>7s} {'corr':>7s} steps")
+        for r in coarse_table(a.pairs.split(","), a.faces, a.landmarks, a.modes.split(","), a.variants.split(","),
+                              a.repeats, a.nricp):
+            line = (f"{r['pair']:12s} {r['faces']:6d} {r['mode']:6s} {r['variant']:21s} {r['clay_s']:7.2f} "
+                    f"{r['clay_h']:7.4f} {r['clay_corr']:7.4f} {r['to_full']:8.5f} {r['it']:5d} {100 * r['dv']:7.4f}% "
+                    f"{r['folds']}/{r['collapsed']}")
+            if "init_s" in r:
+                line += f"  {r['init_s']:7.2f} {r['reg_h']:7.4f} {r['reg_corr']:7.4f} {r['clay_steps']}"
+            print(line, flush=True)
+        print(f"load at the end {os.getloadavg()[0]:.2f}")
+        return 0
     if a.timing:
         import os
 
         load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
         print(f"deform() timing, best of {a.repeats}, machine load {load:.2f}")
         print(f"{'pair':12s} {'faces':>6s} {'steps':>5s} {'stiffness':9s} {'seconds':>8s} {'baseline':>8s} {'ratio':>6s} "
-              f"{'LM it':>6s} {'factor':>6s} {'max|dV|':>9s}")
-        for name, nf, st, mode, sec, base, it, fa, dv in timing(a.pairs.split(","), a.faces, a.landmarks, a.steps, a.repeats):
+              f"{'LM it':>6s} {'factor':>6s} {'max|dV|':>9s} {'to base':>8s} {'base factor':>11s}")
+        for name, nf, st, mode, sec, base, it, fa, dv, dist, bfa in timing(
+                a.pairs.split(","), a.faces, a.landmarks, a.steps, a.repeats, a.baseline, a.modes.split(",")):
             print(f"{name:12s} {nf:6d} {st:5d} {mode:9s} {sec:8.2f} {base:8.2f} {base / sec:6.2f} {it:6d} {fa:6d} "
-                  f"{100 * dv:8.5f}%", flush=True)
+                  f"{100 * dv:8.5f}% {dist:8.1e} {bfa:11d}", flush=True)
+        print(f"machine load at the end {os.getloadavg()[0]:.2f}")
         return 0
     print(f"{'pair':12s} {'method':20s} {'Hausdorff':>9s} {'corr.err':>9s} {'area':>7s} {'volume':>7s} {'s':>7s}"
           "  clay: folds collapsed max|dV|")

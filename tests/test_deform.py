@@ -15,16 +15,23 @@ DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 SURVEY = DATA / "deformation-survey"
 
 
-def test_jacobian_matches_finite_differences():
+@pytest.mark.parametrize("per_face", [False, True])
+def test_jacobian_matches_finite_differences(per_face):
+    """Every residual block's analytic Jacobian against central differences; ``per_face``: the
+    face-area floor and the per-face volume term with one weight per face (a coarse copy's
+    :class:`estopmotion.deform.ResolutionScale`)."""
     m = trimesh.creation.icosphere(1)
     V0, F = m.vertices.copy(), m.faces.astype(np.int64)
     rng = np.random.default_rng(0)
     model = ts.shell_model(V0, F)
     X = V0 + 0.05 * rng.standard_normal(V0.shape)
     E = len(model.edges)
+    collapse = rng.uniform(100, 1000, len(F)) if per_face else 500.0
+    nu_faces = rng.uniform(0.2, 5.0, len(F)) if per_face else None
     # the face-area floor at 0.95 of the rest area: about half of the perturbed faces are below it
     w = ts.EnergyWeights(k_stretch=rng.uniform(1, 100, E), k_bend=rng.uniform(1, 100, E), nu=1000.0,
-                         landmark=rng.uniform(10, 100, 3), volume_mode="both", collapse=500.0, collapse_floor=0.95)
+                         landmark=rng.uniform(10, 100, 3), volume_mode="both", collapse=collapse, collapse_floor=0.95,
+                         nu_faces=nu_faces)
     h = np.array([0, 5, 9])
     t = V0[h] + 0.1
     r, J, terms = ts.residuals(model, X, w, h, t)
@@ -406,7 +413,7 @@ def test_coarse_copy_carries_the_clay_back_to_full_resolution():
     h = np.concatenate([top, bot])
     t = V[h].copy()
     t[: len(top)] += [0.2, 0.0, 0.3]
-    opts = DeformOptions(steps=3, coarse_faces=2000)
+    opts = DeformOptions(steps=3, coarse_faces=2000, coarse_scale=False, coarse_polish=0)
     r = deform(V, F, h, t, options=opts)
     assert len(r.history) == 3 and r.V.shape == V.shape and len(r.stiffness[0]) == len(V)
     vol0 = signed_volume(V, F)
@@ -423,3 +430,87 @@ def test_coarse_copy_carries_the_clay_back_to_full_resolution():
     lc, tc, _ = proxy.landmarks(h, t)
     rc = deform(proxy.Vc, proxy.Fc, lc, tc, options=DeformOptions(steps=3))
     assert np.abs(proxy.to_full(rc.V) - r.V).max() < 0.02 * 2.0
+
+
+def test_resolution_scale_gives_a_coarse_copy_the_full_templates_stretch_and_volume_energy():
+    """:class:`ResolutionScale`: the factors count the full-resolution elements (they sum to the
+    full template's edges, faces and vertices), and with them a decimated sphere's stretch and
+    per-face volume energies under one smooth deformation match the full sphere's to a few per
+    cent, where the copy's own energy is ten times lower; bending needs no factor (the
+    ``L^2 / A_e`` form is the same integral at every resolution of a uniform mesh)."""
+    from estopmotion.coarse import CoarseProxy
+    from estopmotion.deform import ResolutionScale
+
+    m = trimesh.creation.icosphere(5)
+    V, F = m.vertices.copy(), m.faces.astype(np.int64)
+    proxy = CoarseProxy.of(V, F, 2000, method="manifold")
+    fine, coarse = ts.shell_model(V, F), ts.shell_model(proxy.Vc, proxy.Fc)
+    sc = ResolutionScale.of(proxy.Vc, proxy.Fc, len(V), len(F), len(fine.edges), 0.1)
+    assert np.isclose(sc.edge.sum(), len(fine.edges)) and np.isclose(sc.face.sum(), len(F))
+    assert np.isclose(sc.vertex.sum(), len(V))
+
+    def warp(X):
+        Y = X * [1.15, 1.0, 1.0]
+        Y[:, 2] += 0.15 * np.sin(2 * X[:, 0])
+        return Y
+
+    def terms(model, X, k_stretch, nu_faces=None):
+        E = len(model.edges)
+        w = ts.EnergyWeights(k_stretch=k_stretch, k_bend=np.full(E, 10.0), nu=1000.0, landmark=0.0,
+                             volume_mode="faces", nu_faces=nu_faces)
+        return ts.residuals(model, warp(X), w, np.array([0]), X[:1], jacobian=False)[2]
+
+    full = terms(fine, V, np.full(len(fine.edges), 10.0))
+    own = terms(coarse, proxy.Vc, np.full(len(coarse.edges), 10.0))
+    scaled = terms(coarse, proxy.Vc, 10.0 * sc.edge, np.full(len(proxy.Fc), sc.volume_faces))
+    for name in ("stretch", "volume_faces"):
+        assert abs(scaled[name] / full[name] - 1) < 0.1
+        assert own[name] / full[name] < 0.2 or own[name] / full[name] > 5
+    for k in (3, 4):  # uniform meshes: the bending energy of the same deformation barely changes
+        s = trimesh.creation.icosphere(k)
+        mk = ts.shell_model(s.vertices, s.faces.astype(np.int64))
+        assert abs(terms(mk, s.vertices, np.full(len(mk.edges), 10.0))["bend"] / full["bend"] - 1) < 0.05
+
+
+def test_carried_offsets_turn_with_the_coarse_faces():
+    """``CoarseProxy.to_full(turn=True)`` moves the full template exactly with a rigid motion of
+    the copy (the plain displacement blend leaves the offsets from the copy's surface behind)."""
+    from scipy.spatial.transform import Rotation
+
+    from estopmotion.coarse import CoarseProxy
+    from estopmotion.transforms import apply_transform
+
+    m = trimesh.creation.icosphere(4)
+    V = m.vertices * [1.0, 0.6, 0.4] + 0.02 * np.sin(7 * m.vertices)
+    proxy = CoarseProxy.of(V, m.faces.astype(np.int64), 500, method="manifold")
+    M = np.eye(4)
+    M[:3, :3] = Rotation.from_rotvec([0.3, 1.2, 0.4]).as_matrix()
+    M[:3, 3] = [1.0, 2.0, 3.0]
+    moved = proxy.to_full(apply_transform(M, proxy.Vc), turn=True)
+    assert np.abs(moved - apply_transform(M, V)).max() < 1e-12
+    assert np.abs(proxy.to_full(proxy.Vc, turn=True) - V).max() < 1e-12
+    plain = proxy.to_full(apply_transform(M, proxy.Vc))
+    assert np.abs(plain - apply_transform(M, V)).max() > 1e-3
+
+
+def test_embedding_keeps_each_vertex_on_its_own_side():
+    """Where the copy's surface lies nearer the other sheet (a thin plate whose copy is shifted
+    up by more than half the plate's thickness), the top's vertices are embedded on the copy's
+    top faces, not on the bottom ones that happen to be closer."""
+    from estopmotion.closest import SurfaceIndex
+    from estopmotion.coarse import _same_side
+    from estopmotion.geometry import face_normals, vertex_normals
+
+    fine = trimesh.creation.icosphere(4)
+    V, F = fine.vertices * [1.0, 1.0, 0.05], fine.faces.astype(np.int64)
+    c = trimesh.creation.icosphere(2)
+    Vc, Fc = c.vertices * [1.0, 1.0, 0.05] + [0.0, 0.0, 0.08], c.faces.astype(np.int64)
+    n = vertex_normals(V, F)
+    top = np.flatnonzero(n[:, 2] > 0.9)
+    plain = SurfaceIndex(Vc, Fc).query(V)
+    nc = face_normals(Vc, Fc)
+    assert (nc[plain.faces[top], 2] < 0).sum() > len(top) // 4  # the bottom sheet is closer
+    fixed = _same_side(V, F, Vc, Fc, plain)
+    assert (np.einsum("ij,ij->i", n, nc[fixed.faces]) >= 0).all()  # every vertex on a face facing its way
+    assert (nc[fixed.faces[top], 2] >= -1e-9).all()  # none on the bottom sheet (the rim is vertical)
+    assert np.allclose(np.linalg.norm(fixed.points - V, axis=1), fixed.distances)

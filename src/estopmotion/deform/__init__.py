@@ -75,6 +75,12 @@ class DeformOptions:
         coarse_faces: above twice this many faces (soft landmarks only) the steps run on a
             copy decimated to this many; None (off: the energy is not resolution independent,
             [B]).
+        coarse_scale: on the coarse copy, weigh every edge, face and landmark-patch vertex by
+            the full-resolution elements it stands for (:class:`ResolutionScale`), so that the
+            copy solves the full template's energy; True (False: the copy's own energy).
+        coarse_polish: after the coarse steps, at most this many full-resolution
+            Levenberg-Marquardt iterations of the last step's energy; 0 (none: on Sumner's
+            cat 3 iterations cost 4 s and left the registration from it no better, [B]).
         max_iterations: Levenberg-Marquardt iterations per step; 30.
         tolerance: Levenberg-Marquardt stops below this relative energy decrease; 1e-4 ([B]).
         propagation, distance, stiffness_version, material, k_min, k_max, weight_exponent,
@@ -107,6 +113,8 @@ class DeformOptions:
     collapse: float = 40.0
     collapse_floor: float = 0.25
     coarse_faces: int | None = None
+    coarse_scale: bool = True
+    coarse_polish: int = 0
     max_iterations: int = 30
     tolerance: float = 1e-4
     # old spelling of local.* (one release; see OLD_SPELLING)
@@ -140,6 +148,10 @@ class DeformOptions:
         if self.coarse_faces is not None and not (isinstance(self.coarse_faces, (int, np.integer))
                                                   and self.coarse_faces >= 100):
             raise OptionError(f"coarse_faces must be an integer of at least 100 (or None), got {self.coarse_faces!r}")
+        if not (isinstance(self.coarse_polish, (int, np.integer)) and self.coarse_polish >= 0):
+            raise OptionError(f"coarse_polish must be a non-negative integer, got {self.coarse_polish!r}")
+        if not isinstance(self.coarse_scale, (bool, np.bool_)):
+            raise OptionError(f"coarse_scale must be true or false, got {self.coarse_scale!r}")
         if not (isinstance(self.max_iterations, (int, np.integer)) and self.max_iterations >= 1):
             raise OptionError(f"max_iterations must be a positive integer, got {self.max_iterations!r}")
 
@@ -298,6 +310,79 @@ def _step_goals(X0: np.ndarray, F: np.ndarray, h: np.ndarray, T: np.ndarray):
     return goal
 
 
+def _landmark_radius(options: DeformOptions, model: ShellModel) -> float:
+    """Radius (unit box) of the patch a soft landmark pulls: ``landmark_spread`` mean edge
+    lengths, at least ``landmark_radius``; 0 for the single-vertex term."""
+    radius = options.landmark_spread * float(model.L.mean())
+    return max(radius, options.landmark_radius) if radius > 0 else 0.0
+
+
+def _step_weights(options: DeformOptions, model: ShellModel, X: np.ndarray, h: np.ndarray, goal: np.ndarray,
+                  region: np.ndarray, falloff: np.ndarray, volume_mode: str,
+                  scale: "ResolutionScale | None" = None) -> tuple[EnergyWeights, np.ndarray]:
+    """One step's :class:`EnergyWeights` and vertex stiffness ``(n,)``: global constants or the
+    local map from the handles' remaining strain toward ``goal`` (4.51 / 4.56, propagated by
+    4.57-4.59); the landmark weight (4.64) ``landmark_factor x`` the largest stiffness on the
+    pulled ``region``; ``scale`` multiplies each element's weight (a decimated copy)."""
+    E = len(model.edges)
+    if options.stiffness == "global":
+        k_v = np.full(model.n, options.max_stiffness)
+        ks, kb = np.full(E, options.stretch), np.full(E, options.bend)
+    else:
+        elong = np.linalg.norm(goal - X[h], axis=1)
+        k_v = vertex_stiffness(X, model.F, h, elong, options.local)
+        ks = kb = edge_stiffness(k_v, model.edges)
+    landmark = options.landmark_factor * options.max_stiffness * falloff
+    collapse = options.collapse * options.max_stiffness
+    nu_faces = None
+    if scale is not None:
+        ks, landmark, collapse = ks * scale.edge, landmark * scale.vertex[region], collapse * scale.face
+        nu_faces = np.full(len(model.F), scale.volume_faces)
+    w = EnergyWeights(k_stretch=ks, k_bend=kb, nu=options.volume, landmark=landmark, volume_mode=volume_mode,
+                      collapse=collapse, collapse_floor=options.collapse_floor, nu_faces=nu_faces)
+    return w, k_v
+
+
+@dataclass(frozen=True)
+class ResolutionScale:
+    """Per-element factors that make the thin-shell energy of a decimated copy approximate the
+    full template's, so that the copy solves the same continuous problem.
+
+    The terms of (4.61)-(4.64) are sums over elements, and the discrete sums scale with the
+    resolution differently: bending (4.62) with the ``L_e^2 / A_e`` normalisation tends to
+    a surface integral of the squared curvature change (Grinspun et al. 2003) and needs no
+    factor, the global volume neither; stretch (4.61) is a sum of squared strains over edges,
+    the face-area floor one over faces and the soft landmarks (4.64) one over the vertices of
+    each pulled patch, so each counts the elements per unit area and a coarse copy with ``1 / k``
+    of the faces would weigh them ``k`` times less against bending (the reason the unscaled copy
+    ended further from the target: 0.113 -> 0.165, docs/benchmarks.md).  Each coarse element
+    gets the number of full-resolution elements its area stands for: ``edge`` = fine edges x
+    the edge's share of the area (a third of each adjacent face) / total area, ``face`` and
+    ``vertex`` likewise with the fine face and vertex counts.  The per-face volume residual
+    (4.63) is itself proportional to the face area, its sum to ``1 / faces``: ``volume_faces``
+    = coarse / fine faces (uniform, not per face: it would blow up on the decimation's
+    slivers).  ``radius``: the full template's landmark patch radius.
+    """
+
+    edge: np.ndarray
+    face: np.ndarray
+    vertex: np.ndarray
+    volume_faces: float
+    radius: float
+
+    @classmethod
+    def of(cls, Vc: np.ndarray, Fc: np.ndarray, n_fine: int, faces_fine: int, edges_fine: int,
+           radius: float) -> "ResolutionScale":
+        area = face_areas(Vc, Fc)
+        total = float(area.sum())
+        topo = edge_topology(Fc)
+        ef = topo.edge_faces
+        edge_area = (area[ef[:, 0]] + np.where(ef[:, 1] >= 0, area[np.maximum(ef[:, 1], 0)], 0.0)) / 3.0
+        vertex_area = np.bincount(Fc.ravel(), weights=np.repeat(area / 3.0, 3), minlength=len(Vc))
+        return cls(edge=edges_fine * edge_area / total, face=faces_fine * area / total,
+                   vertex=n_fine * vertex_area / total, volume_faces=len(Fc) / faces_fine, radius=float(radius))
+
+
 def _landmark_regions(X: np.ndarray, h: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Vertices within ``radius`` of a landmark: (vertex, owning landmark, falloff weight).
 
@@ -337,29 +422,41 @@ def _deform_coarse(V, F, h, t, options, progress, stop) -> "DeformResult":
     """:func:`deform` of a big template on its decimated copy (``options.coarse_faces``).
 
     The clay steps run on the coarse copy (:class:`estopmotion.coarse.CoarseProxy`, landmarks
-    on their nearest coarse vertices); every step's pose is carried back to full resolution
-    by the copy's displacement field, and (closed meshes, ``keep_volume``) its enclosed volume
-    restored by the smallest move along the volume gradient.  The step reports describe the
-    full-resolution poses (volume, areas, folds, landmark residual); iterations, energies and
-    factorisations are the coarse solver's.
+    on their nearest coarse vertices), with the per-element weights of :class:`ResolutionScale`
+    (``coarse_scale``) so that the copy minimises the full template's energy; every step's
+    pose is carried back to full resolution by the copy's displacement field and (closed
+    meshes, ``keep_volume``) its enclosed volume restored by the smallest move along the
+    volume gradient.  The last pose is then finished at full resolution by at most
+    ``coarse_polish`` Levenberg-Marquardt iterations of the last step's energy
+    (:func:`_polish`): the coarse-to-fine of multigrid, whose coarse level removes the
+    smooth, large part of the motion that costs the full-resolution solver its iterations.
+    The step reports describe the full-resolution poses (volume, areas, folds, landmark
+    residual); iterations, energies and factorisations are the coarse solver's (plus the
+    polish's in the last step).
     """
     import dataclasses
 
     from ..coarse import CoarseProxy
 
     t_start = time.perf_counter()
-    proxy = CoarseProxy.of(V, F, int(options.coarse_faces))
+    proxy = CoarseProxy.of(V, F, int(options.coarse_faces), method="manifold" if options.coarse_scale else "fast")
     lc, tc, _ = proxy.landmarks(h, t)
     box = UnitBox.of(V)
     X0 = box.to_unit(V)
     model = shell_model(X0, F)
     rest_area = face_areas(X0, F)
     keep = options.keep_volume and _volume_to_keep(edge_topology(F).edge_face_count) and model.V != 0
+    scale = None
+    if options.coarse_scale:
+        scale = ResolutionScale.of(UnitBox.of(proxy.Vc).to_unit(proxy.Vc), proxy.Fc, len(V), len(F),
+                                   len(model.edges), _landmark_radius(options, model))
     full: dict[int, np.ndarray] = {}
 
     def to_full(step: int, Pc: np.ndarray) -> np.ndarray:
         if step not in full:
-            X = box.to_unit(proxy.to_full(Pc))
+            X = box.to_unit(proxy.to_full(Pc, turn=options.coarse_scale))
+            if options.coarse_scale:
+                X = _heal(model, X0, X)
             if keep:
                 thinshell.restore_volume(model, X, model.V, 1e-5)
             full[step] = X
@@ -372,21 +469,87 @@ def _deform_coarse(V, F, h, t, options, progress, stop) -> "DeformResult":
         report(progress, done, total, f"{msg} (on a {len(proxy.Fc)}-face copy)")
 
     rc = deform(proxy.Vc, proxy.Fc, lc, tc, options=dataclasses.replace(options, coarse_faces=None), progress=prog,
-                stop=coarse_stop if stop is not None else None)
+                stop=coarse_stop if stop is not None else None, _scale=scale)
     T = box.to_unit(t)
+    goals = _step_goals(X0, F, h, T)
     history, steps, vol = [], [], []
+    last = len(rc.history)
     for k, (Pc, sr) in enumerate(zip(rc.history, rc.steps)):
         X = to_full(k + 1, Pc)
+        if k + 1 == last and options.coarse_polish > 0:
+            X, info = _polish(model, X0, X, h, T, options, last, keep)
+            sr = dataclasses.replace(sr, iterations=sr.iterations + info.iterations,
+                                     factorisations=sr.factorisations + info.factorisations,
+                                     energies=list(sr.energies) + list(info.energies), terms=info.terms)
         dv = float(thinshell.tet_volumes(X, F, model.origin).sum() - model.V) / model.V if model.V != 0 else 0.0
         min_ratio, collapsed, folded = _shape_checks(model, X, rest_area)
         res = float(box.length_from_unit(np.linalg.norm(X[h] - T, axis=1).max()))
+        step_res = float(box.length_from_unit(np.linalg.norm(X[h] - goals((k + 1) / options.steps), axis=1).max()))
         history.append(box.from_unit(X))
         vol.append(dv)
-        steps.append(dataclasses.replace(sr, volume_change=dv, landmark_residual=res, min_area_ratio=min_ratio,
-                                         collapsed_faces=collapsed, folded_edges=folded))
+        steps.append(dataclasses.replace(sr, volume_change=dv, landmark_residual=res, step_residual=step_res,
+                                         min_area_ratio=min_ratio, collapsed_faces=collapsed, folded_edges=folded))
     stiff = [proxy.values_to_full(k) for k in rc.stiffness]
-    return DeformResult(V=history[-1], history=history, energies=rc.energies, stiffness=stiff, volume_change=vol,
-                        steps=steps, seconds=time.perf_counter() - t_start, stopped_early=rc.stopped_early)
+    return DeformResult(V=history[-1], history=history, energies=[s.energies for s in steps], stiffness=stiff,
+                        volume_change=vol, steps=steps, seconds=time.perf_counter() - t_start,
+                        stopped_early=rc.stopped_early)
+
+
+def _torn(model: ShellModel, X: np.ndarray, stretch: float = 2.0) -> np.ndarray:
+    """Vertices of the pose ``X`` on an edge stretched beyond ``stretch`` times its rest length
+    (or shrunk below its inverse) or on a hinge folded over (:func:`_shape_checks`' test)."""
+    E = model.edges
+    ratio = np.linalg.norm(X[E[:, 1]] - X[E[:, 0]], axis=1) / np.maximum(model.L, 1e-300)
+    torn = E[(ratio > stretch) | (ratio < 1.0 / stretch)].ravel()
+    th = thinshell.dihedral(X, model.hinges)
+    folded = (np.abs(th) > np.radians(150.0)) & (np.abs(model.Theta) < np.pi / 2)
+    return np.unique(np.concatenate([torn, model.hinges[folded].ravel()]))
+
+
+def _heal(model: ShellModel, X0: np.ndarray, X: np.ndarray, passes: int = 3) -> np.ndarray:
+    """The carried-back pose ``X`` with its torn spots (:func:`_torn`) and one ring around them
+    refilled by the biharmonic extension of the displacement around them (rest-pose cotangent
+    operator, :func:`_biharmonic_spread`); at most ``passes`` rounds.
+
+    A full-resolution vertex follows the copy's face it is embedded in; where two parts touch
+    at rest (the lying cat's paws on its chest) it may be embedded in the other part's face
+    and is then torn away with it when the parts separate: Sumner's cat on a 4000-face copy,
+    91 edges stretched beyond 1.5 times (up to 119 times) and 35 folded hinges, where the
+    full-resolution solution keeps every edge within 0.75-1.38 of its length and folds none.
+    Refilling those few hundred vertices costs ~0.2 s and leaves neither."""
+    import scipy.sparse as sp
+
+    from ..geometry import vertex_adjacency
+
+    adj = None
+    for _ in range(passes):
+        bad = _torn(model, X)
+        if len(bad) == 0:
+            break
+        if adj is None:
+            adj = sp.csr_matrix(vertex_adjacency(model.F, model.n))
+        region = np.zeros(model.n, dtype=bool)
+        region[bad] = True
+        region |= (adj @ region.astype(np.float64)) > 0
+        keep = np.flatnonzero(~region)
+        spread = _biharmonic_spread(X0, model.F, keep)
+        if spread is None:
+            break
+        X = X0 + spread((X - X0)[keep])
+    return X
+
+
+def _polish(model: ShellModel, X0: np.ndarray, X: np.ndarray, h: np.ndarray, T: np.ndarray, options: DeformOptions,
+            step: int, keep: bool):
+    """At most ``options.coarse_polish`` full-resolution Levenberg-Marquardt iterations of step
+    ``step``'s energy from the carried-back pose ``X`` (unit box): the stiffness map, the
+    landmark patches and their goals as :func:`deform` would set them for that step."""
+    goal = _step_goals(X0, model.F, h, T)(step / options.steps)
+    region, owner, falloff = _landmark_regions(X0, h, _landmark_radius(options, model))
+    w, _ = _step_weights(options, model, X, h, goal, region, falloff, options.volume_mode)
+    region_goal = X[region] + (goal - X[h])[owner]
+    return minimize(model, X, w, region, region_goal, max_iterations=int(options.coarse_polish),
+                    tolerance=options.tolerance, keep_volume=keep)
 
 
 def _check_inputs(V, F, handles, targets):
@@ -411,6 +574,7 @@ def deform(
     options: DeformOptions = DeformOptions(),
     progress: ProgressFn | None = None,
     stop: Callable[[int, np.ndarray], bool] | None = None,
+    _scale: "ResolutionScale | None" = None,
 ) -> DeformResult:
     """Deform ``(V, F)`` like clay so that vertices ``handle_idx`` travel to ``handle_targets``.
 
@@ -423,7 +587,9 @@ def deform(
     Algorithm 1 over geodesic distances on the current surface).  ``stop(step, V_step)`` may end
     the sequence early (deform-then-register uses it for the Hausdorff test of Algorithm 3).
 
-    ``V`` and the targets are in the same (the source's) frame; the result too.
+    ``V`` and the targets are in the same (the source's) frame; the result too.  ``_scale``
+    (internal, :func:`_deform_coarse`): the per-element weights that make a decimated copy's
+    energy the full template's.
     """
     t_start = time.perf_counter()
     V, F, h, t = _check_inputs(V, F, handle_idx, handle_targets)
@@ -433,7 +599,6 @@ def deform(
     X0 = box.to_unit(V)
     T = box.to_unit(t)
     model: ShellModel = shell_model(X0, F)
-    E = len(model.edges)
     rest_area = face_areas(X0, F)
     counts = edge_topology(F).edge_face_count
     closed = _volume_to_keep(counts)
@@ -450,11 +615,7 @@ def deform(
         V_capped0 = model.V + _cap_volume(X0, loops, model.origin)
     K = int(options.steps)
     goals = _step_goals(X0, F, h, T)
-    sopt = options.local if options.stiffness != "global" else None
-    gamma = options.landmark_factor * options.max_stiffness
-    radius = options.landmark_spread * float(model.L.mean())
-    if radius > 0:
-        radius = max(radius, options.landmark_radius)
+    radius = _landmark_radius(options, model) if _scale is None else _scale.radius
     region, owner, falloff = _landmark_regions(X0, h, radius)
     if options.hard_handles:
         region, owner, falloff = h, np.arange(len(h)), np.ones(len(h))
@@ -468,17 +629,8 @@ def deform(
         t_step = time.perf_counter()
         report(progress, s - 1, K, f"step {s}/{K}: stiffness")
         goal = goals(s / K)
-        if sopt is None:
-            k_v = np.full(len(X), options.max_stiffness)
-            ks, kb = np.full(E, options.stretch), np.full(E, options.bend)
-        else:
-            elong = np.linalg.norm(goal - X[h], axis=1)
-            k_v = vertex_stiffness(X, F, h, elong, sopt)
-            ks = kb = edge_stiffness(k_v, model.edges)
+        w, k_v = _step_weights(options, model, X, h, goal, region, falloff, volume_mode, _scale)
         report(progress, s - 1, K, f"step {s}/{K}: minimising")
-        w = EnergyWeights(k_stretch=ks, k_bend=kb, nu=options.volume, landmark=gamma * falloff,
-                          volume_mode=volume_mode,
-                          collapse=options.collapse * options.max_stiffness, collapse_floor=options.collapse_floor)
         vtarget = None
         if capped:
             Xg = X.copy()

@@ -169,8 +169,9 @@ class EnergyWeights:
     nu: float
     landmark: float | np.ndarray  # scalar or one weight per handle
     volume_mode: str = "faces"
-    collapse: float = 0.0  # weight of the one-sided face-area floor (0: off)
+    collapse: float | np.ndarray = 0.0  # weight of the one-sided face-area floor (0: off), or one per face
     collapse_floor: float = 0.25  # ... active below this fraction of the rest area
+    nu_faces: np.ndarray | None = None  # per-face factor on nu in the per-face volume term (None: 1)
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -227,14 +228,15 @@ def residuals_coo(model: ShellModel, X: np.ndarray, w: EnergyWeights, handles: n
         cv = np.sqrt(w.nu) / Vabs
         Gv = tet_volume_gradient(X, F, model.origin) if jacobian else None
         if mode in ("faces", "both"):
-            r = cv * (vf - model.Vf)
+            cf = cv if w.nu_faces is None else cv * np.sqrt(w.nu_faces)
+            r = cf * (vf - model.Vf)
             parts_r.append(r)
             terms["volume_faces"] = 0.5 * float(r @ r)
             if jacobian:
                 for k in range(3):
                     rows.append(np.repeat(off + np.arange(len(F)), 3))
                     cols.append((3 * F[:, k][:, None] + np.arange(3)).ravel())
-                    vals.append((cv * Gv[:, k]).ravel())
+                    vals.append((np.reshape(cf, (-1, 1)) * Gv[:, k]).ravel())
             off += len(F)
         if mode in ("global", "both"):
             r = np.array([cv * (vf.sum() - model.V)])
@@ -254,7 +256,7 @@ def residuals_coo(model: ShellModel, X: np.ndarray, w: EnergyWeights, handles: n
     # time a face switched on (cheburashka 9.8k faces, IDW: 26 factorisations in 40
     # iterations, 30 s; squared and 4x the weight: 14 in 40, 15 s).  Every face has its row,
     # zero while it is inactive, so that the Jacobian's pattern does not depend on X.
-    if w.collapse > 0:
+    if np.any(np.asarray(w.collapse) > 0):
         x0, x1, x2 = X[F[:, 0]], X[F[:, 1]], X[F[:, 2]]
         nrm = face_cross(X, F)
         a2 = np.linalg.norm(nrm, axis=1)  # twice the area
@@ -435,6 +437,39 @@ def step_solver(backend: str | None = None) -> ReusedFactorSolver:
     return ReusedFactorSolver(backend or _cholmod() or "auto")
 
 
+class PcgBackoff:
+    """When to try conjugate gradients with the old factor before factorising afresh.
+
+    A failed PCG (``max_cg`` iterations without reaching ``cg_rtol``) costs about a
+    factorisation and is followed by one.  On big templates, or where the pose turns much
+    between iterations, most attempts fail: Sumner's cat (14.4k faces, 5 steps) ran 60 PCGs of
+    which 49 hit the 20-iteration limit, and the 11 that converged took 14-17 iterations, as
+    much as the factorisation they saved.  So after a failure the next ``wait`` iterations
+    factorise directly, ``wait`` doubling (1, 2, 4, up to ``longest``) with every failure in a
+    row and reset by a success; on the small templates where PCG pays (3.5k faces: it
+    converges in a few iterations) nothing changes.  Counts iterations, not seconds, so the
+    solver stays deterministic.
+    """
+
+    def __init__(self, longest: int = 8):
+        self.longest = longest
+        self.wait = 0  # iterations still to factorise directly
+        self.next_wait = 1
+
+    def try_pcg(self) -> bool:
+        if self.wait > 0:
+            self.wait -= 1
+            return False
+        return True
+
+    def record(self, converged: bool) -> None:
+        if converged:
+            self.next_wait = 1
+        else:
+            self.wait = self.next_wait
+            self.next_wait = min(2 * self.next_wait, self.longest)
+
+
 @dataclass(frozen=True)
 class SolveInfo:
     energies: list  # energy after each accepted iteration (first entry: start)
@@ -537,6 +572,7 @@ def _minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.n
     exact = cache.get("solver")
     if exact is None:
         exact = cache["solver"] = step_solver()
+    backoff = cache.setdefault("backoff", PcgBackoff())
     f0, cg0 = exact.factorizations, exact.pcg_iterations
     Ecur = 0.5 * float(r @ r)
     energies = [Ecur]
@@ -557,8 +593,9 @@ def _minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.n
             dd = data.copy()
             dd[pat.diag_slot] += mu * dscale
             dx = None
-            if it > 1 and reuse_factor:
+            if it > 1 and reuse_factor and backoff.try_pcg():
                 dx = exact.pcg(pat.csr(dd), -g, c=None if keep_volume else c, rtol=cg_rtol, max_iter=max_cg)
+                backoff.record(dx is not None)
             if dx is None:
                 exact.factorise(pat.csr(dd))
                 dx = exact.apply(-g, None if keep_volume else c)
@@ -579,7 +616,10 @@ def _minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.n
                             break
                         gn = _volume_gradient(model, Xn)[free]
                         Xn.reshape(-1)[free] += y * (Vgoal - vn) / float(gn @ y)
-                rn, _, _ = residuals_coo(model, Xn, w, handles, targets, jacobian=False, hard=hard)
+                # the full step is usually accepted: its Jacobian, made with the residuals, is
+                # the next iteration's (one residual evaluation per iteration saved)
+                trial = residuals_coo(model, Xn, w, handles, targets, jacobian=alpha == 1.0, hard=hard)
+                rn = trial[0]
                 En = 0.5 * float(rn @ rn)
                 if np.isfinite(En) and En <= Ecur:
                     accepted = True
@@ -598,7 +638,7 @@ def _minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.n
         step = float(np.abs(dx).max()) if len(dx) else 0.0
         decrease = Ecur - En
         X = Xn
-        r, coo, terms = residuals_coo(model, X, w, handles, targets, hard=hard)
+        r, coo, terms = trial if trial[1] is not None else residuals_coo(model, X, w, handles, targets, hard=hard)
         vals = coo[2]
         Ecur = 0.5 * float(r @ r)
         energies.append(Ecur)
