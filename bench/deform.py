@@ -251,7 +251,7 @@ COARSE_VARIANTS = {
     "full": dict(coarse_faces=None),
     "coarse-unscaled": dict(coarse_faces=4000, coarse_scale=False, coarse_polish=0),
     "coarse-scaled": dict(coarse_faces=4000, coarse_polish=0),
-    "coarse-scaled+polish": dict(coarse_faces=4000),
+    "coarse-scaled+polish": dict(coarse_faces=4000, coarse_polish=3),
     "tol-1e-3": dict(coarse_faces=None, tolerance=1e-3),
     "tol-3e-3": dict(coarse_faces=None, tolerance=3e-3),
 }

@@ -514,3 +514,26 @@ def test_embedding_keeps_each_vertex_on_its_own_side():
     assert (np.einsum("ij,ij->i", n, nc[fixed.faces]) >= 0).all()  # every vertex on a face facing its way
     assert (nc[fixed.faces[top], 2] >= -1e-9).all()  # none on the bottom sheet (the rim is vertical)
     assert np.allclose(np.linalg.norm(fixed.points - V, axis=1), fixed.distances)
+
+
+def test_scaled_coarse_copy_lands_nearer_the_full_resolution_pose():
+    """With :class:`ResolutionScale` the coarse copy minimises (an approximation of) the full
+    template's energy, so its carried-back pose is nearer the full-resolution run's than the
+    unscaled copy's, and the carried-back poses keep the volume and every face."""
+    m = trimesh.creation.icosphere(4)  # 5120 faces
+    V, F = m.vertices * [1.0, 0.8, 1.2], m.faces.astype(np.int64)
+    top = np.flatnonzero(V[:, 2] > 1.1)
+    side = np.flatnonzero(V[:, 0] > 0.95)
+    h = np.concatenate([top, side])
+    t = V[h].copy()
+    t[: len(top)] += [0.3, 0.0, 0.25]
+    t[len(top):] += [0.2, 0.1, 0.0]
+    full = deform(V, F, h, t, options=DeformOptions(steps=2, coarse_faces=None)).V
+    diag = np.linalg.norm(np.ptp(V, axis=0))
+    dist = {}
+    for scale in (False, True):
+        r = deform(V, F, h, t, options=DeformOptions(steps=2, coarse_faces=1000, coarse_scale=scale))
+        dist[scale] = np.linalg.norm(r.V - full, axis=1).mean() / diag
+        if scale:
+            assert all(s.collapsed_faces == 0 and s.folded_edges == 0 and abs(s.volume_change) < 1e-4 for s in r.steps)
+    assert dist[True] < 0.5 * dist[False], dist  # measured: 0.0022 against 0.011 of the diagonal

@@ -73,8 +73,10 @@ class DeformOptions:
             stiffness; 40; 0 turns it off ([B]).
         collapse_floor: ... active on faces below this fraction of their rest area; 0.25.
         coarse_faces: above twice this many faces (soft landmarks only) the steps run on a
-            copy decimated to this many; None (off: the energy is not resolution independent,
-            [B]).
+            copy decimated to this many (with ``coarse_scale``: the full template's energy);
+            4000 (Sumner's cat, 14.4k faces: 8x faster, the registration from it within
+            2-8 % of the full-resolution start's correspondence error, [B]); None, or more
+            than half the template's faces (TOML), to stay at full resolution.
         coarse_scale: on the coarse copy, weigh every edge, face and landmark-patch vertex by
             the full-resolution elements it stands for (:class:`ResolutionScale`), so that the
             copy solves the full template's energy; True (False: the copy's own energy).
@@ -112,7 +114,7 @@ class DeformOptions:
     local: StiffnessOptions = field(default_factory=StiffnessOptions)
     collapse: float = 40.0
     collapse_floor: float = 0.25
-    coarse_faces: int | None = None
+    coarse_faces: int | None = 4000
     coarse_scale: bool = True
     coarse_polish: int = 0
     max_iterations: int = 30
