@@ -183,39 +183,12 @@ def survey(names=("bar", "cylinder")):
 BASELINE = dict(tolerance=1e-5, collapse=0.0)
 
 
-class _AlwaysPcg:
-    """The thin-shell solver before :class:`estopmotion.deform.thinshell.PcgBackoff`: conjugate
-    gradients tried at every iteration after the first (``--timing --baseline solver``)."""
-
-    def try_pcg(self):
-        return True
-
-    def record(self, converged):
-        pass
-
-
-def _baseline_run(kind, fn):
-    """``fn()`` with the baseline of ``--baseline``: "options" (:data:`BASELINE` settings are
-    passed by the caller) or "solver" (the PCG policy before the backoff, patched in)."""
-    from estopmotion.deform import thinshell
-
-    if kind != "solver":
-        return fn()
-    keep = thinshell.PcgBackoff
-    thinshell.PcgBackoff = _AlwaysPcg
-    try:
-        return fn()
-    finally:
-        thinshell.PcgBackoff = keep
-
-
-def timing(names, faces, n_landmarks, steps, repeats, baseline="options", modes=("global", "idw", "gauss")):
+def timing(names, faces, n_landmarks, steps, repeats, modes=("global", "idw", "gauss")):
     """Seconds of ``deform`` alone per stiffness mode on each pair's remeshed template (the best
     of ``repeats`` runs, imports and the first call's warm-up excluded), and of the same call
-    with the baseline (``"options"``: the :data:`BASELINE` settings; ``"solver"``: the default
-    options with the linear-solver policy of main before the PCG backoff), interleaved so that
-    both see the same machine load.  Also the mean distance between the two final poses
-    (fraction of the bounding-box diagonal)."""
+    with the :data:`BASELINE` settings, interleaved so that both see the same machine load.
+    Also the mean distance between the two final poses (fraction of the bounding-box
+    diagonal) and the baseline's factorisations."""
     import scipy.spatial  # noqa: F401  (import time out of the first measurement)
 
     from estopmotion.deform import DeformOptions, deform
@@ -227,14 +200,12 @@ def timing(names, faces, n_landmarks, steps, repeats, baseline="options", modes=
         T = similarity_transform(src.V[lm], lt)
         t_src = apply_transform(np.linalg.inv(T), lt)
         deform(src.V, src.F, lm, t_src, options=DeformOptions(steps=1, max_iterations=1))  # warm-up
-        base_opts = BASELINE if baseline == "options" else {}
         diag = float(np.linalg.norm(np.ptp(src.V, axis=0)))
         for mode in modes:
             best, base, r = float("inf"), float("inf"), None
             for _ in range(repeats):
                 t0 = time.perf_counter()
-                rb = _baseline_run(baseline, lambda: deform(src.V, src.F, lm, t_src, options=DeformOptions(
-                    stiffness=mode, steps=steps, **base_opts)))
+                rb = deform(src.V, src.F, lm, t_src, options=DeformOptions(stiffness=mode, steps=steps, **BASELINE))
                 base = min(base, time.perf_counter() - t0)
                 t0 = time.perf_counter()
                 r = deform(src.V, src.F, lm, t_src, options=DeformOptions(stiffness=mode, steps=steps))
@@ -326,8 +297,6 @@ def main():
     ap.add_argument("--variants", default="full,coarse-unscaled,coarse-scaled,coarse-scaled+polish")
     ap.add_argument("--modes", default="global,idw,gauss")
     ap.add_argument("--nricp", action="store_true", help="with --coarse: also the whole --init deform")
-    ap.add_argument("--baseline", choices=("options", "solver"), default="options",
-                    help="with --timing: the BASELINE options, or main's PCG policy (before the backoff)")
     ap.add_argument("--steps", type=int, default=5)
     ap.add_argument("--repeats", type=int, default=1)
     a = ap.parse_args()
@@ -358,7 +327,7 @@ def main():
         print(f"{'pair':12s} {'faces':>6s} {'steps':>5s} {'stiffness':9s} {'seconds':>8s} {'baseline':>8s} {'ratio':>6s} "
               f"{'LM it':>6s} {'factor':>6s} {'max|dV|':>9s} {'to base':>8s} {'base factor':>11s}")
         for name, nf, st, mode, sec, base, it, fa, dv, dist, bfa in timing(
-                a.pairs.split(","), a.faces, a.landmarks, a.steps, a.repeats, a.baseline, a.modes.split(",")):
+                a.pairs.split(","), a.faces, a.landmarks, a.steps, a.repeats, a.modes.split(",")):
             print(f"{name:12s} {nf:6d} {st:5d} {mode:9s} {sec:8.2f} {base:8.2f} {base / sec:6.2f} {it:6d} {fa:6d} "
                   f"{100 * dv:8.5f}% {dist:8.1e} {bfa:11d}", flush=True)
         print(f"machine load at the end {os.getloadavg()[0]:.2f}")

@@ -26,7 +26,7 @@ from .thinshell import VOLUME_MODES, EnergyWeights, ShellModel, minimize, shell_
 
 STIFFNESS_MODES = ("global", "idw", "gauss")
 
-__all__ = ["DeformOptions", "DeformResult", "StepReport", "deform", "STIFFNESS_MODES", "VOLUME_MODES",
+__all__ = ["DeformOptions", "DeformResult", "StepReport", "ResolutionScale", "deform", "STIFFNESS_MODES", "VOLUME_MODES",
            "OLD_SPELLING", "StiffnessOptions"]
 
 

@@ -437,39 +437,6 @@ def step_solver(backend: str | None = None) -> ReusedFactorSolver:
     return ReusedFactorSolver(backend or _cholmod() or "auto")
 
 
-class PcgBackoff:
-    """When to try conjugate gradients with the old factor before factorising afresh.
-
-    A failed PCG (``max_cg`` iterations without reaching ``cg_rtol``) costs about a
-    factorisation and is followed by one.  On big templates, or where the pose turns much
-    between iterations, most attempts fail: Sumner's cat (14.4k faces, 5 steps) ran 60 PCGs of
-    which 49 hit the 20-iteration limit, and the 11 that converged took 14-17 iterations, as
-    much as the factorisation they saved.  So after a failure the next ``wait`` iterations
-    factorise directly, ``wait`` doubling (1, 2, 4, up to ``longest``) with every failure in a
-    row and reset by a success; on the small templates where PCG pays (3.5k faces: it
-    converges in a few iterations) nothing changes.  Counts iterations, not seconds, so the
-    solver stays deterministic.
-    """
-
-    def __init__(self, longest: int = 8):
-        self.longest = longest
-        self.wait = 0  # iterations still to factorise directly
-        self.next_wait = 1
-
-    def try_pcg(self) -> bool:
-        if self.wait > 0:
-            self.wait -= 1
-            return False
-        return True
-
-    def record(self, converged: bool) -> None:
-        if converged:
-            self.next_wait = 1
-        else:
-            self.wait = self.next_wait
-            self.next_wait = min(2 * self.next_wait, self.longest)
-
-
 @dataclass(frozen=True)
 class SolveInfo:
     energies: list  # energy after each accepted iteration (first entry: start)
@@ -572,7 +539,6 @@ def _minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.n
     exact = cache.get("solver")
     if exact is None:
         exact = cache["solver"] = step_solver()
-    backoff = cache.setdefault("backoff", PcgBackoff())
     f0, cg0 = exact.factorizations, exact.pcg_iterations
     Ecur = 0.5 * float(r @ r)
     energies = [Ecur]
@@ -593,9 +559,8 @@ def _minimize(model: ShellModel, X0: np.ndarray, w: EnergyWeights, handles: np.n
             dd = data.copy()
             dd[pat.diag_slot] += mu * dscale
             dx = None
-            if it > 1 and reuse_factor and backoff.try_pcg():
+            if it > 1 and reuse_factor:
                 dx = exact.pcg(pat.csr(dd), -g, c=None if keep_volume else c, rtol=cg_rtol, max_iter=max_cg)
-                backoff.record(dx is not None)
             if dx is None:
                 exact.factorise(pat.csr(dd))
                 dx = exact.apply(-g, None if keep_volume else c)
