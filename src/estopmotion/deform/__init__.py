@@ -426,9 +426,10 @@ def _deform_coarse(V, F, h, t, options, progress, stop) -> "DeformResult":
     The clay steps run on the coarse copy (:class:`estopmotion.coarse.CoarseProxy`, landmarks
     on their nearest coarse vertices), with the per-element weights of :class:`ResolutionScale`
     (``coarse_scale``) so that the copy minimises the full template's energy; every step's
-    pose is carried back to full resolution by the copy's displacement field and (closed
-    meshes, ``keep_volume``) its enclosed volume restored by the smallest move along the
-    volume gradient.  The last pose is then finished at full resolution by at most
+    pose is carried back to full resolution (with ``coarse_scale``: a closed 2-manifold copy,
+    offsets turning with its faces, torn spots refilled by :func:`_heal`; else the copy's
+    displacement field) and (closed meshes, ``keep_volume``) its enclosed volume restored by
+    the smallest move along the volume gradient.  The last pose is then finished at full resolution by at most
     ``coarse_polish`` Levenberg-Marquardt iterations of the last step's energy
     (:func:`_polish`): the coarse-to-fine of multigrid, whose coarse level removes the
     smooth, large part of the motion that costs the full-resolution solver its iterations.
