@@ -165,7 +165,7 @@ bpy.ops.wm.usd_import(filepath=sys.argv[1])
 o = [o for o in bpy.data.objects if o.type == "MESH"][0]
 scene = bpy.context.scene
 ext = []
-for f in range(int(sys.argv[2])):
+for f in range(scene.frame_start, scene.frame_end + 1):
     scene.frame_set(f)
     ev = o.evaluated_get(bpy.context.evaluated_depsgraph_get())
     me = ev.to_mesh()
@@ -173,28 +173,36 @@ for f in range(int(sys.argv[2])):
     ext.append([max(c[i] for c in co) - min(c[i] for c in co) for i in range(3)])
     ev.to_mesh_clear()
 print("JSON" + json.dumps({"vertices": len(o.data.vertices), "modifiers": [m.type for m in o.modifiers],
-                           "uv_layers": len(o.data.uv_layers), "extents": ext}))
+                           "uv_layers": len(o.data.uv_layers), "extents": ext,
+                           "fps": scene.render.fps / scene.render.fps_base,
+                           "range": [scene.frame_start, scene.frame_end]}))
 """
 
 
-def test_blender_reads_usd_points_held_per_frame(tmp_path):
+def test_blender_plain_usd_import_plays_at_the_project_speed(tmp_path):
+    """Blender's own USD importer (no add-on), default 24 fps scene: scene frame f, at f / 24 s,
+    shows the animation frame of that time (12 fps on twos: a new frame every 1/6 s)."""
     pytest.importorskip("pxr")
     from estopmotion.export.usd import write_usd
 
     m = uv_sphere()
-    k, hold = 3, 2
-    write_usd(m, squash_frames(m.V, k), tmp_path / "c.usd", fps=12, hold=hold)
+    k, fps, hold = 3, 12, 2
+    write_usd(m, squash_frames(m.V, k), tmp_path / "c.usd", fps=fps, hold=hold)
     script = tmp_path / "usd_probe.py"
     script.write_text(USD_SCRIPT)
-    res = subprocess.run([BPY_PYTHON, str(script), str(tmp_path / "c.usd"), str(k * hold)],
+    res = subprocess.run([BPY_PYTHON, str(script), str(tmp_path / "c.usd")],
                          capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-2000:]
     info = json.loads(next(x for x in res.stdout.splitlines() if x.startswith("JSON"))[4:])
     assert info["vertices"] == m.n_vertices  # USD keeps the template's own vertices (faceVarying UVs)
     assert info["uv_layers"] == 1 and "MESH_SEQUENCE_CACHE" in info["modifiers"]
+    assert info["fps"] == 24  # the importer leaves the scene's rate alone ...
+    seconds = k * hold / fps
+    assert info["range"] == [0, round(seconds * 24) - 1]  # ... and the frame range spans the animation's length
     s = np.linspace(1.0, 1.6, k)
     tall = np.array(info["extents"]).max(axis=1)  # the stretched axis, whatever Blender's up is
-    np.testing.assert_allclose(tall, 2 * np.repeat(s, hold), rtol=1e-4)  # each frame held `hold` codes
+    on_screen = (np.arange(len(tall)) / 24 * fps / hold + 1e-9).astype(int)
+    np.testing.assert_allclose(tall, 2 * s[on_screen], rtol=1e-4)
 
 
 ADDON_SCRIPT = r"""
@@ -246,11 +254,12 @@ if len(sys.argv) > 4:
     u = [x for x in bpy.data.objects if x.type == "MESH"][0]
     usd = {"fps": s2.render.fps / s2.render.fps_base, "start": s2.frame_start, "end": s2.frame_end, "name": u.name,
            "modifiers": [m.type for m in u.modifiers]}
-    s2.frame_set(3)
-    ev = u.evaluated_get(bpy.context.evaluated_depsgraph_get())
-    m3 = ev.to_mesh()
-    usd["pose_3"] = [list(v.co) for v in m3.vertices]
-    ev.to_mesh_clear()
+    for key, f in (("pose_3", 3), ("pose_end", s2.frame_end)):
+        s2.frame_set(f)
+        ev = u.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        m3 = ev.to_mesh()
+        usd[key] = [list(v.co) for v in m3.vertices]
+        ev.to_mesh_clear()
     bpy.ops.wm.read_homefile(use_empty=True)
     assert bpy.ops.import_scene.estopmotion(filepath=folder) == {"FINISHED"}
     scene = bpy.context.scene
@@ -326,13 +335,17 @@ def test_blender_addon_imports_the_demo_at_its_own_timing(tmp_path):
     assert info["smooth"]["end"] == k * hold - 1
     mid = blender((anim.frames[0] + anim.frames[1]) / 2)[order]
     np.testing.assert_allclose(np.array(info["smooth"]["between_0_1"]), mid, atol=1e-5)
-    # the USD through the add-on: the project's fps (which Blender's own USD import leaves at 24),
-    # one time code per scene frame, frame c showing frame c // hold (the template's own vertex order)
+    # the USD through the add-on: the scene at the file's time codes per second (one code per
+    # scene frame), scene frame c at c / rate seconds showing the frame of that time
+    from estopmotion.export.usd import time_code_rate
+
     usd = info["usd"]
-    assert usd["fps"] == pytest.approx(settings.fps) and (usd["start"], usd["end"]) == (0, k * hold - 1)
+    rate, per_frame = time_code_rate(settings.fps)
+    assert usd["fps"] == pytest.approx(rate) and (usd["start"], usd["end"]) == (0, k * hold * per_frame - 1)
     assert usd["name"] == anim.name and "MESH_SEQUENCE_CACHE" in usd["modifiers"]
     # (local coordinates: the USD's own; the importer turns Y-up to Z-up by the object's rotation)
-    np.testing.assert_allclose(np.array(usd["pose_3"]), anim.frames[3 // hold], atol=1e-5)
+    np.testing.assert_allclose(np.array(usd["pose_3"]), anim.frames[3 // (hold * per_frame)], atol=1e-5)
+    np.testing.assert_allclose(np.array(usd["pose_end"]), anim.frames[-1], atol=1e-5)
     img = np.asarray(Image.open(render).convert("RGB"), dtype=float)
     assert img.std() > 10  # the textured fish, not an empty frame
     keep = os.environ.get("ESTOPMOTION_KEEP_RENDER")  # docs/img/blender_import.png is made this way

@@ -320,32 +320,37 @@ def test_usd_points_are_time_sampled_and_held(tmp_path):
 
     m = uv_sphere()
     frames = squash_frames(m.V, 4)
-    write_usd(m, frames, tmp_path / "c.usd", fps=12, hold=2)
+    u = write_usd(m, frames, tmp_path / "c.usd", fps=12, hold=2)
     r = read_usd_summary(tmp_path / "c.usd")
-    assert r["time_samples"] == [float(c) for c in range(8)]
-    assert r["fps"] == 12 and r["faces"] == m.n_faces
+    # 12 fps on twos at 24 time codes per second: every frame held 2 x 2 codes
+    assert u.time_codes == 16 and r["time_samples"] == [float(c) for c in range(16)]
+    assert r["fps"] == 24 and r["faces"] == m.n_faces
     assert r["has_st"] and r["st_interpolation"] == "faceVarying"
-    for c in range(8):  # time code c shows frame c // hold
-        np.testing.assert_allclose(r["points"][c], frames[c // 2], atol=1e-6)
+    for c in range(16):  # time code c (c / 24 s) shows frame c // 4
+        np.testing.assert_allclose(r["points"][c], frames[c // 4], atol=1e-6)
     assert (tmp_path / "c_texture.png").exists()
 
 
-def test_usd_plays_at_the_project_rate_with_normals_and_extent(tmp_path):
+@pytest.mark.parametrize("fps,hold,rate", [(12, 2, 24), (24, 1, 24), (8, 1, 24), (25, 1, 25), (30, 2, 30)])
+def test_usd_plays_at_the_project_rate_with_normals_and_extent(tmp_path, fps, hold, rate):
     pytest.importorskip("pxr")
     from estopmotion.export.usd import read_usd_summary, write_usd
 
     m = uv_sphere()
-    k, fps, hold = 3, 12, 2
+    k = 3
     frames = squash_frames(m.V, k)
     write_usd(m, frames, tmp_path / "c.usd", fps=fps, hold=hold)
     r = read_usd_summary(tmp_path / "c.usd")
-    assert r["fps"] == fps and r["frames_per_second"] == fps  # timeCodesPerSecond and framesPerSecond
-    assert r["time_range"] == (0, k * hold - 1)
-    assert r["custom_layer_data"]["estopmotion"]["fps"] == fps and r["custom_layer_data"]["estopmotion"]["hold"] == hold
-    assert r["normals_interpolation"] == "vertex" and len(r["normals"]) == k * hold
+    assert r["fps"] == rate and r["frames_per_second"] == rate  # timeCodesPerSecond and framesPerSecond
+    n_codes = round(k * hold / fps * rate)  # the whole animation lasts k x hold / fps seconds
+    assert r["time_range"] == (0, n_codes - 1) and len(r["time_samples"]) == n_codes
+    meta = r["custom_layer_data"]["estopmotion"]
+    assert (meta["fps"], meta["hold"], meta["time_codes_per_second"]) == (fps, hold, rate)
+    assert r["normals_interpolation"] == "vertex" and len(r["normals"]) == n_codes
     s = np.linspace(1.0, 1.6, k)
-    for c in range(k * hold):
-        i = c // hold
+    for c in range(n_codes):
+        i = int(c / rate * fps / hold + 1e-9)  # the frame on screen at time c / rate seconds
+        np.testing.assert_allclose(r["points"][c], frames[i], atol=1e-6)
         N = r["normals"][c]
         np.testing.assert_allclose(np.linalg.norm(N, axis=1), 1.0, atol=1e-5)
         exact = frames[i] / np.array([1 / s[i], 1 / s[i], s[i] ** 2])  # ellipsoid normal (x/a^2, y/b^2, z/c^2)
@@ -354,6 +359,13 @@ def test_usd_plays_at_the_project_rate_with_normals_and_extent(tmp_path):
         lo, hi = r["extent"][c]
         assert lo[2] == pytest.approx(-s[i], rel=1e-6) and hi[2] == pytest.approx(s[i], rel=1e-6)  # the poles
         assert (lo <= r["points"][c].min(axis=0) + 1e-6).all() and (hi >= r["points"][c].max(axis=0) - 1e-6).all()
+
+
+def test_time_code_rate_closed_forms():
+    from estopmotion.export.usd import time_code_rate
+
+    assert time_code_rate(12) == (24.0, 2) and time_code_rate(24) == (24.0, 1) and time_code_rate(6) == (24.0, 4)
+    assert time_code_rate(25) == (25.0, 1) and time_code_rate(48) == (48.0, 1) and time_code_rate(7) == (7.0, 1)
 
 
 def test_usd_passes_usd_core_validators(tmp_path):

@@ -1,11 +1,18 @@
 """USD with time-sampled points, for film pipelines (Houdini, Maya, Blender, Omniverse).
 
-One ``UsdGeomMesh`` with the template's faces, UVs as the ``st`` primvar (``faceVarying``,
+One ``UsdGeom.Mesh`` with the template's faces, UVs as the ``st`` primvar (``faceVarying``,
 indexed by the template's per-corner UV indices, so seams are kept without splitting
-vertices) and ``points``, ``normals`` (per vertex, smooth) and ``extent`` sampled over time.  The stage's ``timeCodesPerSecond`` and
-``framesPerSecond`` are the playback fps; frame ``i`` is held for ``hold`` time codes: a
-sample is written at every integer time code, so players that interpolate between samples
-still show stop motion at integer frames.  A texture is copied next to the file and bound
+vertices) and ``points``, ``normals`` (per vertex, smooth) and ``extent`` sampled over time.
+Time codes run at :data:`USD_TIME_CODES_PER_SECOND` (24, film rate) whenever the project's
+fps divides 24, and at the project's fps otherwise (:func:`time_code_rate`); the stage's
+``timeCodesPerSecond`` and ``framesPerSecond`` both say that rate, and each animation frame
+is held for ``hold x 24 / fps`` time codes.  A sample is written at every integer time code,
+so players that interpolate between samples still show stop motion.  Why 24 and not the
+project's fps: Blender's USD importer (5.0.1, measured) maps one time code to one scene
+frame and ignores ``timeCodesPerSecond``, so a 12-code-per-second file played twice too fast
+in a default 24 fps scene; at 24 codes per second the same file plays at the project's speed
+in Blender's plain import, in usdview and in a 24 fps film pipeline.
+A texture is copied next to the file and bound
 through a ``UsdPreviewSurface`` material.
 
 Needs ``usd-core`` (``pip install estopmotion[usd]``); :func:`usd_available` tells whether it
@@ -35,7 +42,25 @@ class UsdSummary:
     fps: float
     hold: int
     textured: bool
+    time_codes_per_second: float = 0.0  # the stage's timeCodesPerSecond (time_code_rate)
     texture: Path | None = None  # the texture file written next to the USD file
+
+
+#: Time codes per second of a USD file whose project fps divides it (module docstring: why).
+USD_TIME_CODES_PER_SECOND = 24.0
+
+
+def time_code_rate(fps: float) -> tuple[float, int]:
+    """The USD time-code rate for a project at ``fps`` scene frames per second.
+
+    Returns ``(time codes per second, time codes per scene frame)``: ``(24, 24 / fps)`` when
+    ``24 / fps`` is a whole number (fps 1, 2, 3, 4, 6, 8, 12, 24), else ``(fps, 1)`` (25, 30,
+    48 ... keep their own rate: a non-integer hold cannot be sampled at whole time codes).
+    """
+    ratio = USD_TIME_CODES_PER_SECOND / float(fps)
+    if ratio >= 1 and abs(ratio - round(ratio)) < 1e-9:
+        return USD_TIME_CODES_PER_SECOND, int(round(ratio))
+    return float(fps), 1
 
 
 def usd_available() -> bool:
@@ -74,15 +99,17 @@ def write_usd(
     if path.suffix.lower() not in (".usd", ".usdc", ".usda"):
         raise OptionError(f"USD file must end in .usd, .usdc or .usda, got '{path.suffix}'", str(path))
     k = len(frames)
-    n_codes = k * hold
+    rate, per_frame = time_code_rate(fps)
+    codes_per_pose = hold * per_frame
+    n_codes = k * codes_per_pose
 
     stage = Usd.Stage.CreateInMemory()
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     if meters_per_unit is None:
         meters_per_unit = {"m": 1.0, "cm": 0.01, "mm": 0.001}.get(template.units or "m", 1.0)
     UsdGeom.SetStageMetersPerUnit(stage, float(meters_per_unit))
-    stage.SetTimeCodesPerSecond(float(fps))
-    stage.SetFramesPerSecond(float(fps))
+    stage.SetTimeCodesPerSecond(rate)
+    stage.SetFramesPerSecond(rate)
     stage.SetStartTimeCode(0)
     stage.SetEndTimeCode(max(n_codes - 1, 0))
     safe = "".join(c if c.isalnum() or c == "_" else "_" for c in name) or "character"
@@ -90,13 +117,13 @@ def write_usd(
         safe = "_" + safe
     root = UsdGeom.Xform.Define(stage, f"/{safe}")
     stage.SetDefaultPrim(root.GetPrim())
-    _author_timing(stage, root.GetPrim(), fps, hold, k, name)
+    _author_timing(stage, root.GetPrim(), fps, hold, k, name, rate, per_frame)
     mesh = UsdGeom.Mesh.Define(stage, f"/{safe}/mesh")
     mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(template.n_faces, 3, dtype=np.int32)))
     mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(template.F.astype(np.int32).ravel()))
     mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
     mesh.CreateOrientationAttr(UsdGeom.Tokens.rightHanded)
-    _author_samples(mesh, template, frames, hold)
+    _author_samples(mesh, template, frames, codes_per_pose)
     textured = template.has_uv
     if textured:
         pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
@@ -132,17 +159,19 @@ def write_usd(
         if not stage.GetRootLayer().Export(str(tmp)):
             raise OptionError("USD export failed", str(path))
     return UsdSummary(path=path, frames=k, time_codes=n_codes, fps=float(fps), hold=int(hold), textured=textured,
-                      texture=path.parent / tex_name if tex_name else None)
+                      texture=path.parent / tex_name if tex_name else None, time_codes_per_second=rate)
 
 
-def _author_timing(stage, prim, fps: float, hold: int, k: int, name: str) -> None:
+def _author_timing(stage, prim, fps: float, hold: int, k: int, name: str, rate: float, per_frame: int) -> None:
     """The playback timing where readers look: the layer's ``customLayerData`` and, on the root
     prim, ``userProperties:estopmotion_*`` attributes (Blender's USD importer turns
-    ``userProperties:`` into custom properties of the object: the add-on reads the fps there,
-    since Blender ignores the stage's ``framesPerSecond``)."""
+    ``userProperties:`` into custom properties of the object: the add-on reads the rate there,
+    since Blender ignores the stage's ``timeCodesPerSecond``).  ``fps`` and ``hold`` are the
+    project's; ``frame_start``/``frame_end`` are time codes."""
     from pxr import Sdf
 
-    timing = {"fps": float(fps), "hold": int(hold), "frames": int(k), "frame_start": 0, "frame_end": int(k * hold - 1)}
+    timing = {"fps": float(fps), "hold": int(hold), "frames": int(k), "time_codes_per_second": float(rate),
+              "codes_per_frame": int(per_frame), "frame_start": 0, "frame_end": int(k * hold * per_frame - 1)}
     stage.GetRootLayer().customLayerData = {"estopmotion": {**timing, "character": name}}
     for key, value in timing.items():
         kind = Sdf.ValueTypeNames.Double if isinstance(value, float) else Sdf.ValueTypeNames.Int
@@ -151,7 +180,8 @@ def _author_timing(stage, prim, fps: float, hold: int, k: int, name: str) -> Non
 
 
 def _author_samples(mesh, template: Mesh, frames: np.ndarray, hold: int) -> None:
-    """Points, vertex normals and extent at every time code ``c`` (frame ``c // hold``).
+    """Points, vertex normals and extent at every time code ``c`` (frame ``c // hold``; here
+    ``hold`` counts time codes: the project's hold x time codes per scene frame).
 
     The default (untimed) values are the template's own, so a reader that ignores time still
     gets a consistent mesh; normals are area-weighted unit vertex normals of each frame

@@ -18,8 +18,10 @@ its output folder.
 
 A ``.usd`` file goes through Blender's USD importer (a Mesh Sequence Cache: one time code
 per scene frame, its frame range set by the importer); Blender ignores the stage's
-``framesPerSecond``, so the fps comes from the ``userProperties:estopmotion_fps`` the
-exporter authors on the root prim (a custom property of the object after import).
+``timeCodesPerSecond``, so the scene's rate comes from the
+``userProperties:estopmotion_time_codes_per_second`` the exporter authors on the root prim
+(a custom property of the object after import; 24 for projects whose fps divides 24, the
+rate at which a plain USD import already plays at the right speed).
 
 Pure Blender Python (``bpy``): it does not import the estopmotion package.
 """
@@ -147,7 +149,10 @@ def set_fps(scene, fps: float) -> None:
 
 
 def import_usd(context, path: str) -> "bpy.types.Object":
-    """Import an E-StopMotion USD: Blender's importer, then the fps it ignores and the object's name."""
+    """Import an E-StopMotion USD: Blender's importer, then the rate it ignores and the object's name.
+
+    One time code is one scene frame, so the scene plays at the file's time codes per second
+    (files from before that property: one code per project frame, at ``estopmotion_fps``)."""
     scene = context.scene
     before = set(bpy.data.objects)
     bpy.ops.wm.usd_import(filepath=path, set_frame_range=True)
@@ -155,8 +160,9 @@ def import_usd(context, path: str) -> "bpy.types.Object":
     if not meshes:
         raise ValueError(f"{path} holds no mesh")
     obj = meshes[0]
-    if "estopmotion_fps" in obj:
-        set_fps(scene, float(obj["estopmotion_fps"]))
+    rate = obj.get("estopmotion_time_codes_per_second", obj.get("estopmotion_fps"))
+    if rate is not None:
+        set_fps(scene, float(rate))
         scene.frame_start = int(obj.get("estopmotion_frame_start", scene.frame_start))
         scene.frame_end = int(obj.get("estopmotion_frame_end", scene.frame_end))
     name = str(obj.get("estopmotion_character") or os.path.splitext(os.path.basename(path))[0])
