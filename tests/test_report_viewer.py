@@ -78,6 +78,26 @@ def test_report_viewer_section_is_escaped_and_self_contained(tmp_path):
     assert 'id="esm-fit"' not in text  # no fit map in these poses: no switch
 
 
+def test_report_viewer_embeds_the_vendored_modules_and_the_glb_compressed(tmp_path):
+    """Each embedded module unpacks (base64, gzip) to the vendored file byte for byte, the GLB
+    to a glTF binary, and the packed modules take under a third of their text."""
+    import base64
+    import gzip
+    import re
+
+    from estopmotion.export.viewer import MODULES, VENDOR
+
+    path, _, _ = _report(tmp_path, k=3, hold=1)
+    text = path.read_text()
+    packed = dict(re.findall(r'<script type="application/gzip" id="([\w-]+)">([^<]*)</script>', text))
+    assert set(packed) == set(MODULES) | {"esm-glb"}
+    for element, name in MODULES.items():
+        raw = (VENDOR / name).read_bytes()
+        assert gzip.decompress(base64.b64decode(packed[element])) == raw
+    assert sum(len(packed[e]) for e in MODULES) < sum((VENDOR / n).stat().st_size for n in MODULES.values()) / 3
+    assert gzip.decompress(base64.b64decode(packed["esm-glb"]))[:4] == b"glTF"
+
+
 def test_report_viewer_fit_map_switch_colours_by_the_last_key_pose(tmp_path, browser):
     """Key poses with per-face distances to their scans: the switch paints them, pose by pose."""
     import dataclasses

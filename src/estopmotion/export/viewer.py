@@ -2,9 +2,12 @@
 
 One entry of :data:`estopmotion.export.report.SECTIONS` (placed after "Animation").  The
 report stays one self-contained file that works offline from ``file://``: the GLB is
-embedded (base64), and so are the three.js modules the page needs -- the files the picker
-already ships (``picker/static/vendor/``, three.js 0.187.0 from npm, unmodified; nothing is
-vendored twice) -- as text that ``data/viewer/viewer.js`` turns into ``blob:`` modules.
+embedded, and so are the three.js modules the page needs -- the files the picker already
+ships (``picker/static/vendor/``, three.js 0.187.0 from npm, unmodified; nothing is vendored
+twice) -- which ``data/viewer/viewer.js`` turns into ``blob:`` modules.  Both are embedded
+gzip-compressed and base64-encoded (:func:`_packed`) and unpacked by the browser's own
+``DecompressionStream``: the modules shrink from 2.3 MB of text to 0.6 MB, the demo's report
+from ~5 MB to ~3 MB (docs/benchmarks.md, "Report size").
 The slider shows frame ``i`` by setting the GLB's own animation to key time
 ``i * hold / fps``; Play runs that animation at its own speed.
 
@@ -16,6 +19,7 @@ switch colours the mesh by it: frame ``i`` shows the map of the last key pose at
 from __future__ import annotations
 
 import base64
+import gzip
 import html
 import json
 from pathlib import Path
@@ -45,6 +49,12 @@ CSS = ("#esm-viewer{margin:.6em 0}#esm-viewer-canvas{width:100%;height:420px;dis
 def _script_text(code: str) -> str:
     """Code safe inside a ``<script type="text/plain">`` (no end tag or comment opener in it)."""
     return code.replace("</script", "<\\/script").replace("<!--", "<\\!--")
+
+
+def _packed(data: bytes) -> str:
+    """``data`` gzip-compressed (level 9, no timestamp: the same bytes give the same text) in
+    base64, for a ``<script type="application/gzip">`` element that ``viewer.js`` unpacks."""
+    return base64.b64encode(gzip.compress(data, compresslevel=9, mtime=0)).decode("ascii")
 
 
 def _json_in_script(text: str) -> str:
@@ -103,8 +113,8 @@ def fit_colors(anim: Animation) -> list[dict]:
 
 def section(anim: Animation, out_dir: Path, settings: ExportSettings) -> str | None:
     """The viewer's HTML: a canvas, a frame slider, Play, and the embedded GLB and modules."""
-    glb = base64.b64encode(glb_for_report(anim, out_dir, settings)).decode("ascii")
-    modules = "\n".join(f'<script type="text/plain" id="{i}">{_script_text((VENDOR / f).read_text("utf-8"))}</script>'
+    glb = _packed(glb_for_report(anim, out_dir, settings))
+    modules = "\n".join(f'<script type="application/gzip" id="{i}">{_packed((VENDOR / f).read_bytes())}</script>'
                         for i, f in MODULES.items())
     k = len(anim.frames)
     fits = fit_colors(anim)
@@ -123,7 +133,7 @@ def section(anim: Animation, out_dir: Path, settings: ExportSettings) -> str | N
         f'<span id="esm-frame-label">frame 1 / {k}</span>{fit_switch}</div>',
         '<p class="note" id="esm-viewer-status">Loading the 3D viewer (needs JavaScript and WebGL)...</p>',
         "</div>",
-        f'<script type="application/octet-stream" id="esm-glb">{glb}</script>',
+        f'<script type="application/gzip" id="esm-glb">{glb}</script>',
         f'<script type="application/json" id="esm-fit-data">{_json_in_script(fit_json)}</script>',
         modules,
         f'<script type="module">{_script_text(VIEWER_JS.read_text("utf-8"))}</script>',

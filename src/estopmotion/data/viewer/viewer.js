@@ -1,16 +1,26 @@
 // report.html's 3D viewer: the animation's GLB (embedded) in three.js, a frame slider, play/pause.
-// The three.js modules are embedded as text (vendored, unmodified, in picker/static/vendor/);
-// a file:// page cannot import files, so each becomes a blob: module whose import specifiers
-// point at the blobs of its dependencies.  Nothing is fetched from the network.
+// The three.js modules are embedded (vendored, unmodified, in picker/static/vendor/), gzip-
+// compressed in base64 like the GLB; a file:// page cannot import files, so each becomes a
+// blob: module whose import specifiers point at the blobs of its dependencies.  Nothing is
+// fetched from the network.
 const text = (id) => document.getElementById(id).textContent;
+async function unpack(id) {  // base64 -> gzip -> bytes, by the browser's own DecompressionStream
+  const packed = Uint8Array.from(atob(text(id).trim()), (c) => c.charCodeAt(0));
+  const stream = new Blob([packed]).stream().pipeThrough(new DecompressionStream("gzip"));
+  return new Uint8Array(await new Response(stream).arrayBuffer());
+}
+const sources = {};
 const blobUrl = (code) => URL.createObjectURL(new Blob([code], { type: "text/javascript" }));
 function link(id, deps) {
-  let code = text(id);
+  let code = sources[id];
   for (const [spec, url] of Object.entries(deps)) code = code.split(`'${spec}'`).join(JSON.stringify(url));
   return blobUrl(code);
 }
 const status = document.getElementById("esm-viewer-status");
 try {
+  const ids = ["esm-three-core", "esm-three", "esm-three-bgu", "esm-three-sku", "esm-three-gltf", "esm-three-orbit"];
+  const decoder = new TextDecoder();
+  for (const id of ids) sources[id] = decoder.decode(await unpack(id));
   const core = link("esm-three-core", {});
   const three = link("esm-three", { "./three.core.js": core });
   const bgu = link("esm-three-bgu", { three });
@@ -21,8 +31,7 @@ try {
   const { GLTFLoader } = await import(gltf);
   const { OrbitControls } = await import(orbit);
 
-  const b64 = text("esm-glb").trim();
-  const bytes = Uint8Array.from(atob(b64), (c) => c.charCodeAt(0));
+  const bytes = await unpack("esm-glb");
   const model = await new GLTFLoader().parseAsync(bytes.buffer, "");
   const extras = (model.parser.json.scenes || [{}])[0].extras || model.parser.json.asset.extras || {};
   const fps = Number(extras.fps || 12), hold = Number(extras.hold || 1);
