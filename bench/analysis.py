@@ -154,7 +154,8 @@ def _motion_rows(label: str, a, dt: float) -> None:
                   f" | {tr.overlap.overlap:.3f} {tr.overlap.scale_class.value} | {m.rigid_residual:.3f} | "
                   f"{m.affine_residual:.3f} | {m.rotation_deg:.1f} | {m.scale:.3f} | {vol} / {m.area_ratio:.3f} | "
                   f"{', '.join(f'{x:.3f}' for x in m.stretches)} | {m.bend_deg:.0f} ({m.net_bend_deg:.0f}) | "
-                  f"**{m.animation_class.motion}** | {dt:.1f} |")
+                  f"**{m.animation_class.motion}** (rigid tol. {m.tolerances['rigid']:.3g}, bend tol. "
+                  f"{m.tolerances['bend']:.3g}) | {dt:.1f} |")
     if a.score is not None:
         s = a.score
         print(f"|  | score U/N/E/I {' / '.join(f'{v:.3g}' for v in s.row())} -> {s.best_two[0].value} + "
@@ -185,13 +186,24 @@ def class_evidence(shared: Path, thesis_landmarks: str | None) -> None:
         li = farthest_point_sample(A.V, 10, 0)
         lp = LandmarkPairs(li, SurfaceIndex(B.V, B.F).query(A.V[li]).points, np.full(10, -1), None)
         how = "10 stand-in landmarks"
+    from estopmotion.analysis.motion import sampling_resolution
+    from estopmotion.segment import segment_motion
+
     R, res = register_meshes(A, B, lp)
     prop = np.flatnonzero(A.V[:, 1] >= 1.0)  # the rotor above the mast (plane y = 1.0 of Hellidropter1)
     body = np.setdiff1d(np.arange(A.n_vertices), prop)
-    t = time.perf_counter()
-    a = analyse([A, R.with_vertices(R.V, path="H1 registered onto H2")], parts={"propeller": prop, "body": body})
-    _motion_rows(f"Hellidropter1 -> registered onto 2 ({how}, Hausdorff {res.hausdorff:.3f})", a,
-                 time.perf_counter() - t)
+    seg = segment_motion(A.V, R.V, A.F)  # is the plane the propeller the motion finds?
+    best = max(range(seg.count), key=lambda k: np.isin(np.flatnonzero(seg.labels == k), prop).sum())
+    got = np.flatnonzero(seg.labels == best)
+    print(f"<!-- motion segmentation: {seg.count} parts; the propeller's: {len(got)} vertices, "
+          f"{np.isin(got, prop).mean():.2f} of them above y = 1, {np.isin(prop, got).mean():.2f} of those -->")
+    noise = sampling_resolution(B.V, B.F)  # H1 is the template itself (exact), H2 a coarse scan
+    for label, nz in (("exact-correspondence tolerances", None), (f"noise {noise:.4f} (H2's resolution)", [0, noise])):
+        t = time.perf_counter()
+        a = analyse([A, R.with_vertices(R.V, path="H1 registered onto H2")], parts={"propeller": prop, "body": body},
+                    noise=nz)
+        _motion_rows(f"Hellidropter1 -> registered onto 2 ({how}, Hausdorff {res.hausdorff:.3f}), {label}", a,
+                     time.perf_counter() - t)
     cr = shared / "cragl-hyperspectral-skinning"
     P, Q = load_mesh(cr / "pcow/1.obj"), load_mesh(cr / "pcow/50.obj")
     t = time.perf_counter()

@@ -317,6 +317,51 @@ def test_motion_sine_wave_is_harmonic():
     assert pm.animation_class is AnimationClass.HARMONIC and pm.bend_turns >= 2
 
 
+def _slid(V, F, W, rms, seed=1):
+    """``W`` with every vertex slid along the surface (tangential Gaussian offsets of RMS ``rms``):
+    what a registration's correspondence does on a coarse scan."""
+    from estopmotion.geometry import vertex_normals
+
+    N = vertex_normals(W, F)
+    g = np.random.default_rng(seed).normal(size=W.shape)
+    g -= (g * N).sum(1)[:, None] * N
+    return W + g * rms / np.sqrt((g ** 2).sum(1).mean())
+
+
+def test_motion_correspondence_noise_raises_the_tolerances():
+    """A rigid turn seen through correspondences that slide by 4 % of the size is not rigid
+    under the exact-correspondence tolerances, and is *rotate* once that noise is given; a
+    volume-keeping squash seen through the same noise stays a squash."""
+    from scipy.spatial.transform import Rotation
+
+    V, F = icosphere(3)
+    R = Rotation.from_euler("zyx", [30, 10, 0], degrees=True).as_matrix()
+    W = _slid(V, F, V @ R.T, 0.04)
+    (exact,) = Mo.measure_motion(V, W, F)
+    assert exact.rigid_residual > Mo.RIGID_TOL and exact.animation_class is not AnimationClass.ROTATE
+    (noisy,) = Mo.measure_motion(V, W, F, noise=0.04)
+    assert noisy.animation_class is AnimationClass.ROTATE and noisy.tolerances["rigid"] > noisy.rigid_residual
+    assert noisy.rotation_deg == pytest.approx(np.degrees(Rotation.from_matrix(R).magnitude()), abs=1.0)
+    assert noisy.to_dict()["noise"] == 0.04 and "correspondence noise" in noisy.reasons[0]
+    A = np.diag([1 / np.sqrt(0.7), 1 / np.sqrt(0.7), 0.7])
+    (sq,) = Mo.measure_motion(V, _slid(V, F, V @ A.T, 0.04), F, noise=0.04)
+    assert sq.animation_class is AnimationClass.SQUASH_STRETCH
+
+
+def test_sampling_resolution_of_an_equilateral_grid():
+    """sqrt(area / (2 pi n)): 0.371 of the edge on a regular triangle grid (every vertex an
+    equal disk of the surface)."""
+    h, k = 0.1, 60
+    i, j = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
+    V = np.c_[(i + 0.5 * (j % 2)).ravel() * h, j.ravel() * h * np.sqrt(3) / 2, np.zeros(k * k)]
+    F = []
+    for a in range(k - 1):
+        for b in range(k - 1):
+            p, q, r, s = a * k + b, (a + 1) * k + b, a * k + b + 1, (a + 1) * k + b + 1
+            F += [[p, q, r], [q, s, r]] if b % 2 == 0 else [[p, q, s], [p, s, r]]
+    assert Mo.sampling_resolution(V, np.array(F)) == pytest.approx(np.sqrt(np.sqrt(3) / (4 * np.pi)) * h, rel=0.04)
+
+
 def test_motion_rejects_mismatched_poses():
     V, F = icosphere(1)
     with pytest.raises(MeshError, match="same vertices"):
@@ -437,6 +482,23 @@ def test_analyse_without_shared_connectivity_needs_classes():
     assert a.score.category == "C2" and a.parts[0].scales == (Scale.SMALL,)
     with pytest.raises(OptionError, match="at least two"):
         analyse([as_mesh(V, F)])
+
+
+def test_analyse_noise_per_pose_reaches_the_motions():
+    """A pose registered onto a coarse scan (``noise``) and the template itself (0): the
+    transition's motion uses their hypot; a wrong count is refused before any work."""
+    from scipy.spatial.transform import Rotation
+
+    V, F = icosphere(3)
+    R = Rotation.from_euler("z", 25, degrees=True).as_matrix()
+    W = _slid(V, F, V @ R.T, 0.04)
+    plain = analyse([as_mesh(V, F), as_mesh(W, F)])
+    given = analyse([as_mesh(V, F), as_mesh(W, F)], noise=[0.0, 0.04])
+    assert plain.transitions[0].motions[0].animation_class is not AnimationClass.ROTATE
+    (m,) = given.transitions[0].motions
+    assert m.animation_class is AnimationClass.ROTATE and m.noise == pytest.approx(0.04)
+    with pytest.raises(OptionError, match="one finite length"):
+        analyse([as_mesh(V, F), as_mesh(W, F)], noise=[0.0, 0.01, 0.02])
 
 
 # ----------------------------------------------------------------------------------------

@@ -121,6 +121,15 @@ def _part_ids(parts, n: int) -> tuple[np.ndarray, dict]:
     return ids.astype(np.int64), {int(k): f"part {int(k)}" for k in np.unique(ids)}
 
 
+def _noise_per_pose(noise, n: int) -> list[float]:
+    if noise is None:
+        return [0.0] * n
+    vals = [float(noise)] * n if np.ndim(noise) == 0 else [float(x) for x in noise]
+    if len(vals) != n or not all(np.isfinite(v) and v >= 0 for v in vals):
+        raise OptionError(f"noise: one finite length >= 0 per pose ({n}) or one for all, got {noise!r}")
+    return vals
+
+
 def _inside(mesh: Mesh, Q: np.ndarray) -> np.ndarray:
     """Points inside a closed mesh: generalized winding number >= 0.5 (libigl's fast
     Barnes-Hut evaluation, error ~1e-3: it can only misjudge points within a hair of the
@@ -142,7 +151,7 @@ def _grid_inside(mesh: Mesh, cells: int) -> np.ndarray:
 
 
 def analyse(meshes, pairs=None, parts=None, *, classes: dict | None = None, scale: bool = True,
-            grid: int = GRID, name: str = "character") -> Analysis:
+            grid: int = GRID, name: str = "character", noise=None) -> Analysis:
     """Analyse a character's poses (thesis 2.2): overlaps, motions, salient points, score.
 
     Parameters
@@ -164,6 +173,12 @@ def analyse(meshes, pairs=None, parts=None, *, classes: dict | None = None, scal
         Cells along the longest side for the per-part volumes and overlaps (default 48).
     name : str
         The character's name in the score.
+    noise : float or sequence of float, optional
+        Per pose (or one for all), how finely its vertices are known along the surface, in
+        mesh units: :func:`~estopmotion.analysis.motion.sampling_resolution` of the scan the
+        template was registered onto, 0 for the template itself or exact correspondence
+        (default).  A transition uses ``hypot`` of its two poses' values; it raises the
+        motion tolerances to what that noise alone produces (:mod:`.motion`).
 
     Returns
     -------
@@ -183,6 +198,7 @@ def analyse(meshes, pairs=None, parts=None, *, classes: dict | None = None, scal
             raise OptionError(f"pose pair {tuple(p[:2])} is not two different poses of 0..{len(ms) - 1}")
         norm.append((i, j, p[2] if len(p) > 2 else None))
     shared = all(m.same_connectivity(ms[0]) for m in ms[1:])
+    noise = _noise_per_pose(noise, len(ms))
     notes = []
     ids, names = _part_ids(parts if shared else None, ms[0].n_vertices)
     if parts is not None and not shared:
@@ -207,7 +223,8 @@ def analyse(meshes, pairs=None, parts=None, *, classes: dict | None = None, scal
             own = np.zeros(len(Q), dtype=np.int64)
         hit = _inside(ms[j], apply_transform(ov.alignment.T, Q))
         part_ov = {k: float(hit[own == k].mean()) if np.any(own == k) else float("nan") for k in names}
-        motions = measure_motion(ms[i].V, ms[j].V, ms[i].F, ids, names) if shared else None
+        motions = measure_motion(ms[i].V, ms[j].V, ms[i].F, ids, names,
+                                 float(np.hypot(noise[i], noise[j]))) if shared else None
         transitions.append(Transition(i, j, ov, part_ov, float(hit.mean()) if len(hit) else None, motions))
     sal = salient_points(ms[0].V, ms[0].F, ids)
     given = {str(k): AnimationClass.parse(v) for k, v in (classes or {}).items()}

@@ -21,8 +21,25 @@ frames), part by part:
   a wave (harmonic) from a single bend.  A stretch tilts faces too (a squash by 0.7 turns
   them by up to ~15 degrees), so bending is only considered when the affine fit fails.
 
-Verdict (thresholds are the module constants; every number is kept next to it in
-:class:`PartMotion`):
+**Correspondence noise** (``noise``, mesh units).  Between a template and its registration
+onto a scan, a vertex's place along the scan's surface is only known to about the scan's
+sample spacing: NRICP's data term pulls it onto the surface, and nothing fixes it more finely
+along it.  :func:`sampling_resolution` gives that spacing as an RMS distance (a point of the
+surface to its nearest scan vertex).  With ``noise > 0`` the part is also measured under pure
+noise -- :data:`NOISE_DRAWS` seeded draws of tangential Gaussian offsets on the part itself,
+no motion -- and each tolerance below is raised to ``hypot(tolerance, what noise alone
+gives)``: the part-level fits (rigid, similarity, affine residuals, rotation) against noise of
+RMS ``noise`` (a registration can slide a whole region smoothly by that much), the per-face
+rotation ranges (bend) against the *rough* part of it actually present in this motion (a
+smooth slide turns no face).  A part is called deformed only where its measurement exceeds
+what the correspondence's own uncertainty produces.  Measured on Hellidropter1 registered
+onto Hellidropter2 (297 vertices, resolution 0.060): noise alone gives the propeller a rigid
+residual of 0.131 of its size, the registration's propeller residual is 0.104 (rotate,
+33 degrees); the body's 0.184 is 1.9 times its floor of 0.096 (not rigid).  Exact correspondence (shared connectivity as shipped, a synthetic
+pose) has ``noise = 0`` and the plain tolerances.
+
+Verdict (thresholds are the module constants, raised by the noise floor; every number is kept
+next to it in :class:`PartMotion`):
 
 1. rigid residual <= :data:`RIGID_TOL`: almost rigid -- *rotate* if the rotation is at
    least :data:`ROTATE_DEG`, else *translate* (also for no measurable motion at all: the
@@ -79,6 +96,9 @@ STRETCH_TOL = 0.03
 ISOMETRY_TOL = 0.1
 #: Bins along the long axis for the bend-angle profile (turning points -> harmonic).
 PROFILE_BINS = 10
+#: Seeded draws of tangential noise for the noise floor (median of the draws; three give the
+#: Hellidropter propeller's rigid floor 0.129 / 0.130 / 0.129 and its body's 0.094 each).
+NOISE_DRAWS = 3
 
 
 @dataclass(frozen=True)
@@ -109,6 +129,8 @@ class PartMotion:
     net_bend_deg: float
     animation_class: AnimationClass
     reasons: tuple[str, ...] = field(default=())
+    noise: float = 0.0
+    tolerances: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         d = {k: getattr(self, k) for k in (
@@ -121,6 +143,8 @@ class PartMotion:
         d["animation_class"] = self.animation_class.name
         d["animation_label"] = self.animation_class.label
         d["reasons"] = list(self.reasons)
+        d["noise"] = float(self.noise)
+        d["tolerances"] = {k: float(v) for k, v in self.tolerances.items()}
         return d
 
 
@@ -162,46 +186,56 @@ def _turning_points(prof: np.ndarray, tol: float) -> int:
     return turns
 
 
-def _classify(m: dict) -> tuple[AnimationClass, list[str]]:
+#: The plain tolerances (exact correspondence), keyed as in :attr:`PartMotion.tolerances`.
+TOLERANCES = {"rigid": RIGID_TOL, "similarity": SIMILARITY_TOL, "rotate": ROTATE_DEG, "affine": AFFINE_TOL,
+              "bend": BEND_DEG, "large_bend": LARGE_BEND_DEG, "furl": FURL_DEG}
+#: The measurement (key of the measurement dict) whose noise-only value raises each tolerance.
+_FLOOR_OF = {"rigid": "rigid_residual", "similarity": "similarity_residual", "rotate": "rotation_deg",
+             "affine": "affine_residual", "bend": "bend_deg", "large_bend": "net_bend_deg", "furl": "bend_deg"}
+
+
+def _classify(m: dict, tol: dict) -> tuple[AnimationClass, list[str]]:
     why = []
-    if m["rigid_residual"] <= RIGID_TOL:
-        why.append(f"rigid fit residual {m['rigid_residual']:.3g} <= {RIGID_TOL}: almost rigid")
-        if m["rotation_deg"] >= ROTATE_DEG:
-            why.append(f"rotation {m['rotation_deg']:.3g} deg >= {ROTATE_DEG}: rotate")
+    t = {k: float(f"{v:.3g}") for k, v in tol.items()}  # as printed
+    if m["rigid_residual"] <= tol["rigid"]:
+        why.append(f"rigid fit residual {m['rigid_residual']:.3g} <= {t['rigid']}: almost rigid")
+        if m["rotation_deg"] >= tol["rotate"]:
+            why.append(f"rotation {m['rotation_deg']:.3g} deg >= {t['rotate']}: rotate")
             return AnimationClass.ROTATE, why
         if m["travel"] < STILL_TRAVEL:
             why.append(f"rotation {m['rotation_deg']:.3g} deg and travel {m['travel']:.3g} below "
-                       f"{ROTATE_DEG} / {STILL_TRAVEL}: no measurable motion (scored as translate; "
+                       f"{t['rotate']} / {STILL_TRAVEL}: no measurable motion (scored as translate; "
                        "all almost-rigid rows of Table 2.2 are equal)")
         else:
-            why.append(f"rotation {m['rotation_deg']:.3g} deg < {ROTATE_DEG}, travel {m['travel']:.3g}: translate")
+            why.append(f"rotation {m['rotation_deg']:.3g} deg < {t['rotate']}, travel {m['travel']:.3g}: translate")
         return AnimationClass.TRANSLATE, why
-    why.append(f"rigid fit residual {m['rigid_residual']:.3g} > {RIGID_TOL}: not rigid")
-    if m["similarity_residual"] <= SIMILARITY_TOL and abs(m["scale"] - 1) > SCALE_TOL:
-        why.append(f"similarity residual {m['similarity_residual']:.3g} <= {SIMILARITY_TOL}, "
+    why.append(f"rigid fit residual {m['rigid_residual']:.3g} > {t['rigid']}: not rigid")
+    if m["similarity_residual"] <= tol["similarity"] and abs(m["scale"] - 1) > SCALE_TOL:
+        why.append(f"similarity residual {m['similarity_residual']:.3g} <= {t['similarity']}, "
                    f"scale {m['scale']:.4g}: scale")
         return AnimationClass.SCALE, why
     iso = abs((m["volume_ratio"] if m["volume_ratio"] is not None else m["area_ratio"]) - 1)
-    if m["affine_residual"] > AFFINE_TOL and m["bend_deg"] >= BEND_DEG and iso > ISOMETRY_TOL:
+    bends = m["affine_residual"] > tol["affine"] and m["bend_deg"] >= tol["bend"]
+    if bends and iso > ISOMETRY_TOL:
         what = "volume" if m["volume_ratio"] is not None else "area"
         why.append(f"rotation range {m['bend_deg']:.3g} deg, but {what} change {iso:.3g} > {ISOMETRY_TOL}: "
                    "not a bend about a skeleton")
-    elif m["affine_residual"] > AFFINE_TOL and m["bend_deg"] >= BEND_DEG:
-        why.append(f"affine fit residual {m['affine_residual']:.3g} > {AFFINE_TOL} and rotation range "
-                   f"{m['bend_deg']:.3g} deg >= {BEND_DEG}: skeleton")
-        if m["bend_deg"] > FURL_DEG:
-            why.append(f"> {FURL_DEG} deg: furl/unfurl")
+    elif bends:
+        why.append(f"affine fit residual {m['affine_residual']:.3g} > {t['affine']} and rotation range "
+                   f"{m['bend_deg']:.3g} deg >= {t['bend']}: skeleton")
+        if m["bend_deg"] > tol["furl"]:
+            why.append(f"> {t['furl']} deg: furl/unfurl")
             return AnimationClass.FURL_UNFURL, why
         if m["bend_turns"] > 0:
             why.append(f"bend angle turns {m['bend_turns']} time(s) along the part: harmonic")
             return AnimationClass.HARMONIC, why
-        if m["net_bend_deg"] > LARGE_BEND_DEG:
-            why.append(f"end-to-end turn {m['net_bend_deg']:.3g} deg > {LARGE_BEND_DEG}: large bend (spline skeleton)")
+        if m["net_bend_deg"] > tol["large_bend"]:
+            why.append(f"end-to-end turn {m['net_bend_deg']:.3g} deg > {t['large_bend']}: large bend (spline skeleton)")
             return AnimationClass.LARGE_BEND, why
-        why.append(f"end-to-end turn {m['net_bend_deg']:.3g} deg <= {LARGE_BEND_DEG}: small bend (discrete skeleton)")
+        why.append(f"end-to-end turn {m['net_bend_deg']:.3g} deg <= {t['large_bend']}: small bend (discrete skeleton)")
         return AnimationClass.SMALL_BEND, why
-    why.append(f"affine fit residual {m['affine_residual']:.3g} (tolerance {AFFINE_TOL}), rotation range "
-               f"{m['bend_deg']:.3g} deg (skeleton from {BEND_DEG}): shape, non-rigid")
+    why.append(f"affine fit residual {m['affine_residual']:.3g} (tolerance {t['affine']}), rotation range "
+               f"{m['bend_deg']:.3g} deg (skeleton from {t['bend']}): shape, non-rigid")
     vr = m["volume_ratio"] if m["volume_ratio"] is not None else m["affine_volume_ratio"]
     what = "volume" if m["volume_ratio"] is not None else "affine volume"
     if abs(vr - 1) > VOLUME_TOL:
@@ -218,33 +252,26 @@ def _classify(m: dict) -> tuple[AnimationClass, list[str]]:
     return AnimationClass.SQUASH_STRETCH, why
 
 
-def measure_part(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, name: str = "whole") -> PartMotion:
-    """Measure one part's transition ``V0 -> V1`` (same vertices, faces ``F`` of the part).
+def sampling_resolution(V: np.ndarray, F: np.ndarray) -> float:
+    """How finely a scan fixes a registered vertex along its surface (mesh units).
 
-    Parameters
-    ----------
-    V0, V1 : (n, 3) arrays
-        The part's vertex positions in the two poses (mesh units), corresponding row by row.
-    F : (m, 3) int array
-        The part's faces, indexing ``V0``/``V1``; may be empty (then no bending, area 1).
-    name : str
-        The part's name in the result.
-
-    Returns
-    -------
-    PartMotion
-        The measurements and the animation class they imply (module docstring).
+    The RMS distance of a point of the surface to its nearest sample, every vertex standing for
+    an equal disk of the surface: ``sqrt(area / (2 pi n))`` (for an equilateral mesh of edge
+    ``h``: 0.37 h).  Pass it (of the scan a pose was registered onto) as ``noise`` to
+    :func:`measure_motion`.  Hellidropter2 (297 vertices, diagonal 2.7): 0.060; pcow pose 1
+    (2 904 vertices, diagonal 2.3): 0.014.
     """
-    V0 = np.asarray(V0, dtype=np.float64)
-    V1 = np.asarray(V1, dtype=np.float64)
-    F = np.asarray(F, dtype=np.int64).reshape(-1, 3)
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    if len(V) == 0 or len(F) == 0:
+        return 0.0
+    return float(np.sqrt(face_areas(V, F).sum() / (2 * np.pi * len(V))))
+
+
+def _measure(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, size: float) -> dict:
+    """Every measurement of the module docstring for ``V0 -> V1`` (lengths over ``size``)."""
     n = len(V0)
-    if n < 4:
-        raise OptionError(f"part {name!r} has {n} vertices; at least 4 are needed to fit an affine motion")
     c0, c1 = V0.mean(axis=0), V1.mean(axis=0)
-    size = float(np.sqrt(np.mean(np.sum((V0 - c0) ** 2, axis=1))))
-    if size == 0:
-        raise OptionError(f"part {name!r} has all its vertices at one point")
 
     def resid(T):
         return float(np.sqrt(np.mean(np.sum((apply_transform(T, V0) - V1) ** 2, axis=1)))) / size
@@ -296,12 +323,107 @@ def measure_part(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, name: str = "who
         axis = tuple(float(x) for x in ax)
         turns = _turning_points(prof, max(BEND_DEG / 2, 0.15 * bend))
     m["bend_deg"], m["bend_axis"], m["bend_turns"], m["net_bend_deg"] = float(bend), axis, int(turns), net
-    cls, why = _classify(m)
-    return PartMotion(name=name, vertices=n, size=size, animation_class=cls, reasons=tuple(why), **m)
+    return m
+
+
+def _rough_fraction(V0: np.ndarray, F: np.ndarray, D: np.ndarray) -> float:
+    """RMS of ``D`` minus its 1-ring average, over what that leaves of white noise: the level
+    of vertex-to-vertex (uncorrelated) noise in the displacement field ``D``."""
+    import scipy.sparse as sp
+
+    from ..geometry import vertex_adjacency
+
+    Adj = vertex_adjacency(F, len(V0))
+    deg = np.asarray(Adj.sum(axis=1)).ravel()
+    P = sp.diags(1.0 / np.maximum(deg, 1)) @ Adj
+    g = np.random.default_rng(0).normal(size=V0.shape)
+    white = float(np.sqrt(((g - P @ g) ** 2).sum(axis=1).mean() / (g ** 2).sum(axis=1).mean()))
+    return float(np.sqrt(((D - P @ D) ** 2).sum(axis=1).mean())) / max(white, 1e-300)
+
+
+def _noise_floor(V0: np.ndarray, F: np.ndarray, size: float, noise: float, seed: int = 0) -> dict:
+    """Median of :data:`NOISE_DRAWS` measurements of the part under tangential noise of RMS ``noise`` alone."""
+    from ..geometry import vertex_normals
+
+    N = vertex_normals(V0, F) if len(F) else np.zeros_like(V0)
+    rng = np.random.default_rng(seed)
+    draws = []
+    for _ in range(NOISE_DRAWS):
+        g = rng.normal(size=V0.shape)
+        g -= (g * N).sum(axis=1)[:, None] * N  # along the surface: the direction a registration slides
+        g *= noise / max(float(np.sqrt((g ** 2).sum(axis=1).mean())), 1e-300)
+        draws.append(_measure(V0, V0 + g, F, size))
+    return {k: float(np.median([d[k] for d in draws])) for k in set(_FLOOR_OF.values())}
+
+
+def _tolerances(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, size: float, noise: float) -> dict:
+    """:data:`TOLERANCES` raised by the correspondence noise (module docstring).
+
+    The part-level fits (rigid, similarity, affine, rotation) take the floor of the whole
+    ``noise``: a registration may slide a whole region smoothly by up to the scan's spacing.
+    The per-face rotation ranges (bend, large bend, furl) take the floor of the *rough* part
+    of the noise only -- the vertex-to-vertex noise actually present in this motion's
+    displacement (:func:`_rough_fraction` of the rigid fit's residual field, at most
+    ``noise``): a smooth slide turns no face, so the full ``noise`` as white noise would hide
+    every bend (the demo fish's 35 degree tail, resolution 0.025 on a 0.071-edge template).
+    """
+    if noise <= 0:
+        return dict(TOLERANCES)
+    whole = _noise_floor(V0, F, size, noise)
+    D = V1 - apply_transform(similarity_transform(V0, V1, scale=False), V0)
+    rough_noise = min(noise, _rough_fraction(V0, F, D)) if len(F) else noise
+    rough = _noise_floor(V0, F, size, rough_noise) if rough_noise > 0 else dict.fromkeys(whole, 0.0)
+    per_face = {"bend", "large_bend", "furl"}
+    return {k: float(np.hypot(v, (rough if k in per_face else whole)[_FLOOR_OF[k]])) for k, v in TOLERANCES.items()}
+
+
+def measure_part(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, name: str = "whole",
+                 noise: float = 0.0) -> PartMotion:
+    """Measure one part's transition ``V0 -> V1`` (same vertices, faces ``F`` of the part).
+
+    Parameters
+    ----------
+    V0, V1 : (n, 3) arrays
+        The part's vertex positions in the two poses (mesh units), corresponding row by row.
+    F : (m, 3) int array
+        The part's faces, indexing ``V0``/``V1``; may be empty (then no bending, area 1).
+    name : str
+        The part's name in the result.
+    noise : float
+        RMS uncertainty of the correspondence along the surface (mesh units): 0 for exact
+        correspondence, :func:`sampling_resolution` of the scan for a registration onto it
+        (both poses registered: the two combined by ``hypot``).  It raises every tolerance to
+        what noise alone gives on this part (module docstring).
+
+    Returns
+    -------
+    PartMotion
+        The measurements and the animation class they imply (module docstring).
+    """
+    V0 = np.asarray(V0, dtype=np.float64)
+    V1 = np.asarray(V1, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64).reshape(-1, 3)
+    n = len(V0)
+    if n < 4:
+        raise OptionError(f"part {name!r} has {n} vertices; at least 4 are needed to fit an affine motion")
+    if not (np.isfinite(noise) and noise >= 0):
+        raise OptionError(f"noise must be a finite length >= 0 (mesh units), got {noise!r}")
+    c0 = V0.mean(axis=0)
+    size = float(np.sqrt(np.mean(np.sum((V0 - c0) ** 2, axis=1))))
+    if size == 0:
+        raise OptionError(f"part {name!r} has all its vertices at one point")
+    m = _measure(V0, V1, F, size)
+    tol = _tolerances(V0, V1, F, size, float(noise))
+    cls, why = _classify(m, tol)
+    if noise > 0:
+        why.insert(0, f"correspondence noise {noise:.3g} ({noise / size:.3g} of the part's size): tolerances raised "
+                      "to what that noise alone gives")
+    return PartMotion(name=name, vertices=n, size=size, animation_class=cls, reasons=tuple(why),
+                      noise=float(noise), tolerances=tol, **m)
 
 
 def measure_motion(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, parts: np.ndarray | None = None,
-                   names: dict | None = None) -> tuple[PartMotion, ...]:
+                   names: dict | None = None, noise: float = 0.0) -> tuple[PartMotion, ...]:
     """Per-part measurements of a transition between two poses with one connectivity.
 
     Parameters
@@ -315,6 +437,9 @@ def measure_motion(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, parts: np.ndar
         is one part.  A part's faces are the faces whose three vertices all belong to it.
     names : dict, optional
         Part id -> name (default ``"part <id>"``, or ``"whole"``).
+    noise : float
+        Correspondence uncertainty (mesh units) of :func:`measure_part`; 0 (default) for
+        exact correspondence.
 
     Returns
     -------
@@ -330,7 +455,7 @@ def measure_motion(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, parts: np.ndar
     if len(F) and (F.min() < 0 or F.max() >= len(V0)):
         raise MeshError(f"faces index vertices outside 0..{len(V0) - 1}")
     if parts is None:
-        return (measure_part(V0, V1, F, (names or {}).get(0, "whole")),)
+        return (measure_part(V0, V1, F, (names or {}).get(0, "whole"), noise),)
     parts = np.asarray(parts)
     if parts.shape != (len(V0),):
         raise OptionError(f"part ids have shape {parts.shape}, expected ({len(V0)},): one id per vertex")
@@ -342,5 +467,5 @@ def measure_motion(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, parts: np.ndar
         remap[idx] = np.arange(len(idx))
         Fp = remap[F[sel[F].all(axis=1)]] if len(F) else np.zeros((0, 3), dtype=np.int64)
         key = pid.item() if hasattr(pid, "item") else pid
-        out.append(measure_part(V0[idx], V1[idx], Fp, (names or {}).get(key, f"part {key}")))
+        out.append(measure_part(V0[idx], V1[idx], Fp, (names or {}).get(key, f"part {key}"), noise))
     return tuple(out)

@@ -175,7 +175,7 @@ def _analyse_pair(source: Path, target: Path, landmarks: Path | None, parts_file
 def _analyse_project(project: Path, out_dir: Path | None, parts_file: Path | None, grid: int | None,
                      quiet: bool) -> dict:
     from .. import pipeline
-    from ..pipeline.analyse import analyse_registered, analyse_scans, parts_path, registered_products
+    from ..pipeline.analyse import analyse_registered, analyse_scans, parts_path, registered_products, registration_noise
 
     inputs = pipeline.prepare(project)  # every check before any work
     proj = inputs.project
@@ -193,7 +193,8 @@ def _analyse_project(project: Path, out_dir: Path | None, parts_file: Path | Non
         products = registered_products(inputs, out_dir, lambda s: progress_bar(s, quiet))
         tpl = products["template"]
         a = analyse_registered(tpl, list(products["aligned"]), names, parts=_parts(ppath, tpl),
-                               align=proj.interpolate.align, grid=grid, name=proj.name)
+                               align=proj.interpolate.align, grid=grid, name=proj.name,
+                               noise=registration_noise(products))
         d = a.to_dict()
         d["registration"] = str(out_dir)
         return d

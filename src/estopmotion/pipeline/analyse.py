@@ -70,20 +70,35 @@ def _all_vertices(V0: np.ndarray, V1: np.ndarray) -> LandmarkPairs:
                          np.arange(n, dtype=np.int64), None)
 
 
+def registration_noise(products: dict) -> list[float]:
+    """Per registered pose, how finely its scan fixes the vertices along the surface, in the
+    aligned frame: :func:`~estopmotion.analysis.motion.sampling_resolution` of the scan times
+    the ``align`` scale; 0 for a pose that is the template itself (kept identity pose)."""
+    from ..analysis.motion import sampling_resolution
+
+    tpl = products["template"]
+    out = []
+    for scan, r, fit in zip(products["scans"], products["registered"], products["fits"]):
+        same = np.shape(r["V"]) == tpl.V.shape and np.array_equal(r["V"], tpl.V)
+        out.append(0.0 if same else sampling_resolution(scan.V, scan.F) * float(fit["scale"]))
+    return out
+
+
 def analyse_registered(template: Mesh, poses: list[np.ndarray], names: list[str], *, parts: dict | None = None,
-                       align: str = "rigid", grid: int | None = None, name: str = "character"):
+                       align: str = "rigid", grid: int | None = None, name: str = "character", noise=None):
     """:func:`~estopmotion.analysis.analyse` on registered poses (one connectivity).
 
     ``poses``: ``(n, 3)`` vertex arrays (the ``align`` stage's output) in animation order;
     transitions are consecutive, globally aligned by the fit of all vertices (similarity
-    when ``align == "similarity"``, else rigid).
+    when ``align == "similarity"``, else rigid).  ``noise``: per pose, the correspondence
+    uncertainty (:func:`registration_noise`), which raises the motion tolerances.
     """
     from ..analysis import analyse
     from ..analysis.character import GRID
 
     ms = [template.with_vertices(V, path=n) for V, n in zip(poses, names)]
     pairs = [(i, i + 1, _all_vertices(ms[i].V, ms[i + 1].V)) for i in range(len(ms) - 1)]
-    return analyse(ms, pairs, parts, scale=(align == "similarity"), grid=grid or GRID, name=name)
+    return analyse(ms, pairs, parts, scale=(align == "similarity"), grid=grid or GRID, name=name, noise=noise)
 
 
 def _scan_vertex_map(lp: LandmarkPairs | None, template: Mesh, scan: Mesh) -> dict | None:
@@ -177,7 +192,8 @@ def run(ctx: RunContext, products: dict) -> dict:
             t0 = time.perf_counter()
             try:
                 a = analyse_registered(template, list(products["aligned"]), [p.name for p in proj.poses],
-                                       parts=parts, align=proj.interpolate.align, grid=st.grid, name=proj.name)
+                                       parts=parts, align=proj.interpolate.align, grid=st.grid, name=proj.name,
+                                       noise=registration_noise(products))
             except EStopMotionError as exc:
                 if st.enabled is None:  # on by default: a problem of the analysis does not stop the animation
                     ctx.warnings.append(f"analyse: {exc} (set [analyse] enabled = false to skip it)")
