@@ -133,8 +133,14 @@ def run_pair(name, faces, n_landmarks, methods):
         elif m.startswith("init-"):  # an INITS entry as the pipeline runs it (rigid, deform, auto)
             from estopmotion.inits import get_init
 
-            _, res = get_init(m[5:]).load()(src, tgt, pairs, {"register": ropt, "deform": None}, None)
+            try:
+                _, res = get_init(m[5:]).load()(src, tgt, pairs, {"register": ropt, "deform": None}, None)
+            except Exception as exc:  # noqa: BLE001 - e.g. parts without a landmark on every part
+                print(f"{name} {m}: failed: {type(exc).__name__}: {exc}", flush=True)
+                continue
             picked = res.solver.get("auto", {}).get("picked")
+            if picked:
+                print(f"<!-- {name} auto: {' | '.join(res.solver['auto']['why'])} -->", flush=True)
             rows.append((m + (f"->{picked}" if picked else ""), metrics(res.V, time.perf_counter() - t0)))
         elif m.startswith("clay+nricp-"):
             o = opts[m[11:]]

@@ -199,6 +199,8 @@ def run_init(c: dict, name: str):
     pairs = LandmarkPairs(np.asarray(c["li"]), np.asarray(c["lt"], dtype=float), np.full(len(c["li"]), -1), None)
     t = time.perf_counter()
     mesh, res = get_init(name).load()(Mesh(c["Vs"], c["Fs"]), Mesh(c["Vt"], c["Ft"]), pairs, opts, None)
+    if "auto" in res.solver:  # what auto measured and why it picked what it did
+        print(f"<!-- auto: {' | '.join(res.solver['auto']['why'])} -->", flush=True)
     return mesh.V, time.perf_counter() - t, res.solver.get("auto", {}).get("picked", name)
 
 
@@ -481,7 +483,12 @@ def main(argv=None) -> int:
         if args.inits:
             for m in args.inits.split(","):
                 peak_reset()
-                V, sec, picked = run_init(c, m)
+                try:
+                    V, sec, picked = run_init(c, m)
+                except Exception as exc:  # noqa: BLE001 - e.g. parts without a landmark on every part
+                    print(f"| {name} | {len(c['Fs'])}/{len(c['Ft'])} | init {m} | failed: {type(exc).__name__}: "
+                          f"{exc} | | | | | | |", flush=True)
+                    continue
                 r = measure(c, V)
                 gt = f"{100 * r['gt_mean']:.2f}" if "gt_mean" in r else "n/a"
                 gt95 = f"{100 * r['gt_p95']:.2f}" if "gt_p95" in r else "n/a"

@@ -86,6 +86,28 @@ def test_a_turning_rigid_part_picks_parts_when_the_table_has_it(monkeypatch):
     assert "turn" in " ".join(res.solver["auto"]["why"])
 
 
+def test_polish_never_returns_a_worse_fit_and_says_what_it_did():
+    """auto.polish: one more NRICP over the softest levels from a registration; on a squashed
+    sphere the polished Hausdorff is not higher, the history grows, and a start that is already
+    on the scan comes back no worse."""
+    from estopmotion.register import NricpOptions, register_meshes
+
+    V, F = icosphere(3)
+    a = 1.3
+    W = V * [a, a ** -0.5, a ** -0.5]
+    ids = np.arange(0, len(V), 23)
+    pairs = _pairs(ids, W[ids])
+    opt = NricpOptions(stiffness=(50.0, 8.0, 1.2), max_inner=1)  # stopped early on purpose
+    mesh, res = register_meshes(Mesh(V, F), Mesh(W, F), pairs, options=opt)
+    m2, r2, info = auto.polish(Mesh(V, F), Mesh(W, F), pairs, mesh, res, opt)
+    assert info["levels"] == [8.0, 1.2] and info["hausdorff_before"] == res.hausdorff
+    assert r2.hausdorff <= res.hausdorff and m2.V.shape == V.shape
+    if info["kept"]:
+        assert len(r2.history) > len(res.history) and r2.solver["polish"]["kept"]
+    else:
+        assert r2 is res
+
+
 def test_register_cli_init_auto_reports_the_choice(tmp_path):
     from estopmotion.cli import main
     from estopmotion.io import save_mesh
@@ -117,6 +139,8 @@ def test_after_the_clay_a_clearly_better_plain_registration_is_kept(monkeypatch)
     a = 1.3
     W = V * [a, a ** -0.5, a ** -0.5]  # a squash: auto picks the clay
     ids = np.arange(0, len(V), 23)
+    monkeypatch.setattr(auto, "polish", lambda s, t, p, m, r, o=None: (m, r, {  # the margin alone, unpolished
+        "levels": [], "seconds": 0.0, "hausdorff_before": r.hausdorff, "hausdorff_after": r.hausdorff, "kept": False}))
     for h_clay, h_plain, kept in ((0.04, 0.02, "rigid"), (0.04, 0.035, "deform")):
         monkeypatch.setattr(deform_init, "deform_then_register",
                             lambda *a_, **k: (Mesh(V, F), Result(h_clay, {"clay": {}})))

@@ -27,7 +27,10 @@ and picks (thresholds are the module constants, every number goes into the resul
    :data:`SQUASH_STRETCH` -- and the user left the global default; a large deformation
    (overlap < 0.4) also notes that more landmarks would help.
 
-After a clay registration the plain one is run as well and kept instead when its Hausdorff
+Every registration auto runs is then **polished**: one more NRICP from its result over the
+last :data:`POLISH_LEVELS` stiffness levels of the schedule (:func:`polish`), kept when its
+surface Hausdorff distance to the scan is not higher.  After a clay registration the plain one
+is run (and polished) as well -- the two best candidates -- and kept instead when its Hausdorff
 distance is lower by more than :data:`CHECK_MARGIN`.  The choice and why are recorded in
 ``RegistrationResult.solver["auto"]``.  Measured against
 the fixed choices in docs/benchmarks.md ("Init auto").
@@ -66,6 +69,13 @@ PART_TURN_DEG = 15.0
 #: bench/deform.py (docs/benchmarks.md, "Init auto"); the clay's better correspondence is kept
 #: for smaller Hausdorff differences (TOSCA horse: +14 % Hausdorff, -28 % ground-truth error).
 CHECK_MARGIN = 0.25
+#: Stiffness levels (the schedule's softest) of the polishing NRICP run from a registration's
+#: result.  The schedule's last levels stop after ``max_inner`` = 3 inner iterations while the
+#: correspondences still move; a second pass over the two softest levels from the result cost
+#: 1.4-4 s on the 10k-face TOSCA pairs (load 7) and lowered the surface Hausdorff of every
+#: init there (horse clay 0.0217 -> 0.0185, plain 0.0190 -> 0.0160, parts 0.0221 -> 0.0156;
+#: centaur plain 0.0361 -> 0.0342) with the ground-truth error equal or lower.
+POLISH_LEVELS = 2
 #: Grid cells along the template's longest side for the sampled overlap.
 OVERLAP_GRID = 24
 
@@ -170,10 +180,63 @@ def choose(m: dict, available: tuple[str, ...], deform_stiffness: str = "global"
     return "deform", changes, why
 
 
+def polish(source: Mesh, target: Mesh, pairs: LandmarkPairs, mesh: Mesh, res, register_options=None):
+    """One more NRICP from ``mesh`` (a registration of ``source`` onto ``target``) over the last
+    :data:`POLISH_LEVELS` stiffness levels; ``(mesh, result, info)``, the polished pair only
+    when its surface Hausdorff distance is not higher (``info`` says which and the numbers)."""
+    from ..register import NricpOptions, register
+
+    h0 = getattr(res, "hausdorff", None)
+    if h0 is None or not np.isfinite(h0):  # nothing to compare the polish with
+        return mesh, res, {"levels": [], "seconds": 0.0, "hausdorff_before": h0, "hausdorff_after": None,
+                           "kept": False}
+    ropt = register_options or NricpOptions()
+    k = min(POLISH_LEVELS, len(ropt.stiffness))
+    lw = ropt.landmark_weight
+    opt = dataclasses.replace(ropt, stiffness=tuple(ropt.stiffness[-k:]), fine_steps=min(ropt.fine_steps, k),
+                              landmark_weight=lw if np.ndim(lw) == 0 else tuple(lw[-k:]), landmark_only_steps=0,
+                              prebend=None)
+    t0 = time.perf_counter()
+    p = register(source.V, source.F, target.V, target.F, pairs.source_vertex, pairs.target_point, options=opt,
+                 V_init=mesh.V)
+    info = {"levels": list(opt.stiffness), "seconds": time.perf_counter() - t0, "hausdorff_before": res.hausdorff,
+            "hausdorff_after": p.hausdorff}
+    if not (p.hausdorff <= res.hausdorff):
+        return mesh, res, {**info, "kept": False}
+    out = dataclasses.replace(p, history=list(res.history) + list(p.history), seconds=res.seconds + p.seconds,
+                              alignment=res.alignment, solver={**res.solver, "polish": {**info, "kept": True}})
+    return source.with_vertices(p.V), out, {**info, "kept": True}
+
+
+def _polished(source, target, pairs, init: str, opts: dict, progress, why: list[str]):
+    """Run the table's ``init`` (or the clay for ``"clay"``), then :func:`polish`; the reason appended to ``why``."""
+    from . import get_init
+
+    if init == "clay":
+        # the analysis already says the deformation is not small: the clay runs all its steps
+        # (threshold 0) instead of stopping at the "close enough" Hausdorff 0.09 of the deform
+        # init -- measured better on the gallop horse (bench/deform.py, docs/benchmarks.md)
+        from .deform import deform_then_register
+
+        mesh, res = deform_then_register(source, target, pairs, deform_options=opts.get("deform"),
+                                         register_options=opts.get("register"), hausdorff_threshold=0.0,
+                                         progress=progress)
+    else:
+        mesh, res = get_init(init).load()(source, target, pairs, opts, progress)
+    mesh, res, info = polish(source, target, pairs, mesh, res, opts.get("register"))
+    if info["hausdorff_after"] is None:
+        why.append(f"{init}: not polished (its result reports no Hausdorff distance to compare with)")
+    else:
+        why.append(f"{init}: polished over stiffness {info['levels']} ({info['seconds']:.1f} s): Hausdorff "
+                   f"{info['hausdorff_before']:.4f} -> {info['hausdorff_after']:.4f}, "
+                   + ("kept" if info["kept"] else "not lower, the unpolished one kept"))
+    return mesh, res
+
+
 def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progress: ProgressFn | None = None):
     """The table's signature: measure, choose, run the chosen init; ``solver["auto"]`` says what and why."""
     from ..deform import DeformOptions
-    from . import INITS, get_init
+    from . import INITS
 
     m = measure(source, target, pairs)
     dopt = options.get("deform") or DeformOptions()
@@ -182,16 +245,9 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
     if changes:
         opts["deform"] = dataclasses.replace(dopt, **changes)
     if name == "deform":
-        # the analysis already says the deformation is not small: the clay runs all its steps
-        # (threshold 0) instead of stopping at the "close enough" Hausdorff 0.09 of the deform
-        # init -- measured better on the gallop horse (bench/deform.py, docs/benchmarks.md)
-        from .deform import deform_then_register
-
         why.append("clay runs all its steps (no early 'close enough' stop): the deformation is not small")
-        mesh, res = deform_then_register(source, target, pairs, deform_options=opts.get("deform"),
-                                         register_options=opts.get("register"), hausdorff_threshold=0.0,
-                                         progress=progress)
-        plain_mesh, plain = get_init("rigid").load()(source, target, pairs, opts, progress)
+        mesh, res = _polished(source, target, pairs, "clay", opts, progress, why)
+        plain_mesh, plain = _polished(source, target, pairs, "rigid", opts, progress, why)
         h_clay, h_plain = res.hausdorff, plain.hausdorff
         if h_clay is not None and h_plain is not None and h_plain < (1 - CHECK_MARGIN) * h_clay:
             why.append(f"checked: the plain registration's Hausdorff {h_plain:.4f} is more than {CHECK_MARGIN:.0%} "
@@ -201,6 +257,6 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
             why.append(f"checked: clay Hausdorff {h_clay:.4f}, plain {h_plain:.4f} (kept the clay unless the plain one "
                        f"is more than {CHECK_MARGIN:.0%} lower)")
     else:
-        mesh, res = get_init(name).load()(source, target, pairs, opts, progress)
+        mesh, res = _polished(source, target, pairs, name, opts, progress, why)
     record = {"picked": name, "options": changes, "why": why, "measurements": m}
     return mesh, dataclasses.replace(res, solver={**res.solver, "auto": record})
