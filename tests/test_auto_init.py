@@ -151,4 +151,4 @@ def test_after_the_clay_a_clearly_better_plain_registration_is_kept(monkeypatch)
         _, res = auto.run(Mesh(V, F), Mesh(W, F), _pairs(ids, W[ids]), {}, None)
         assert res.solver["auto"]["picked"] == kept
         assert res.hausdorff == (h_plain if kept == "rigid" else h_clay)
-        assert "checked" in res.solver["auto"]["why"][-1]
+        assert any("checked" in w for w in res.solver["auto"]["why"])

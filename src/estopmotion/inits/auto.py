@@ -27,12 +27,14 @@ and picks (thresholds are the module constants, every number goes into the resul
    :data:`SQUASH_STRETCH` -- and the user left the global default; a large deformation
    (overlap < 0.4) also notes that more landmarks would help.
 
-Every registration auto runs is then **polished**: one more NRICP from its result over the
-last :data:`POLISH_LEVELS` stiffness levels of the schedule (:func:`polish`), kept when its
-surface Hausdorff distance to the scan is not higher.  After a clay registration the plain one
-is run (and polished) as well -- the two best candidates -- and kept instead when its Hausdorff
-distance is lower by more than :data:`CHECK_MARGIN`.  The choice and why are recorded in
-``RegistrationResult.solver["auto"]``.  Measured against
+After a clay registration the plain one is run as well -- the two best candidates -- and kept
+instead when its Hausdorff distance is lower by more than :data:`CHECK_MARGIN`.  The kept
+registration is then **polished**: one more NRICP from its result over the last
+:data:`POLISH_LEVELS` stiffness levels of the schedule (:func:`polish`), kept when its surface
+Hausdorff distance to the scan is not higher.  (The two are compared before the polish: it
+brings every start onto the surface -- the elastic cow's clay from 0.032 to 0.0145, below the
+plain one's 0.0155 -- but not its correspondence: the clay's ground-truth error there stays
+12 % above the plain one's.)  The choice and why are recorded in ``RegistrationResult.solver["auto"]``.  Measured against
 the fixed choices in docs/benchmarks.md ("Init auto").
 """
 from __future__ import annotations
@@ -208,8 +210,8 @@ def polish(source: Mesh, target: Mesh, pairs: LandmarkPairs, mesh: Mesh, res, re
     return source.with_vertices(p.V), out, {**info, "kept": True}
 
 
-def _polished(source, target, pairs, init: str, opts: dict, progress, why: list[str]):
-    """Run the table's ``init`` (or the clay for ``"clay"``), then :func:`polish`; the reason appended to ``why``."""
+def _run(source, target, pairs, init: str, opts: dict, progress):
+    """The table's ``init``, or for ``"clay"`` the clay with all its steps, then NRICP."""
     from . import get_init
 
     if init == "clay":
@@ -218,16 +220,18 @@ def _polished(source, target, pairs, init: str, opts: dict, progress, why: list[
         # init -- measured better on the gallop horse (bench/deform.py, docs/benchmarks.md)
         from .deform import deform_then_register
 
-        mesh, res = deform_then_register(source, target, pairs, deform_options=opts.get("deform"),
-                                         register_options=opts.get("register"), hausdorff_threshold=0.0,
-                                         progress=progress)
-    else:
-        mesh, res = get_init(init).load()(source, target, pairs, opts, progress)
+        return deform_then_register(source, target, pairs, deform_options=opts.get("deform"),
+                                    register_options=opts.get("register"), hausdorff_threshold=0.0, progress=progress)
+    return get_init(init).load()(source, target, pairs, opts, progress)
+
+
+def _polished(source, target, pairs, mesh, res, opts: dict, why: list[str]):
+    """:func:`polish` the kept registration; the reason appended to ``why``."""
     mesh, res, info = polish(source, target, pairs, mesh, res, opts.get("register"))
     if info["hausdorff_after"] is None:
-        why.append(f"{init}: not polished (its result reports no Hausdorff distance to compare with)")
+        why.append("not polished (the result reports no Hausdorff distance to compare with)")
     else:
-        why.append(f"{init}: polished over stiffness {info['levels']} ({info['seconds']:.1f} s): Hausdorff "
+        why.append(f"polished over stiffness {info['levels']} ({info['seconds']:.1f} s): Hausdorff "
                    f"{info['hausdorff_before']:.4f} -> {info['hausdorff_after']:.4f}, "
                    + ("kept" if info["kept"] else "not lower, the unpolished one kept"))
     return mesh, res
@@ -246,9 +250,9 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
         opts["deform"] = dataclasses.replace(dopt, **changes)
     if name == "deform":
         why.append("clay runs all its steps (no early 'close enough' stop): the deformation is not small")
-        mesh, res = _polished(source, target, pairs, "clay", opts, progress, why)
-        plain_mesh, plain = _polished(source, target, pairs, "rigid", opts, progress, why)
-        h_clay, h_plain = res.hausdorff, plain.hausdorff
+        mesh, res = _run(source, target, pairs, "clay", opts, progress)
+        plain_mesh, plain = _run(source, target, pairs, "rigid", opts, progress)
+        h_clay, h_plain = getattr(res, "hausdorff", None), getattr(plain, "hausdorff", None)
         if h_clay is not None and h_plain is not None and h_plain < (1 - CHECK_MARGIN) * h_clay:
             why.append(f"checked: the plain registration's Hausdorff {h_plain:.4f} is more than {CHECK_MARGIN:.0%} "
                        f"below the clay's {h_clay:.4f}: kept the plain one (rigid)")
@@ -257,6 +261,7 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
             why.append(f"checked: clay Hausdorff {h_clay:.4f}, plain {h_plain:.4f} (kept the clay unless the plain one "
                        f"is more than {CHECK_MARGIN:.0%} lower)")
     else:
-        mesh, res = _polished(source, target, pairs, name, opts, progress, why)
+        mesh, res = _run(source, target, pairs, name, opts, progress)
+    mesh, res = _polished(source, target, pairs, mesh, res, opts, why)
     record = {"picked": name, "options": changes, "why": why, "measurements": m}
     return mesh, dataclasses.replace(res, solver={**res.solver, "auto": record})
