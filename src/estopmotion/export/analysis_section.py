@@ -43,10 +43,19 @@ def transition_rows(d: dict) -> tuple[list[str], list[list[str]]]:
     return head, rows
 
 
+def _tolerances(m: dict) -> str:
+    """The thresholds the verdict used (raised by the correspondence noise, analysis.motion)."""
+    t = m.get("tolerances") or {}
+    if not t:
+        return "-"
+    out = f"{_f(t['rigid'], 3)} / {_f(t['affine'], 3)} / {_f(t['bend'], 1)}"
+    return out + (f" (noise {_f(m['noise'], 3)})" if m.get("noise") else "")
+
+
 def motion_rows(d: dict) -> tuple[list[str], list[list[str]]]:
     """Per transition and part: the fits and the animation class they imply (empty without motion)."""
     head = ["transition", "part", "volume ratio", "rigid res.", "similarity res.", "affine res.", "rotation deg",
-            "scale", "volume change", "stretches", "bend deg (net)", "class"]
+            "scale", "volume change", "stretches", "bend deg (net)", "tolerance rigid / affine / bend", "class"]
     rows = []
     for t in d["transitions"]:
         for m in t.get("motions") or []:
@@ -56,7 +65,7 @@ def motion_rows(d: dict) -> tuple[list[str], list[list[str]]]:
                          _f(m["rigid_residual"], 4), _f(m["similarity_residual"], 4), _f(m["affine_residual"], 4),
                          _f(m["rotation_deg"], 1), _f(m["scale"], 4), f"{float(vr) - 1:+.3f}{kind}",
                          ", ".join(_f(s) for s in m["stretches"]), f"{_f(m['bend_deg'], 1)} ({_f(m['net_bend_deg'], 1)})",
-                         m["animation_label"].split(" -> ")[-1]])
+                         _tolerances(m), m["animation_label"].split(" -> ")[-1]])
     return head, rows
 
 
