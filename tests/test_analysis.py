@@ -545,3 +545,21 @@ def test_motion_bend_that_grows_the_volume_is_not_a_skeleton():
     (pm,) = Mo.measure_motion(V, W, F)
     assert pm.volume_ratio == pytest.approx(1.2, abs=0.02) and pm.bend_deg >= Mo.BEND_DEG
     assert pm.animation_class is AnimationClass.INFLATE_DEFLATE
+
+
+def test_registration_noise_is_each_scans_resolution_in_the_aligned_frame():
+    """The analyse stage's noise per pose: the scan's sampling resolution times the align
+    scale, and 0 for a pose that is the template itself (kept identity pose)."""
+    from estopmotion.analysis.motion import sampling_resolution
+    from estopmotion.pipeline.analyse import registration_noise
+
+    V, F = icosphere(3)
+    V2, F2 = icosphere(1)
+    tpl = as_mesh(V, F)
+    products = {"template": tpl, "scans": [tpl, as_mesh(2.0 * V2, F2)],
+                "registered": [{"V": V.copy()}, {"V": 2.0 * V}],
+                "fits": [{"scale": 1.0}, {"scale": 0.5}]}
+    noise = registration_noise(products)
+    assert noise[0] == 0.0
+    assert noise[1] == pytest.approx(0.5 * sampling_resolution(2.0 * V2, F2))
+    assert noise[1] == pytest.approx(sampling_resolution(V2, F2))  # a length: scales with the mesh
