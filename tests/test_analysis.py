@@ -492,8 +492,8 @@ def test_analyse_noise_per_pose_reaches_the_motions():
     V, F = icosphere(3)
     R = Rotation.from_euler("z", 25, degrees=True).as_matrix()
     W = _slid(V, F, V @ R.T, 0.04)
-    plain = analyse([as_mesh(V, F), as_mesh(W, F)])
-    given = analyse([as_mesh(V, F), as_mesh(W, F)], noise=[0.0, 0.04])
+    plain = analyse([as_mesh(V, F), as_mesh(W, F)], grid=12)  # coarse grid: the motion is what is tested
+    given = analyse([as_mesh(V, F), as_mesh(W, F)], noise=[0.0, 0.04], grid=12)
     assert plain.transitions[0].motions[0].animation_class is not AnimationClass.ROTATE
     (m,) = given.transitions[0].motions
     assert m.animation_class is AnimationClass.ROTATE and m.noise == pytest.approx(0.04)
