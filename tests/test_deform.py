@@ -537,3 +537,21 @@ def test_scaled_coarse_copy_lands_nearer_the_full_resolution_pose():
         if scale:
             assert all(s.collapsed_faces == 0 and s.folded_edges == 0 and abs(s.volume_change) < 1e-4 for s in r.steps)
     assert dist[True] < 0.5 * dist[False], dist  # measured: 0.0022 against 0.011 of the diagonal
+
+
+def test_step_hausdorff_is_the_metrics_number():
+    """Algorithm 3's per-step test with the target's probes and AABB made once gives exactly
+    :func:`estopmotion.metrics.surface_distance_report`'s Hausdorff distance."""
+    from estopmotion.geometry import UnitBox
+    from estopmotion.inits.deform import StepHausdorff
+    from estopmotion.metrics import surface_distance_report
+
+    t = trimesh.creation.icosphere(3)
+    VT, FT = t.vertices * [1.0, 0.7, 1.3] + 0.5, t.faces.astype(np.int64)
+    box = UnitBox.of(VT)
+    test = StepHausdorff(VT, FT, box, 2000)
+    s = trimesh.creation.icosphere(2)
+    for k in range(3):
+        V = s.vertices * (1.0 + 0.1 * k) + [0.4, 0.5, 0.6 + 0.05 * k]
+        ref = surface_distance_report(V, s.faces, VT, FT, unit=box, samples=2000)["hausdorff"]
+        assert test(V, s.faces.astype(np.int64)) == ref

@@ -24,6 +24,35 @@ from ..progress import ProgressFn, report
 HAUSDORFF_THRESHOLD = 0.09
 
 
+class StepHausdorff:
+    """Algorithm 3's per-step test: the symmetric Hausdorff distance of a pose to the target,
+    in the target's unit box ``box`` -- the number :func:`estopmotion.metrics.surface_distance_report`
+    gives (the same probes: ``samples`` area-uniform points plus the vertices, seeds 0 for the
+    pose and 1 for the target) with the target's probes and AABB made once instead of at every
+    step (the 14.4k-face cat onto its 15.7k-face target: 0.23 -> 0.18 s per test, load 4.4)."""
+
+    def __init__(self, VT: np.ndarray, FT: np.ndarray, box, samples: int):
+        from ..closest import SurfaceIndex
+        from ..metrics import sample_surface
+
+        VT = np.asarray(VT, dtype=np.float64)
+        FT = np.asarray(FT, dtype=np.int64)
+        self.index = SurfaceIndex(VT, FT)
+        self.probes = np.concatenate([sample_surface(VT, FT, samples, 1), VT[np.unique(FT.ravel())]], axis=0)
+        self.scale, self.samples = float(box.scale), int(samples)
+
+    def __call__(self, V: np.ndarray, F: np.ndarray) -> float:
+        from ..closest import SurfaceIndex
+        from ..metrics import sample_surface
+
+        V = np.asarray(V, dtype=np.float64)
+        F = np.asarray(F, dtype=np.int64)
+        probes = np.concatenate([sample_surface(V, F, self.samples, 0), V[np.unique(F.ravel())]], axis=0)
+        to_target = float(self.index.query(probes).distances.max())
+        to_pose = float(SurfaceIndex(V, F).query(self.probes).distances.max())
+        return max(to_target, to_pose) * self.scale
+
+
 def deform_then_register(source: Mesh, target: Mesh, pairs: LandmarkPairs, *,
                          deform_options: DeformOptions | None = None, register_options=None,
                          hausdorff_threshold: float = HAUSDORFF_THRESHOLD, hausdorff_samples: int = 5000,
@@ -41,7 +70,6 @@ def deform_then_register(source: Mesh, target: Mesh, pairs: LandmarkPairs, *,
     volume changes and time.
     """
     from ..geometry import UnitBox
-    from ..metrics import surface_distance_report
     from ..register import NricpOptions, register
     from ..transforms import apply_transform, landmark_frame
 
@@ -51,13 +79,11 @@ def deform_then_register(source: Mesh, target: Mesh, pairs: LandmarkPairs, *,
     src = np.asarray(pairs.source_vertex, dtype=np.int64)
     frame = landmark_frame(source.V[src], pairs.target_point)
     T, targets_src = frame.T, frame.targets
-    box = UnitBox.of(target.V)
+    hausdorff = StepHausdorff(target.V, target.F, UnitBox.of(target.V), hausdorff_samples)
     hd_steps: list[float] = []
 
     def close_enough(step: int, V_step: np.ndarray) -> bool:
-        d = surface_distance_report(apply_transform(T, V_step), source.F, target.V, target.F, unit=box,
-                                    samples=hausdorff_samples)
-        hd_steps.append(float(d["hausdorff"]))
+        hd_steps.append(hausdorff(apply_transform(T, V_step), source.F))
         return hd_steps[-1] < hausdorff_threshold
 
     K = dopt.steps
