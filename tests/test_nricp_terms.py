@@ -39,7 +39,7 @@ def _positions(Dh, X):
 
 
 def _normal_equations(pat, term):
-    data = np.zeros(len(pat._keys))
+    data = np.zeros(pat.nnz)
     nr._add_matrix(data, term)
     B = np.zeros((pat.n, 4, 3))
     if term.rhs is not None:

@@ -223,7 +223,15 @@ class NricpTrace:
 
 
 class _Pattern:
-    """The fixed sparsity pattern of the NRICP normal matrix and where each term writes."""
+    """The fixed sparsity pattern of the NRICP normal matrix and where each term writes.
+
+    With ``full_edges`` (the embedded smoothness, the default) the matrix is block-sparse: one
+    dense 4x4 block per vertex and per edge direction.  That pattern is written down directly
+    (:func:`_block_pattern`: CSR row pointers, columns and every block's slots from the vertex
+    adjacency) instead of being found by sorting and searching ``16 (n + 2 m)`` scalar keys,
+    which took ~2 s of a 100k-face template's registration (docs/benchmarks.md, "Registration
+    speed").  The matrix and every slot are the same as before.
+    """
 
     def __init__(self, n: int, E: np.ndarray, edge_weight: np.ndarray, gamma: float, full_edges: bool = False):
         N = 4 * n
@@ -238,37 +246,42 @@ class _Pattern:
         Ls.sum_duplicates()
         Ls = Ls.tocoo()
         g2 = np.array([1.0, 1.0, 1.0, gamma * gamma])
+        kv = (Ls.data[:, None] * g2).ravel()
+        self.N, self.n, self.ne = N, n, ne
+        if full_edges:
+            bp = _block_pattern(n, E)
+            self.indptr, self.indices = bp.indptr, bp.indices
+            self.nnz = len(self.indices)
+            self.L = np.zeros(self.nnz)
+            lp = bp.entry(Ls.row, Ls.col)
+            self.L[bp.slots[lp][:, c, c].ravel()] = kv
+            self.block = bp.slots[bp.diag].reshape(n, 16)
+            self.diag = self.block[:, [0, 5, 10, 15]].ravel()
+            self.eblock_ij = bp.slots[bp.forward].reshape(ne, 16)
+            self.eblock_ji = bp.slots[bp.backward].reshape(ne, 16)
+            return
         kr = (4 * Ls.row[:, None] + c).ravel()
         kc = (4 * Ls.col[:, None] + c).ravel()
-        kv = (Ls.data[:, None] * g2).ravel()
         base = 4 * np.arange(n)[:, None, None]
         br = np.broadcast_to(base + c[None, :, None], (n, 4, 4)).ravel()
         bc = np.broadcast_to(base + c[None, None, :], (n, 4, 4)).ravel()
-        rr, cc2 = [kr, br], [kc, bc]
-        if full_edges:  # 4x4 blocks between neighbours, for terms that mix a face's vertices
-            e2 = np.concatenate([E, E[:, ::-1]])
-            rr.append(np.broadcast_to(4 * e2[:, 0, None, None] + c[None, :, None], (len(e2), 4, 4)).ravel())
-            cc2.append(np.broadcast_to(4 * e2[:, 1, None, None] + c[None, None, :], (len(e2), 4, 4)).ravel())
-        rr, cc2 = np.concatenate(rr), np.concatenate(cc2)
+        rr, cc2 = np.concatenate([kr, br]), np.concatenate([kc, bc])
         pat = sp.csr_matrix((np.ones(len(rr)), (rr, cc2)), shape=(N, N))
         pat.sum_duplicates()
         pat.sort_indices()
-        self.N, self.n, self.ne = N, n, ne
         self.indptr = pat.indptr
         self.indices = pat.indices
-        rows = np.repeat(np.arange(N, dtype=np.int64), np.diff(pat.indptr))
-        self._keys = rows * N + pat.indices.astype(np.int64)
-        self.L = np.zeros(len(self._keys))
+        self.nnz = len(self.indices)
+        self.L = np.zeros(self.nnz)
         self.L[self._pos(kr, kc)] = kv
         self.block = self._pos(br, bc).reshape(n, 16)
         self.diag = self._pos(np.arange(N), np.arange(N))
-        if full_edges:
-            r0 = (4 * E[:, 0, None, None] + c[None, :, None]).repeat(4, axis=2)
-            c1 = (4 * E[:, 1, None, None] + c[None, None, :]).repeat(4, axis=1)
-            self.eblock_ij = self._pos(r0.ravel(), c1.ravel()).reshape(ne, 16)
-            r1 = (4 * E[:, 1, None, None] + c[None, :, None]).repeat(4, axis=2)
-            c0 = (4 * E[:, 0, None, None] + c[None, None, :]).repeat(4, axis=1)
-            self.eblock_ji = self._pos(r1.ravel(), c0.ravel()).reshape(ne, 16)
+
+    @property
+    def _keys(self) -> np.ndarray:
+        """``row * N + column`` of every stored entry, in storage order (sorted)."""
+        rows = np.repeat(np.arange(self.N, dtype=np.int64), np.diff(self.indptr))
+        return rows * self.N + self.indices.astype(np.int64)
 
     def embedded_laplacian(self, E: np.ndarray, edge_weight: np.ndarray, Dh: np.ndarray) -> np.ndarray:
         """Data vector of the embedded-deformation smoothness (Sumner, Schmid & Pauly 2007)
@@ -276,13 +289,16 @@ class _Pattern:
         n = self.n
         O = (Dh[E[:, 0], :, None] * Dh[E[:, 0], None, :] + Dh[E[:, 1], :, None] * Dh[E[:, 1], None, :])
         O = (O.reshape(-1, 16) * (edge_weight ** 2)[:, None])
-        out = np.zeros(len(self._keys))
-        diag = np.zeros((n, 16))
-        np.add.at(diag, E[:, 0], O)
-        np.add.at(diag, E[:, 1], O)
+        out = np.zeros(self.nnz)
+        # per-vertex sums of the incident edges' blocks, accumulated in edge order (first the
+        # edges' first ends, then their second ends: the order of the np.add.at calls this replaced)
+        ends = np.concatenate([E[:, 0], E[:, 1]])
+        OT = np.ascontiguousarray(O.T)
+        diag = np.stack([np.bincount(ends, weights=np.concatenate([OT[k], OT[k]]), minlength=n) for k in range(16)],
+                        axis=1)
         out[self.block] += diag
-        np.add.at(out, self.eblock_ij, -O)
-        np.add.at(out, self.eblock_ji, -O)
+        out[self.eblock_ij] -= O  # every edge block is its own: no repeated slots
+        out[self.eblock_ji] -= O
         return out
 
     def _pos(self, r, c) -> np.ndarray:
@@ -290,6 +306,62 @@ class _Pattern:
 
     def matrix(self, data: np.ndarray) -> sp.csr_matrix:
         return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.N, self.N))
+
+
+@dataclass(frozen=True)
+class _BlockPattern:
+    """CSR structure of a matrix with one dense 4x4 block per vertex and per edge direction.
+
+    ``slots[p, a, b]`` is the storage position of entry ``(a, b)`` of the ``p``-th stored block
+    (blocks in the CSR order of the vertex adjacency with its diagonal); ``diag`` ``(n,)``,
+    ``forward`` / ``backward`` ``(m,)`` the block of vertex ``i``'s diagonal and of edge ``e``
+    as ``(E[e, 0], E[e, 1])`` / ``(E[e, 1], E[e, 0])``; ``entry(i, j)`` the block of ``(i, j)``.
+    """
+
+    indptr: np.ndarray
+    indices: np.ndarray
+    slots: np.ndarray
+    diag: np.ndarray
+    forward: np.ndarray
+    backward: np.ndarray
+    keys: np.ndarray  # row * n + column of every block, sorted
+    n: int
+
+    def entry(self, i, j) -> np.ndarray:
+        return np.searchsorted(self.keys, np.asarray(i, dtype=np.int64) * self.n + np.asarray(j, dtype=np.int64))
+
+
+def _block_pattern(n: int, E: np.ndarray) -> _BlockPattern:
+    """The :class:`_BlockPattern` of the vertex adjacency of the edges ``E`` ``(m, 2)`` plus the diagonal.
+
+    Row ``4 i + a`` of block row ``i`` (``d_i`` blocks starting at block ``q_i``) starts at
+    ``16 q_i + 4 d_i a``; entry ``(a, b)`` of its ``k``-th block sits at ``16 q_i + 4 d_i a + 4 k + b``.
+    """
+    ne = len(E)
+    ar = np.arange(n, dtype=np.int64)
+    rows = np.concatenate([ar, E[:, 0], E[:, 1]])
+    cols = np.concatenate([ar, E[:, 1], E[:, 0]])
+    ids = np.arange(1, n + 2 * ne + 1, dtype=np.float64)  # 1-based: no explicit zero is dropped
+    A = sp.csr_matrix((ids, (rows, cols)), shape=(n, n))
+    A.sort_indices()
+    where = np.empty(n + 2 * ne, dtype=np.int64)
+    where[A.data.astype(np.int64) - 1] = np.arange(len(A.data))  # block index of every input entry
+    q = A.indptr[:-1].astype(np.int64)
+    d = np.diff(A.indptr).astype(np.int64)
+    brow = np.repeat(ar, d)
+    k = np.arange(len(A.data), dtype=np.int64) - q[brow]
+    c = np.arange(4, dtype=np.int64)
+    slots = (16 * q[brow] + 4 * k)[:, None, None] + (4 * d[brow])[:, None, None] * c[None, :, None] + c[None, None, :]
+    nnz = 16 * len(A.data)
+    idx_t = np.int32 if max(4 * n, nnz) < 2 ** 31 - 1 else np.int64
+    indices = np.empty(nnz, dtype=idx_t)
+    indices[slots.ravel()] = np.broadcast_to(4 * A.indices.astype(np.int64)[:, None, None] + c[None, None, :],
+                                             slots.shape).ravel()
+    indptr = np.empty(4 * n + 1, dtype=idx_t)
+    indptr[:-1] = (16 * q[:, None] + 4 * d[:, None] * c[None, :]).ravel()
+    indptr[-1] = nnz
+    keys = brow * n + A.indices.astype(np.int64)
+    return _BlockPattern(indptr, indices, slots, where[:n], where[n:n + ne], where[n + ne:], keys, n)
 
 
 class _TargetSurface:
