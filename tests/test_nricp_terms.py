@@ -159,3 +159,30 @@ def test_a_new_term_is_one_function_plus_one_table_entry(mesh, monkeypatch):
     assert moved_free > 0.08 and moved_held < 0.1 * moved_free
     # the reported energy includes the anchor: at least its value at the result
     assert held.energies[-1] >= 900.0 * float(((held.V - V) ** 2).sum()) - 1e-9
+
+
+def test_graph_normal_equations_are_the_vertex_terms_through_the_blend(mesh):
+    """The embedded graph (``NricpOptions.graph_fraction``): a per-vertex term moved onto the
+    graph (:meth:`_Graph.restrict`) is the normal equations of that term's energy at the blended
+    per-vertex affines ``X(Y)``, and identity node affines blend to identity vertex affines."""
+    V, F, Dh, pat, outer = mesh
+    n = len(V)
+    graph = nr._Graph.build(V, F, None, nr.NricpOptions(), len(F) // 4)
+    m = graph.pat.n
+    assert m < n / 2 and np.allclose(graph.bary.sum(axis=1), 1.0)
+    assert np.allclose(graph.vertex_affines(_identity(m)), _identity(n))
+    rng = np.random.default_rng(5)
+    fv = nr._VertexBlocks(n)
+    term = nr._data_term(fv, outer, Dh, rng.random(n), V + 0.05 * rng.standard_normal(V.shape))
+    fine, Bf = np.zeros(16 * n), np.zeros((n, 4, 3))
+    nr._add_matrix(fine, term)
+    nr._add_rhs(Bf, term)
+    data, B = graph.restrict(fine, Bf)
+    K = graph.pat.matrix(data)
+    e0 = term.energy(np.zeros((4 * n, 3)), np.zeros((n, 3)))
+    for _ in range(3):
+        Y = _identity(m) + 0.1 * rng.standard_normal((4 * m, 3))
+        X = graph.vertex_affines(Y)
+        quad = float(np.einsum("ij,ij->", Y, K @ Y)) - 2.0 * float(np.einsum("ij,ij->", Y, B))
+        e = term.energy(X, _positions(Dh, X))
+        assert e - e0 == pytest.approx(quad, rel=1e-9, abs=1e-9 * max(abs(e), 1.0))

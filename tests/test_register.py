@@ -96,6 +96,21 @@ def test_coarse_to_fine_matches_full_resolution():
     assert e_fast < 0.01 and e_fast < 1.2 * e_full + 5e-4
 
 
+def test_graph_stiff_levels_keep_the_accuracy(sphere_case):
+    """``graph_fraction``: the stiff levels on an embedded deformation graph of half the faces,
+    the soft ones per vertex; as accurate as per-vertex affines throughout."""
+    Vs, Fs, Vt, Ft, gt, li = sphere_case
+    base = register(Vs, Fs, Vt, Ft, li, gt[li], compute_metrics=False)
+    res = register(Vs, Fs, Vt, Ft, li, gt[li], options=NricpOptions(graph_fraction=0.5), compute_metrics=False)
+    assert res.solver["graph"]["nodes"] < 0.6 * len(Vs)
+    assert len(res.history) == len(NricpOptions().stiffness) and res.iterations == len(res.energies)
+    e, e_base = correspondence_error(res.V, gt)["mean"], correspondence_error(base.V, gt)["mean"]
+    assert e < 0.01 and e < 1.2 * e_base + 5e-4
+    small = register(Vs, Fs, Vt, Ft, li, gt[li], compute_metrics=False,
+                     options=NricpOptions(graph_fraction=0.1))  # a graph under GRAPH_MIN_FACES: not built
+    assert "graph" not in small.solver and np.array_equal(small.V, base.V)
+
+
 def test_rotated_and_translated_target_registers_as_well(sphere_case):
     Vs, Fs, Vt, Ft, gt, li = sphere_case
     R = Rotation.from_euler("zyx", [120, 40, -25], degrees=True).as_matrix()

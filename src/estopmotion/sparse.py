@@ -149,6 +149,7 @@ class ReusedFactorSolver:
         self.solves = 0
         self.t_factor = 0.0
         self.t_total = 0.0
+        self.cpu_total = 0.0  # process CPU seconds in solve(): less sensitive to a shared machine's load
 
     def invalidate(self) -> None:
         """Force a fresh factorisation at the next :meth:`solve`."""
@@ -202,7 +203,7 @@ class ReusedFactorSolver:
 
     def solve(self, K: sp.csr_matrix, B: np.ndarray, X0: np.ndarray | None = None) -> np.ndarray:
         """``X`` with ``K X ~ B`` (see the class docstring's first mode)."""
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         self.solves += 1
         fresh = self._factor is None or self._stale
         if fresh:
@@ -216,6 +217,7 @@ class ReusedFactorSolver:
         if self._pcg_its > self.refactor_after:
             self._stale = True
         self.t_total += time.perf_counter() - t0
+        self.cpu_total += time.process_time() - c0
         return X
 
     def _pcg_columns(self, K, B, X0):

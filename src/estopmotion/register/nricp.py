@@ -68,6 +68,9 @@ H_REF = 0.025
 # the template little, and target-driven pulls there only cost closest-point queries
 REVERSE_MAX_STIFFNESS = 3.0
 PCG_REDUCTION = 0.5  # relative residual reduction per inner PCG solve (see nricp)
+# smallest embedded deformation graph worth building (NricpOptions.graph_fraction): below it the
+# per-vertex system is already cheap and the graph's nodes too far apart for the stiff levels
+GRAPH_MIN_FACES = 400
 
 
 @dataclass(frozen=True)
@@ -129,6 +132,16 @@ class NricpOptions:
             then a local Poisson solve toward the template's shape for what stays folded);
             only vertices near flipped faces move.  False (off: results bit-identical); True
             removed every flip on Hellidropter1 -> 2 at equal surface Hausdorff ([B], parts).
+        graph_fraction: the first ``graph_steps`` (stiff) levels solve for one affine per node
+            of an embedded deformation graph (Sumner, Schmid & Pauly 2007) instead of one per
+            vertex: the template decimated to this fraction of its faces, every template
+            vertex moved by the barycentric blend of its graph face's three node affines
+            (:class:`_Graph`); the data, landmark and reverse terms stay on the template's own
+            vertices.  The later levels start from that blend, per vertex.  Not in Amberg/the
+            thesis; None (off) or e.g. 0.25 ([B], "Registration speed").  Templates whose graph
+            would have fewer than ``GRAPH_MIN_FACES`` faces, or that take the coarse-to-fine
+            path (``coarse_faces``), run without it.
+        graph_steps: stiffness levels solved on the graph; 3 (50, 20 and 8 of the default schedule).
     """
 
     stiffness: tuple[float, ...] = (50.0, 20.0, 8.0, 3.0, 1.2, 0.4)
@@ -153,6 +166,8 @@ class NricpOptions:
     solver: str | None = None
     dense_weight: float = 0.0
     unfold: bool = False
+    graph_fraction: float | None = None
+    graph_steps: int = 3
 
     def validate(self) -> None:
         """Raise :class:`OptionError` for values the algorithm cannot use."""
@@ -198,6 +213,10 @@ class NricpOptions:
             raise OptionError(f"dense_weight must be >= 0, got {self.dense_weight}")
         if not isinstance(self.unfold, (bool, np.bool_)):
             raise OptionError(f"unfold must be true or false, got {self.unfold!r}")
+        if self.graph_fraction is not None and not (np.isfinite(self.graph_fraction) and 0 < self.graph_fraction <= 0.5):
+            raise OptionError(f"graph_fraction must be in (0, 0.5] (or None), got {self.graph_fraction}")
+        if self.graph_fraction is not None and not 1 <= int(self.graph_steps) < len(a):
+            raise OptionError(f"graph_steps must be in 1..{len(a) - 1}, got {self.graph_steps}")
         if self.solver is not None and self.solver not in available_backends():
             raise OptionError(f"solver {self.solver!r} is not available (have {', '.join(available_backends())})")
 
@@ -249,7 +268,7 @@ class _Pattern:
         kv = (Ls.data[:, None] * g2).ravel()
         self.N, self.n, self.ne = N, n, ne
         if full_edges:
-            bp = _block_pattern(n, E)
+            bp = self.bp = _block_pattern(n, E)
             self.indptr, self.indices = bp.indptr, bp.indices
             self.nnz = len(self.indices)
             self.L = np.zeros(self.nnz)
@@ -619,6 +638,101 @@ def _total_energy(terms: list, X: np.ndarray, P: np.ndarray) -> float:
     return e
 
 
+def _edge_weights(V0: np.ndarray, E: np.ndarray, vertex_stiffness: np.ndarray | None,
+                  options: NricpOptions) -> np.ndarray:
+    """Per-edge weights ``k_e`` of (5.5): local stiffness (mean of the two vertices') times the
+    ``NricpOptions.edge_weighting`` factor (``H_REF / length`` by default)."""
+    if vertex_stiffness is None:
+        ke = np.ones(len(E))
+    else:
+        ks = np.asarray(vertex_stiffness, dtype=np.float64)
+        ke = 0.5 * (ks[E[:, 0]] + ks[E[:, 1]])
+    if options.edge_weighting == "inverse_length":
+        le = np.linalg.norm(V0[E[:, 0]] - V0[E[:, 1]], axis=1)
+        # near-zero edges (decimation, coincident scan vertices) would get huge weights and
+        # ruin the conditioning: no edge counts more than a fifth of the median length
+        ke = ke * H_REF / np.maximum(le, 0.2 * max(float(np.median(le)), 1e-12))
+    return ke
+
+
+def _stiffness_pattern(V0: np.ndarray, E: np.ndarray, Dh: np.ndarray, ke: np.ndarray, options: NricpOptions,
+                       full_edges: bool = False) -> "_Pattern":
+    """The normal matrix's pattern with its stiffness data ``L`` (``NricpOptions.smoothness``)."""
+    embedded = options.smoothness == "embedded"
+    pat = _Pattern(len(V0), E, ke, options.gamma, full_edges=embedded or full_edges)
+    if embedded:  # see NricpOptions.smoothness
+        mix = float(options.affine_mix)
+        pat.L = mix * pat.L + (1.0 - mix) * pat.embedded_laplacian(E, ke, Dh)
+    return pat
+
+
+class _VertexBlocks:
+    """Stand-in pattern of one 4x4 block per template vertex (``block`` = slots ``16 i .. 16 i + 15``
+    of a ``16 n`` buffer): the graph stage builds the per-vertex terms into it, then
+    :class:`_Graph` moves them onto the graph's pattern."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self.block = np.arange(16 * n, dtype=np.int64).reshape(n, 16)
+
+
+@dataclass(frozen=True)
+class _Graph:
+    """Embedded deformation graph of the stiff levels (``NricpOptions.graph_fraction``).
+
+    Nodes are the vertices of the template decimated (:class:`estopmotion.coarse.CoarseProxy`),
+    each with a 4x3 affine ``Y_k``; template vertex ``i``, embedded at barycentric ``b_i`` in
+    graph face ``(k_1, k_2, k_3)``, moves to ``[v_i, 1] sum_k b_ik Y_k`` (Sumner, Schmid & Pauly
+    2007, with the graph face's barycentric weights as the skinning weights).  A per-vertex
+    quadratic term ``|[v_i, 1] X_i - u_i|^2`` with ``X_i = sum_k b_ik Y_k`` has normal blocks
+    ``b_ik b_il [v_i, 1]^T [v_i, 1]`` between nodes ``k, l`` of one graph face (always neighbours
+    in the graph's pattern) and right-hand side ``b_ik [v_i, 1]^T u_i``: ``R`` and ``Rr`` carry
+    them over, one sparse product each per iteration.
+    """
+
+    pat: "_Pattern"
+    corners: np.ndarray  # (n, 3) graph nodes of every template vertex
+    bary: np.ndarray  # (n, 3) their weights
+    R: sp.csr_matrix  # (graph pattern nnz, 16 n): vertex blocks -> graph blocks
+    Rr: sp.csr_matrix  # (nodes, n): vertex right-hand sides -> node right-hand sides
+
+    @classmethod
+    def build(cls, V0: np.ndarray, F: np.ndarray, vertex_stiffness: np.ndarray | None, options: NricpOptions,
+              faces: int) -> "_Graph":
+        from ..coarse import CoarseProxy
+
+        proxy = CoarseProxy.of(V0, F, faces)
+        Vc, Fc, n = proxy.Vc, proxy.Fc, len(V0)
+        Ec = unique_edges(Fc)
+        ks = None if vertex_stiffness is None else proxy.values_to_coarse(np.asarray(vertex_stiffness, dtype=float))
+        # the stiffness term sums over edges, the data term over template vertices: with the
+        # graph's fewer edges the same alpha would be weaker by the ratio of the vertex counts
+        ke = _edge_weights(Vc, Ec, ks, options) * np.sqrt(n / len(Vc))
+        pat = _stiffness_pattern(Vc, Ec, np.concatenate([Vc, np.ones((len(Vc), 1))], axis=1), ke, options,
+                                 full_edges=True)
+        corners = Fc[proxy.embedding.faces]
+        bary = proxy.embedding.barycentric
+        k, l = np.meshgrid(np.arange(3), np.arange(3), indexing="ij")
+        k, l = k.ravel(), l.ravel()
+        blocks = pat.bp.entry(corners[:, k].ravel(), corners[:, l].ravel())  # (9 n,)
+        rows = pat.bp.slots[blocks].reshape(n, 9, 16)
+        cols = np.broadcast_to(16 * np.arange(n)[:, None, None] + np.arange(16), (n, 9, 16))
+        coef = np.broadcast_to((bary[:, k] * bary[:, l])[:, :, None], (n, 9, 16))
+        R = sp.csr_matrix((coef.ravel(), (rows.ravel(), cols.ravel())), shape=(pat.nnz, 16 * n))
+        Rr = sp.csr_matrix((bary.ravel(), (corners.ravel(), np.repeat(np.arange(n), 3))), shape=(len(Vc), n))
+        return cls(pat, corners, bary, R, Rr)
+
+    def vertex_affines(self, Y: np.ndarray) -> np.ndarray:
+        """``(4 n, 3)`` per-vertex affines ``X_i = sum_k b_ik Y_k`` of the node affines ``Y`` ``(4 m, 3)``."""
+        Yk = Y.reshape(-1, 4, 3)[self.corners]  # (n, 3, 4, 3)
+        return np.einsum("nk,nkij->nij", self.bary, Yk).reshape(-1, 3)
+
+    def restrict(self, fine: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-vertex normal blocks ``fine`` ``(16 n,)`` and right-hand sides ``B`` ``(n, 4, 3)``
+        as the graph's pattern data and ``(4 m, 3)`` right-hand side."""
+        return self.R @ fine, (self.Rr @ B.reshape(len(B), 12)).reshape(-1, 3)
+
+
 def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
           src_idx: np.ndarray, tgt_points: np.ndarray, options: NricpOptions = NricpOptions(), *,
           vertex_stiffness: np.ndarray | None = None, progress: ProgressFn | None = None,
@@ -637,24 +751,12 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
     F = np.ascontiguousarray(F, dtype=np.int64)
     n = len(V0)
     E = unique_edges(F)
-    if vertex_stiffness is None:
-        ke = np.ones(len(E))
-    else:
+    if vertex_stiffness is not None:
         ks = np.asarray(vertex_stiffness, dtype=np.float64)
         if ks.shape != (n,) or not np.isfinite(ks).all() or (ks < 0).any() or not (ks > 0).any():
             raise OptionError(f"vertex stiffness must be {n} finite values >= 0 (not all 0), got shape {ks.shape}")
-        ke = 0.5 * (ks[E[:, 0]] + ks[E[:, 1]])
-    if options.edge_weighting == "inverse_length":
-        le = np.linalg.norm(V0[E[:, 0]] - V0[E[:, 1]], axis=1)
-        # near-zero edges (decimation, coincident scan vertices) would get huge weights and
-        # ruin the conditioning: no edge counts more than a fifth of the median length
-        ke = ke * H_REF / np.maximum(le, 0.2 * max(float(np.median(le)), 1e-12))
     Dh = np.concatenate([V0, np.ones((n, 1))], axis=1)  # rows of D (5.5)
-    embedded = options.smoothness == "embedded"
-    pat = _Pattern(n, E, ke, options.gamma, full_edges=embedded)
-    if embedded:  # see NricpOptions.smoothness
-        mix = float(options.affine_mix)
-        pat.L = mix * pat.L + (1.0 - mix) * pat.embedded_laplacian(E, ke, Dh)
+    pat = _stiffness_pattern(V0, E, Dh, _edge_weights(V0, E, vertex_stiffness, options), options)
     target = target if target is not None else _TargetSurface(Vt, Ft)
     src_idx = np.asarray(src_idx, dtype=np.int64)
     tgt_points = np.asarray(tgt_points, dtype=np.float64)
@@ -675,8 +777,18 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
 
     history, energies, level_its, accepted = [], [], [], []
     total = 0
+    first = 0
+    graph_stats = None
+    if options.graph_fraction is not None and int(options.graph_fraction * len(F)) >= GRAPH_MIN_FACES:
+        first = int(options.graph_steps)
+        graph = _Graph.build(V0, F, vertex_stiffness, options, int(options.graph_fraction * len(F)))
+        X, graph_stats = _graph_levels(graph, X, Dh, outer, F, target, src_idx, tgt_points, options, alphas[:first],
+                                       betas[:first], cos_t, history, energies, level_its, accepted, progress)
+        total = sum(level_its)
     P = positions(X)
     for lev, (alpha, beta) in enumerate(zip(alphas, betas)):
+        if lev < first:
+            continue
         # the level's constant blocks, summed in this order (stiffness, proximal, landmarks)
         stiff = _stiffness_term(pat, Lk, alpha)
         lmk = _landmark_term(pat, outer, Dh, src_idx, tgt_points, beta) if len(src_idx) else None
@@ -730,8 +842,71 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
     report(progress, len(alphas), len(alphas), "done")
     stats = {"backend": solver.backend, "factorizations": solver.factorizations,
              "pcg_iterations": solver.pcg_iterations, "solves": solver.solves,
-             "solve_seconds": round(solver.t_total, 4)}
+             "solve_seconds": round(solver.t_total, 4), "solve_cpu_seconds": round(solver.cpu_total, 4)}
+    if graph_stats is not None:
+        stats["graph"] = graph_stats
     return NricpTrace(P, history, energies, total, level_its, accepted, stats)
+
+
+def _graph_levels(graph: _Graph, X: np.ndarray, Dh, outer, F, target, src_idx, tgt_points, options: NricpOptions,
+                  alphas, betas, cos_t, history, energies, level_its, accepted, progress) -> tuple[np.ndarray, dict]:
+    """The first stiffness levels on the embedded deformation graph (``NricpOptions.graph_fraction``).
+
+    Same iteration as :func:`nricp`'s (correspondences, every term, one PCG solve, stop at
+    ``tol`` or ``max_inner``) with the per-vertex terms built on :class:`_VertexBlocks` and moved
+    onto the graph (:meth:`_Graph.restrict`); stiffness and proximal terms act on the node
+    affines.  Appends to the caller's lists; returns the per-vertex affines ``(4 n, 3)`` at the
+    end and the graph solver's statistics.
+    """
+    n, gpat = len(Dh), graph.pat
+    fv = _VertexBlocks(n)
+    Lk = gpat.matrix(gpat.L)
+    Y = np.tile(np.vstack([np.eye(3), np.zeros((1, 3))]), (gpat.n, 1))  # identity node affines
+    solver = ReusedFactorSolver(options.solver, reduction=PCG_REDUCTION)
+    X = graph.vertex_affines(Y)
+    P = np.einsum("ni,nij->nj", Dh, X.reshape(n, 4, 3))
+    L = len(options.stiffness)
+    for lev, (alpha, beta) in enumerate(zip(alphas, betas)):
+        stiff = _stiffness_term(gpat, Lk, alpha)
+        lmk = _landmark_term(fv, outer, Dh, src_idx, tgt_points, beta) if len(src_idx) else None
+        base = stiff.values.copy()
+        _add_matrix(base, _proximal_term(gpat, Y))
+        its = 0
+        for its in range(1, int(options.max_inner) + 1):
+            cp, nt = target.query(P)
+            wf = _correspondence_weights(P, F, cp, nt, target, options, cos_t,
+                                         lev < options.landmark_only_steps and len(src_idx) > 0)
+            dat = _data_term(fv, outer, Dh, wf, cp.points)
+            prox = _proximal_term(gpat, Y)
+            terms = [dat] + ([lmk] if lmk is not None else [])
+            if options.reverse_weight > 0 and alpha <= REVERSE_MAX_STIFFNESS:
+                terms.append(_reverse_term(fv, P, F, Dh, target, options.reverse_weight, cos_t))
+            if EXTRA_TERMS:
+                terms += _extra_terms(TermState(fv, outer, Dh, P, X, F, target, float(alpha), lev, options,
+                                                (src_idx, tgt_points)))
+            fine, Bf = np.zeros(16 * n), np.zeros((n, 4, 3))
+            for t in terms:
+                _add_matrix(fine, t)
+                _add_rhs(Bf, t)
+            data, B = graph.restrict(fine, Bf)
+            Y_new = solver.solve(gpat.matrix(base + data), B + prox.rhs.reshape(-1, 3), Y)
+            X_new = graph.vertex_affines(Y_new)
+            P = np.einsum("ni,nij->nj", Dh, X_new.reshape(n, 4, 3))
+            energies.append(_total_energy([stiff, prox], Y_new, P) + _total_energy(terms, X_new, P))
+            change = float(np.sqrt(((X_new - X) ** 2).sum() / n))
+            X, Y = X_new, Y_new
+            accepted_frac = float(wf.mean())
+            report(progress, lev, L, f"stiffness {alpha:g} (graph, {gpat.n} nodes): iteration {its}, "
+                                     f"{100 * accepted_frac:.0f}% matched, change {change:.1e}")
+            if change < options.tol:
+                break
+        accepted.append(accepted_frac)
+        level_its.append(its)
+        history.append(P.copy())
+    stats = {"nodes": int(gpat.n), "factorizations": solver.factorizations, "pcg_iterations": solver.pcg_iterations,
+             "solves": solver.solves, "solve_seconds": round(solver.t_total, 4),
+             "solve_cpu_seconds": round(solver.cpu_total, 4)}
+    return X, stats
 
 
 def multires_nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
@@ -772,13 +947,13 @@ def multires_nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray
     def coarse_progress(done, total, msg):
         report(progress, done, L + k, f"coarse ({len(Fc)} faces) {msg}")
 
-    trc = nricp(Vc, Fc, Vt, Ft, lc_u, tgt_c, dataclasses.replace(options, coarse_faces=None),
+    trc = nricp(Vc, Fc, Vt, Ft, lc_u, tgt_c, dataclasses.replace(options, coarse_faces=None, graph_fraction=None),
                 vertex_stiffness=ks_c, progress=coarse_progress, target=target)
     transfer = proxy.to_full
     betas = options.landmark_schedule()
     fine = dataclasses.replace(options, stiffness=tuple(options.stiffness[L - k:]),
                                landmark_weight=tuple(float(b) for b in betas[L - k:]),
-                               landmark_only_steps=0, coarse_faces=None)
+                               landmark_only_steps=0, coarse_faces=None, graph_fraction=None)
 
     def fine_progress(done, total, msg):
         report(progress, L + done, L + k, f"full ({len(F)} faces) {msg}")
