@@ -111,6 +111,21 @@ def test_graph_stiff_levels_keep_the_accuracy(sphere_case):
     assert "graph" not in small.solver and np.array_equal(small.V, base.V)
 
 
+def test_settled_levels_end_early(sphere_case):
+    """``settle``: a level ends once an inner iteration lowers the energy by less than that
+    fraction; 0.9 ends every level after its second iteration (unless the energy fell tenfold)."""
+    Vs, Fs, Vt, Ft, gt, li = sphere_case
+    res = register(Vs, Fs, Vt, Ft, li, gt[li], options=NricpOptions(settle=0.9), compute_metrics=False)
+    e = np.asarray(res.energies)
+    ends = np.cumsum(res.level_iterations)
+    for end, its in zip(ends, res.level_iterations):
+        if its == NricpOptions().max_inner:  # ran to the end: every step lowered E at least tenfold
+            assert all(e[k] < 0.1 * e[k - 1] for k in range(end - its + 1, end))
+        else:
+            assert its == 2 and e[end - 1] >= 0.1 * e[end - 2]
+    assert correspondence_error(res.V, gt)["mean"] < 0.01
+
+
 def test_rotated_and_translated_target_registers_as_well(sphere_case):
     Vs, Fs, Vt, Ft, gt, li = sphere_case
     R = Rotation.from_euler("zyx", [120, 40, -25], degrees=True).as_matrix()

@@ -142,6 +142,9 @@ class NricpOptions:
             would have fewer than ``GRAPH_MIN_FACES`` faces, or that take the coarse-to-fine
             path (``coarse_faces``), run without it.
         graph_steps: stiffness levels solved on the graph; 3 (50, 20 and 8 of the default schedule).
+        settle: a level also ends when its energy fell by less than this fraction in the last
+            inner iteration (:func:`_settled`; not in Amberg/the thesis); 0: off, only ``tol``
+            and ``max_inner`` end a level.
     """
 
     stiffness: tuple[float, ...] = (50.0, 20.0, 8.0, 3.0, 1.2, 0.4)
@@ -168,6 +171,7 @@ class NricpOptions:
     unfold: bool = False
     graph_fraction: float | None = None
     graph_steps: int = 3
+    settle: float = 0.0
 
     def validate(self) -> None:
         """Raise :class:`OptionError` for values the algorithm cannot use."""
@@ -213,6 +217,8 @@ class NricpOptions:
             raise OptionError(f"dense_weight must be >= 0, got {self.dense_weight}")
         if not isinstance(self.unfold, (bool, np.bool_)):
             raise OptionError(f"unfold must be true or false, got {self.unfold!r}")
+        if not (np.isfinite(self.settle) and 0 <= self.settle < 1):
+            raise OptionError(f"settle must be in [0, 1), got {self.settle}")
         if self.graph_fraction is not None and not (np.isfinite(self.graph_fraction) and 0 < self.graph_fraction <= 0.5):
             raise OptionError(f"graph_fraction must be in (0, 0.5] (or None), got {self.graph_fraction}")
         if self.graph_fraction is not None and not 1 <= int(self.graph_steps) < len(a):
@@ -630,6 +636,15 @@ def _correspondence_weights(P, F, cp, nt, target, options, cos_t, landmarks_only
     return w.astype(np.float64)
 
 
+def _settled(energies: list, its: int, settle: float) -> bool:
+    """True when the level's last inner iteration (``its`` >= 2 of them so far) lowered the
+    energy by less than ``settle`` of its previous value (``NricpOptions.settle``)."""
+    if not settle > 0 or its < 2:
+        return False
+    before, now = energies[-2], energies[-1]
+    return before > 0 and (before - now) < settle * before
+
+
 def _total_energy(terms: list, X: np.ndarray, P: np.ndarray) -> float:
     """Sum of the terms' energies at ``(X, P)``, added in the order given."""
     e = 0.0
@@ -834,7 +849,7 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
             accepted_frac = float(wf.mean())
             report(progress, lev, len(alphas),
                    f"stiffness {alpha:g}: iteration {its}, {100 * accepted_frac:.0f}% matched, change {change:.1e}")
-            if change < options.tol:
+            if change < options.tol or _settled(energies, its, options.settle):
                 break
         accepted.append(accepted_frac)
         level_its.append(its)
@@ -898,7 +913,7 @@ def _graph_levels(graph: _Graph, X: np.ndarray, Dh, outer, F, target, src_idx, t
             accepted_frac = float(wf.mean())
             report(progress, lev, L, f"stiffness {alpha:g} (graph, {gpat.n} nodes): iteration {its}, "
                                      f"{100 * accepted_frac:.0f}% matched, change {change:.1e}")
-            if change < options.tol:
+            if change < options.tol or _settled(energies, its, options.settle):
                 break
         accepted.append(accepted_frac)
         level_its.append(its)
