@@ -23,7 +23,14 @@ Cases (the meshes come from ``<repo>/../shared/data``, never copied into the rep
 Every method gets the same inputs and landmarks (15 farthest-point-sampled template vertices
 with their ground-truth target positions) in the same run; trimesh gets the template already
 aligned by the same landmark similarity (it has no initial alignment of its own) and its
-default steps.  Peak memory is the process' peak RSS (VmHWM, reset before each method through
+default steps.  Fast_RNRR (Yao et al. CVPR 2020, research-only licence: never in this repo) runs
+too when ``ESTOPMOTION_FAST_RNRR`` names its binary, built outside the repo as described in
+docs/benchmarks.md ("Registration speed"): the same similarity start and landmarks, one OpenMP
+thread like ours; otherwise one line on stderr says it was skipped.  "seconds" is wall time
+(ours: ``register()``, alignment + NRICP; Fast_RNRR: its whole process, file I/O included),
+"solver s" the sparse solver's (ours: factorisations + PCG; Fast_RNRR: its own "non-rigid run
+time"), "CPU s" the process CPU time, which a shared machine's load inflates far less than the
+wall time.  Peak memory is the process' peak RSS (VmHWM, reset before each method through
 /proc/self/clear_refs), so it includes the Python process and loaded libraries.
 """
 from __future__ import annotations
@@ -167,6 +174,9 @@ CASES = {
     "tosca-centaur": lambda: case_tosca("centaur", "centaur0", "centaur2"),
     "pcow-3.5k": lambda: case_pair("cragl-hyperspectral-skinning/pcow/1.obj",
                                    f"cragl-hyperspectral-skinning/pcow/{POSE}.obj", 3500),
+    # the cow as shipped (5804 faces, no resampling) onto its re-meshed pose: issue 16's Fast_RNRR pair
+    "pcow-5.8k": lambda: case_pair("cragl-hyperspectral-skinning/pcow/1.obj",
+                                   f"cragl-hyperspectral-skinning/pcow/{POSE}.obj", 5804),
     "horse-1k": lambda: case_pair(*HORSE, 1000),
     "horse-3.5k": lambda: case_pair(*HORSE, 3500),
     "horse-20k": lambda: case_pair(*HORSE, 20000),
@@ -183,9 +193,16 @@ OPTIONS: dict = {}
 
 def run_ours(c: dict):
     opts = {**c.get("options", {}), **OPTIONS}
+    cpu = time.process_time()
     res = register(c["Vs"], c["Fs"], c["Vt"], c["Ft"], c["li"], c["lt"], options=NricpOptions(**opts),
                    compute_metrics=False)
+    res.solver["cpu_seconds"] = time.process_time() - cpu
     return res.V, res.seconds, res
+
+
+def solver_seconds(stats: dict, key: str = "solve_seconds") -> float:
+    """Seconds in the sparse solver (factorisations + PCG) of a run, over its coarse / graph / full passes."""
+    return float(stats.get(key, 0.0)) + sum(solver_seconds(v, key) for v in stats.values() if isinstance(v, dict))
 
 
 def run_init(c: dict, name: str):
@@ -213,6 +230,52 @@ def run_trimesh(c: dict, which: str):
     t = time.perf_counter()
     V = fn(src, tgt, source_landmarks=c["li"], target_positions=c["lt"])
     return np.asarray(V, dtype=np.float64), time.perf_counter() - t, None
+
+
+FAST_RNRR_ENV = "ESTOPMOTION_FAST_RNRR"
+
+
+def _write_obj(path: Path, V: np.ndarray, F: np.ndarray) -> None:
+    with open(path, "w") as fh:
+        fh.write("".join(f"v {x:.17g} {y:.17g} {z:.17g}\n" for x, y, z in V))
+        fh.write("".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in F))
+
+
+def run_fast_rnrr(c: dict, binary: str):
+    """Fast_RNRR (Yao et al. CVPR 2020; built outside the repo, see docs/benchmarks.md) on the same
+    pair: the template after the same landmark similarity as ours, the same landmarks (each target
+    point as its nearest target vertex: Fast_RNRR takes vertex ids on both sides).  Returns
+    ``(V, whole-process wall seconds, info)`` with its own non-rigid time and the child's CPU time."""
+    import re
+    import resource
+    import subprocess
+    import tempfile
+
+    from scipy.spatial import cKDTree
+
+    T = similarity_transform(c["Vs"][c["li"]], c["lt"])
+    with tempfile.TemporaryDirectory(prefix="bench-fast-rnrr-") as d:
+        d = Path(d)
+        _write_obj(d / "src.obj", apply_transform(T, c["Vs"]), c["Fs"])
+        _write_obj(d / "tgt.obj", c["Vt"], c["Ft"])
+        lt_v = cKDTree(c["Vt"]).query(c["lt"])[1]
+        (d / "landmarks.txt").write_text("".join(f"{a} {b}\n" for a, b in zip(c["li"], lt_v)))
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t = time.perf_counter()
+        p = subprocess.run([binary, str(d / "src.obj"), str(d / "tgt.obj"), str(d / "out_"), str(d / "landmarks.txt")],
+                           capture_output=True, text=True, cwd=d, env={**os.environ, "OMP_NUM_THREADS": "1"})
+        sec = time.perf_counter() - t
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        out = d / "out_res.obj"
+        if p.returncode != 0 or not out.is_file():
+            raise RuntimeError(f"exit {p.returncode}: {(p.stdout + p.stderr).strip().splitlines()[-1:]} ")
+        V = load_mesh(out).V
+    m = re.search(r"non-rigid run time = ([0-9.eE+-]+)", p.stdout)
+    info = {"solver_seconds": float(m.group(1)) if m else float("nan"),
+            "cpu_seconds": (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)}
+    if V.shape != c["Vs"].shape:
+        raise RuntimeError(f"wrote {len(V)} vertices for {len(c['Vs'])}")
+    return V, sec, info
 
 
 def measure(c: dict, V: np.ndarray) -> dict:
@@ -444,6 +507,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default=None, help="comma-separated case names (default: all)")
     ap.add_argument("--quick", action="store_true", help="skip the 100k-face case")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="run ours and Fast_RNRR this many times each and report the best times")
     ap.add_argument("--no-trimesh", action="store_true")
     ap.add_argument("--inits", default=None,
                     help="comma-separated INITS entries to compare instead of ours/trimesh, e.g. rigid,deform,auto")
@@ -471,10 +536,14 @@ def main(argv=None) -> int:
     if args.quick:
         names = [n for n in names if not n.endswith("100k")]
     print(machine())
-    hdr = ("| case | faces (template/target) | method | seconds | GT error mean % diag | GT p95 % | "
-           "Hausdorff (unit box; one-sided result->target) | landmark residual | peak RSS MB | trimesh time / ours |")
+    hdr = ("| case | faces (template/target) | method | seconds | solver s | CPU s | GT error mean % diag | GT p95 % | "
+           "Hausdorff (unit box; one-sided result->target) | landmark residual | peak RSS MB | time / ours |")
     print(hdr)
-    print("|" + "---|" * 10)
+    print("|" + "---|" * 12)
+    fast_rnrr = os.environ.get(FAST_RNRR_ENV)
+    if not fast_rnrr and not args.inits:
+        print(f"Fast_RNRR comparison skipped: set {FAST_RNRR_ENV}=/path/to/Fast_RNRR (built outside the repo, "
+              "see docs/benchmarks.md)", file=sys.stderr)
     for name in names:
         c = CASES[name]()
         methods = ["ours"]
@@ -486,7 +555,7 @@ def main(argv=None) -> int:
                 gt = f"{100 * r['gt_mean']:.2f}" if "gt_mean" in r else "n/a"
                 gt95 = f"{100 * r['gt_p95']:.2f}" if "gt_p95" in r else "n/a"
                 label = f"init {m}" + (f" -> {picked}" if picked != m else "")
-                print(f"| {name} | {len(c['Fs'])}/{len(c['Ft'])} | {label} | {sec:.2f} | {gt} | {gt95} | "
+                print(f"| {name} | {len(c['Fs'])}/{len(c['Ft'])} | {label} | {sec:.2f} | | | {gt} | {gt95} | "
                       f"{r['hausdorff']:.4f} ({r['h_ab']:.4f}) | {r['landmark']:.4f} | {peak_mb():.0f} | |", flush=True)
             continue
         try:
@@ -498,30 +567,48 @@ def main(argv=None) -> int:
         if not args.no_trimesh:
             if len(c["Fs"]) <= TRIMESH_MAX_FACES:
                 methods += ["amberg", "sumner"]
+        if fast_rnrr:
+            methods.append("fast_rnrr")
         t_ours = None
         for m in methods:
             peak_reset()
+            solver_s = cpu_s = ""
             if m == "ours":
-                V, sec, res = run_ours(c)
-                t_ours = sec
+                # --repeat: best wall / solver / CPU time of that many runs (a shared machine's load
+                # only ever adds time); the result is deterministic, so any run's V will do
+                runs = [run_ours(c) for _ in range(args.repeat)]
+                V, res = runs[0][0], runs[0][2]
+                sec = t_ours = min(r[1] for r in runs)
+                solver_s = f"{min(solver_seconds(r[2].solver) for r in runs):.2f}"
+                cpu_s = f"{min(r[2].solver['cpu_seconds'] for r in runs):.2f}"
+            elif m == "fast_rnrr":
+                try:
+                    runs = [run_fast_rnrr(c, fast_rnrr) for _ in range(args.repeat)]
+                except Exception as exc:  # e.g. its graph radius on an uneven template (docs/benchmarks.md)
+                    print(f"| {name} | {len(c['Fs'])}/{len(c['Ft'])} | Fast_RNRR | failed: {exc} | | | | | | | | |",
+                          flush=True)
+                    continue
+                V, sec = runs[0][0], min(r[1] for r in runs)
+                solver_s = f"{min(r[2]['solver_seconds'] for r in runs):.2f}"
+                cpu_s = f"{min(r[2]['cpu_seconds'] for r in runs):.2f}"
             else:
                 try:
                     V, sec, res = run_trimesh(c, m)
                 except Exception as exc:  # e.g. sumner's tetrahedra on a degenerate sliver
                     print(f"| {name} | {len(c['Fs'])}/{len(c['Ft'])} | trimesh nricp_{m} | failed: "
-                          f"{type(exc).__name__}: {exc} | | | | | | |", flush=True)
+                          f"{type(exc).__name__}: {exc} | | | | | | | | |", flush=True)
                     continue
             mem = peak_mb()
             r = measure(c, V)
             gt = f"{100 * r['gt_mean']:.2f}" if "gt_mean" in r else "n/a"
             gt95 = f"{100 * r['gt_p95']:.2f}" if "gt_p95" in r else "n/a"
-            ratio = "1" if m == "ours" else f"{sec / t_ours:.1f}x"
-            label = "estopmotion" if m == "ours" else f"trimesh nricp_{m}"
-            print(f"| {name} | {len(c['Fs'])}/{len(c['Ft'])} | {label} | {sec:.2f} | {gt} | {gt95} | "
+            ratio = "1" if m == "ours" else f"{sec / t_ours:.2f}x"
+            label = {"ours": "estopmotion", "fast_rnrr": "Fast_RNRR (whole process)"}.get(m, f"trimesh nricp_{m}")
+            print(f"| {name} | {len(c['Fs'])}/{len(c['Ft'])} | {label} | {sec:.2f} | {solver_s} | {cpu_s} | {gt} | {gt95} | "
                   f"{r['hausdorff']:.4f} ({r['h_ab']:.4f}) | {r['landmark']:.4f} | {mem:.0f} | {ratio} |", flush=True)
         if len(c["Fs"]) > TRIMESH_MAX_FACES and not args.no_trimesh:
             print(f"| {name} | {len(c['Fs'])}/{len(c['Ft'])} | trimesh (both) | skipped: > {TRIMESH_MAX_FACES} "
-                  f"faces would take many minutes | | | | | | |", flush=True)
+                  f"faces would take many minutes | | | | | | | | |", flush=True)
     return 0
 
 
