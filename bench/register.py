@@ -28,8 +28,8 @@ too when ``ESTOPMOTION_FAST_RNRR`` names its binary, built outside the repo as d
 docs/benchmarks.md ("Registration speed"): the same similarity start and landmarks, one OpenMP
 thread like ours; otherwise one line on stderr says it was skipped.  "seconds" is wall time
 (ours: ``register()``, alignment + NRICP; Fast_RNRR: its whole process, file I/O included),
-"solver s" the sparse solver's (ours: factorisations + PCG; Fast_RNRR: its own "non-rigid run
-time"), "CPU s" the process CPU time, which a shared machine's load inflates far less than the
+"solver s" the sparse solver's (ours: factorisations + PCG, wall and CPU; Fast_RNRR: its own
+"non-rigid run time", wall), "CPU s" the process CPU time, which a shared machine's load inflates far less than the
 wall time.  Peak memory is the process' peak RSS (VmHWM, reset before each method through
 /proc/self/clear_refs), so it includes the Python process and loaded libraries.
 """
@@ -579,7 +579,8 @@ def main(argv=None) -> int:
                 runs = [run_ours(c) for _ in range(args.repeat)]
                 V, res = runs[0][0], runs[0][2]
                 sec = t_ours = min(r[1] for r in runs)
-                solver_s = f"{min(solver_seconds(r[2].solver) for r in runs):.2f}"
+                solver_s = (f"{min(solver_seconds(r[2].solver) for r in runs):.2f} "
+                            f"(CPU {min(solver_seconds(r[2].solver, 'solve_cpu_seconds') for r in runs):.2f})")
                 cpu_s = f"{min(r[2].solver['cpu_seconds'] for r in runs):.2f}"
             elif m == "fast_rnrr":
                 try:
