@@ -186,3 +186,25 @@ def test_graph_normal_equations_are_the_vertex_terms_through_the_blend(mesh):
         quad = float(np.einsum("ij,ij->", Y, K @ Y)) - 2.0 * float(np.einsum("ij,ij->", Y, B))
         e = term.energy(X, _positions(Dh, X))
         assert e - e0 == pytest.approx(quad, rel=1e-9, abs=1e-9 * max(abs(e), 1.0))
+
+
+def test_block_pattern_is_the_vertex_adjacency_in_4x4_blocks():
+    """The directly written pattern (``_block_pattern``): one dense 4x4 block per vertex and per
+    edge direction, and every block's slots land where the block belongs, also for the
+    self-loop edge of a degenerate face."""
+    m = trimesh.creation.icosphere(1)
+    V = np.asarray(m.vertices)
+    F = np.vstack([np.asarray(m.faces, dtype=np.int64), [[0, 0, 5]]])  # a degenerate face
+    E = unique_edges(F)
+    n = len(V)
+    pat = nr._Pattern(n, E, np.ones(len(E)), 1.0, full_edges=True)
+    A = np.eye(n, dtype=bool)
+    A[E[:, 0], E[:, 1]] = A[E[:, 1], E[:, 0]] = True
+    K = pat.matrix(np.ones(pat.nnz)).toarray()
+    assert np.array_equal(K != 0, np.kron(A, np.ones((4, 4))) != 0)
+    vals = np.arange(1.0, 17.0)
+    for slots, (i, j) in [(pat.block[3], (3, 3)), (pat.eblock_ij[7], tuple(E[7])), (pat.eblock_ji[7], tuple(E[7][::-1]))]:
+        data = np.zeros(pat.nnz)
+        data[slots] = vals
+        K = pat.matrix(data).toarray()
+        assert np.array_equal(K[4 * i:4 * i + 4, 4 * j:4 * j + 4], vals.reshape(4, 4)) and K.sum() == vals.sum()

@@ -366,14 +366,15 @@ def _block_pattern(n: int, E: np.ndarray) -> _BlockPattern:
     ar = np.arange(n, dtype=np.int64)
     rows = np.concatenate([ar, E[:, 0], E[:, 1]])
     cols = np.concatenate([ar, E[:, 1], E[:, 0]])
-    ids = np.arange(1, n + 2 * ne + 1, dtype=np.float64)  # 1-based: no explicit zero is dropped
-    A = sp.csr_matrix((ids, (rows, cols)), shape=(n, n))
+    # the structure (an edge of a degenerate face may be a self-loop: it is the diagonal block)
+    A = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
+    A.sum_duplicates()
     A.sort_indices()
-    where = np.empty(n + 2 * ne, dtype=np.int64)
-    where[A.data.astype(np.int64) - 1] = np.arange(len(A.data))  # block index of every input entry
+    brow = np.repeat(ar, np.diff(A.indptr))
+    keys = brow * n + A.indices.astype(np.int64)
+    where = np.searchsorted(keys, rows * n + cols)  # block index of every input entry
     q = A.indptr[:-1].astype(np.int64)
     d = np.diff(A.indptr).astype(np.int64)
-    brow = np.repeat(ar, d)
     k = np.arange(len(A.data), dtype=np.int64) - q[brow]
     c = np.arange(4, dtype=np.int64)
     slots = (16 * q[brow] + 4 * k)[:, None, None] + (4 * d[brow])[:, None, None] * c[None, :, None] + c[None, None, :]
@@ -385,7 +386,6 @@ def _block_pattern(n: int, E: np.ndarray) -> _BlockPattern:
     indptr = np.empty(4 * n + 1, dtype=idx_t)
     indptr[:-1] = (16 * q[:, None] + 4 * d[:, None] * c[None, :]).ravel()
     indptr[-1] = nnz
-    keys = brow * n + A.indices.astype(np.int64)
     return _BlockPattern(indptr, indices, slots, where[:n], where[n:n + ne], where[n + ne:], keys, n)
 
 
