@@ -19,6 +19,9 @@ Cases (the meshes come from ``<repo>/../shared/data``, never copied into the rep
   ground truth).  The template is pose 1 decimated / subdivided to about 1k, 3.5k, 20k and 100k
   faces (ground truth of a resampled vertex: its barycentric position on pose 1 carried to
   pose 50); the target is pose 50 isotropically re-meshed, so connectivities differ.
+  ``pcow-5.8k`` is pose 1 as shipped (5,804 faces, not resampled): issue 16's Fast_RNRR pair.
+  (The pcow target pose is ``PCOW_POSE``, 25 unless set; the ``horse-<size>`` cases are the
+  galloping horse's frames 1 -> 5 made the same way.)
 
 Every method gets the same inputs and landmarks (15 farthest-point-sampled template vertices
 with their ground-truth target positions) in the same run; trimesh gets the template already
