@@ -236,6 +236,9 @@ def run_trimesh(c: dict, which: str):
 
 
 FAST_RNRR_ENV = "ESTOPMOTION_FAST_RNRR"
+# Fast_RNRR's node sampling / graph set-up took over 3 minutes and 12 GB of RAM on horse-20k
+# here before it was stopped: run it only on templates up to this size
+FAST_RNRR_MAX_FACES = 12000
 
 
 def _write_obj(path: Path, V: np.ndarray, F: np.ndarray) -> None:
@@ -570,7 +573,7 @@ def main(argv=None) -> int:
         if not args.no_trimesh:
             if len(c["Fs"]) <= TRIMESH_MAX_FACES:
                 methods += ["amberg", "sumner"]
-        if fast_rnrr:
+        if fast_rnrr and len(c["Fs"]) <= FAST_RNRR_MAX_FACES:
             methods.append("fast_rnrr")
         t_ours = None
         for m in methods:
@@ -610,6 +613,9 @@ def main(argv=None) -> int:
             label = {"ours": "estopmotion", "fast_rnrr": "Fast_RNRR (whole process)"}.get(m, f"trimesh nricp_{m}")
             print(f"| {name} | {len(c['Fs'])}/{len(c['Ft'])} | {label} | {sec:.2f} | {solver_s} | {cpu_s} | {gt} | {gt95} | "
                   f"{r['hausdorff']:.4f} ({r['h_ab']:.4f}) | {r['landmark']:.4f} | {mem:.0f} | {ratio} |", flush=True)
+        if fast_rnrr and len(c["Fs"]) > FAST_RNRR_MAX_FACES:
+            print(f"| {name} | {len(c['Fs'])}/{len(c['Ft'])} | Fast_RNRR | skipped: > {FAST_RNRR_MAX_FACES} faces "
+                  f"(at 20k it ran > 3 min with 12 GB here) | | | | | | | | |", flush=True)
         if len(c["Fs"]) > TRIMESH_MAX_FACES and not args.no_trimesh:
             print(f"| {name} | {len(c['Fs'])}/{len(c['Ft'])} | trimesh (both) | skipped: > {TRIMESH_MAX_FACES} "
                   f"faces would take many minutes | | | | | | | | |", flush=True)
