@@ -39,7 +39,7 @@ def _positions(Dh, X):
 
 
 def _normal_equations(pat, term):
-    data = np.zeros(len(pat._keys))
+    data = np.zeros(pat.nnz)
     nr._add_matrix(data, term)
     B = np.zeros((pat.n, 4, 3))
     if term.rhs is not None:
@@ -159,3 +159,52 @@ def test_a_new_term_is_one_function_plus_one_table_entry(mesh, monkeypatch):
     assert moved_free > 0.08 and moved_held < 0.1 * moved_free
     # the reported energy includes the anchor: at least its value at the result
     assert held.energies[-1] >= 900.0 * float(((held.V - V) ** 2).sum()) - 1e-9
+
+
+def test_graph_normal_equations_are_the_vertex_terms_through_the_blend(mesh):
+    """The embedded graph (``NricpOptions.graph_fraction``): a per-vertex term moved onto the
+    graph (:meth:`_Graph.restrict`) is the normal equations of that term's energy at the blended
+    per-vertex affines ``X(Y)``, and identity node affines blend to identity vertex affines."""
+    V, F, Dh, pat, outer = mesh
+    n = len(V)
+    graph = nr._Graph.build(V, F, None, nr.NricpOptions(), len(F) // 4)
+    m = graph.pat.n
+    assert m < n / 2 and np.allclose(graph.bary.sum(axis=1), 1.0)
+    assert np.allclose(graph.vertex_affines(_identity(m)), _identity(n))
+    rng = np.random.default_rng(5)
+    fv = nr._VertexBlocks(n)
+    term = nr._data_term(fv, outer, Dh, rng.random(n), V + 0.05 * rng.standard_normal(V.shape))
+    fine, Bf = np.zeros(16 * n), np.zeros((n, 4, 3))
+    nr._add_matrix(fine, term)
+    nr._add_rhs(Bf, term)
+    data, B = graph.restrict(fine, Bf)
+    K = graph.pat.matrix(data)
+    e0 = term.energy(np.zeros((4 * n, 3)), np.zeros((n, 3)))
+    for _ in range(3):
+        Y = _identity(m) + 0.1 * rng.standard_normal((4 * m, 3))
+        X = graph.vertex_affines(Y)
+        quad = float(np.einsum("ij,ij->", Y, K @ Y)) - 2.0 * float(np.einsum("ij,ij->", Y, B))
+        e = term.energy(X, _positions(Dh, X))
+        assert e - e0 == pytest.approx(quad, rel=1e-9, abs=1e-9 * max(abs(e), 1.0))
+
+
+def test_block_pattern_is_the_vertex_adjacency_in_4x4_blocks():
+    """The directly written pattern (``_block_pattern``): one dense 4x4 block per vertex and per
+    edge direction, and every block's slots land where the block belongs, also for the
+    self-loop edge of a degenerate face."""
+    m = trimesh.creation.icosphere(1)
+    V = np.asarray(m.vertices)
+    F = np.vstack([np.asarray(m.faces, dtype=np.int64), [[0, 0, 5]]])  # a degenerate face
+    E = unique_edges(F)
+    n = len(V)
+    pat = nr._Pattern(n, E, np.ones(len(E)), 1.0, full_edges=True)
+    A = np.eye(n, dtype=bool)
+    A[E[:, 0], E[:, 1]] = A[E[:, 1], E[:, 0]] = True
+    K = pat.matrix(np.ones(pat.nnz)).toarray()
+    assert np.array_equal(K != 0, np.kron(A, np.ones((4, 4))) != 0)
+    vals = np.arange(1.0, 17.0)
+    for slots, (i, j) in [(pat.block[3], (3, 3)), (pat.eblock_ij[7], tuple(E[7])), (pat.eblock_ji[7], tuple(E[7][::-1]))]:
+        data = np.zeros(pat.nnz)
+        data[slots] = vals
+        K = pat.matrix(data).toarray()
+        assert np.array_equal(K[4 * i:4 * i + 4, 4 * j:4 * j + 4], vals.reshape(4, 4)) and K.sum() == vals.sum()

@@ -68,6 +68,9 @@ H_REF = 0.025
 # the template little, and target-driven pulls there only cost closest-point queries
 REVERSE_MAX_STIFFNESS = 3.0
 PCG_REDUCTION = 0.5  # relative residual reduction per inner PCG solve (see nricp)
+# smallest embedded deformation graph worth building (NricpOptions.graph_fraction): below it the
+# per-vertex system is already cheap and the graph's nodes too far apart for the stiff levels
+GRAPH_MIN_FACES = 400
 
 
 @dataclass(frozen=True)
@@ -129,6 +132,19 @@ class NricpOptions:
             then a local Poisson solve toward the template's shape for what stays folded);
             only vertices near flipped faces move.  False (off: results bit-identical); True
             removed every flip on Hellidropter1 -> 2 at equal surface Hausdorff ([B], parts).
+        graph_fraction: the first ``graph_steps`` (stiff) levels solve for one affine per node
+            of an embedded deformation graph (Sumner, Schmid & Pauly 2007) instead of one per
+            vertex: the template decimated to this fraction of its faces, every template
+            vertex moved by the barycentric blend of its graph face's three node affines
+            (:class:`_Graph`); the data, landmark and reverse terms stay on the template's own
+            vertices.  The later levels start from that blend, per vertex.  Not in Amberg/the
+            thesis; None (off) or e.g. 0.25 ([B], "Registration speed").  Templates whose graph
+            would have fewer than ``GRAPH_MIN_FACES`` faces, or that take the coarse-to-fine
+            path (``coarse_faces``), run without it.
+        graph_steps: stiffness levels solved on the graph; 3 (50, 20 and 8 of the default schedule).
+        settle: a level also ends when its energy fell by less than this fraction in the last
+            inner iteration (:func:`_settled`; not in Amberg/the thesis); 0: off, only ``tol``
+            and ``max_inner`` end a level.
     """
 
     stiffness: tuple[float, ...] = (50.0, 20.0, 8.0, 3.0, 1.2, 0.4)
@@ -153,6 +169,9 @@ class NricpOptions:
     solver: str | None = None
     dense_weight: float = 0.0
     unfold: bool = False
+    graph_fraction: float | None = None
+    graph_steps: int = 3
+    settle: float = 0.0
 
     def validate(self) -> None:
         """Raise :class:`OptionError` for values the algorithm cannot use."""
@@ -198,6 +217,12 @@ class NricpOptions:
             raise OptionError(f"dense_weight must be >= 0, got {self.dense_weight}")
         if not isinstance(self.unfold, (bool, np.bool_)):
             raise OptionError(f"unfold must be true or false, got {self.unfold!r}")
+        if not (np.isfinite(self.settle) and 0 <= self.settle < 1):
+            raise OptionError(f"settle must be in [0, 1), got {self.settle}")
+        if self.graph_fraction is not None and not (np.isfinite(self.graph_fraction) and 0 < self.graph_fraction <= 0.5):
+            raise OptionError(f"graph_fraction must be in (0, 0.5] (or None), got {self.graph_fraction}")
+        if self.graph_fraction is not None and not 1 <= int(self.graph_steps) < len(a):
+            raise OptionError(f"graph_steps must be in 1..{len(a) - 1}, got {self.graph_steps}")
         if self.solver is not None and self.solver not in available_backends():
             raise OptionError(f"solver {self.solver!r} is not available (have {', '.join(available_backends())})")
 
@@ -223,7 +248,15 @@ class NricpTrace:
 
 
 class _Pattern:
-    """The fixed sparsity pattern of the NRICP normal matrix and where each term writes."""
+    """The fixed sparsity pattern of the NRICP normal matrix and where each term writes.
+
+    With ``full_edges`` (the embedded smoothness, the default) the matrix is block-sparse: one
+    dense 4x4 block per vertex and per edge direction.  That pattern is written down directly
+    (:func:`_block_pattern`: CSR row pointers, columns and every block's slots from the vertex
+    adjacency) instead of being found by sorting and searching ``16 (n + 2 m)`` scalar keys,
+    which took ~2 s of a 100k-face template's registration (docs/benchmarks.md, "Registration
+    speed").  The matrix and every slot are the same as before.
+    """
 
     def __init__(self, n: int, E: np.ndarray, edge_weight: np.ndarray, gamma: float, full_edges: bool = False):
         N = 4 * n
@@ -238,37 +271,42 @@ class _Pattern:
         Ls.sum_duplicates()
         Ls = Ls.tocoo()
         g2 = np.array([1.0, 1.0, 1.0, gamma * gamma])
+        kv = (Ls.data[:, None] * g2).ravel()
+        self.N, self.n, self.ne = N, n, ne
+        if full_edges:
+            bp = self.bp = _block_pattern(n, E)
+            self.indptr, self.indices = bp.indptr, bp.indices
+            self.nnz = len(self.indices)
+            self.L = np.zeros(self.nnz)
+            lp = bp.entry(Ls.row, Ls.col)
+            self.L[bp.slots[lp][:, c, c].ravel()] = kv
+            self.block = bp.slots[bp.diag].reshape(n, 16)
+            self.diag = self.block[:, [0, 5, 10, 15]].ravel()
+            self.eblock_ij = bp.slots[bp.forward].reshape(ne, 16)
+            self.eblock_ji = bp.slots[bp.backward].reshape(ne, 16)
+            return
         kr = (4 * Ls.row[:, None] + c).ravel()
         kc = (4 * Ls.col[:, None] + c).ravel()
-        kv = (Ls.data[:, None] * g2).ravel()
         base = 4 * np.arange(n)[:, None, None]
         br = np.broadcast_to(base + c[None, :, None], (n, 4, 4)).ravel()
         bc = np.broadcast_to(base + c[None, None, :], (n, 4, 4)).ravel()
-        rr, cc2 = [kr, br], [kc, bc]
-        if full_edges:  # 4x4 blocks between neighbours, for terms that mix a face's vertices
-            e2 = np.concatenate([E, E[:, ::-1]])
-            rr.append(np.broadcast_to(4 * e2[:, 0, None, None] + c[None, :, None], (len(e2), 4, 4)).ravel())
-            cc2.append(np.broadcast_to(4 * e2[:, 1, None, None] + c[None, None, :], (len(e2), 4, 4)).ravel())
-        rr, cc2 = np.concatenate(rr), np.concatenate(cc2)
+        rr, cc2 = np.concatenate([kr, br]), np.concatenate([kc, bc])
         pat = sp.csr_matrix((np.ones(len(rr)), (rr, cc2)), shape=(N, N))
         pat.sum_duplicates()
         pat.sort_indices()
-        self.N, self.n, self.ne = N, n, ne
         self.indptr = pat.indptr
         self.indices = pat.indices
-        rows = np.repeat(np.arange(N, dtype=np.int64), np.diff(pat.indptr))
-        self._keys = rows * N + pat.indices.astype(np.int64)
-        self.L = np.zeros(len(self._keys))
+        self.nnz = len(self.indices)
+        self.L = np.zeros(self.nnz)
         self.L[self._pos(kr, kc)] = kv
         self.block = self._pos(br, bc).reshape(n, 16)
         self.diag = self._pos(np.arange(N), np.arange(N))
-        if full_edges:
-            r0 = (4 * E[:, 0, None, None] + c[None, :, None]).repeat(4, axis=2)
-            c1 = (4 * E[:, 1, None, None] + c[None, None, :]).repeat(4, axis=1)
-            self.eblock_ij = self._pos(r0.ravel(), c1.ravel()).reshape(ne, 16)
-            r1 = (4 * E[:, 1, None, None] + c[None, :, None]).repeat(4, axis=2)
-            c0 = (4 * E[:, 0, None, None] + c[None, None, :]).repeat(4, axis=1)
-            self.eblock_ji = self._pos(r1.ravel(), c0.ravel()).reshape(ne, 16)
+
+    @property
+    def _keys(self) -> np.ndarray:
+        """``row * N + column`` of every stored entry, in storage order (sorted)."""
+        rows = np.repeat(np.arange(self.N, dtype=np.int64), np.diff(self.indptr))
+        return rows * self.N + self.indices.astype(np.int64)
 
     def embedded_laplacian(self, E: np.ndarray, edge_weight: np.ndarray, Dh: np.ndarray) -> np.ndarray:
         """Data vector of the embedded-deformation smoothness (Sumner, Schmid & Pauly 2007)
@@ -276,13 +314,16 @@ class _Pattern:
         n = self.n
         O = (Dh[E[:, 0], :, None] * Dh[E[:, 0], None, :] + Dh[E[:, 1], :, None] * Dh[E[:, 1], None, :])
         O = (O.reshape(-1, 16) * (edge_weight ** 2)[:, None])
-        out = np.zeros(len(self._keys))
-        diag = np.zeros((n, 16))
-        np.add.at(diag, E[:, 0], O)
-        np.add.at(diag, E[:, 1], O)
+        out = np.zeros(self.nnz)
+        # per-vertex sums of the incident edges' blocks, accumulated in edge order (first the
+        # edges' first ends, then their second ends: the order of the np.add.at calls this replaced)
+        ends = np.concatenate([E[:, 0], E[:, 1]])
+        OT = np.ascontiguousarray(O.T)
+        diag = np.stack([np.bincount(ends, weights=np.concatenate([OT[k], OT[k]]), minlength=n) for k in range(16)],
+                        axis=1)
         out[self.block] += diag
-        np.add.at(out, self.eblock_ij, -O)
-        np.add.at(out, self.eblock_ji, -O)
+        out[self.eblock_ij] -= O  # every edge block is its own: no repeated slots
+        out[self.eblock_ji] -= O
         return out
 
     def _pos(self, r, c) -> np.ndarray:
@@ -290,6 +331,62 @@ class _Pattern:
 
     def matrix(self, data: np.ndarray) -> sp.csr_matrix:
         return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.N, self.N))
+
+
+@dataclass(frozen=True)
+class _BlockPattern:
+    """CSR structure of a matrix with one dense 4x4 block per vertex and per edge direction.
+
+    ``slots[p, a, b]`` is the storage position of entry ``(a, b)`` of the ``p``-th stored block
+    (blocks in the CSR order of the vertex adjacency with its diagonal); ``diag`` ``(n,)``,
+    ``forward`` / ``backward`` ``(m,)`` the block of vertex ``i``'s diagonal and of edge ``e``
+    as ``(E[e, 0], E[e, 1])`` / ``(E[e, 1], E[e, 0])``; ``entry(i, j)`` the block of ``(i, j)``.
+    """
+
+    indptr: np.ndarray
+    indices: np.ndarray
+    slots: np.ndarray
+    diag: np.ndarray
+    forward: np.ndarray
+    backward: np.ndarray
+    keys: np.ndarray  # row * n + column of every block, sorted
+    n: int
+
+    def entry(self, i, j) -> np.ndarray:
+        return np.searchsorted(self.keys, np.asarray(i, dtype=np.int64) * self.n + np.asarray(j, dtype=np.int64))
+
+
+def _block_pattern(n: int, E: np.ndarray) -> _BlockPattern:
+    """The :class:`_BlockPattern` of the vertex adjacency of the edges ``E`` ``(m, 2)`` plus the diagonal.
+
+    Row ``4 i + a`` of block row ``i`` (``d_i`` blocks starting at block ``q_i``) starts at
+    ``16 q_i + 4 d_i a``; entry ``(a, b)`` of its ``k``-th block sits at ``16 q_i + 4 d_i a + 4 k + b``.
+    """
+    ne = len(E)
+    ar = np.arange(n, dtype=np.int64)
+    rows = np.concatenate([ar, E[:, 0], E[:, 1]])
+    cols = np.concatenate([ar, E[:, 1], E[:, 0]])
+    # the structure (an edge of a degenerate face may be a self-loop: it is the diagonal block)
+    A = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
+    A.sum_duplicates()
+    A.sort_indices()
+    brow = np.repeat(ar, np.diff(A.indptr))
+    keys = brow * n + A.indices.astype(np.int64)
+    where = np.searchsorted(keys, rows * n + cols)  # block index of every input entry
+    q = A.indptr[:-1].astype(np.int64)
+    d = np.diff(A.indptr).astype(np.int64)
+    k = np.arange(len(A.data), dtype=np.int64) - q[brow]
+    c = np.arange(4, dtype=np.int64)
+    slots = (16 * q[brow] + 4 * k)[:, None, None] + (4 * d[brow])[:, None, None] * c[None, :, None] + c[None, None, :]
+    nnz = 16 * len(A.data)
+    idx_t = np.int32 if max(4 * n, nnz) < 2 ** 31 - 1 else np.int64
+    indices = np.empty(nnz, dtype=idx_t)
+    indices[slots.ravel()] = np.broadcast_to(4 * A.indices.astype(np.int64)[:, None, None] + c[None, None, :],
+                                             slots.shape).ravel()
+    indptr = np.empty(4 * n + 1, dtype=idx_t)
+    indptr[:-1] = (16 * q[:, None] + 4 * d[:, None] * c[None, :]).ravel()
+    indptr[-1] = nnz
+    return _BlockPattern(indptr, indices, slots, where[:n], where[n:n + ne], where[n + ne:], keys, n)
 
 
 class _TargetSurface:
@@ -539,12 +636,116 @@ def _correspondence_weights(P, F, cp, nt, target, options, cos_t, landmarks_only
     return w.astype(np.float64)
 
 
+def _settled(energies: list, its: int, settle: float) -> bool:
+    """True when the level's last inner iteration (``its`` >= 2 of them so far) lowered the
+    energy by less than ``settle`` of its previous value (``NricpOptions.settle``)."""
+    if not settle > 0 or its < 2:
+        return False
+    before, now = energies[-2], energies[-1]
+    return before > 0 and (before - now) < settle * before
+
+
 def _total_energy(terms: list, X: np.ndarray, P: np.ndarray) -> float:
     """Sum of the terms' energies at ``(X, P)``, added in the order given."""
     e = 0.0
     for t in terms:
         e = e + t.energy(X, P)
     return e
+
+
+def _edge_weights(V0: np.ndarray, E: np.ndarray, vertex_stiffness: np.ndarray | None,
+                  options: NricpOptions) -> np.ndarray:
+    """Per-edge weights ``k_e`` of (5.5): local stiffness (mean of the two vertices') times the
+    ``NricpOptions.edge_weighting`` factor (``H_REF / length`` by default)."""
+    if vertex_stiffness is None:
+        ke = np.ones(len(E))
+    else:
+        ks = np.asarray(vertex_stiffness, dtype=np.float64)
+        ke = 0.5 * (ks[E[:, 0]] + ks[E[:, 1]])
+    if options.edge_weighting == "inverse_length":
+        le = np.linalg.norm(V0[E[:, 0]] - V0[E[:, 1]], axis=1)
+        # near-zero edges (decimation, coincident scan vertices) would get huge weights and
+        # ruin the conditioning: no edge counts more than a fifth of the median length
+        ke = ke * H_REF / np.maximum(le, 0.2 * max(float(np.median(le)), 1e-12))
+    return ke
+
+
+def _stiffness_pattern(V0: np.ndarray, E: np.ndarray, Dh: np.ndarray, ke: np.ndarray, options: NricpOptions,
+                       full_edges: bool = False) -> "_Pattern":
+    """The normal matrix's pattern with its stiffness data ``L`` (``NricpOptions.smoothness``)."""
+    embedded = options.smoothness == "embedded"
+    pat = _Pattern(len(V0), E, ke, options.gamma, full_edges=embedded or full_edges)
+    if embedded:  # see NricpOptions.smoothness
+        mix = float(options.affine_mix)
+        pat.L = mix * pat.L + (1.0 - mix) * pat.embedded_laplacian(E, ke, Dh)
+    return pat
+
+
+class _VertexBlocks:
+    """Stand-in pattern of one 4x4 block per template vertex (``block`` = slots ``16 i .. 16 i + 15``
+    of a ``16 n`` buffer): the graph stage builds the per-vertex terms into it, then
+    :class:`_Graph` moves them onto the graph's pattern."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self.block = np.arange(16 * n, dtype=np.int64).reshape(n, 16)
+
+
+@dataclass(frozen=True)
+class _Graph:
+    """Embedded deformation graph of the stiff levels (``NricpOptions.graph_fraction``).
+
+    Nodes are the vertices of the template decimated (:class:`estopmotion.coarse.CoarseProxy`),
+    each with a 4x3 affine ``Y_k``; template vertex ``i``, embedded at barycentric ``b_i`` in
+    graph face ``(k_1, k_2, k_3)``, moves to ``[v_i, 1] sum_k b_ik Y_k`` (Sumner, Schmid & Pauly
+    2007, with the graph face's barycentric weights as the skinning weights).  A per-vertex
+    quadratic term ``|[v_i, 1] X_i - u_i|^2`` with ``X_i = sum_k b_ik Y_k`` has normal blocks
+    ``b_ik b_il [v_i, 1]^T [v_i, 1]`` between nodes ``k, l`` of one graph face (always neighbours
+    in the graph's pattern) and right-hand side ``b_ik [v_i, 1]^T u_i``: ``R`` and ``Rr`` carry
+    them over, one sparse product each per iteration.
+    """
+
+    pat: "_Pattern"
+    corners: np.ndarray  # (n, 3) graph nodes of every template vertex
+    bary: np.ndarray  # (n, 3) their weights
+    R: sp.csr_matrix  # (graph pattern nnz, 16 n): vertex blocks -> graph blocks
+    Rr: sp.csr_matrix  # (nodes, n): vertex right-hand sides -> node right-hand sides
+
+    @classmethod
+    def build(cls, V0: np.ndarray, F: np.ndarray, vertex_stiffness: np.ndarray | None, options: NricpOptions,
+              faces: int) -> "_Graph":
+        from ..coarse import CoarseProxy
+
+        proxy = CoarseProxy.of(V0, F, faces)
+        Vc, Fc, n = proxy.Vc, proxy.Fc, len(V0)
+        Ec = unique_edges(Fc)
+        ks = None if vertex_stiffness is None else proxy.values_to_coarse(np.asarray(vertex_stiffness, dtype=float))
+        # the stiffness term sums over edges, the data term over template vertices: with the
+        # graph's fewer edges the same alpha would be weaker by the ratio of the vertex counts
+        ke = _edge_weights(Vc, Ec, ks, options) * np.sqrt(n / len(Vc))
+        pat = _stiffness_pattern(Vc, Ec, np.concatenate([Vc, np.ones((len(Vc), 1))], axis=1), ke, options,
+                                 full_edges=True)
+        corners = Fc[proxy.embedding.faces]
+        bary = proxy.embedding.barycentric
+        k, l = np.meshgrid(np.arange(3), np.arange(3), indexing="ij")
+        k, l = k.ravel(), l.ravel()
+        blocks = pat.bp.entry(corners[:, k].ravel(), corners[:, l].ravel())  # (9 n,)
+        rows = pat.bp.slots[blocks].reshape(n, 9, 16)
+        cols = np.broadcast_to(16 * np.arange(n)[:, None, None] + np.arange(16), (n, 9, 16))
+        coef = np.broadcast_to((bary[:, k] * bary[:, l])[:, :, None], (n, 9, 16))
+        R = sp.csr_matrix((coef.ravel(), (rows.ravel(), cols.ravel())), shape=(pat.nnz, 16 * n))
+        Rr = sp.csr_matrix((bary.ravel(), (corners.ravel(), np.repeat(np.arange(n), 3))), shape=(len(Vc), n))
+        return cls(pat, corners, bary, R, Rr)
+
+    def vertex_affines(self, Y: np.ndarray) -> np.ndarray:
+        """``(4 n, 3)`` per-vertex affines ``X_i = sum_k b_ik Y_k`` of the node affines ``Y`` ``(4 m, 3)``."""
+        Yk = Y.reshape(-1, 4, 3)[self.corners]  # (n, 3, 4, 3)
+        return np.einsum("nk,nkij->nij", self.bary, Yk).reshape(-1, 3)
+
+    def restrict(self, fine: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-vertex normal blocks ``fine`` ``(16 n,)`` and right-hand sides ``B`` ``(n, 4, 3)``
+        as the graph's pattern data and ``(4 m, 3)`` right-hand side."""
+        return self.R @ fine, (self.Rr @ B.reshape(len(B), 12)).reshape(-1, 3)
 
 
 def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
@@ -565,24 +766,12 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
     F = np.ascontiguousarray(F, dtype=np.int64)
     n = len(V0)
     E = unique_edges(F)
-    if vertex_stiffness is None:
-        ke = np.ones(len(E))
-    else:
+    if vertex_stiffness is not None:
         ks = np.asarray(vertex_stiffness, dtype=np.float64)
         if ks.shape != (n,) or not np.isfinite(ks).all() or (ks < 0).any() or not (ks > 0).any():
             raise OptionError(f"vertex stiffness must be {n} finite values >= 0 (not all 0), got shape {ks.shape}")
-        ke = 0.5 * (ks[E[:, 0]] + ks[E[:, 1]])
-    if options.edge_weighting == "inverse_length":
-        le = np.linalg.norm(V0[E[:, 0]] - V0[E[:, 1]], axis=1)
-        # near-zero edges (decimation, coincident scan vertices) would get huge weights and
-        # ruin the conditioning: no edge counts more than a fifth of the median length
-        ke = ke * H_REF / np.maximum(le, 0.2 * max(float(np.median(le)), 1e-12))
     Dh = np.concatenate([V0, np.ones((n, 1))], axis=1)  # rows of D (5.5)
-    embedded = options.smoothness == "embedded"
-    pat = _Pattern(n, E, ke, options.gamma, full_edges=embedded)
-    if embedded:  # see NricpOptions.smoothness
-        mix = float(options.affine_mix)
-        pat.L = mix * pat.L + (1.0 - mix) * pat.embedded_laplacian(E, ke, Dh)
+    pat = _stiffness_pattern(V0, E, Dh, _edge_weights(V0, E, vertex_stiffness, options), options)
     target = target if target is not None else _TargetSurface(Vt, Ft)
     src_idx = np.asarray(src_idx, dtype=np.int64)
     tgt_points = np.asarray(tgt_points, dtype=np.float64)
@@ -603,8 +792,18 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
 
     history, energies, level_its, accepted = [], [], [], []
     total = 0
+    first = 0
+    graph_stats = None
+    if options.graph_fraction is not None and int(options.graph_fraction * len(F)) >= GRAPH_MIN_FACES:
+        first = int(options.graph_steps)
+        graph = _Graph.build(V0, F, vertex_stiffness, options, int(options.graph_fraction * len(F)))
+        X, graph_stats = _graph_levels(graph, X, Dh, outer, F, target, src_idx, tgt_points, options, alphas[:first],
+                                       betas[:first], cos_t, history, energies, level_its, accepted, progress)
+        total = sum(level_its)
     P = positions(X)
     for lev, (alpha, beta) in enumerate(zip(alphas, betas)):
+        if lev < first:
+            continue
         # the level's constant blocks, summed in this order (stiffness, proximal, landmarks)
         stiff = _stiffness_term(pat, Lk, alpha)
         lmk = _landmark_term(pat, outer, Dh, src_idx, tgt_points, beta) if len(src_idx) else None
@@ -650,7 +849,7 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
             accepted_frac = float(wf.mean())
             report(progress, lev, len(alphas),
                    f"stiffness {alpha:g}: iteration {its}, {100 * accepted_frac:.0f}% matched, change {change:.1e}")
-            if change < options.tol:
+            if change < options.tol or _settled(energies, its, options.settle):
                 break
         accepted.append(accepted_frac)
         level_its.append(its)
@@ -658,8 +857,71 @@ def nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
     report(progress, len(alphas), len(alphas), "done")
     stats = {"backend": solver.backend, "factorizations": solver.factorizations,
              "pcg_iterations": solver.pcg_iterations, "solves": solver.solves,
-             "solve_seconds": round(solver.t_total, 4)}
+             "solve_seconds": round(solver.t_total, 4), "solve_cpu_seconds": round(solver.cpu_total, 4)}
+    if graph_stats is not None:
+        stats["graph"] = graph_stats
     return NricpTrace(P, history, energies, total, level_its, accepted, stats)
+
+
+def _graph_levels(graph: _Graph, X: np.ndarray, Dh, outer, F, target, src_idx, tgt_points, options: NricpOptions,
+                  alphas, betas, cos_t, history, energies, level_its, accepted, progress) -> tuple[np.ndarray, dict]:
+    """The first stiffness levels on the embedded deformation graph (``NricpOptions.graph_fraction``).
+
+    Same iteration as :func:`nricp`'s (correspondences, every term, one PCG solve, stop at
+    ``tol`` or ``max_inner``) with the per-vertex terms built on :class:`_VertexBlocks` and moved
+    onto the graph (:meth:`_Graph.restrict`); stiffness and proximal terms act on the node
+    affines.  Appends to the caller's lists; returns the per-vertex affines ``(4 n, 3)`` at the
+    end and the graph solver's statistics.
+    """
+    n, gpat = len(Dh), graph.pat
+    fv = _VertexBlocks(n)
+    Lk = gpat.matrix(gpat.L)
+    Y = np.tile(np.vstack([np.eye(3), np.zeros((1, 3))]), (gpat.n, 1))  # identity node affines
+    solver = ReusedFactorSolver(options.solver, reduction=PCG_REDUCTION)
+    X = graph.vertex_affines(Y)
+    P = np.einsum("ni,nij->nj", Dh, X.reshape(n, 4, 3))
+    L = len(options.stiffness)
+    for lev, (alpha, beta) in enumerate(zip(alphas, betas)):
+        stiff = _stiffness_term(gpat, Lk, alpha)
+        lmk = _landmark_term(fv, outer, Dh, src_idx, tgt_points, beta) if len(src_idx) else None
+        base = stiff.values.copy()
+        _add_matrix(base, _proximal_term(gpat, Y))
+        its = 0
+        for its in range(1, int(options.max_inner) + 1):
+            cp, nt = target.query(P)
+            wf = _correspondence_weights(P, F, cp, nt, target, options, cos_t,
+                                         lev < options.landmark_only_steps and len(src_idx) > 0)
+            dat = _data_term(fv, outer, Dh, wf, cp.points)
+            prox = _proximal_term(gpat, Y)
+            terms = [dat] + ([lmk] if lmk is not None else [])
+            if options.reverse_weight > 0 and alpha <= REVERSE_MAX_STIFFNESS:
+                terms.append(_reverse_term(fv, P, F, Dh, target, options.reverse_weight, cos_t))
+            if EXTRA_TERMS:
+                terms += _extra_terms(TermState(fv, outer, Dh, P, X, F, target, float(alpha), lev, options,
+                                                (src_idx, tgt_points)))
+            fine, Bf = np.zeros(16 * n), np.zeros((n, 4, 3))
+            for t in terms:
+                _add_matrix(fine, t)
+                _add_rhs(Bf, t)
+            data, B = graph.restrict(fine, Bf)
+            Y_new = solver.solve(gpat.matrix(base + data), B + prox.rhs.reshape(-1, 3), Y)
+            X_new = graph.vertex_affines(Y_new)
+            P = np.einsum("ni,nij->nj", Dh, X_new.reshape(n, 4, 3))
+            energies.append(_total_energy([stiff, prox], Y_new, P) + _total_energy(terms, X_new, P))
+            change = float(np.sqrt(((X_new - X) ** 2).sum() / n))
+            X, Y = X_new, Y_new
+            accepted_frac = float(wf.mean())
+            report(progress, lev, L, f"stiffness {alpha:g} (graph, {gpat.n} nodes): iteration {its}, "
+                                     f"{100 * accepted_frac:.0f}% matched, change {change:.1e}")
+            if change < options.tol or _settled(energies, its, options.settle):
+                break
+        accepted.append(accepted_frac)
+        level_its.append(its)
+        history.append(P.copy())
+    stats = {"nodes": int(gpat.n), "factorizations": solver.factorizations, "pcg_iterations": solver.pcg_iterations,
+             "solves": solver.solves, "solve_seconds": round(solver.t_total, 4),
+             "solve_cpu_seconds": round(solver.cpu_total, 4)}
+    return X, stats
 
 
 def multires_nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray,
@@ -700,13 +962,13 @@ def multires_nricp(V0: np.ndarray, F: np.ndarray, Vt: np.ndarray, Ft: np.ndarray
     def coarse_progress(done, total, msg):
         report(progress, done, L + k, f"coarse ({len(Fc)} faces) {msg}")
 
-    trc = nricp(Vc, Fc, Vt, Ft, lc_u, tgt_c, dataclasses.replace(options, coarse_faces=None),
+    trc = nricp(Vc, Fc, Vt, Ft, lc_u, tgt_c, dataclasses.replace(options, coarse_faces=None, graph_fraction=None),
                 vertex_stiffness=ks_c, progress=coarse_progress, target=target)
     transfer = proxy.to_full
     betas = options.landmark_schedule()
     fine = dataclasses.replace(options, stiffness=tuple(options.stiffness[L - k:]),
                                landmark_weight=tuple(float(b) for b in betas[L - k:]),
-                               landmark_only_steps=0, coarse_faces=None)
+                               landmark_only_steps=0, coarse_faces=None, graph_fraction=None)
 
     def fine_progress(done, total, msg):
         report(progress, L + done, L + k, f"full ({len(F)} faces) {msg}")
