@@ -338,6 +338,9 @@ def twist(V, angle, z0=-0.5, z1=1.0):
     return np.einsum("nij,nj->ni", R, V)
 
 
+PARTS_OPTIONS: dict = {}  # --parts-options: PartsOptions fields for every parts run
+PARTS_FILTER: list = []  # --parts-cases: run only the cases whose name contains one of these
+RUN_FILTER: list = []  # --parts-inits: run only these inits (rigid, deform, parts, parts auto, ...)
 SCAN_PARTS: dict = {}  # case name prefix -> the scan's parts file (the twists: the analytic split)
 
 
@@ -395,13 +398,17 @@ def run_parts_bench(unfold: bool = False) -> int:
     for name, a, b, pairs, pf, gt in parts_cases():
         if unfold and pf == "auto-only":
             continue
-        runs = [("rigid", {}), ("deform", {}), ("parts", None), ("parts auto", {"parts": PartsOptions()})]
+        if PARTS_FILTER and not any(f in name for f in PARTS_FILTER):
+            continue
+        runs = [("rigid", {}), ("deform", {}), ("parts", None), ("parts auto", {"parts": PartsOptions(**PARTS_OPTIONS)})]
         if pf == "auto-only":
             runs = [runs[0], runs[3]]
         spf = next((v for k, v in SCAN_PARTS.items() if name.startswith(k + " ")), None)
         if spf is not None:
-            runs.append(("parts + scan parts", {"parts": PartsOptions(parts=str(pf), scan_parts=str(spf))}))
+            runs.append(("parts + scan parts", {"parts": PartsOptions(parts=str(pf), scan_parts=str(spf), **PARTS_OPTIONS)}))
         first = None
+        if RUN_FILTER:
+            runs = [r for r in runs if r[0] in RUN_FILTER or (r[0] == "rigid" and pf is None and "parts" in RUN_FILTER)]
         for init, opt in runs:
             if init == "parts":
                 if pf is None:  # motion segmentation of the whole-body result
@@ -409,7 +416,7 @@ def run_parts_bench(unfold: bool = False) -> int:
 
                     pf = Path(tempfile.mkdtemp(prefix="bench-parts-")) / "h.parts.json"
                     save_parts(pf, segment_motion(a.V, first.V, a.F), a.F)
-                opt = {"parts": PartsOptions(parts=str(pf))}
+                opt = {"parts": PartsOptions(parts=str(pf), **PARTS_OPTIONS)}
             for uf in ((False, True) if unfold else (False,)):
                 o = {**opt, "register": NricpOptions(unfold=True)} if uf else opt
                 label = init + (" + unfold" if uf else "")
@@ -455,9 +462,15 @@ def main(argv=None) -> int:
     ap.add_argument("--parts", action="store_true",
                     help="the part-based registration cases instead (issue 12): Hellidropter1->2 with 12 landmarks "
                          "and a synthetic part twisted 60/90/150 degrees, inits rigid/deform/parts/parts auto")
+    ap.add_argument("--parts-options", default="{}", help="with --parts: PartsOptions fields as JSON")
+    ap.add_argument("--parts-cases", default=None, help="with --parts: comma-separated substrings of case names")
+    ap.add_argument("--parts-inits", default=None, help="with --parts: comma-separated inits (e.g. 'parts,parts auto')")
     args = ap.parse_args(argv)
     import json
 
+    PARTS_OPTIONS.update(json.loads(args.parts_options))
+    PARTS_FILTER.extend(args.parts_cases.split(",") if args.parts_cases else [])
+    RUN_FILTER.extend(args.parts_inits.split(",") if args.parts_inits else [])
     OPTIONS.update(json.loads(args.options))
     if not DATA.is_dir():
         print(f"shared data not found at {DATA}", file=sys.stderr)

@@ -54,6 +54,9 @@ class PartsOptions:
     max_parts: int = 4
     digest: str = ""
     scan_parts: str | None = None
+    joint_stiffness: float = 1.0
+    fit_weights: bool = True
+    blend: str = "dq"
 
     def validate(self) -> None:
         if not isinstance(self.parts, str) or not self.parts:
@@ -74,35 +77,101 @@ def check_part_landmarks(parts, pairs: LandmarkPairs, where: str | None = None) 
                             "the parts file", where)
 
 
+def _spans_plane(P: np.ndarray) -> bool:
+    """Three or more points not (nearly) collinear: enough for a similarity of their own."""
+    if len(P) < 3:
+        return False
+    sv = np.linalg.svd(P - P.mean(0), compute_uv=False)
+    return bool(sv[1] > 1e-3 * max(sv[0], 1e-300))
+
+
+def _joint_fit(V0: np.ndarray, P: np.ndarray, Q: np.ndarray, w: np.ndarray, ring: np.ndarray,
+               T_parent: np.ndarray) -> np.ndarray:
+    """Similarity of a part with too few landmarks to turn on its own (``P`` -> ``Q``, weights
+    ``w``): it stays attached at its joint.  The joint's vertices ``ring`` (the part's vertices
+    next to the part ``T_parent`` already placed) follow ``T_parent`` and count together as much
+    as all its landmarks (at least 2), and the part keeps the parent's scale: a leg with one
+    landmark on its paw swings about the hip onto it (a rigid Kabsch fit of the scaled points,
+    as a skeleton's bone would), where a translation alone would tear it from the body."""
+    from ..transforms import similarity_transform
+
+    s = float(np.cbrt(np.linalg.det(T_parent[:3, :3])))
+    R_ring = V0[ring] @ T_parent[:3, :3].T + T_parent[:3, 3]
+    wr = np.full(len(ring), max(2.0, float(w.sum())) / len(ring))
+    X = np.vstack([P, V0[ring]])
+    Y = np.vstack([Q, R_ring])
+    T = similarity_transform(s * X, Y, scale=False, weights=np.concatenate([w, wr]))
+    S = np.eye(4)
+    S[:3, :3] *= s
+    return T @ S
+
+
 def part_transforms(V0: np.ndarray, labels: np.ndarray, k: int, src: np.ndarray, tgt: np.ndarray,
-                    weights: np.ndarray | None = None) -> np.ndarray:
+                    weights: np.ndarray | None = None, F: np.ndarray | None = None) -> np.ndarray:
     """``(k, 4, 4)`` similarity per part from the landmark pairs on it (see the module docstring, step 1).
 
     ``weights`` ``(n, k)`` (the skinning weights): a landmark counts for part ``i`` with weight
     ``weights[v, i]**2``, so one in the middle of a joint, which moved half with each part,
-    does not tilt either part's similarity much.
+    does not tilt either part's similarity much.  ``F`` (the faces): a part whose landmarks do
+    not span a plane is hinged at its border with a neighbour already placed
+    (:func:`_joint_fit`; parts are placed in order, those with their own similarity first);
+    without ``F``, or without such a neighbour, it keeps the all-landmark rotation and scale,
+    moved so its landmarks' centroid lands on theirs.
     """
     from ..transforms import similarity_transform
 
     T_all = similarity_transform(V0[src], tgt, scale=True)
     out = np.repeat(T_all[None], k, axis=0)
     lab = labels[src]
+    placed = np.zeros(k, dtype=bool)
+    pending = []
     for i in range(k):
         on = lab == i
         P, Q = V0[src[on]], tgt[on]
         if len(P) == 0:
             continue
-        w = None if weights is None else np.maximum(weights[src[on], i] ** 2, 1e-6)
-        sv = np.linalg.svd(P - P.mean(0), compute_uv=False) if len(P) >= 3 else np.zeros(3)
-        if len(P) >= 3 and sv[1] > 1e-3 * max(sv[0], 1e-300):
+        w = np.ones(len(P)) if weights is None else np.maximum(weights[src[on], i] ** 2, 1e-6)
+        if _spans_plane(P):
             out[i] = similarity_transform(P, Q, scale=True, weights=w)
-        else:  # too few to turn the part: the global rotation and scale, moved onto its landmarks
-            out[i][:3, 3] += Q.mean(0) - (P.mean(0) @ T_all[:3, :3].T + T_all[:3, 3])
+            placed[i] = True
+        else:
+            pending.append((i, P, Q, w))
+    if F is not None and placed.any() and pending:
+        from ..geometry import unique_edges
+
+        E = unique_edges(F)
+        E = E[labels[E[:, 0]] != labels[E[:, 1]]]  # edges across a border
+        while pending:
+            for item in pending:
+                i, P, Q, w = item
+                a, b = np.r_[E[:, 0], E[:, 1]], np.r_[E[:, 1], E[:, 0]]
+                mine = (labels[a] == i) & placed[labels[b]]
+                if not mine.any():
+                    continue
+                parent = int(np.bincount(labels[b[mine]], minlength=k).argmax())
+                ring = np.unique(a[mine & (labels[b] == parent)])
+                out[i] = _joint_fit(V0, P, Q, w, ring, out[parent])
+                placed[i] = True
+                pending.remove(item)
+                break
+            else:
+                break
+    for i, P, Q, w in pending:  # too few to turn the part: the global rotation and scale, moved onto its landmarks
+        out[i][:3, 3] += Q.mean(0) - (P.mean(0) @ T_all[:3, :3].T + T_all[:3, 3])
     return out
 
 
-def skinning_weights(V: np.ndarray, F: np.ndarray, labels: np.ndarray, k: int, transition: float) -> np.ndarray:
-    """``(n, k)`` weights: one implicit heat step of the one-hot part indicators (module docstring, step 2)."""
+def skinning_weights(V: np.ndarray, F: np.ndarray, labels: np.ndarray, k: int, transition: float,
+                     anchors: tuple[np.ndarray, np.ndarray] | None = None, anchor_weight: float = 50.0) -> np.ndarray:
+    """``(n, k)`` weights: one implicit heat step of the one-hot part indicators (module docstring, step 2).
+
+    ``anchors`` ``(ids (a,), values (a, k))``: weights the landmarks asked for
+    (:func:`landmark_weights`), held softly: the step then minimises
+    ``|W - H|_M^2 + t tr(W^T (-L) W) + anchor_weight t sum_a |W_a - values_a|^2``, i.e. solves
+    ``(M - t L + c t S) W = M H + c t S A`` (``S`` the anchors' selector, ``c`` =
+    ``anchor_weight``, recommended 50: an anchor holds its value against the pull of a few
+    rings around it).  Our addition (the thesis blends nothing).
+    """
     import scipy.sparse as sp
 
     from ..geometry import bounding_box_diagonal, cotangent_laplacian, mass_matrix
@@ -118,7 +187,49 @@ def skinning_weights(V: np.ndarray, F: np.ndarray, labels: np.ndarray, k: int, t
     t = (transition * bounding_box_diagonal(V)) ** 2
     W = SPDFactor(sp.csr_matrix(M - t * L)).solve(M @ H)
     W = np.clip(W, 0.0, None)
-    return W / np.maximum(W.sum(1, keepdims=True), 1e-300)
+    W = W / np.maximum(W.sum(1, keepdims=True), 1e-300)
+    if anchors is not None and len(anchors[0]):
+        W = joint_weights(L, M, W, anchors)
+    return W
+
+
+def joint_weights(L, M, W: np.ndarray, anchors: tuple[np.ndarray, np.ndarray], core: float = 0.99) -> np.ndarray:
+    """Weights ``(n, k)`` re-solved inside the joints that hold an anchor: biharmonic, everything else fixed.
+
+    An anchor ``(id, values)`` between parts ``a`` and ``b`` (its two largest values) frees the
+    band of that joint: the vertices where ``a`` and ``b`` together weigh more than ``core``
+    (recommended 0.99) and each of them more than ``1 - core``.  The free vertices get the
+    minimiser of the biharmonic energy ``tr(W^T L M^-1 L W)`` (Jacobson et al. 2011, bounded
+    biharmonic weights, without the bounds: clipped to [0, 1] and renormalised) with the anchors
+    at their values and every other vertex at its heat weight; fixed values that sum to one give
+    free ones that sum to one.
+    """
+    import scipy.sparse as sp
+
+    from ..sparse import SPDFactor
+
+    n, k = W.shape
+    ids = np.asarray(anchors[0], dtype=np.int64)
+    vals = np.asarray(anchors[1], dtype=np.float64)
+    free = np.zeros(n, dtype=bool)
+    for v in vals:
+        a, b = np.argsort(v)[-2:]
+        free |= (W[:, a] + W[:, b] > core) & (np.minimum(W[:, a], W[:, b]) > 1.0 - core)
+    free[ids] = False
+    if not free.any():
+        return W
+    val = W.copy()
+    val[ids] = vals
+    fi, xi = np.flatnonzero(free), np.flatnonzero(~free)
+    mi = 1.0 / np.maximum(M.diagonal(), 1e-300)
+    L = sp.csr_matrix(L)
+    Q = sp.csr_matrix(L.T @ sp.diags(mi) @ L)
+    Qff = Q[fi][:, fi]
+    rhs = -(Q[fi][:, xi] @ val[xi])
+    out = val.copy()
+    out[fi] = SPDFactor(sp.csr_matrix(Qff + 1e-12 * abs(Qff.diagonal()).mean() * sp.identity(len(fi)))).solve(rhs)
+    out = np.clip(out, 0.0, None)
+    return out / np.maximum(out.sum(1, keepdims=True), 1e-300)
 
 
 def _quat(R: np.ndarray) -> np.ndarray:
@@ -134,18 +245,68 @@ def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.concatenate([w1 * w2 - (v1 * v2).sum(-1, keepdims=True), w1 * v2 + w2 * v1 + np.cross(v1, v2)], -1)
 
 
-def blend_similarities(V0: np.ndarray, T: np.ndarray, W: np.ndarray) -> np.ndarray:
-    """Positions of ``V0`` under the per-part similarities ``T`` ``(k, 4, 4)`` blended by ``W`` ``(n, k)``.
+def _hat(w: np.ndarray) -> np.ndarray:
+    """``(..., 3, 3)`` cross-product matrices of ``(..., 3)`` vectors."""
+    z = np.zeros(w.shape[:-1])
+    return np.stack([np.stack([z, -w[..., 2], w[..., 1]], -1), np.stack([w[..., 2], z, -w[..., 0]], -1),
+                     np.stack([-w[..., 1], w[..., 0], z], -1)], -2)
 
-    The scale is blended in log space and applied about the template's centroid, the rigid
-    motions by dual quaternions (antipodal quaternions aligned with each vertex's heaviest part).
+
+def _se3_v(w: np.ndarray) -> np.ndarray:
+    """``V(w) = I + (1 - cos a)/a^2 [w] + (a - sin a)/a^3 [w]^2`` (``a = |w|``), which maps a
+    twist's linear part to the translation of its exponential, ``(..., 3, 3)``."""
+    a = np.linalg.norm(w, axis=-1)[..., None, None]
+    small = a < 1e-8
+    a_ = np.where(small, 1.0, a)
+    c1 = np.where(small, 0.5, (1 - np.cos(a_)) / a_ ** 2)
+    c2 = np.where(small, 1.0 / 6.0, (a_ - np.sin(a_)) / a_ ** 3)
+    K = _hat(w)
+    return np.eye(3) + c1 * K + c2 * (K @ K)
+
+
+def blend_rigid_log(R: np.ndarray, t: np.ndarray, W: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """``Y`` ``(n, 3)`` moved by the log-linear blend of the rigid motions ``y -> R_k y + t_k``
+    (``R`` ``(k, 3, 3)``, ``t`` ``(k, 3)``) with weights ``W`` ``(n, k)``: Alexa 2002 ("Linear
+    combination of transformations"), taken relative to each vertex's heaviest part ``a``,
+
+        M(v) = M_a exp( sum_k W_vk log(M_a^-1 M_k) )      (se(3) exponential and logarithm),
+
+    which for two parts is the screw geodesic (ScLERP): a part turned by ``phi`` about an axis
+    gives a joint vertex of weight ``w`` the turn ``w phi`` exactly (dual-quaternion blending
+    is only close to that, and 10-15 degrees off at ``phi`` = 150).
     """
     from scipy.spatial.transform import Rotation
 
-    c = V0.mean(0)
+    k = len(R)
+    Rrel = np.einsum("aji,bjk->abik", R, R)  # R_a^T R_b
+    trel = np.einsum("aji,abj->abi", R, t[None, :, :] - t[:, None, :])  # R_a^T (t_b - t_a)
+    w = Rotation.from_matrix(Rrel.reshape(-1, 3, 3)).as_rotvec().reshape(k, k, 3)
+    u = np.linalg.solve(_se3_v(w), trel[..., None])[..., 0]  # (k, k, 3)
+    a = W.argmax(1)
+    ww = np.einsum("nb,nbi->ni", W, w[a])
+    uu = np.einsum("nb,nbi->ni", W, u[a])
+    Rb = Rotation.from_rotvec(ww).as_matrix()
+    tb = np.einsum("nij,nj->ni", _se3_v(ww), uu)
+    Yl = np.einsum("nij,nj->ni", Rb, Y) + tb  # the relative motion, then part a's
+    return np.einsum("nij,nj->ni", R[a], Yl) + t[a]
+
+
+def blend_similarities(V0: np.ndarray, T: np.ndarray, W: np.ndarray, center: np.ndarray | None = None,
+                       blend: str = "dq") -> np.ndarray:
+    """Positions of ``V0`` under the per-part similarities ``T`` ``(k, 4, 4)`` blended by ``W`` ``(n, k)``.
+
+    The scale is blended in log space and applied about ``center`` (default: the centroid of
+    ``V0``, the template's), the rigid motions by dual quaternions (antipodal quaternions aligned
+    with each vertex's heaviest part).
+    """
+    from scipy.spatial.transform import Rotation
+
+    c = V0.mean(0) if center is None else np.asarray(center, dtype=np.float64)
     s = np.cbrt(np.linalg.det(T[:, :3, :3]))
     R = T[:, :3, :3] / s[:, None, None]
     t = T[:, :3, 3] + (s[:, None] * np.einsum("kij,j->ki", R, c))  # x -> R (s (x - c)) + t'
+    if blend == "log":
+        return blend_rigid_log(R, t, W, np.exp(W @ np.log(s))[:, None] * (V0 - c))
     q = _quat(R)
     qd = 0.5 * _qmul(np.concatenate([np.zeros((len(t), 1)), t], 1), q)
     ref = q[W.argmax(1)]
@@ -162,23 +323,96 @@ def blend_similarities(V0: np.ndarray, T: np.ndarray, W: np.ndarray) -> np.ndarr
     return np.einsum("nij,nj->ni", Rv, sv[:, None] * (V0 - c)) + tv
 
 
-def parts_start(source: Mesh, pairs: LandmarkPairs, parts, *, transition: float = 0.05) -> tuple[np.ndarray, dict]:
-    """The blended start of the template on the scan (target coordinates) and what it did."""
+def joint_stiffness(W: np.ndarray, low: float) -> np.ndarray:
+    """Per-vertex NRICP stiffness ``(n,)`` from the skinning weights ``W`` ``(n, k)``: 1 inside a
+    part (one weight 1), ``low`` where two parts weigh the same (the middle of a joint):
+    ``low + (1 - low) * (2 w1 - 1)**2`` with ``w1`` the vertex's largest weight... for more than
+    two parts ``w1 - w2`` (the two largest) replaces ``2 w1 - 1``.
+    """
+    Ws = np.sort(W, axis=1)
+    d = Ws[:, -1] - (Ws[:, -2] if W.shape[1] > 1 else 0.0)
+    return low + (1.0 - low) * d ** 2
+
+
+def _pair_blends(V0: np.ndarray, T: np.ndarray, v: np.ndarray, own: int, grid: np.ndarray,
+                 blend: str = "dq") -> tuple[np.ndarray, np.ndarray]:
+    """Blended positions ``(k, g, 3)`` of the template point ``v`` with weight ``1 - w`` on part
+    ``own`` and ``w`` on part ``b``, for every part ``b`` and every ``w`` of ``grid``; and those weights ``(k, g, k)``."""
+    k, g = len(T), len(grid)
+    Wg = np.zeros((k, g, k))
+    Wg[:, :, own] = 1.0 - grid[None, :]
+    Wg[np.arange(k), :, np.arange(k)] += grid[None, :]
+    Wg[own, :, :] = 0.0
+    Wg[own, :, own] = 1.0
+    P = blend_similarities(np.repeat(v[None], k * g, 0), T, Wg.reshape(-1, k), center=V0.mean(0), blend=blend)
+    return P.reshape(k, g, 3), Wg
+
+
+def landmark_weights(V0: np.ndarray, labels: np.ndarray, T: np.ndarray, src: np.ndarray, tgt: np.ndarray,
+                     W: np.ndarray | None = None, gain: float = 0.5, steps: int = 41, blend: str = "dq",
+                     band: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+    """The skinning weights each landmark asks for: ``(ids (a,), values (a, k))``.
+
+    A landmark between two parts (in a joint) moved partly with each: for every landmark the
+    blend (:func:`blend_similarities`) of its own part ``a`` with weight ``1 - w`` and one other
+    part ``b`` with weight ``w`` is evaluated on a grid of ``steps`` values of ``w`` in [0, 1], and
+    the ``(b, w)`` that brings it closest to its target is kept when it removes at least ``gain``
+    (recommended 0.5) of the residual of its own part's similarity alone: a landmark whose
+    residual comes from a deformation inside its part (a squashed body), which no blend explains,
+    gives no anchor.  With the heat weights ``W`` ``(n, k)`` only landmarks in a joint count:
+    ``b`` must weigh more than ``band`` (recommended 1e-3) at the landmark.  Our addition (the thesis has no blend): the transition then follows the
+    landmarks in a joint instead of the heat kernel's profile.
+    """
+    grid = np.linspace(0.0, 1.0, int(steps))
+    ids, vals = [], []
+    for v_id, q in zip(src, tgt):
+        own = int(labels[v_id])
+        P, Wg = _pair_blends(V0, T, V0[v_id], own, grid, blend)
+        r = np.linalg.norm(P - q, axis=2)  # (k, g)
+        if W is not None:  # only the parts whose band reaches the landmark
+            r[(W[v_id] <= band) & (np.arange(len(T)) != own)] = np.inf
+        r0 = r[own, 0]
+        b, j = np.unravel_index(np.argmin(r), r.shape)
+        if r[b, j] <= (1.0 - gain) * r0 and r0 > 0:
+            ids.append(int(v_id))
+            vals.append(Wg[b, j])
+    k = len(T)
+    return np.asarray(ids, dtype=np.int64), np.asarray(vals, dtype=np.float64).reshape(-1, k)
+
+
+def parts_start(source: Mesh, pairs: LandmarkPairs, parts, *, transition: float = 0.05,
+                fit_weights: bool = True, blend: str = "dq") -> tuple[np.ndarray, dict]:
+    """The blended start of the template on the scan (target coordinates) and what it did.
+
+    ``fit_weights``: the weights are re-solved with the landmarks' own
+    (:func:`landmark_weights`) as soft anchors, and the parts' similarities refitted with them.
+    """
     from ..geometry import UnitBox
     from ..metrics import fold_guard
 
     src = np.asarray(pairs.source_vertex, dtype=np.int64)
+    tgt = np.asarray(pairs.target_point, dtype=np.float64)
     scale0 = UnitBox.of(source.V).scale
-    for attempt in range(4):
-        W = skinning_weights(source.V, source.F, parts.labels, parts.count, transition)
-        T = part_transforms(source.V, parts.labels, parts.count, src, np.asarray(pairs.target_point), W)
-        V = blend_similarities(source.V, T, W)
+    best = None
+    for attempt in range(4):  # the narrowest transition with the fewest flipped faces
+        anchors = None
+        W0 = W = skinning_weights(source.V, source.F, parts.labels, parts.count, transition)
+        T = part_transforms(source.V, parts.labels, parts.count, src, tgt, W, source.F)
+        if fit_weights and parts.count > 1:
+            for _ in range(2):
+                anchors = landmark_weights(source.V, parts.labels, T, src, tgt, W0, blend=blend)
+                W = skinning_weights(source.V, source.F, parts.labels, parts.count, transition, anchors)
+                T = part_transforms(source.V, parts.labels, parts.count, src, tgt, W, source.F)
+        V = blend_similarities(source.V, T, W, blend=blend)
         guard = fold_guard(source.V, V, source.F, scale0=scale0, scale=UnitBox.of(V).scale)
-        if guard["flipped_faces"] == 0 or attempt == 3:
+        if best is None or guard["flipped_faces"] < best[0]["flipped_faces"]:
+            best = (guard, V, W, anchors, transition)
+        if guard["flipped_faces"] == 0:
             break
         transition *= 2.0
+    guard, V, W, anchors, transition = best
     return V, {"parts": list(parts.names), "sizes": [int(x) for x in parts.sizes()], "transition": transition,
-               "start_guard": guard}
+               "start_guard": guard, "anchors": 0 if anchors is None else int(len(anchors[0])), "weights": W}
 
 
 def _auto_parts(source: Mesh, target: Mesh, pairs: LandmarkPairs, opts, register_options, progress):
@@ -252,7 +486,8 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
         parts = load_parts(popt.parts, source.n_vertices, source.F)
         check_part_landmarks(parts, pairs, popt.parts)
     report(progress, 1, 3, "blend")
-    V_init, info = parts_start(source, pairs, parts, transition=popt.transition)
+    V_init, info = parts_start(source, pairs, parts, transition=popt.transition, fit_weights=popt.fit_weights,
+                               blend=popt.blend)
     report(progress, 2, 3, "nricp")
     from ..register import nricp as nr
 
@@ -267,11 +502,15 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
     if hook is not None:
         nr.EXTRA_TERMS["part_rejection"] = hook
     try:
+        ks = None
+        if popt.joint_stiffness != 1.0 and parts.count > 1:
+            ks = joint_stiffness(info.pop("weights"), popt.joint_stiffness)
         res = register(source.V, source.F, target.V, target.F, pairs.source_vertex, pairs.target_point, options=ropt,
-                       V_init=V_init)
+                       V_init=V_init, vertex_stiffness=ks)
     finally:
         if hook is not None:
             nr.EXTRA_TERMS.pop("part_rejection", None)
+    info.pop("weights", None)
     info.update(info_scan)
     res = dataclasses.replace(res, history=[V_init] + list(res.history), solver={**res.solver, "parts": info})
     report(progress, 3, 3, "done")
