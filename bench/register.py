@@ -380,6 +380,92 @@ def parts_cases():
                LandmarkPairs(li, gt[li], np.full(len(li), -1)), pf, gt)
 
 
+QUADRUPEDS = (("cat0", "cat2"), ("horse15", "horse0"))  # lying/crouching -> walking-like pairs of TOSCA
+
+
+def geodesic_fps(V, F, candidates, k: int) -> np.ndarray:
+    """``k`` vertices of ``candidates`` by farthest-point sampling of the geodesic (edge-graph)
+    distance, started at the candidate farthest from the first one: on a quadruped the first
+    picks are the extremities (paws, tail tip, nose, ears), the next ones knees and hips -- a
+    reproducible stand-in for landmarks placed on the limbs by hand."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import dijkstra
+
+    from estopmotion.geometry import unique_edges
+
+    E = unique_edges(F)
+    w = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
+    G = sp.coo_matrix((np.r_[w, w], (np.r_[E[:, 0], E[:, 1]], np.r_[E[:, 1], E[:, 0]])), shape=(len(V),) * 2).tocsr()
+    cand = np.asarray(candidates)
+    out = [int(cand[np.argmax(dijkstra(G, indices=int(cand[0]))[cand])])]
+    dmin = dijkstra(G, indices=out[0])
+    for _ in range(k - 1):
+        out.append(int(cand[np.argmax(dmin[cand])]))
+        dmin = np.minimum(dmin, dijkstra(G, indices=out[-1]))
+    return np.array(out)
+
+
+def quadruped_cases():
+    """(name, template, target, pairs, parts file, ground truth) for :data:`QUADRUPEDS`, each with
+    12 farthest-point (Euclidean) landmarks and 16 geodesic farthest-point ("limb") landmarks.
+
+    The parts file stands in for one an artist paints once on the template: motion segmentation
+    (:func:`estopmotion.segment.segment_motion`, 8 parts at most) of the template carried to the
+    target by the ground truth, then every part without a landmark merged into its neighbours
+    (what the init's error message asks for)."""
+    import tempfile
+
+    from scipy.spatial import cKDTree
+
+    from estopmotion.landmarks import LandmarkPairs
+    from estopmotion.mesh import Mesh
+    from estopmotion.segment import grow_labels, make_parts, save_parts, segment_motion
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench-quad-"))
+    for a, b in QUADRUPEDS:
+        c = case_tosca(a, a, b)
+        A, Bm = Mesh(c["Vs"], c["Fs"]), Mesh(c["Vt"], c["Ft"])
+        gt = np.full((len(A.V), 3), np.nan)
+        gt[c["gt_idx"]] = c["gt"]
+        _, nn = cKDTree(A.V[c["gt_idx"]]).query(A.V)
+        carried = A.V + (c["gt"] - A.V[c["gt_idx"]])[nn]
+        motion = segment_motion(A.V, carried, A.F, k=8)
+        diag = float(np.linalg.norm(np.ptp(Bm.V, axis=0)))
+        disp = 100 * float(np.nanmean(np.linalg.norm(A.V - gt, axis=1))) / diag
+        for label, li in (("12 FPS", c["gt_idx"][fps(A.V[c["gt_idx"]], 12)]),
+                          ("16 geodesic-FPS (limbs)", geodesic_fps(A.V, A.F, c["gt_idx"], 16))):
+            have = np.bincount(motion.labels[li], minlength=motion.count) > 0
+            parts = make_parts(grow_labels(A.F, np.where(have[motion.labels], motion.labels, -1)))
+            pf = tmp / f"{a}-{len(li)}.parts.json"
+            save_parts(pf, parts, A.F)
+            yield (f"TOSCA {a}->{b} (mean displacement {disp:.0f} % diag), {label} landmarks, {parts.count} parts",
+                   A, Bm, LandmarkPairs(li, gt[li], np.full(len(li), -1)), pf, gt)
+
+
+def run_quadruped_bench() -> int:
+    """Inits rigid, parts (the parts file of :func:`quadruped_cases`) and parts auto on the TOSCA
+    quadruped pose pairs; the same columns as :func:`run_parts_bench`."""
+    from estopmotion.inits import get_init
+    from estopmotion.inits.parts import PartsOptions
+
+    print(machine())
+    print("| case | init | seconds | GT mean % diag | GT max % diag | surface Hausdorff | vertex Hausdorff | "
+          "area > 2 % | flipped | collapsed |")
+    print("|" + "---|" * 10)
+    for name, a, b, pairs, pf, gt in quadruped_cases():
+        if PARTS_FILTER and not any(f in name for f in PARTS_FILTER):
+            continue
+        runs = [("rigid", {}), ("parts", {"parts": PartsOptions(parts=str(pf), **PARTS_OPTIONS)}),
+                ("parts auto", {"parts": PartsOptions(**PARTS_OPTIONS)})]
+        for init, opt in runs:
+            if RUN_FILTER and init not in RUN_FILTER:
+                continue
+            t = time.perf_counter()
+            mesh, res = get_init(init.split()[0]).load()(a, b, pairs, opt, None)
+            _parts_row(name, init, time.perf_counter() - t, mesh, res, gt, False)
+    return 0
+
+
 def run_parts_bench(unfold: bool = False) -> int:
     """Inits rigid, deform, parts (a parts file: motion segmentation of the rigid result for
     Hellidropter, the analytic split for the twists) and parts auto, on :func:`parts_cases`.
@@ -462,6 +548,8 @@ def main(argv=None) -> int:
     ap.add_argument("--parts", action="store_true",
                     help="the part-based registration cases instead (issue 12): Hellidropter1->2 with 12 landmarks "
                          "and a synthetic part twisted 60/90/150 degrees, inits rigid/deform/parts/parts auto")
+    ap.add_argument("--quadruped", action="store_true",
+                    help="TOSCA quadruped pose pairs (issue 12): 12 FPS and 16 limb landmarks, inits rigid/parts/parts auto")
     ap.add_argument("--parts-options", default="{}", help="with --parts: PartsOptions fields as JSON")
     ap.add_argument("--parts-cases", default=None, help="with --parts: comma-separated substrings of case names")
     ap.add_argument("--parts-inits", default=None, help="with --parts: comma-separated inits (e.g. 'parts,parts auto')")
@@ -475,6 +563,8 @@ def main(argv=None) -> int:
     if not DATA.is_dir():
         print(f"shared data not found at {DATA}", file=sys.stderr)
         return 1
+    if args.quadruped:
+        return run_quadruped_bench()
     if args.parts:
         return run_parts_bench(unfold=args.unfold)
     if args.thesis_landmarks:

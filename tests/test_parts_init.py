@@ -214,3 +214,68 @@ def test_part_rejection_cancels_exactly_the_pairs_on_other_parts():
     finally:
         nr.EXTRA_TERMS.pop("part_rejection")
     assert np.allclose(same.V, free.V, atol=1e-10)
+
+
+def test_the_screw_blend_turns_a_joint_vertex_by_its_weight_times_the_angle():
+    """Two parts turned 0 and 150 degrees about the same axis (through a point off the origin):
+    the log-linear blend (Alexa 2002) turns a vertex of weight w by exactly w * 150 degrees about
+    that axis; dual quaternions do not (they are 10-15 degrees off at this angle)."""
+    from estopmotion.inits.parts import blend_rigid_log
+
+    rng = np.random.default_rng(0)
+    Y = rng.normal(size=(50, 3))
+    w = rng.uniform(0, 1, 50)
+    W = np.stack([1 - w, w], 1)
+    p = np.array([0.5, -1.0, 2.0])
+    R1 = Rotation.from_rotvec(np.radians(150) * np.array([0, 0, 1.0])).as_matrix()
+    R = np.stack([np.eye(3), R1])
+    t = np.stack([np.zeros(3), p - R1 @ p])  # the turn about the axis through p
+    out = blend_rigid_log(R, t, W, Y)
+    want = np.einsum("nij,nj->ni", Rotation.from_rotvec(np.outer(np.radians(150) * w, [0, 0, 1])).as_matrix(), Y - p) + p
+    assert np.allclose(out, want, atol=1e-9)
+    T = np.stack([np.eye(4), np.eye(4)])
+    T[1, :3, :3], T[1, :3, 3] = R1, t[1]
+    dq = blend_similarities(Y, T, W, center=np.zeros(3), blend="dq")
+    assert np.abs(dq - want).max() > 0.05  # the case the screw blend is for
+
+
+def test_a_landmark_in_a_joint_asks_for_the_weight_that_placed_it():
+    """A landmark moved by the blend of its part (identity) and the other part (90 degrees) with
+    weight 0.3 gets 0.3 back; one moved by its own part alone gets no anchor."""
+    from estopmotion.inits.parts import landmark_weights
+
+    V, _ = dumbbell(20, 16)
+    lab = (V[:, 2] > 0).astype(int)
+    T = np.stack([np.eye(4), _similarity(90, [0, 0, 1], 1.0, [0, 0, 0])])
+    v_joint = int(np.flatnonzero(lab == 0)[np.argmax(V[lab == 0, 0] + V[lab == 0, 2])])
+    v_rigid = int(np.flatnonzero(lab == 0)[0])
+    src = np.array([v_joint, v_rigid])
+    W = np.zeros((2, 2))
+    W[0] = [0.7, 0.3]
+    W[1] = [1.0, 0.0]
+    tgt = blend_similarities(V[src], T, W, center=V.mean(0), blend="log")
+    ids, vals = landmark_weights(V, lab, T, src, tgt, blend="log")
+    assert list(ids) == [v_joint] and np.allclose(vals, [[0.7, 0.3]], atol=1e-9)
+
+
+def test_a_part_with_one_landmark_swings_about_its_joint():
+    """A two-part bar bent 90 degrees at its middle, one landmark on the moved end: the moved
+    part is hinged at the joint (its border ring stays on the fixed part's motion) and its
+    landmark is met, where a translation alone would pull the joint apart."""
+    from estopmotion.inits.parts import part_transforms
+
+    V, F = dumbbell(24, 16)
+    lab = (V[:, 2] > 0).astype(int)
+    ring = np.unique(F[(lab[F] == 1).any(1) & (lab[F] == 0).any(1)])
+    ring = ring[lab[ring] == 1]
+    c = V[ring].mean(0)  # the joint: the centre of part 1's border ring
+    R = Rotation.from_rotvec(np.radians(60) * np.array([1.0, 0, 0])).as_matrix()
+    moved = np.where((lab == 1)[:, None], (V - c) @ R.T + c, V)  # part 1 turned 60 degrees about the joint
+    base = np.flatnonzero(lab == 0)
+    src = np.concatenate([base[farthest_point_sample(V[base], 6)], [int(np.argmax(V[:, 2]))]])
+    T = part_transforms(V, lab, 2, src, moved[src], F=F)
+    tip = src[-1]
+    assert np.linalg.norm(V[tip] @ T[1, :3, :3].T + T[1, :3, 3] - moved[tip]) < 0.02
+    assert np.linalg.norm(c @ T[1, :3, :3].T + T[1, :3, 3] - c) < 0.02  # the joint stays where it was
+    T_old = part_transforms(V, lab, 2, src, moved[src])  # without the faces: translated only
+    assert np.abs(V[ring] @ T_old[1, :3, :3].T + T_old[1, :3, 3] - moved[ring]).max() > 0.5

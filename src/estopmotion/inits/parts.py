@@ -5,19 +5,29 @@ landmarks).  Registering parts separately tears the mesh, so here the parts only
 *start*, and one whole-body NRICP (:func:`estopmotion.register.register`) finishes:
 
 1. each part ``k`` gets the similarity ``T_k`` (Umeyama) of the landmark pairs on it; a part
-   whose landmarks do not span a plane (one or two, or collinear) keeps the rotation and scale
-   of the all-landmark similarity and is moved so its landmarks' centroid lands on theirs;
+   whose landmarks do not span a plane (one or two, or collinear) is hinged at its border with
+   a part already placed (:func:`_joint_fit`: a leg with one landmark on its paw swings about
+   the hip), or, without such a neighbour, keeps the rotation and scale of the all-landmark
+   similarity and is moved so its landmarks' centroid lands on theirs;
 2. skinning weights: the one-hot part indicators diffused over the template by one implicit
    heat step ``(M - t L) W = M H`` (cotangent Laplacian ``L``, Voronoi mass ``M``, libigl),
    ``t = (transition * diagonal)**2``; the constant is in the kernel of ``L``, so every
    vertex's weights sum to 1 and the blend spans a few ``transition`` diagonals around each
    border (our choice: the thesis blends nothing, it registers the parts separately; cutting
    the heat kernel's tails with a smoothstep made narrower joints that folded);
-3. blending: dual-quaternion skinning (Kavan et al. 2007) of the parts' rigid motions after a
+3. joints with a landmark in them: the weight that landmark asks for (:func:`landmark_weights`:
+   the blend of its two parts that lands it on its target) is held there and the joint's band
+   re-solved around it (:func:`joint_weights`: a volumetric biharmonic spline by default), then
+   the parts' similarities are refitted with the new weights (twice): where the scan shows how
+   far along the joint the turn has got, the start follows it instead of the heat kernel's profile;
+4. blending: the screw (log-linear) blend of the parts' rigid motions (Alexa 2002,
+   :func:`blend_rigid_log`; or dual-quaternion skinning, Kavan et al. 2007) after a
    per-vertex log-blended scale, which, unlike linear blending, does not collapse a joint
    whose parts turned far apart (150 degrees);
-4. the fold guard (:func:`estopmotion.metrics.fold_guard`) checks the blended start: where
-   faces flipped, the transition is widened (doubled, up to three times) before NRICP runs.
+5. the fold guard (:func:`estopmotion.metrics.fold_guard`) checks the blended start: where
+   faces flipped, wider transitions (2, 4, 8 times) are tried and the narrowest with the fewest
+   flipped faces kept (until issue 12's second round: the first without any, up to 8 times
+   wider, which on the TOSCA cat blurred every leg over the body).
 
 ``parts = "auto"``: the parts come from motion segmentation
 (:func:`estopmotion.segment.segment_motion`) of a first whole-body registration (init
@@ -47,6 +57,14 @@ class PartsOptions:
     the CLI and the pipeline so the cache follows the file's content); ``scan_parts``: a parts
     file of the scan whose part names are the template's: NRICP then rejects every
     correspondence that lands on another part than its template vertex's (CLI ``--scan-parts``).
+    ``fit_weights``: landmarks inside a joint set the blend there (:func:`landmark_weights`,
+    :func:`joint_weights`; recommended True); ``blend``: ``"log"`` (recommended: the screw
+    blend of Alexa 2002, :func:`blend_rigid_log`) or ``"dq"`` (dual quaternions, Kavan et al.
+    2007, the blend before issue 12's second round); ``volumetric``: a joint's weights are spread
+    through the solid (:func:`_volumetric_band`; recommended True) rather than along the
+    surface; ``joint_stiffness``: NRICP's stiffness in the middle of a joint relative to inside
+    a part (:func:`joint_stiffness`; 1 = uniform, recommended; 0.1 lowered the twist's max error
+    by a tenth but doubled the folds on the TOSCA cat, docs/benchmarks.md).
     """
 
     parts: str = "auto"
@@ -56,7 +74,8 @@ class PartsOptions:
     scan_parts: str | None = None
     joint_stiffness: float = 1.0
     fit_weights: bool = True
-    blend: str = "dq"
+    blend: str = "log"
+    volumetric: bool = True
 
     def validate(self) -> None:
         if not isinstance(self.parts, str) or not self.parts:
@@ -65,6 +84,13 @@ class PartsOptions:
             raise OptionError(f"transition must be in (0, 1] (fraction of the diagonal), got {self.transition!r}")
         if not (isinstance(self.max_parts, int) and 1 <= self.max_parts <= 32):
             raise OptionError(f"max_parts must be an integer in 1..32, got {self.max_parts!r}")
+        if self.blend not in ("log", "dq"):
+            raise OptionError(f"blend must be 'log' or 'dq', got {self.blend!r}")
+        for name in ("fit_weights", "volumetric"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise OptionError(f"{name} must be true or false, got {getattr(self, name)!r}")
+        if not (isinstance(self.joint_stiffness, (int, float)) and 0 < self.joint_stiffness <= 1):
+            raise OptionError(f"joint_stiffness must be in (0, 1], got {self.joint_stiffness!r}")
 
 
 def check_part_landmarks(parts, pairs: LandmarkPairs, where: str | None = None) -> None:
@@ -88,19 +114,25 @@ def _spans_plane(P: np.ndarray) -> bool:
 def _joint_fit(V0: np.ndarray, P: np.ndarray, Q: np.ndarray, w: np.ndarray, ring: np.ndarray,
                T_parent: np.ndarray) -> np.ndarray:
     """Similarity of a part with too few landmarks to turn on its own (``P`` -> ``Q``, weights
-    ``w``): it stays attached at its joint.  The joint's vertices ``ring`` (the part's vertices
-    next to the part ``T_parent`` already placed) follow ``T_parent`` and count together as much
-    as all its landmarks (at least 2), and the part keeps the parent's scale: a leg with one
-    landmark on its paw swings about the hip onto it (a rigid Kabsch fit of the scaled points,
-    as a skeleton's bone would), where a translation alone would tear it from the body."""
+    ``w``): it stays attached at its joint and swings about it, as a skeleton's bone would.
+
+    The joint is the centroid of ``ring`` (the part's vertices next to the part ``T_parent``
+    already placed); it follows ``T_parent`` with 10 times the landmarks' weight, so the fit
+    (weighted Kabsch of the parent-scaled points) is nearly a turn about it that brings the
+    landmarks onto their targets; the ring's vertices, following ``T_parent`` with a tenth of
+    the landmarks' weight, only fix the twist about the line joint -> landmark, which one or
+    two landmarks leave free.  The part keeps the parent's scale.  A leg with one landmark on
+    its paw swings about the hip onto it, where a translation alone would tear it from the body.
+    """
     from ..transforms import similarity_transform
 
     s = float(np.cbrt(np.linalg.det(T_parent[:3, :3])))
-    R_ring = V0[ring] @ T_parent[:3, :3].T + T_parent[:3, 3]
-    wr = np.full(len(ring), max(2.0, float(w.sum())) / len(ring))
-    X = np.vstack([P, V0[ring]])
-    Y = np.vstack([Q, R_ring])
-    T = similarity_transform(s * X, Y, scale=False, weights=np.concatenate([w, wr]))
+    tw = max(1.0, float(w.sum()))
+    X = np.vstack([P, V0[ring].mean(0, keepdims=True), V0[ring]])
+    Y = X[len(P):] @ T_parent[:3, :3].T + T_parent[:3, 3]
+    Y = np.vstack([Q, Y])
+    wr = np.concatenate([w, [10.0 * tw], np.full(len(ring), 0.1 * tw / len(ring))])
+    T = similarity_transform(s * X, Y, scale=False, weights=wr)
     S = np.eye(4)
     S[:3, :3] *= s
     return T @ S
@@ -162,7 +194,7 @@ def part_transforms(V0: np.ndarray, labels: np.ndarray, k: int, src: np.ndarray,
 
 
 def skinning_weights(V: np.ndarray, F: np.ndarray, labels: np.ndarray, k: int, transition: float,
-                     anchors: tuple[np.ndarray, np.ndarray] | None = None, anchor_weight: float = 50.0) -> np.ndarray:
+                     anchors: tuple[np.ndarray, np.ndarray] | None = None, volumetric: bool = False) -> np.ndarray:
     """``(n, k)`` weights: one implicit heat step of the one-hot part indicators (module docstring, step 2).
 
     ``anchors`` ``(ids (a,), values (a, k))``: weights the landmarks asked for
@@ -189,11 +221,49 @@ def skinning_weights(V: np.ndarray, F: np.ndarray, labels: np.ndarray, k: int, t
     W = np.clip(W, 0.0, None)
     W = W / np.maximum(W.sum(1, keepdims=True), 1e-300)
     if anchors is not None and len(anchors[0]):
-        W = joint_weights(L, M, W, anchors)
+        if volumetric:
+            from ..geometry import vertex_adjacency
+
+            W = joint_weights(L, M, W, anchors, V=V, A=vertex_adjacency(F, n))
+        else:
+            W = joint_weights(L, M, W, anchors)
     return W
 
 
-def joint_weights(L, M, W: np.ndarray, anchors: tuple[np.ndarray, np.ndarray], core: float = 0.99) -> np.ndarray:
+def _volumetric_band(V: np.ndarray, A, W: np.ndarray, free: np.ndarray, val: np.ndarray, ids: np.ndarray,
+                     rings: int = 2, max_points: int = 1500) -> np.ndarray:
+    """The free band's weights by the volumetric biharmonic spline of the fixed values around it.
+
+    The fixed values are the anchors' and those of the ``rings`` rings of fixed vertices around
+    the band (two rings: the weights leave the band with the slope they had); they are
+    interpolated in space by ``f(x) = sum_j c_j |x - x_j| + d^T [x, 1]``, the radial basis of the
+    biharmonic equation in three dimensions (Duchon 1977; Carr et al. 2001), so the transition
+    is spread through the solid between the band's edges as in a bent piece of clay, not along
+    the surface (where a neck that widens into a ball would take the blend around the ball's
+    underside).  At most ``max_points`` constraints (a regular subset of the rings).
+    """
+    m = free.copy()
+    for _ in range(int(rings)):
+        m = m | (A @ m.astype(np.float64) > 0)
+    ring = np.flatnonzero(m & ~free)
+    ring = ring[:: max(1, int(np.ceil(len(ring) / max_points)))]
+    c = np.unique(np.concatenate([ring, ids]))
+    X = V[c]
+    Phi = np.linalg.norm(X[:, None] - X[None], axis=2)
+    P = np.hstack([X, np.ones((len(X), 1))])
+    K = np.block([[Phi, P], [P.T, np.zeros((4, 4))]])
+    rhs = np.vstack([val[c], np.zeros((4, W.shape[1]))])
+    coef = np.linalg.lstsq(K, rhs, rcond=None)[0]
+    fi = np.flatnonzero(free)
+    Y = V[fi]
+    out = val.copy()
+    out[fi] = np.linalg.norm(Y[:, None] - X[None], axis=2) @ coef[: len(c)] + np.hstack([Y, np.ones((len(Y), 1))]) @ coef[len(c):]
+    out = np.clip(out, 0.0, None)
+    return out / np.maximum(out.sum(1, keepdims=True), 1e-300)
+
+
+def joint_weights(L, M, W: np.ndarray, anchors: tuple[np.ndarray, np.ndarray], core: float = 0.99,
+                  V: np.ndarray | None = None, A=None) -> np.ndarray:
     """Weights ``(n, k)`` re-solved inside the joints that hold an anchor: biharmonic, everything else fixed.
 
     An anchor ``(id, values)`` between parts ``a`` and ``b`` (its two largest values) frees the
@@ -220,6 +290,8 @@ def joint_weights(L, M, W: np.ndarray, anchors: tuple[np.ndarray, np.ndarray], c
         return W
     val = W.copy()
     val[ids] = vals
+    if V is not None:
+        return _volumetric_band(V, A, W, free, val, ids)
     fi, xi = np.flatnonzero(free), np.flatnonzero(~free)
     mi = 1.0 / np.maximum(M.diagonal(), 1e-300)
     L = sp.csr_matrix(L)
@@ -324,10 +396,10 @@ def blend_similarities(V0: np.ndarray, T: np.ndarray, W: np.ndarray, center: np.
 
 
 def joint_stiffness(W: np.ndarray, low: float) -> np.ndarray:
-    """Per-vertex NRICP stiffness ``(n,)`` from the skinning weights ``W`` ``(n, k)``: 1 inside a
-    part (one weight 1), ``low`` where two parts weigh the same (the middle of a joint):
-    ``low + (1 - low) * (2 w1 - 1)**2`` with ``w1`` the vertex's largest weight... for more than
-    two parts ``w1 - w2`` (the two largest) replaces ``2 w1 - 1``.
+    """Per-vertex NRICP stiffness factor ``(n,)`` from the skinning weights ``W`` ``(n, k)``
+    (``vertex_stiffness`` of :func:`estopmotion.register.register`): 1 inside a part (one weight
+    1), ``low`` where two parts weigh the same (the middle of a joint), ``low + (1 - low) d**2``
+    with ``d`` the difference of the vertex's two largest weights.
     """
     Ws = np.sort(W, axis=1)
     d = Ws[:, -1] - (Ws[:, -2] if W.shape[1] > 1 else 0.0)
@@ -381,7 +453,7 @@ def landmark_weights(V0: np.ndarray, labels: np.ndarray, T: np.ndarray, src: np.
 
 
 def parts_start(source: Mesh, pairs: LandmarkPairs, parts, *, transition: float = 0.05,
-                fit_weights: bool = True, blend: str = "dq") -> tuple[np.ndarray, dict]:
+                fit_weights: bool = True, blend: str = "dq", volumetric: bool = False) -> tuple[np.ndarray, dict]:
     """The blended start of the template on the scan (target coordinates) and what it did.
 
     ``fit_weights``: the weights are re-solved with the landmarks' own
@@ -401,7 +473,8 @@ def parts_start(source: Mesh, pairs: LandmarkPairs, parts, *, transition: float 
         if fit_weights and parts.count > 1:
             for _ in range(2):
                 anchors = landmark_weights(source.V, parts.labels, T, src, tgt, W0, blend=blend)
-                W = skinning_weights(source.V, source.F, parts.labels, parts.count, transition, anchors)
+                W = skinning_weights(source.V, source.F, parts.labels, parts.count, transition, anchors,
+                                       volumetric=volumetric)
                 T = part_transforms(source.V, parts.labels, parts.count, src, tgt, W, source.F)
         V = blend_similarities(source.V, T, W, blend=blend)
         guard = fold_guard(source.V, V, source.F, scale0=scale0, scale=UnitBox.of(V).scale)
@@ -487,7 +560,7 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
         check_part_landmarks(parts, pairs, popt.parts)
     report(progress, 1, 3, "blend")
     V_init, info = parts_start(source, pairs, parts, transition=popt.transition, fit_weights=popt.fit_weights,
-                               blend=popt.blend)
+                               blend=popt.blend, volumetric=popt.volumetric)
     report(progress, 2, 3, "nricp")
     from ..register import nricp as nr
 
