@@ -15,6 +15,7 @@ Cases (the meshes come from ``<repo>/../shared/data``, never copied into the rep
   case runs with ``final_landmark_weight=0``).  Compared with thesis Table 5.4 (Hausdorff 0.0353).
 * ``tosca-<shape>``: TOSCA 5k remeshes (each pose its own connectivity), ground truth from the
   ``.vts`` files (line k of A.vts corresponds to line k of B.vts, 1-based ids).
+* ``cheburashka-3.5k``: cragl's cheburashka, pose 01 -> pose 11, built like the pcow cases.
 * ``pcow-<size>``: the elastic cow, pose 1 -> pose 50 (same connectivity, so vertex i <-> i is
   ground truth).  The template is pose 1 decimated / subdivided to about 1k, 3.5k, 20k and 100k
   faces (ground truth of a resampled vertex: its barycentric position on pose 1 carried to
@@ -167,6 +168,8 @@ CASES = {
     "tosca-centaur": lambda: case_tosca("centaur", "centaur0", "centaur2"),
     "pcow-3.5k": lambda: case_pair("cragl-hyperspectral-skinning/pcow/1.obj",
                                    f"cragl-hyperspectral-skinning/pcow/{POSE}.obj", 3500),
+    "cheburashka-3.5k": lambda: case_pair("cragl-hyperspectral-skinning/cheburashka/cheburashka-01.obj",
+                                          "cragl-hyperspectral-skinning/cheburashka/cheburashka-11.obj", 3500),
     "horse-1k": lambda: case_pair(*HORSE, 1000),
     "horse-3.5k": lambda: case_pair(*HORSE, 3500),
     "horse-20k": lambda: case_pair(*HORSE, 20000),

@@ -279,3 +279,38 @@ def test_a_part_with_one_landmark_swings_about_its_joint():
     assert np.linalg.norm(c @ T[1, :3, :3].T + T[1, :3, 3] - c) < 0.02  # the joint stays where it was
     T_old = part_transforms(V, lab, 2, src, moved[src])  # without the faces: translated only
     assert np.abs(V[ring] @ T_old[1, :3, :3].T + T_old[1, :3, 3] - moved[ring]).max() > 0.5
+
+
+def test_project_scan_parts_per_pose_are_checked_and_reach_the_init(tmp_path):
+    """``[[poses]] scan_parts``: only with init parts and a template parts file; a scan parts file
+    naming a part the template lacks is refused before any work; a good one is an input of the run."""
+    import shutil
+
+    from estopmotion.errors import ProjectError
+    from estopmotion.io import load_mesh
+    from estopmotion.pipeline.validate import prepare
+    from estopmotion.segment import PartsError
+
+    from test_pipeline import demo_dir
+
+    shutil.copytree(demo_dir(), tmp_path / "p")
+    d = tmp_path / "p"
+    toml = d / "character.toml"
+    text = toml.read_text()
+    tm, scan = load_mesh(d / "template.obj"), load_mesh(d / "pose_1.obj")
+    save_parts(d / "parts.json", make_parts((tm.V[:, 0] > np.median(tm.V[:, 0])).astype(int), ["back", "front"]), tm.F)
+    with_sp = text.replace('landmarks = "template_to_pose_1.landmarks.json"',
+                           'landmarks = "template_to_pose_1.landmarks.json"\nscan_parts = "pose_1.parts.json"')
+    assert with_sp != text
+    toml.write_text(with_sp)
+    with pytest.raises(ProjectError, match="scan_parts, which needs .*init = \"parts\""):
+        prepare(toml)
+    toml.write_text(with_sp.replace('init = "deform"', 'init = "parts"\nparts = "parts.json"'))
+    lab = (scan.V[:, 0] > np.median(scan.V[:, 0])).astype(int)
+    save_parts(d / "pose_1.parts.json", make_parts(lab, ["back", "nose"]), scan.F)
+    with pytest.raises(PartsError, match="scan part 'nose' is not a part of the template"):
+        prepare(toml)
+    save_parts(d / "pose_1.parts.json", make_parts(lab, ["back", "front"]), scan.F)
+    inputs = prepare(toml)
+    assert inputs.project.poses[1].scan_parts == d / "pose_1.parts.json"
+    assert str(d / "pose_1.parts.json") in inputs.digests

@@ -9,6 +9,7 @@ file per pose (template to pose), options per stage and export settings::
     [[poses]]
     scan = "pose_0.obj"
     landmarks = "template_to_pose_0.landmarks.json"
+    scan_parts = "pose_0.parts.json"   # optional, init "parts" with a parts file: the scan's parts
     [clean]        # optional: clean template and scans first (CleanOptions fields)
     [deform]       # options of the virtual-clay stage, used when [register] init = "deform"
     [register]     # NricpOptions fields, plus init = "rigid" | "deform" | "parts" | "auto",
@@ -51,7 +52,7 @@ def __getattr__(name: str):
 
 # keys of the pipeline itself (the rest of a stage table goes to that stage's options class)
 _CHARACTER_KEYS = {"name", "template", "format"}
-_POSE_KEYS = {"scan", "landmarks", "name"}
+_POSE_KEYS = {"scan", "landmarks", "name", "scan_parts"}
 _CLEAN_OWN = {"template", "scans"}
 _REGISTER_OWN = {"init", "parts", "landmarks"}
 # [register] landmarks: "given" (every pose has its file) or "carry" (poses without one get pairs
@@ -77,6 +78,7 @@ class PoseEntry:
     scan: Path
     landmarks: Path | None
     name: str
+    scan_parts: Path | None = None  # init parts: the scan's parts file, named like the template's (register --scan-parts)
 
 
 @dataclass(frozen=True)
@@ -140,6 +142,8 @@ class Project:
             files.append(p.scan)
             if p.landmarks is not None:
                 files.append(p.landmarks)
+            if p.scan_parts is not None:
+                files.append(p.scan_parts)
         if isinstance(self.register_parts, Path):
             files.append(self.register_parts)
         if self.analyse.enabled is not False and self.analyse.parts is not None:
@@ -238,7 +242,8 @@ def load_project(path: str | Path, *, check_options: bool = True) -> Project:
         scan = _resolve(base, _str(path, where, "scan", p["scan"]))
         lm = _resolve(base, _str(path, where, "landmarks", p["landmarks"])) if "landmarks" in p else None
         pname = _str(path, where, "name", p.get("name", scan.stem))
-        poses.append(PoseEntry(scan=scan, landmarks=lm, name=pname))
+        sp = _resolve(base, _str(path, where, "scan_parts", p["scan_parts"])) if "scan_parts" in p else None
+        poses.append(PoseEntry(scan=scan, landmarks=lm, name=pname, scan_parts=sp))
     names = [p.name for p in poses]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
@@ -260,6 +265,10 @@ def load_project(path: str | Path, *, check_options: bool = True) -> Project:
             raise _err(path, "[register] parts is for init = \"parts\"")
         if register_parts != "auto":
             register_parts = _resolve(base, register_parts)
+    with_scan_parts = [p.name for p in poses if p.scan_parts is not None]
+    if with_scan_parts and not isinstance(register_parts, Path):
+        raise _err(path, f"pose '{with_scan_parts[0]}' has scan_parts, which needs [register] init = \"parts\" and "
+                         "parts = \"<the template's parts file>\" (the scan's parts are matched to it by name)")
     register_landmarks = _choice(path, "[register]", "landmarks", register.pop("landmarks", "given"), LANDMARK_MODES)
     deform = dict(data.get("deform", {}))
 

@@ -64,7 +64,9 @@ class PartsOptions:
     through the solid (:func:`_volumetric_band`; recommended True) rather than along the
     surface; ``joint_stiffness``: NRICP's stiffness in the middle of a joint relative to inside
     a part (:func:`joint_stiffness`; 1 = uniform, recommended; 0.1 lowered the twist's max error
-    by a tenth but doubled the folds on the TOSCA cat, docs/benchmarks.md).
+    by a tenth but doubled the folds on the TOSCA cat, docs/benchmarks.md); ``unfold``: NRICP's
+    finish opens the faces it folded (:mod:`estopmotion.register.unfold`, as
+    ``NricpOptions.unfold``, which is off for the other inits; recommended True).
     """
 
     parts: str = "auto"
@@ -76,6 +78,7 @@ class PartsOptions:
     fit_weights: bool = True
     blend: str = "log"
     volumetric: bool = True
+    unfold: bool = True
 
     def validate(self) -> None:
         if not isinstance(self.parts, str) or not self.parts:
@@ -86,7 +89,7 @@ class PartsOptions:
             raise OptionError(f"max_parts must be an integer in 1..32, got {self.max_parts!r}")
         if self.blend not in ("log", "dq"):
             raise OptionError(f"blend must be 'log' or 'dq', got {self.blend!r}")
-        for name in ("fit_weights", "volumetric"):
+        for name in ("fit_weights", "volumetric", "unfold"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise OptionError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if not (isinstance(self.joint_stiffness, (int, float)) and 0 < self.joint_stiffness <= 1):
@@ -551,10 +554,12 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
 
     popt = options.get("parts") or PartsOptions()
     popt.validate()
-    ropt = options.get("register") or NricpOptions()
+    ropt = first_opt = options.get("register") or NricpOptions()
+    if popt.unfold and not ropt.unfold:  # the parts init opens its folds (PartsOptions.unfold)
+        ropt = dataclasses.replace(ropt, unfold=True)
     report(progress, 0, 3, "parts")
     if popt.parts == "auto":
-        parts = _auto_parts(source, target, pairs, popt, ropt, progress)
+        parts = _auto_parts(source, target, pairs, popt, first_opt, progress)
     else:
         parts = load_parts(popt.parts, source.n_vertices, source.F)
         check_part_landmarks(parts, pairs, popt.parts)

@@ -76,6 +76,11 @@ def register_pose(ctx: RunContext, i: int, template: Mesh, template_key: str, sc
                 key, True)
     init = get_init(proj.register_init, str(proj.path))
     options = {sec: inputs.options.get(sec) for sec in init.sections}
+    if pose.scan_parts is not None and options.get("parts") is not None:  # this pose's scan parts (init parts)
+        import dataclasses
+
+        options["parts"] = dataclasses.replace(options["parts"], scan_parts=str(pose.scan_parts),
+                                               digest=options["parts"].digest + ":" + inputs.digests[str(pose.scan_parts)])
     if carry_from is not None:
         lm_key = ["carry", carry_from[0], [int(v) for v in carry_from[2]]]
     else:

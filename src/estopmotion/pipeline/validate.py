@@ -80,7 +80,7 @@ def prepare(project: Project | str | Path) -> Inputs:
     if project.register_landmarks == "carry":
         _check_carry_anchor(project, pairs, t_digest)
     _check_scales(project, template, pairs)
-    _check_parts(project, template, pairs, options.get("parts"))
+    _check_parts(project, template, pairs, options.get("parts"), scans)
     if project.analyse.enabled is not False:  # the parts file fits the template (checked now, not after registration)
         from .analyse import check_parts
 
@@ -105,8 +105,9 @@ def prepare(project: Project | str | Path) -> Inputs:
 MAX_SCALE_RATIO = 1.2
 
 
-def _check_parts(project: Project, template: Mesh, pairs, popt) -> None:
-    """Init ``parts`` with a parts file: the file fits the template and every part has a landmark in every pose."""
+def _check_parts(project: Project, template: Mesh, pairs, popt, scans) -> None:
+    """Init ``parts`` with a parts file: the file fits the template, every part has a landmark in every pose,
+    and every pose's ``scan_parts`` file fits its scan and names only the template's parts."""
     if popt is None or popt.parts == "auto":
         return
     from ..inits.parts import check_part_landmarks
@@ -116,9 +117,13 @@ def _check_parts(project: Project, template: Mesh, pairs, popt) -> None:
         raise ProjectError("[register] parts labels the template's vertices as written, and [clean] would change "
                            "them: set [clean] template = false, or parts = \"auto\"", str(project.path))
     parts = load_parts(popt.parts, template.n_vertices, template.F)
-    for pose, lp in zip(project.poses, pairs):
+    for pose, lp, scan in zip(project.poses, pairs, scans):
         if lp is not None:
             check_part_landmarks(parts, lp, str(pose.landmarks))
+        if pose.scan_parts is not None:  # the scan's parts file fits its scan and names the template's parts
+            from ..inits.parts import scan_face_parts
+
+            scan_face_parts(parts, load_parts(pose.scan_parts, scan.n_vertices, scan.F), scan.F, str(pose.scan_parts))
 
 
 def _require_closed_template(template: Mesh, project: Project) -> None:
