@@ -147,8 +147,8 @@ def part_transforms(V0: np.ndarray, labels: np.ndarray, k: int, src: np.ndarray,
 
     ``weights`` ``(n, k)`` (the skinning weights): a landmark counts for part ``i`` with weight
     ``weights[v, i]**2``, so one in the middle of a joint, which moved half with each part,
-    does not tilt either part's similarity much.  ``F`` (the faces): a part whose landmarks do
-    not span a plane is hinged at its border with a neighbour already placed
+    does not tilt either part's similarity much.  ``F`` (the faces): a part whose landmarks of
+    weight above 1/2 do not span a plane is hinged at its border with a neighbour already placed
     (:func:`_joint_fit`; parts are placed in order, those with their own similarity first);
     without ``F``, or without such a neighbour, it keeps the all-landmark rotation and scale,
     moved so its landmarks' centroid lands on theirs.
@@ -166,7 +166,7 @@ def part_transforms(V0: np.ndarray, labels: np.ndarray, k: int, src: np.ndarray,
         if len(P) == 0:
             continue
         w = np.ones(len(P)) if weights is None else np.maximum(weights[src[on], i] ** 2, 1e-6)
-        if _spans_plane(P):
+        if _spans_plane(P[w > 0.25]):  # landmarks that mostly move with the part (weight > 1/2) turn it
             out[i] = similarity_transform(P, Q, scale=True, weights=w)
             placed[i] = True
         else:
@@ -234,7 +234,7 @@ def skinning_weights(V: np.ndarray, F: np.ndarray, labels: np.ndarray, k: int, t
 
 
 def _volumetric_band(V: np.ndarray, A, W: np.ndarray, free: np.ndarray, val: np.ndarray, ids: np.ndarray,
-                     rings: int = 2, max_points: int = 1500) -> np.ndarray:
+                     rings: int = 2, max_points: int = 1000) -> np.ndarray:
     """The free band's weights by the volumetric biharmonic spline of the fixed values around it.
 
     The fixed values are the anchors' and those of the ``rings`` rings of fixed vertices around
@@ -256,7 +256,10 @@ def _volumetric_band(V: np.ndarray, A, W: np.ndarray, free: np.ndarray, val: np.
     P = np.hstack([X, np.ones((len(X), 1))])
     K = np.block([[Phi, P], [P.T, np.zeros((4, 4))]])
     rhs = np.vstack([val[c], np.zeros((4, W.shape[1]))])
-    coef = np.linalg.lstsq(K, rhs, rcond=None)[0]
+    try:
+        coef = np.linalg.solve(K, rhs)
+    except np.linalg.LinAlgError:  # coplanar constraints: the affine part is not determined
+        coef = np.linalg.lstsq(K, rhs, rcond=None)[0]
     fi = np.flatnonzero(free)
     Y = V[fi]
     out = val.copy()
@@ -455,12 +458,38 @@ def landmark_weights(V0: np.ndarray, labels: np.ndarray, T: np.ndarray, src: np.
     return np.asarray(ids, dtype=np.int64), np.asarray(vals, dtype=np.float64).reshape(-1, k)
 
 
+def _start_candidates(source: Mesh, parts, src, tgt, transition: float, fit_weights: bool, blend: str,
+                      volumetric: bool):
+    """``(W, T, anchors)`` of the heat weights and, with ``fit_weights``, of the anchored ones
+    (:func:`landmark_weights`, :func:`skinning_weights` with anchors, the similarities refitted; twice)."""
+    W0 = W = skinning_weights(source.V, source.F, parts.labels, parts.count, transition)
+    T = part_transforms(source.V, parts.labels, parts.count, src, tgt, W, source.F)
+    out = [(W0, T, None)]
+    if fit_weights and parts.count > 1:
+        for _ in range(2):
+            anchors = landmark_weights(source.V, parts.labels, T, src, tgt, W0, blend=blend)
+            if not len(anchors[0]):
+                break
+            W = skinning_weights(source.V, source.F, parts.labels, parts.count, transition, anchors,
+                                 volumetric=volumetric)
+            T = part_transforms(source.V, parts.labels, parts.count, src, tgt, W, source.F)
+        else:
+            out.append((W, T, anchors))
+    return out
+
+
 def parts_start(source: Mesh, pairs: LandmarkPairs, parts, *, transition: float = 0.05,
-                fit_weights: bool = True, blend: str = "dq", volumetric: bool = False) -> tuple[np.ndarray, dict]:
+                fit_weights: bool = True, blend: str = "log", volumetric: bool = True,
+                target: Mesh | None = None) -> tuple[np.ndarray, dict]:
     """The blended start of the template on the scan (target coordinates) and what it did.
 
-    ``fit_weights``: the weights are re-solved with the landmarks' own
-    (:func:`landmark_weights`) as soft anchors, and the parts' similarities refitted with them.
+    ``fit_weights``: the weights are also re-solved with the landmarks' own
+    (:func:`landmark_weights`) as anchors and the parts' similarities refitted with them; with
+    the scan (``target``) that start is kept only when its vertices lie closer to the scan on
+    average (a landmark whose residual comes from a deformation inside its part can ask for a
+    blend that only fits the landmark: measured on TOSCA horse0->horse7, where the anchored start
+    was 0.15 % of the diagonal farther from the scan and its ground-truth error 0.5 % higher,
+    while on the twists it was closer and lower).  Without ``target`` the anchored start is used.
     """
     from ..geometry import UnitBox
     from ..metrics import fold_guard
@@ -468,18 +497,19 @@ def parts_start(source: Mesh, pairs: LandmarkPairs, parts, *, transition: float 
     src = np.asarray(pairs.source_vertex, dtype=np.int64)
     tgt = np.asarray(pairs.target_point, dtype=np.float64)
     scale0 = UnitBox.of(source.V).scale
+    index = None
+    if target is not None and fit_weights and parts.count > 1:
+        from ..closest import SurfaceIndex
+
+        index = SurfaceIndex(target.V, target.F)
     best = None
     for attempt in range(4):  # the narrowest transition with the fewest flipped faces
-        anchors = None
-        W0 = W = skinning_weights(source.V, source.F, parts.labels, parts.count, transition)
-        T = part_transforms(source.V, parts.labels, parts.count, src, tgt, W, source.F)
-        if fit_weights and parts.count > 1:
-            for _ in range(2):
-                anchors = landmark_weights(source.V, parts.labels, T, src, tgt, W0, blend=blend)
-                W = skinning_weights(source.V, source.F, parts.labels, parts.count, transition, anchors,
-                                       volumetric=volumetric)
-                T = part_transforms(source.V, parts.labels, parts.count, src, tgt, W, source.F)
-        V = blend_similarities(source.V, T, W, blend=blend)
+        cands = _start_candidates(source, parts, src, tgt, transition, fit_weights, blend, volumetric)
+        Vs = [blend_similarities(source.V, T, W, blend=blend) for W, T, _ in cands]
+        pick = len(cands) - 1
+        if index is not None and len(cands) > 1:
+            pick = int(np.argmin([index.query(X).distances.mean() for X in Vs]))
+        (W, T, anchors), V = cands[pick], Vs[pick]
         guard = fold_guard(source.V, V, source.F, scale0=scale0, scale=UnitBox.of(V).scale)
         if best is None or guard["flipped_faces"] < best[0]["flipped_faces"]:
             best = (guard, V, W, anchors, transition)
@@ -565,7 +595,7 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
         check_part_landmarks(parts, pairs, popt.parts)
     report(progress, 1, 3, "blend")
     V_init, info = parts_start(source, pairs, parts, transition=popt.transition, fit_weights=popt.fit_weights,
-                               blend=popt.blend, volumetric=popt.volumetric)
+                               blend=popt.blend, volumetric=popt.volumetric, target=target)
     report(progress, 2, 3, "nricp")
     from ..register import nricp as nr
 
