@@ -31,7 +31,8 @@ landmarks).  Registering parts separately tears the mesh, so here the parts only
 
 ``parts = "auto"``: the parts come from motion segmentation
 (:func:`estopmotion.segment.segment_motion`) of a first whole-body registration (init
-``rigid``); parts with fewer than three landmarks join their neighbours.
+``rigid``); parts with fewer than three landmarks join their neighbours; of the two results the
+one closer to the scan (Chamfer) is returned (:func:`_closer_of`, ``solver["parts"]["kept"]``).
 """
 from __future__ import annotations
 
@@ -523,20 +524,23 @@ def parts_start(source: Mesh, pairs: LandmarkPairs, parts, *, transition: float 
 
 def _auto_parts(source: Mesh, target: Mesh, pairs: LandmarkPairs, opts, register_options, progress):
     """Motion segmentation of a first whole-body registration; parts with fewer than three landmarks
-    (no similarity of their own: typically the band of a joint) join their neighbours."""
+    (no similarity of their own: typically the band of a joint) join their neighbours.
+
+    Returns ``(parts, first mesh, first RegistrationResult)``: the first registration competes
+    with the part-based one (:func:`run`)."""
     from ..register import register_meshes
     from ..segment import grow_labels, make_parts, segment_motion
 
     kw = {"options": register_options} if register_options is not None else {}
-    first, _ = register_meshes(source, target, pairs, compute_metrics=False, **kw)
+    first, first_res = register_meshes(source, target, pairs, **kw)
     parts = segment_motion(source.V, first.V, source.F, k=opts.max_parts)
     have = np.bincount(parts.labels[np.asarray(pairs.source_vertex)], minlength=parts.count) >= 3
     if not have.any():
-        return make_parts(np.zeros(source.n_vertices, dtype=np.int64))
+        return make_parts(np.zeros(source.n_vertices, dtype=np.int64)), first, first_res
     if not have.all():
         lab = np.where(have[parts.labels], parts.labels, -1)
         parts = make_parts(grow_labels(source.F, lab))
-    return parts
+    return parts, first, first_res
 
 
 def scan_face_parts(parts, scan_parts, scan_F: np.ndarray, where: str | None = None) -> np.ndarray:
@@ -584,12 +588,13 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
 
     popt = options.get("parts") or PartsOptions()
     popt.validate()
-    ropt = first_opt = options.get("register") or NricpOptions()
+    ropt = options.get("register") or NricpOptions()
     if popt.unfold and not ropt.unfold:  # the parts init opens its folds (PartsOptions.unfold)
         ropt = dataclasses.replace(ropt, unfold=True)
     report(progress, 0, 3, "parts")
+    first = None
     if popt.parts == "auto":
-        parts = _auto_parts(source, target, pairs, popt, first_opt, progress)
+        parts, *first = _auto_parts(source, target, pairs, popt, ropt, progress)
     else:
         parts = load_parts(popt.parts, source.n_vertices, source.F)
         check_part_landmarks(parts, pairs, popt.parts)
@@ -622,4 +627,22 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
     info.update(info_scan)
     res = dataclasses.replace(res, history=[V_init] + list(res.history), solver={**res.solver, "parts": info})
     report(progress, 3, 3, "done")
+    if first is not None:
+        return _closer_of(source, res, *first, info)
+    return source.with_vertices(res.V), res
+
+
+def _closer_of(source: Mesh, res, first_mesh: Mesh, first_res, info: dict):
+    """``parts = "auto"``: the part-based result, or the first whole-body registration when that
+    one lies closer to the scan (smaller symmetric Chamfer distance, :func:`estopmotion.metrics.fit_report`).
+
+    Motion segmentation finds "parts" on a character that only bent or squashed too; their
+    blended start then ends farther from the scan than whole-body NRICP (measured: pcow,
+    cheburashka, TOSCA centaur, docs/benchmarks.md), and on those four cases and the horse the
+    smaller Chamfer distance picked the smaller ground-truth error.
+    """
+    if first_res.fit and res.fit and first_res.fit["chamfer"] < res.fit["chamfer"]:
+        kept = {**info, "kept": "whole-body", "parts_chamfer": float(res.fit["chamfer"])}
+        return first_mesh, dataclasses.replace(first_res, solver={**first_res.solver, "parts": kept})
+    info["kept"] = "parts"
     return source.with_vertices(res.V), res

@@ -124,6 +124,29 @@ def initial_alignment(source_V, target_V, target_F, src_idx, tgt_points, *, rigi
     return T
 
 
+#: ``NricpOptions.unfold`` keeps its result only when the surface-sampled Hausdorff distance grows
+#: by at most this factor: on cheburashka 01 -> 11 the relaxation moved 879 vertices (9 of them
+#: landmarks) and took it from 0.017 to 0.066, on Hellidropter it left it equal (docs/benchmarks.md).
+UNFOLD_MAX_FIT_LOSS = 1.1
+
+
+def _unfold_checked(Vs, V, Fs, Vt, Ft, src_idx, box, scan_index):
+    """:func:`.unfold.unfold` of the registration ``V``, discarded when it costs the surface fit
+    more than :data:`UNFOLD_MAX_FIT_LOSS` (5000 samples a side; the info then says why)."""
+    from ..metrics import fit_report
+    from .unfold import unfold
+
+    V2, info = unfold(Vs, V, Fs, target=(Vt, Ft), fixed=src_idx)
+    if V2 is V:
+        return V, info
+    h0, h1 = (fit_report(X, Fs, Vt, Ft, unit=box, scan_index=scan_index, samples=5000)["hausdorff_surface"]
+              for X in (V, V2))
+    if h1 > UNFOLD_MAX_FIT_LOSS * h0:
+        return V, {**info, "flipped_after": info["flipped_before"], "moved_vertices": 0, "landmarks_moved": 0,
+                   "rejected": f"surface Hausdorff {h0:.4f} -> {h1:.4f}"}
+    return V2, info
+
+
 def register(source_V, source_F, target_V, target_F, src_idx, tgt_points, *,
              options: NricpOptions = NricpOptions(), V_init=None, vertex_stiffness=None,
              progress: ProgressFn | None = None, compute_metrics: bool = True,
@@ -166,9 +189,7 @@ def register(source_V, source_F, target_V, target_F, src_idx, tgt_points, *,
     V = box.from_unit(tr.V)
     solver = tr.solver
     if options.unfold:  # issue 12: open the folds the last, softest levels left
-        from .unfold import unfold
-
-        V, uinfo = unfold(Vs, V, Fs, target=(Vt, Ft), fixed=src_idx)
+        V, uinfo = _unfold_checked(Vs, V, Fs, Vt, Ft, src_idx, box, scan_index)
         solver = {**solver, "unfold": uinfo}
     seconds = time.perf_counter() - t0
     V_u = box.to_unit(V) if options.unfold else tr.V  # off: the residual exactly as before
