@@ -60,3 +60,24 @@ def test_unfold_option_must_be_a_bool():
     """character.toml's ``unfold = "yes"`` is refused with a typed error, not read as true."""
     with pytest.raises(OptionError, match="unfold"):
         NricpOptions(unfold="yes").validate()
+
+
+def test_a_relaxation_that_costs_the_fit_is_discarded(monkeypatch):
+    """``NricpOptions.unfold`` keeps the relaxed mesh only when the surface Hausdorff distance
+    grows by at most ``UNFOLD_MAX_FIT_LOSS``; with no growth allowed at all (0: any positive
+    distance is "worse") the folded registration comes back exactly, and the info says why."""
+    import sys
+
+    reg = sys.modules[register.__module__]  # the package estopmotion.register (its name is also a function)
+    k = 16
+    V, F = _grid(k)
+    c = 8 * k + 8
+    src = np.array([0, k - 1, k * k - 1, k * k - k, c])
+    tgt = V[src].copy()
+    tgt[-1] = V[c] + [2.0 / (k - 1), 0, 0]
+    base = dict(stiffness=(1.0, 0.1, 0.02), reverse_weight=0.0, coarse_faces=None)
+    plain = register(V, F, V, F, src, tgt, options=NricpOptions(**base))
+    monkeypatch.setattr(reg, "UNFOLD_MAX_FIT_LOSS", 0.0)
+    kept = register(V, F, V, F, src, tgt, options=NricpOptions(**base, unfold=True))
+    assert np.array_equal(kept.V, plain.V) and kept.guard["flipped_faces"] == plain.guard["flipped_faces"] > 0
+    assert "rejected" in kept.solver["unfold"] and kept.solver["unfold"]["moved_vertices"] == 0
