@@ -109,7 +109,10 @@ def test_a_twisted_part_is_registered_better_than_by_whole_body_nricp(angle, tmp
     m_r, _ = get_init("rigid").load()(src, tgt, pairs, {}, None)
     e_p, e_r = correspondence_error(m_p.V, gt), correspondence_error(m_r.V, gt)
     assert r_p.guard["flipped_faces"] == 0 and r_p.solver["parts"]["sizes"] == [int(x) for x in parts.sizes()]
-    assert e_p["mean"] < 0.6 * e_r["mean"]  # the max (in the joint) is about the same: see bench/register.py
+    # the targets (mean < 0.5 %, max < 3 % of the diagonal), met here at 60 degrees; at 90
+    # the mean is, and the max is well below whole-body NRICP's (bench/register.py --parts)
+    assert e_p["mean"] < 0.005 and e_p["mean"] < 0.5 * e_r["mean"]  # fractions of the diagonal
+    assert e_p["max"] < (0.03 if angle == 60 else 0.6 * e_r["max"])
 
 
 def test_cli_register_with_parts_and_its_bad_input(tmp_path, capsys):
