@@ -177,10 +177,10 @@ def part_transforms(V0: np.ndarray, labels: np.ndarray, k: int, src: np.ndarray,
 
         E = unique_edges(F)
         E = E[labels[E[:, 0]] != labels[E[:, 1]]]  # edges across a border
+        a, b = np.r_[E[:, 0], E[:, 1]], np.r_[E[:, 1], E[:, 0]]  # both directions
         while pending:
             for item in pending:
                 i, P, Q, w = item
-                a, b = np.r_[E[:, 0], E[:, 1]], np.r_[E[:, 1], E[:, 0]]
                 mine = (labels[a] == i) & placed[labels[b]]
                 if not mine.any():
                     continue
@@ -202,11 +202,9 @@ def skinning_weights(V: np.ndarray, F: np.ndarray, labels: np.ndarray, k: int, t
     """``(n, k)`` weights: one implicit heat step of the one-hot part indicators (module docstring, step 2).
 
     ``anchors`` ``(ids (a,), values (a, k))``: weights the landmarks asked for
-    (:func:`landmark_weights`), held softly: the step then minimises
-    ``|W - H|_M^2 + t tr(W^T (-L) W) + anchor_weight t sum_a |W_a - values_a|^2``, i.e. solves
-    ``(M - t L + c t S) W = M H + c t S A`` (``S`` the anchors' selector, ``c`` =
-    ``anchor_weight``, recommended 50: an anchor holds its value against the pull of a few
-    rings around it).  Our addition (the thesis blends nothing).
+    (:func:`landmark_weights`); the bands of the joints holding them are then re-solved around
+    them (:func:`joint_weights`; ``volumetric``: through the solid, :func:`_volumetric_band`,
+    else along the surface).  Our addition (the thesis blends nothing).
     """
     import scipy.sparse as sp
 
@@ -261,10 +259,12 @@ def _volumetric_band(V: np.ndarray, A, W: np.ndarray, free: np.ndarray, val: np.
         coef = np.linalg.solve(K, rhs)
     except np.linalg.LinAlgError:  # coplanar constraints: the affine part is not determined
         coef = np.linalg.lstsq(K, rhs, rcond=None)[0]
-    fi = np.flatnonzero(free)
-    Y = V[fi]
     out = val.copy()
-    out[fi] = np.linalg.norm(Y[:, None] - X[None], axis=2) @ coef[: len(c)] + np.hstack([Y, np.ones((len(Y), 1))]) @ coef[len(c):]
+    fi = np.flatnonzero(free)
+    for lo in range(0, len(fi), 2000):  # in chunks: a (rows x constraints) distance block at a time
+        Y = V[fi[lo:lo + 2000]]
+        out[fi[lo:lo + 2000]] = (np.linalg.norm(Y[:, None] - X[None], axis=2) @ coef[: len(c)]
+                                 + np.hstack([Y, np.ones((len(Y), 1))]) @ coef[len(c):])
     out = np.clip(out, 0.0, None)
     return out / np.maximum(out.sum(1, keepdims=True), 1e-300)
 
