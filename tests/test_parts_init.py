@@ -317,3 +317,25 @@ def test_project_scan_parts_per_pose_are_checked_and_reach_the_init(tmp_path):
     inputs = prepare(toml)
     assert inputs.project.poses[1].scan_parts == d / "pose_1.parts.json"
     assert str(d / "pose_1.parts.json") in inputs.digests
+
+
+def test_icp_of_a_part_core_recovers_its_rigid_motion():
+    """Part 1 of a lobed dumbbell turned 40 degrees about a tilted axis; its similarity started
+    5 degrees off: ICP of the part's core on the moved surface brings it within a seventh of that
+    (point-to-point ICP converges slowly along a nearly round surface)."""
+    from estopmotion.closest import SurfaceIndex
+    from estopmotion.geometry import vertex_normals
+    from estopmotion.inits.parts import icp_parts
+
+    V, F = lobed(30, 24)
+    lab = (V[:, 2] > 0.25).astype(int)
+    T1 = _similarity(40, np.array([0.2, 0.3, 1.0]) / np.linalg.norm([0.2, 0.3, 1.0]), 1.0, [0.1, -0.2, 0.3])
+    moved = np.where((lab == 1)[:, None], V @ T1[:3, :3].T + T1[:3, 3], V)
+    W = np.stack([1.0 - lab, lab], 1).astype(float)
+    T = np.stack([np.eye(4), _similarity(5, [1, 0, 0], 1.0, [0, 0, 0]) @ T1])
+    src = farthest_point_sample(V, 8)
+    out = icp_parts(V, F, T, W, SurfaceIndex(moved, F), vertex_normals(moved, F), src, moved[src])
+    core = lab == 1
+    err_before = np.abs(V[core] @ T[1, :3, :3].T + T[1, :3, 3] - moved[core]).max()
+    err_after = np.abs(V[core] @ out[1, :3, :3].T + out[1, :3, 3] - moved[core]).max()
+    assert err_before > 0.1 and err_after < 0.15 * err_before and np.allclose(out[0], np.eye(4), atol=1e-6)

@@ -80,6 +80,7 @@ class PartsOptions:
     blend: str = "log"
     volumetric: bool = True
     unfold: bool = True
+    icp: bool = False
 
     def validate(self) -> None:
         if not isinstance(self.parts, str) or not self.parts:
@@ -90,7 +91,7 @@ class PartsOptions:
             raise OptionError(f"max_parts must be an integer in 1..32, got {self.max_parts!r}")
         if self.blend not in ("log", "dq"):
             raise OptionError(f"blend must be 'log' or 'dq', got {self.blend!r}")
-        for name in ("fit_weights", "volumetric", "unfold"):
+        for name in ("fit_weights", "volumetric", "unfold", "icp"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise OptionError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if not (isinstance(self.joint_stiffness, (int, float)) and 0 < self.joint_stiffness <= 1):
@@ -459,12 +460,48 @@ def landmark_weights(V0: np.ndarray, labels: np.ndarray, T: np.ndarray, src: np.
     return np.asarray(ids, dtype=np.int64), np.asarray(vals, dtype=np.float64).reshape(-1, k)
 
 
+def icp_parts(V0: np.ndarray, F: np.ndarray, T: np.ndarray, W: np.ndarray, index, normals: np.ndarray,
+              src: np.ndarray, tgt: np.ndarray, core: float = 0.99, min_vertices: int = 30) -> np.ndarray:
+    """Each part's similarity refined by similarity ICP of its core on the scan
+    (:func:`estopmotion.register.rigid.rigid_icp`, Besl & McKay 1992, its landmarks kept in).
+
+    The core: the vertices whose weight of the part exceeds ``core`` and the faces among them;
+    parts with fewer than ``min_vertices`` core vertices keep their landmark fit.  Where a
+    joint's landmarks pull a part's Umeyama fit (a few degrees on the twist), the part's own
+    surface sets it right, so the blend in the joint starts from the parts' true motions.
+    """
+    from ..register.rigid import rigid_icp
+    from ..transforms import apply_transform
+
+    out = T.copy()
+    for i in range(len(T)):
+        mask = W[:, i] > core
+        if mask.sum() < min_vertices:
+            continue
+        ff = F[mask[F].all(1)]
+        if len(ff) < min_vertices:
+            continue
+        remap = -np.ones(len(V0), dtype=np.int64)
+        ids = np.flatnonzero(mask)
+        remap[ids] = np.arange(len(ids))
+        on = mask[src]
+        P = apply_transform(T[i], V0[ids])
+        C = rigid_icp(P, remap[ff], index, normals, remap[src[on]], tgt[on])
+        out[i] = C @ T[i]
+    return out
+
+
 def _start_candidates(source: Mesh, parts, src, tgt, transition: float, fit_weights: bool, blend: str,
-                      volumetric: bool):
+                      volumetric: bool, icp=None):
     """``(W, T, anchors)`` of the heat weights and, with ``fit_weights``, of the anchored ones
-    (:func:`landmark_weights`, :func:`skinning_weights` with anchors, the similarities refitted; twice)."""
+    (:func:`landmark_weights`, :func:`skinning_weights` with anchors, the similarities refitted; twice).
+    ``icp`` ``(scan index, scan vertex normals)``: every fit refined on the scan (:func:`icp_parts`)."""
+    def fit(W):
+        T = part_transforms(source.V, parts.labels, parts.count, src, tgt, W, source.F)
+        return T if icp is None else icp_parts(source.V, source.F, T, W, *icp, src, tgt)
+
     W0 = W = skinning_weights(source.V, source.F, parts.labels, parts.count, transition)
-    T = part_transforms(source.V, parts.labels, parts.count, src, tgt, W, source.F)
+    T = fit(W)
     out = [(W0, T, None)]
     if fit_weights and parts.count > 1:
         for _ in range(2):
@@ -473,7 +510,7 @@ def _start_candidates(source: Mesh, parts, src, tgt, transition: float, fit_weig
                 break
             W = skinning_weights(source.V, source.F, parts.labels, parts.count, transition, anchors,
                                  volumetric=volumetric)
-            T = part_transforms(source.V, parts.labels, parts.count, src, tgt, W, source.F)
+            T = fit(W)
         else:
             out.append((W, T, anchors))
     return out
@@ -481,7 +518,7 @@ def _start_candidates(source: Mesh, parts, src, tgt, transition: float, fit_weig
 
 def parts_start(source: Mesh, pairs: LandmarkPairs, parts, *, transition: float = 0.05,
                 fit_weights: bool = True, blend: str = "log", volumetric: bool = True,
-                target: Mesh | None = None) -> tuple[np.ndarray, dict]:
+                target: Mesh | None = None, icp_refine: bool = False) -> tuple[np.ndarray, dict]:
     """The blended start of the template on the scan (target coordinates) and what it did.
 
     ``fit_weights``: the weights are also re-solved with the landmarks' own
@@ -498,14 +535,18 @@ def parts_start(source: Mesh, pairs: LandmarkPairs, parts, *, transition: float 
     src = np.asarray(pairs.source_vertex, dtype=np.int64)
     tgt = np.asarray(pairs.target_point, dtype=np.float64)
     scale0 = UnitBox.of(source.V).scale
-    index = None
-    if target is not None and fit_weights and parts.count > 1:
+    index = icp = None
+    if target is not None and (fit_weights or icp_refine) and parts.count > 1:
         from ..closest import SurfaceIndex
 
         index = SurfaceIndex(target.V, target.F)
+        if icp_refine:
+            from ..geometry import vertex_normals
+
+            icp = (index, vertex_normals(target.V, target.F))
     best = None
     for attempt in range(4):  # the narrowest transition with the fewest flipped faces
-        cands = _start_candidates(source, parts, src, tgt, transition, fit_weights, blend, volumetric)
+        cands = _start_candidates(source, parts, src, tgt, transition, fit_weights, blend, volumetric, icp)
         Vs = [blend_similarities(source.V, T, W, blend=blend) for W, T, _ in cands]
         pick = len(cands) - 1
         if index is not None and len(cands) > 1:
@@ -600,7 +641,8 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
         check_part_landmarks(parts, pairs, popt.parts)
     report(progress, 1, 3, "blend")
     V_init, info = parts_start(source, pairs, parts, transition=popt.transition, fit_weights=popt.fit_weights,
-                               blend=popt.blend, volumetric=popt.volumetric, target=target)
+                               blend=popt.blend, volumetric=popt.volumetric, target=target,
+                               icp_refine=popt.icp)
     report(progress, 2, 3, "nricp")
     from ..register import nricp as nr
 
