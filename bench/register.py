@@ -6,6 +6,8 @@ Run from the repository root::
     .venv/bin/python bench/register.py --quick    # skip the 100k-face case
     .venv/bin/python bench/register.py --cases pcow-3.5k,tosca-horse
     .venv/bin/python bench/register.py --parts    # part-based registration (issue 12), see run_parts_bench
+    .venv/bin/python bench/register.py --parts --parts-cases twist --parts-inits parts --parts-options '{"icp": true}'
+    .venv/bin/python bench/register.py --quadruped    # TOSCA lying -> walking pairs (issue 12), see run_quadruped_bench
 
 Cases (the meshes come from ``<repo>/../shared/data``, never copied into the repo):
 
