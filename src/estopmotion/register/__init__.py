@@ -136,7 +136,11 @@ def _unfold_checked(Vs, V, Fs, Vt, Ft, src_idx, box, scan_index):
     from ..metrics import fit_report
     from .unfold import unfold
 
-    V2, info = unfold(Vs, V, Fs, target=(Vt, Ft), fixed=src_idx)
+    # the smallest regions and few steps: each step slides vertices along the scan, away from the
+    # scan vertices they covered (Hellidropter1 -> 2, parts: rings 1 / 20 steps took the vertex
+    # Hausdorff 0.0183 -> 0.0259, rings 0 / 10 steps left it at 0.0183, every fold opened either way;
+    # 5 steps were too few to open the plate of tests/test_unfold.py with its landmark pinned)
+    V2, info = unfold(Vs, V, Fs, target=(Vt, Ft), fixed=src_idx, rings=0, iters=10)
     if V2 is V:
         return V, info
     h0, h1 = (fit_report(X, Fs, Vt, Ft, unit=box, scan_index=scan_index, samples=5000)["hausdorff_surface"]

@@ -101,10 +101,10 @@ def unfold(V0: np.ndarray, V: np.ndarray, F: np.ndarray, *, rings: int = 1, roun
     """Open the folds of the registered template ``V`` (template ``V0``, faces ``F``).
 
     ``V0``, ``V`` ``(n, 3)``, ``F`` ``(m, 3)``.  ``rings``: how far around the flipped faces the
-    first pass reaches (recommended 1); ``rounds``: how often a region still flipped is grown by
+    first pass reaches (recommended 1 without a scan, 0 with one: :func:`estopmotion.register.register`); ``rounds``: how often a region still flipped is grown by
     one ring and treated again (recommended 4).  With ``target`` ``(Vt, Ft)`` (the scan, same
     units as ``V``) a region is relaxed tangentially on the scan (:func:`_smooth_on_scan`,
-    ``iters`` steps, recommended 20: its vertices stay on the scan, so the fit is kept);
+    ``iters`` steps, recommended 10 (20 slid vertices farther from the scan vertices they covered): its vertices stay on the scan, so the fit is kept);
     without it, by the Poisson solve toward the template's shape (module docstring).
     ``fixed``: vertex ids (the landmarks) kept in place unless a fold cannot be opened around
     them.  When the folds are not fewer afterwards, ``V`` comes back unchanged.  Returns the new positions and
