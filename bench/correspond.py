@@ -54,9 +54,12 @@ COUNT = 15
 
 
 def case_demo(k: int) -> dict:
+    from estopmotion.landmarks import load_landmarks
+
     t, s = load_mesh(DEMO / "template.obj"), load_mesh(DEMO / f"pose_{k}.obj")
     gt = np.load(DEMO / f"pose_{k}.gt.npy")
-    return dict(Vs=t.V, Fs=t.F, Vt=s.V, Ft=s.F, gt_idx=np.arange(len(t.V)), gt=gt)
+    hand = load_landmarks(DEMO / f"template_to_pose_{k}.landmarks.json", len(t.V), s.V)  # the bundled hand-made file
+    return dict(Vs=t.V, Fs=t.F, Vt=s.V, Ft=s.F, gt_idx=np.arange(len(t.V)), gt=gt, hand=hand)
 
 
 PAIR_CASES = {
@@ -93,16 +96,17 @@ def fps_pairs(c: dict, k: int):
     return li, G[li]
 
 
-def part_a(names, fill: bool = True) -> None:
-    print(f"\n### (a) suggested pairs (fill-up by dense matches: {fill})\n")
+def part_a(names, fill: bool = True, fill_method: str | None = None) -> None:
+    extra = {"fill_method": fill_method} if fill_method else {}
+    print(f"\n### (a) suggested pairs (fill-up by dense matches: {fill}, {fill_method or 'default'})\n")
     print("| case | pairs (salient + dense) | within 2 % diag (salient only) | median error % diag | seconds | "
-          "GT error from suggested pairs % | from 15 FPS true pairs % | ratio |")
-    print("|" + "---|" * 8)
+          "GT error from suggested pairs % | from 15 FPS true pairs % | ratio | from hand-made pairs % | ratio |")
+    print("|" + "---|" * 10)
     for name in names:
         c = PAIR_CASES[name]()
         diag = float(np.linalg.norm(c["Vt"].max(0) - c["Vt"].min(0)))
         t0 = time.perf_counter()
-        sg = suggest_pairs(c["Vs"], c["Fs"], c["Vt"], c["Ft"], SuggestOptions(count=COUNT, fill=fill))
+        sg = suggest_pairs(c["Vs"], c["Fs"], c["Vt"], c["Ft"], SuggestOptions(count=COUNT, fill=fill, **extra))
         sec = time.perf_counter() - t0
         has, G = gt_full(c)
         ok = has[sg.source_vertex]
@@ -113,9 +117,15 @@ def part_a(names, fill: bool = True) -> None:
         li, lt = fps_pairs(c, COUNT)
         r_t = register(c["Vs"], c["Fs"], c["Vt"], c["Ft"], li, lt, compute_metrics=False)
         es, et = gt_error(c, r_s.V), gt_error(c, r_t.V)
+        hand = "- | - |"
+        if "hand" in c:  # the demo ships hand-made pairs: the target's own baseline
+            h = c["hand"]
+            eh = gt_error(c, register(c["Vs"], c["Fs"], c["Vt"], c["Ft"], h.source_vertex, h.target_point,
+                                      compute_metrics=False).V)
+            hand = f"{100 * eh:.2f} | {es / eh:.2f}x |"
         print(f"| {name} | {len(sg)} ({n_sal} + {len(sg) - n_sal}) | {100 * np.mean(e < 0.02):.0f} % "
               f"({100 * np.mean(e[sal] < 0.02):.0f} %; {int(ok.sum())} with truth) | {100 * np.median(e):.2f} | {sec:.1f} | {100 * es:.2f} | "
-              f"{100 * et:.2f} | {es / et:.2f}x |", flush=True)
+              f"{100 * et:.2f} | {es / et:.2f}x | {hand}", flush=True)
 
 
 def _remeshed_sequence(paths: list[str], faces: int) -> tuple[Mesh, list[Mesh], list[np.ndarray]]:
@@ -205,13 +215,14 @@ def main(argv=None) -> int:
     ap.add_argument("--sequences", default=None, help="comma-separated sequences for part b")
     ap.add_argument("--weights", default="1", help="dense weights for part c, comma-separated")
     ap.add_argument("--no-fill", action="store_true", help="part a without the dense fill-up")
+    ap.add_argument("--fill-method", default=None, help="part a's fill-up: zoomout (default) or geodesic")
     args = ap.parse_args(argv)
     print(rb.machine())
     print(f"uptime: {os.popen('uptime').read().strip()}")
     cases = args.cases.split(",") if args.cases else list(PAIR_CASES)
     parts = args.parts.split(",")
     if "a" in parts:
-        part_a(cases, fill=not args.no_fill)
+        part_a(cases, fill=not args.no_fill, fill_method=args.fill_method)
     if "b" in parts:
         part_b(args.sequences.split(",") if args.sequences else list(SEQUENCES))
     if "c" in parts:

@@ -157,3 +157,55 @@ def test_cli_suggest_on_a_too_small_scan_names_it(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "small.obj" in err[0] and "too few" in err[0]
     assert not out.exists()
+
+
+def test_functional_map_of_the_identity_is_the_identity():
+    """On one mesh, the identity point map pulls every eigenfunction back to itself: C = I, and
+    C = I maps every vertex to itself (both directions)."""
+    from estopmotion.dense import functional_map, inverse_point_map, laplacian_eigenpairs, point_map
+
+    t = load_mesh(DEMO / "template.obj")
+    _, phi, mass = laplacian_eigenpairs(t.V, t.F, 20)
+    assert np.allclose(phi.T @ (mass[:, None] * phi), np.eye(20), atol=1e-6)  # mass-orthonormal
+    C = functional_map(phi, phi, np.arange(len(t.V)))
+    assert np.allclose(C, np.eye(20), atol=1e-8)
+    T, r = point_map(phi, phi, C)
+    assert (T == np.arange(len(t.V))).all() and r.max() < 1e-3 * np.linalg.norm(phi, axis=1).mean()  # float32 round-off
+    assert (inverse_point_map(phi, phi, C) == np.arange(len(t.V))).all()
+
+
+def test_zoomout_repairs_a_coarse_seed_on_a_moved_copy(moved_pair):
+    """A remeshed, rotated copy from 4 pairs: the geodesic-coordinate seed is loose far from
+    them; ZoomOut makes the map closer to the truth, and its confident matches closer still."""
+    from estopmotion.dense import dense_correspondence
+    from estopmotion.landmarks import farthest_point_sample
+
+    t, (Vs, Fs), Vm = moved_pair
+    diag = np.linalg.norm(Vs.max(0) - Vs.min(0))
+    li = farthest_point_sample(t.V, 4)
+    seed = dense_correspondence(t.V, t.F, Vs, Fs, li, Vm[li], method="geodesic")
+    dc = dense_correspondence(t.V, t.F, Vs, Fs, li, Vm[li], method="zoomout")
+    e_seed = np.linalg.norm(seed.points - Vm, axis=1) / diag
+    e_map = np.linalg.norm(dc.points - Vm, axis=1) / diag
+    assert e_map.mean() < 0.9 * e_seed.mean() and np.mean(e_map < 0.02) > 0.9
+    good = dc.confidence > 0.5
+    assert good.mean() > 0.3 and e_map[good].mean() <= e_map.mean()
+    assert ((dc.confidence >= 0) & (dc.confidence <= 1)).all()
+    assert np.allclose(dc.points, Vs[dc.target_vertex])
+
+
+def test_suggestions_fill_with_the_map_and_validate_the_method(moved_pair):
+    from estopmotion.correspond import SuggestOptions, suggest_pairs
+    from estopmotion.errors import OptionError
+
+    t, (Vs, Fs), Vm = moved_pair
+    diag = np.linalg.norm(Vs.max(0) - Vs.min(0))
+    sg = suggest_pairs(t.V, t.F, Vs, Fs, SuggestOptions(count=15, fill_method="zoomout"))
+    dense = np.array(sg.kind) == "dense"
+    assert len(sg) == 15 and dense.any()
+    err = np.linalg.norm(sg.target_point - Vm[sg.source_vertex], axis=1) / diag
+    assert np.mean(err[dense] < 0.02) >= 0.8  # map matches land on the true spot
+    assert len(set(sg.source_vertex.tolist())) == 15 and len(set(sg.target_vertex.tolist())) == 15
+    assert sg.confidence[dense].max() <= sg.confidence[~dense].min() + 1e-12  # listed after the salient ones
+    with pytest.raises(OptionError, match="fill_method"):
+        SuggestOptions(fill_method="magic").validate()

@@ -78,9 +78,16 @@ def nearest_vertices(V: np.ndarray, P: np.ndarray) -> np.ndarray:
     return cKDTree(V).query(np.asarray(P, dtype=np.float64))[1].astype(np.int64)
 
 
+#: how :func:`dense_correspondence` matches by default: "geodesic" (nearest geodesic coordinates)
+#: or "zoomout" (that seed refined by a functional map, :func:`zoomout_matches`)
+DENSE_METHODS = ("geodesic", "zoomout")
+DEFAULT_DENSE_METHOD = "zoomout"
+
+
 def dense_correspondence(source_V, source_F, target_V, target_F, src_idx, tgt_points, *,
                          source_solver: GeodesicSolver | None = None,
-                         target_solver: GeodesicSolver | None = None) -> DenseCorrespondence:
+                         target_solver: GeodesicSolver | None = None,
+                         method: str | None = None) -> DenseCorrespondence:
     """A target point for every source vertex from ``k >= 3`` landmark pairs (geodesic coordinates).
 
     Parameters
@@ -91,6 +98,9 @@ def dense_correspondence(source_V, source_F, target_V, target_F, src_idx, tgt_po
         Source landmark vertices.
     tgt_points : (k, 3)
         Their positions on the target (snapped to the nearest target vertex).
+    method : "geodesic" or "zoomout", optional
+        Nearest geodesic coordinates, or that map refined by ZoomOut (with its cycle and
+        geodesic consistency as the confidence); default :data:`DEFAULT_DENSE_METHOD`.
 
     Returns
     -------
@@ -106,6 +116,14 @@ def dense_correspondence(source_V, source_F, target_V, target_F, src_idx, tgt_po
     tv = nearest_vertices(target_V, tgt_points)
     ss = source_solver or GeodesicSolver(source_V, source_F)
     ts = target_solver or GeodesicSolver(target_V, target_F)
+    method = DEFAULT_DENSE_METHOD if method is None else method
+    if method not in DENSE_METHODS:
+        raise ValueError(f"method must be one of {DENSE_METHODS}, got {method!r}")
+    if method == "zoomout":
+        mm = zoomout_matches(spectral_shape(source_V, source_F, solver=ss),
+                             spectral_shape(target_V, target_F, solver=ts), src_idx, tv)
+        return DenseCorrespondence(np.asarray(target_V, dtype=np.float64)[mm.target_vertex], mm.target_vertex,
+                                   mm.confidence)
     ga = geodesic_coordinates(ss, src_idx)
     gb = geodesic_coordinates(ts, tv)
     r, j = cKDTree(gb).query(ga)
@@ -113,3 +131,209 @@ def dense_correspondence(source_V, source_F, target_V, target_F, src_idx, tgt_po
     conf = np.exp(-(r / np.sqrt(ga.shape[1]) / (CONFIDENCE_SIGMA * scale)) ** 2)
     j = j.astype(np.int64)
     return DenseCorrespondence(np.asarray(target_V, dtype=np.float64)[j], j, conf)
+
+
+# --- functional maps: ZoomOut refinement of a point map (Melzi et al. 2019) -------------------
+
+#: Laplacian eigenpairs ZoomOut grows the functional map to (recommended 60-120 for 5k-50k vertices)
+ZOOMOUT_MAX = 80
+#: size of the first functional map and the step of ZoomOut's spectral upsampling
+ZOOMOUT_START, ZOOMOUT_STEP = 10, 5
+#: vertices of each mesh the intermediate ZoomOut steps run on (the last one uses all of them)
+ZOOMOUT_SAMPLES = 1500
+
+
+def laplacian_eigenpairs(V: np.ndarray, F: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(lambda (k,), phi (n, k), mass (n,))`` of the Laplace-Beltrami operator of the unit-area mesh.
+
+    Robust (intrinsic Delaunay) Laplacian and lumped mass (Sharp & Crane 2020,
+    ``robust_laplacian``) after scaling the mesh to unit area, so that eigenvalues and
+    eigenvectors do not depend on the scan's units; ``phi`` is mass-orthonormal
+    (``phi^T M phi = I``), the constant mode dropped.  Shift-invert ARPACK with a fixed start
+    vector (results repeat).
+    """
+    import robust_laplacian
+    import scipy.sparse.linalg as sla
+
+    Vu = (V - V.mean(0)) / np.sqrt(face_areas(V, F).sum())
+    L, M = robust_laplacian.mesh_laplacian(np.ascontiguousarray(Vu), np.ascontiguousarray(F))
+    k = int(min(k + 1, len(V) - 2))
+    v0 = np.random.default_rng(0).standard_normal(len(V))
+    lam, phi = sla.eigsh(L, k, M, sigma=-1e-8, which="LM", v0=v0)
+    order = np.argsort(lam)
+    lam, phi = lam[order][1:], phi[:, order][:, 1:]
+    return np.maximum(lam, 1e-12), phi, np.asarray(M.diagonal())
+
+
+def nearest_rows(X: np.ndarray, Y: np.ndarray, chunk: int = 2048) -> tuple[np.ndarray, np.ndarray]:
+    """Index and distance of the row of ``Y`` nearest (L2) to each row of ``X``.
+
+    Brute force by ``|x|^2 - 2 x.y + |y|^2`` in float32 chunks: spectral embeddings have 10-100
+    dimensions, where k-d trees degrade to the same work with more overhead.
+    """
+    X32, Y32 = np.asarray(X, np.float32), np.asarray(Y, np.float32)
+    yy = (Y32 * Y32).sum(axis=1)
+    idx = np.empty(len(X32), np.int64)
+    dist = np.empty(len(X32))
+    for s in range(0, len(X32), chunk):
+        D = yy[None, :] - 2.0 * (X32[s:s + chunk] @ Y32.T)
+        j = np.argmin(D, axis=1)
+        idx[s:s + chunk] = j
+        xx = (X32[s:s + chunk] ** 2).sum(axis=1)
+        dist[s:s + chunk] = np.sqrt(np.maximum(D[np.arange(len(j)), j] + xx, 0.0))
+    return idx, dist
+
+
+def functional_map(phi_a: np.ndarray, phi_b: np.ndarray, T: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+    """``C (k_a, k_b)`` with ``phi_a C ~ phi_b[T]``: the functional map of the point map ``T`` (A -> B).
+
+    Least squares over the ``rows`` of A (all by default): for a point map ``T`` sending
+    vertex ``x`` of A to vertex ``T(x)`` of B, functions on B pull back to A by ``f o T``, and
+    ``C`` is that pull-back in the two spectral bases (Ovsjanikov et al. 2012, eq. 2).
+    """
+    rows = np.arange(len(T)) if rows is None else rows
+    C, *_ = np.linalg.lstsq(phi_a[rows], phi_b[T[rows]], rcond=None)
+    return C
+
+
+def point_map(phi_a: np.ndarray, phi_b: np.ndarray, C: np.ndarray, targets: np.ndarray | None = None):
+    """Point map A -> B of the functional map ``C``: each row of ``phi_a C`` to its nearest row of ``phi_b``.
+
+    ``targets`` restricts B to those vertices (returned as indices into B); returns ``(T, residual)``.
+    """
+    targets = np.arange(len(phi_b)) if targets is None else targets
+    j, r = nearest_rows(phi_a @ C, phi_b[targets])
+    return targets[j], r
+
+
+def zoomout(phi_a: np.ndarray, phi_b: np.ndarray, T0: np.ndarray, *, start: int = ZOOMOUT_START,
+            stop: int | None = None, step: int = ZOOMOUT_STEP, samples_a: np.ndarray | None = None,
+            samples_b: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ZoomOut (Melzi et al. 2019, Algorithm 1): refine a point map A -> B by spectral upsampling.
+
+    From the initial map ``T0`` ``(n_a,)``, alternately fit the ``k x k`` functional map
+    (:func:`functional_map`) and recover the point map from it (:func:`point_map`), ``k``
+    growing from ``start`` to ``stop`` by ``step``.  Small ``k`` only sees the coarse layout
+    (which part goes where), each step adds finer frequencies, so errors of the seed that are
+    local get smoothed away while its global choice (left vs right) is kept.  The intermediate
+    steps use only ``samples_a`` / ``samples_b`` (their "fast" variant); the last maps every
+    vertex of A onto all of B.
+
+    Returns ``(T (n_a,), residual (n_a,), C (stop, stop))``; ``residual`` is the spectral
+    distance of each match (small where the map is locally consistent).
+    """
+    stop = min(phi_a.shape[1], phi_b.shape[1]) if stop is None else stop
+    sa = np.arange(len(phi_a)) if samples_a is None else np.asarray(samples_a)
+    sb = None if samples_b is None else np.asarray(samples_b)
+    T = np.asarray(T0, dtype=np.int64).copy()
+    ks = list(range(start, stop, step)) + [stop]
+    Ts = T[sa]
+    for k in ks[:-1]:
+        C = functional_map(phi_a[sa, :k], phi_b[:, :k], Ts)
+        Ts, _ = point_map(phi_a[sa, :k], phi_b[:, :k], C, sb)
+    T[sa] = Ts
+    k = ks[-1]
+    C = functional_map(phi_a[:, :k], phi_b[:, :k], T, rows=sa)
+    T, r = point_map(phi_a[:, :k], phi_b[:, :k], C)
+    return T, r, C
+
+
+def inverse_point_map(phi_a: np.ndarray, phi_b: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """Point map B -> A of a near-isometric functional map ``C`` (A -> B): ``C^T`` (orthogonal for an isometry)."""
+    k = C.shape[0]
+    T, _ = point_map(phi_b[:, :k], phi_a[:, :k], C.T)
+    return T
+
+
+def descriptor_map(phi_a, mass_a, lam_a, desc_a, phi_b, mass_b, lam_b, desc_b, *, mu: float = 1e-2) -> np.ndarray:
+    """``C (k, k)`` from corresponding functions: ``C beta ~ alpha`` plus Laplacian commutativity.
+
+    ``alpha = phi_a^T M_a desc_a`` and ``beta = phi_b^T M_b desc_b`` are the spectral
+    coefficients of the ``d`` descriptor functions (columns) on each mesh; the energy of
+    Ovsjanikov et al. 2012 (eq. 5) ``|C beta - alpha|^2 + mu sum_ij (lambda_a,i - lambda_b,j)^2
+    C_ij^2`` (the second term: ``C`` commutes with the Laplacian, i.e. the map is near an
+    isometry) separates over the rows of ``C``, each a ``k x k`` linear solve.  ``mu`` is
+    relative to the descriptors' energy; ``k = phi_a.shape[1]``.
+    """
+    k = phi_a.shape[1]
+    A = phi_a.T @ (mass_a[:, None] * desc_a)  # (k, d)
+    B = phi_b.T @ (mass_b[:, None] * desc_b)
+    BBt = B @ B.T
+    la, lb = lam_a[:k], lam_b[:k]
+    scale = np.trace(BBt) / k / max(float(np.mean(lb ** 2)), 1e-12)
+    C = np.empty((k, k))
+    for i in range(k):
+        C[i] = np.linalg.solve(BBt + mu * scale * np.diag((la[i] - lb) ** 2), B @ A[i])
+    return C
+
+
+#: cycle error (fraction of the source diagonal) at which a map match's confidence is ``exp(-1)``
+CYCLE_SIGMA = 0.01
+#: relative geodesic-coordinate residual at which a map match's confidence is ``exp(-1)``
+MAP_GEODESIC_SIGMA = 0.1
+
+
+@dataclass(frozen=True)
+class SpectralShape:
+    """What ZoomOut needs of one mesh: vertices, Laplacian eigenvectors, geodesics, sample vertices."""
+
+    V: np.ndarray
+    phi: np.ndarray  # (n, k) mass-orthonormal eigenvectors, constant mode dropped
+    solver: GeodesicSolver
+    samples: np.ndarray  # vertices the intermediate ZoomOut steps use
+    diag: float
+
+
+def spectral_shape(V, F, *, k: int = ZOOMOUT_MAX, solver: GeodesicSolver | None = None,
+                   phi: np.ndarray | None = None) -> SpectralShape:
+    """:class:`SpectralShape` of ``(V, F)``; pass ``solver`` / ``phi`` when already computed."""
+    from .geometry import bounding_box_diagonal
+    from .landmarks import farthest_point_sample
+
+    V = np.asarray(V, dtype=np.float64)
+    phi = laplacian_eigenpairs(V, np.asarray(F, np.int64), k)[1] if phi is None else phi
+    solver = solver or GeodesicSolver(V, F)
+    samples = farthest_point_sample(V, min(ZOOMOUT_SAMPLES, len(V)))
+    return SpectralShape(V, phi, solver, samples, bounding_box_diagonal(V))
+
+
+@dataclass(frozen=True)
+class MapMatches:
+    """A ZoomOut point map source -> target with per-vertex consistency measures.
+
+    ``target_vertex`` ``(n,)``; ``cycle`` ``(n,)`` the distance (fraction of the source
+    diagonal) from each vertex to its image mapped back by the inverse map; ``geodesic``
+    ``(n,)`` the relative residual of its geodesic coordinates to the landmark pairs;
+    ``confidence`` ``exp(-(cycle / CYCLE_SIGMA)^2 - (geodesic / MAP_GEODESIC_SIGMA)^2)``.
+    """
+
+    target_vertex: np.ndarray
+    cycle: np.ndarray
+    geodesic: np.ndarray
+    confidence: np.ndarray
+
+
+def zoomout_matches(A: SpectralShape, B: SpectralShape, src_idx, tgt_vertex) -> MapMatches:
+    """Point map A -> B from ``k >= 3`` landmark pairs: geodesic-coordinate seed refined by ZoomOut.
+
+    The seed maps each vertex of A to the vertex of B with the nearest geodesic coordinates
+    (the module docstring); :func:`zoomout` then makes it a smooth, near-isometric map
+    (Melzi et al. 2019), which corrects the seed where its coordinates are ambiguous (far from
+    the landmarks, near-symmetric parts).  Measured on the benchmark pairs
+    (docs/benchmarks.md): the share of confident matches within 2 % of the diagonal rises
+    from 0-75 % (seed) to 40-100 %.
+    """
+    from scipy.spatial import cKDTree
+
+    src_idx, tgt_vertex = np.asarray(src_idx, np.int64), np.asarray(tgt_vertex, np.int64)
+    if len(src_idx) < 3:
+        raise LandmarkError(f"{len(src_idx)} landmark pairs: a functional map needs at least 3")
+    ga = geodesic_coordinates(A.solver, src_idx)
+    gb = geodesic_coordinates(B.solver, tgt_vertex)
+    T0 = cKDTree(gb).query(ga)[1].astype(np.int64)
+    T, _, C = zoomout(A.phi, B.phi, T0, samples_a=A.samples, samples_b=B.samples)
+    back = inverse_point_map(A.phi, B.phi, C)
+    cycle = np.linalg.norm(A.V[back[T]] - A.V, axis=1) / A.diag
+    geo = np.linalg.norm(gb[T] - ga, axis=1) / np.maximum(np.linalg.norm(ga, axis=1), 1e-12)
+    conf = np.exp(-(cycle / CYCLE_SIGMA) ** 2 - (geo / MAP_GEODESIC_SIGMA) ** 2)
+    return MapMatches(T, cycle, geo, conf)

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..dense import GeodesicSolver
+from ..dense import GeodesicSolver, laplacian_eigenpairs
 from ..errors import MeshError
 from ..geometry import bounding_box_diagonal, vertex_adjacency
 from ..landmarks import farthest_point_sample, suppress_nearby
@@ -44,23 +44,13 @@ class ShapeInfo:
     agd: np.ndarray  # (n,), over its minimum
     geo: GeodesicSolver
     salient: np.ndarray  # (m,) vertex ids
+    phi: np.ndarray  # (n, k) Laplacian eigenvectors (k >= EIGENPAIRS; more when a functional map needs them)
 
 
 def eigenpairs(V: np.ndarray, F: np.ndarray, k: int = EIGENPAIRS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(lambda (k,), phi (n, k), mass (n,))`` of the unit-area mesh, constant mode dropped."""
-    import robust_laplacian
-    import scipy.sparse.linalg as sla
-
-    from ..geometry import face_areas
-
-    Vu = (V - V.mean(0)) / np.sqrt(face_areas(V, F).sum())
-    L, M = robust_laplacian.mesh_laplacian(np.ascontiguousarray(Vu), np.ascontiguousarray(F))
-    k = int(min(k + 1, len(V) - 2))
-    v0 = np.random.default_rng(0).standard_normal(len(V))  # ARPACK's start: fixed, so results repeat
-    lam, phi = sla.eigsh(L, k, M, sigma=-1e-8, which="LM", v0=v0)
-    order = np.argsort(lam)
-    lam, phi = lam[order][1:], phi[:, order][:, 1:]
-    return np.maximum(lam, 1e-12), phi, np.asarray(M.diagonal())
+    """``(lambda (k,), phi (n, k), mass (n,))`` of the unit-area mesh, constant mode dropped
+    (:func:`estopmotion.dense.laplacian_eigenpairs`)."""
+    return laplacian_eigenpairs(V, F, k)
 
 
 def wave_kernel(lam: np.ndarray, phi: np.ndarray, n_e: int = WKS_ENERGIES) -> np.ndarray:
@@ -95,11 +85,13 @@ def _local_maxima(values: np.ndarray, V: np.ndarray, F: np.ndarray, radius: floa
 
 
 def shape_info(V: np.ndarray, F: np.ndarray, *, nms_radius: float = 0.06, max_salient: int = 40,
-               what: str = "mesh") -> ShapeInfo:
+               what: str = "mesh", eigenpairs_k: int = EIGENPAIRS) -> ShapeInfo:
     """Descriptors, geodesic solver and salient points of one mesh (see the module docstring).
 
     ``nms_radius``: suppression radius as a fraction of the bbox diagonal (0.06: one point per
     feature of a character; recommended 0.04-0.1).  ``max_salient``: at most this many points.
+    ``eigenpairs_k``: eigenpairs to compute (the descriptors use the first ``EIGENPAIRS``; a
+    functional map refinement uses them all).
     """
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
@@ -107,13 +99,13 @@ def shape_info(V: np.ndarray, F: np.ndarray, *, nms_radius: float = 0.06, max_sa
         raise MeshError(f"{what}: {len(V)} vertices, too few to detect salient points (remesh it first)")
     diag = bounding_box_diagonal(V)
     try:
-        lam, phi, _ = eigenpairs(V, F)
+        lam, phi, _ = eigenpairs(V, F, max(EIGENPAIRS, eigenpairs_k))
         geo = GeodesicSolver(V, F)
     except (RuntimeError, ValueError, ArithmeticError) as exc:  # ARPACK / geometry-central on a broken mesh
         raise MeshError(f"{what}: no Laplacian spectrum or geodesics ({type(exc).__name__}: {exc}); clean the "
                         "mesh first (estopmotion clean)") from None
-    wks = wave_kernel(lam, phi)
-    hks = heat_kernel(lam, phi)
+    wks = wave_kernel(lam[:EIGENPAIRS], phi[:, :EIGENPAIRS])
+    hks = heat_kernel(lam[:EIGENPAIRS], phi[:, :EIGENPAIRS])
     # per-dimension log scale, then unit rows: the descriptor compares shapes of signatures
     desc = np.concatenate([np.log(wks + 1e-12), np.log(hks + 1e-12)], axis=1)
     desc = (desc - desc.mean(0)) / np.maximum(desc.std(0), 1e-12)
@@ -127,4 +119,4 @@ def shape_info(V: np.ndarray, F: np.ndarray, *, nms_radius: float = 0.06, max_sa
     feat = _local_maxima(hmid, V, F, R)
     kept = suppress_nearby(V, ext, R)
     kept = suppress_nearby(V, feat, R, kept)[:max_salient]
-    return ShapeInfo(V, F, diag, desc, hmid, agd, geo, np.asarray(kept, dtype=np.int64))
+    return ShapeInfo(V, F, diag, desc, hmid, agd, geo, np.asarray(kept, dtype=np.int64), phi)

@@ -16,12 +16,17 @@ Thesis 5.3: "landmark selection could also be replaced by salient point detectio
    so that bent limbs still count.  The hypothesis with the largest weighted inlier count wins.
 4. Pruning: pairs whose mean relative geodesic distortion to the others exceeds ``geo_tol``
    are dropped one at a time (worst first); the others are re-admitted when consistent.
-5. Optional filling up to ``count`` pairs: farthest-point template vertices matched by the
-   dense geodesic coordinates of the kept pairs (:func:`estopmotion.dense.dense_correspondence`).
+5. Optional filling up to ``count`` pairs.  ``fill_method = "zoomout"`` (default): a point
+   map seeded by the geodesic coordinates of the kept pairs and refined by ZoomOut (Melzi et
+   al. 2019, :func:`estopmotion.dense.zoomout_matches`); its most confident matches (cycle
+   consistent with the inverse map, geodesic coordinates kept, where the pairs' similarity
+   puts them) are taken best first, one per ``nms_radius`` (so they spread over the
+   character).  ``"geodesic"``: farthest-point template vertices matched by the geodesic
+   coordinates alone (:func:`estopmotion.dense.dense_correspondence`; the earlier method).
 
 Confidence per pair, 0..1: ``exp(-(c / sigma_c)^2) * exp(-(g / geo_tol)^2)`` with ``c`` the
 descriptor distance of the pair and ``g`` its mean geodesic distortion; filled pairs get their
-dense confidence times the same geodesic factor.
+map (or dense) confidence times the lowest salient confidence, so the picker lists them last.
 """
 from __future__ import annotations
 
@@ -34,6 +39,7 @@ from ..transforms import apply_transform, similarity_transform
 from .descriptors import ShapeInfo, shape_info
 
 CANDIDATES = 5  # scan salient points considered per template salient point
+FILL_METHODS = ("zoomout", "geodesic")
 
 
 @dataclass(frozen=True)
@@ -53,6 +59,9 @@ class SuggestOptions:
         refine: move each kept pair's scan point, within ``nms_radius``, to the vertex whose
             descriptor and leave-one-out geodesic coordinates best match (salient points of
             two meshings are not at the same spot); True.
+        fill_method: "zoomout" (functional-map refinement of the dense seed, Melzi et al.
+            2019; measured better on every benchmark pair, docs/benchmarks.md) or "geodesic"
+            (geodesic coordinates of the kept pairs only); "zoomout".
     """
 
     count: int = 15
@@ -63,8 +72,11 @@ class SuggestOptions:
     nms_radius: float = 0.06
     seed: int = 0
     refine: bool = True
+    fill_method: str = "zoomout"
 
     def validate(self) -> None:
+        if self.fill_method not in FILL_METHODS:
+            raise OptionError(f"fill_method must be one of {', '.join(FILL_METHODS)}, got {self.fill_method!r}")
         if isinstance(self.count, bool) or not isinstance(self.count, int) or not 0 <= self.count <= 1000:
             raise OptionError(f"count must be a whole number in 0..1000 (0: all consistent pairs), got {self.count!r}")
         for name in ("geo_tol", "extrinsic_tol", "nms_radius"):
@@ -184,8 +196,11 @@ def suggest_pairs(template_V, template_F, scan_V, scan_F, options: SuggestOption
         three consistent pairs are found (pick them by hand: ``estopmotion pick``).
     """
     options.validate()
-    A = shape_info(template_V, template_F, nms_radius=options.nms_radius, what="template")
-    B = shape_info(scan_V, scan_F, nms_radius=options.nms_radius, what="scan")
+    from ..dense import ZOOMOUT_MAX
+
+    k = ZOOMOUT_MAX if options.fill and options.count and options.fill_method == "zoomout" else 0
+    A = shape_info(template_V, template_F, nms_radius=options.nms_radius, what="template", eigenpairs_k=k)
+    B = shape_info(scan_V, scan_F, nms_radius=options.nms_radius, what="scan", eigenpairs_k=k)
     if len(A.salient) < 3 or len(B.salient) < 3:
         raise LandmarkError(f"{len(A.salient)} salient points on the template and {len(B.salient)} on the scan: "
                             "at least 3 each are needed to suggest pairs; pick them by hand (estopmotion pick)")
@@ -219,7 +234,8 @@ def suggest_pairs(template_V, template_F, scan_V, scan_F, options: SuggestOption
         src, tv, conf = src[: options.count], tv[: options.count], conf[: options.count]
         kinds = kinds[: options.count]
     elif options.fill and options.count and len(src) < options.count:
-        src, tv, conf, kinds = _fill(A, B, src, tv, conf, kinds, options)
+        fill = _fill_map if options.fill_method == "zoomout" else _fill
+        src, tv, conf, kinds = fill(A, B, src, tv, conf, kinds, options)
     T = similarity_transform(A.V[src], B.V[tv], scale=True)
     return Suggestions(src.astype(np.int64), tv.astype(np.int64), B.V[tv].copy(), conf, tuple(kinds), T)
 
@@ -288,3 +304,39 @@ def _fill(A: ShapeInfo, B: ShapeInfo, src, tv, conf, kinds, opts: SuggestOptions
         conf_l.append(float(np.exp(-(rel / CONFIDENCE_SIGMA) ** 2)) * floor)  # never above the salient pairs
         kinds.append("dense")
     return np.asarray(src_l), np.asarray(tv_l), np.asarray(conf_l), kinds
+
+
+def _fill_map(A: ShapeInfo, B: ShapeInfo, src, tv, conf, kinds, opts: SuggestOptions):
+    """Top up with the most confident matches of a ZoomOut map seeded by the kept pairs.
+
+    Candidates are the template vertices whose match lies within ``extrinsic_tol`` of where
+    the pairs' similarity puts them (which side is which on a mirror-symmetric character),
+    ordered by the map's confidence (:class:`estopmotion.dense.MapMatches`) and thinned to one
+    per ``nms_radius`` around the kept pairs and each other, each scan vertex used once.
+    """
+    from ..dense import spectral_shape, zoomout_matches
+    from ..landmarks import suppress_nearby
+
+    SA = spectral_shape(A.V, A.F, solver=A.geo, phi=A.phi)
+    SB = spectral_shape(B.V, B.F, solver=B.geo, phi=B.phi)
+    mm = zoomout_matches(SA, SB, src, tv)
+    T = similarity_transform(A.V[src], B.V[tv], scale=True)
+    ext = np.linalg.norm(apply_transform(T, A.V) - B.V[mm.target_vertex], axis=1) / B.diag
+    order = np.argsort(-mm.confidence, kind="stable")
+    order = order[ext[order] < opts.extrinsic_tol]
+    used = set(int(j) for j in tv)
+    order = [int(v) for v in order if int(mm.target_vertex[v]) not in used]
+    picked = suppress_nearby(A.V, order, opts.nms_radius * A.diag, [int(v) for v in src])[len(src):]
+    extra, seen = [], set(used)
+    for v in picked:
+        j = int(mm.target_vertex[v])
+        if j in seen:
+            continue
+        seen.add(j)
+        extra.append(v)
+        if len(src) + len(extra) >= opts.count:
+            break
+    floor = float(min(conf))
+    extra = np.asarray(extra, dtype=np.int64)
+    return (np.concatenate([src, extra]), np.concatenate([tv, mm.target_vertex[extra]]),
+            np.concatenate([conf, mm.confidence[extra] * floor]), list(kinds) + ["dense"] * len(extra))
