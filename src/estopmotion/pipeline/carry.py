@@ -4,7 +4,8 @@ The artist labels one pose; for the next one :func:`carry_landmarks`
 
 1. places pose k's registered template (template connectivity, on scan k) onto scan k+1 by a
    similarity: the suggested pairs between the two (:func:`estopmotion.correspond.suggest_pairs`,
-   robust to the scans' own turntable placement) refined by similarity ICP
+   salient pairs topped up from a ZoomOut functional map; robust to the scans' own turntable
+   placement) refined by similarity ICP
    (:func:`estopmotion.register.initial_alignment`);
 2. lets it bend onto scan k+1 by NRICP from that start, guided by those suggested pairs
    (consecutive key poses differ by one pose change);
@@ -56,13 +57,21 @@ class CarryReport:
                 f"{self.layout_correlation:.3f}")
 
 
+#: suggested pairs between consecutive poses that place and guide the non-rigid start: the
+#: consistent salient pairs, topped up by the ZoomOut map's confident matches (a pair count as
+#: an artist's, thesis 5.2: 10-15).  Measured against salient pairs only (count 0, no fill-up):
+#: final GT error pcow 9.76 / 8.04 -> 7.69 / 6.63 %, demo 0.32 / 0.84 -> 0.26 / 0.75 %, cheburashka
+#: unchanged (3.21 / 3.44 -> 3.18 / 3.43 %) on poses 1 / 2.
+GUIDE_PAIRS = 15
+
+
 def _start_similarity(previous: Mesh, scan: Mesh):
     """Similarity placing ``previous`` on ``scan`` (suggested pairs + similarity ICP, else ICP alone), and the pairs."""
     from ..correspond import SuggestOptions, suggest_pairs
     from ..register import initial_alignment
 
-    try:
-        sg = suggest_pairs(previous.V, previous.F, scan.V, scan.F, SuggestOptions(count=0, fill=False))
+    try:  # salient pairs topped up to GUIDE_PAIRS by the ZoomOut map (measured: docs/benchmarks.md)
+        sg = suggest_pairs(previous.V, previous.F, scan.V, scan.F, SuggestOptions(count=GUIDE_PAIRS))
         src, tgt, how = sg.source_vertex, sg.target_point, "suggested"
     except LandmarkError:  # no consistent salient pairs: assume the scans share a frame
         src = np.arange(0, previous.n_vertices, max(1, previous.n_vertices // 8))[:8]
