@@ -96,12 +96,13 @@ def fps_pairs(c: dict, k: int):
     return li, G[li]
 
 
-def part_a(names, fill: bool = True, fill_method: str | None = None) -> None:
+def part_a(names, fill: bool = True, fill_method: str | None = None, dense_weight: float = 0.0) -> None:
     extra = {"fill_method": fill_method} if fill_method else {}
+    dw = f" | suggested pairs + dense_weight={dense_weight:g} % | ratio to hand-made (else FPS) |" if dense_weight else " |"
     print(f"\n### (a) suggested pairs (fill-up by dense matches: {fill}, {fill_method or 'default'})\n")
     print("| case | pairs (salient + dense) | within 2 % diag (salient only) | median error % diag | seconds | "
-          "GT error from suggested pairs % | from 15 FPS true pairs % | ratio | from hand-made pairs % | ratio |")
-    print("|" + "---|" * 10)
+          "GT error from suggested pairs % | from 15 FPS true pairs % | ratio | from hand-made pairs % | ratio" + dw)
+    print("|" + "---|" * (12 if dense_weight else 10))
     for name in names:
         c = PAIR_CASES[name]()
         diag = float(np.linalg.norm(c["Vt"].max(0) - c["Vt"].min(0)))
@@ -117,12 +118,16 @@ def part_a(names, fill: bool = True, fill_method: str | None = None) -> None:
         li, lt = fps_pairs(c, COUNT)
         r_t = register(c["Vs"], c["Fs"], c["Vt"], c["Ft"], li, lt, compute_metrics=False)
         es, et = gt_error(c, r_s.V), gt_error(c, r_t.V)
-        hand = "- | - |"
+        hand, eh = "- | - |", et
         if "hand" in c:  # the demo ships hand-made pairs: the target's own baseline
             h = c["hand"]
             eh = gt_error(c, register(c["Vs"], c["Fs"], c["Vt"], c["Ft"], h.source_vertex, h.target_point,
                                       compute_metrics=False).V)
             hand = f"{100 * eh:.2f} | {es / eh:.2f}x |"
+        if dense_weight:  # the same pairs, the ZoomOut map of them as the NRICP dense term
+            ed = gt_error(c, register(c["Vs"], c["Fs"], c["Vt"], c["Ft"], sg.source_vertex, sg.target_point,
+                                      options=NricpOptions(dense_weight=dense_weight), compute_metrics=False).V)
+            hand += f" {100 * ed:.2f} | {ed / eh:.2f}x |"
         print(f"| {name} | {len(sg)} ({n_sal} + {len(sg) - n_sal}) | {100 * np.mean(e < 0.02):.0f} % "
               f"({100 * np.mean(e[sal] < 0.02):.0f} %; {int(ok.sum())} with truth) | {100 * np.median(e):.2f} | {sec:.1f} | {100 * es:.2f} | "
               f"{100 * et:.2f} | {es / et:.2f}x | {hand}", flush=True)
@@ -216,13 +221,15 @@ def main(argv=None) -> int:
     ap.add_argument("--weights", default="1", help="dense weights for part c, comma-separated")
     ap.add_argument("--no-fill", action="store_true", help="part a without the dense fill-up")
     ap.add_argument("--fill-method", default=None, help="part a's fill-up: zoomout (default) or geodesic")
+    ap.add_argument("--suggest-dense", type=float, default=0.0,
+                    help="part a: also register from the suggested pairs with this dense_weight")
     args = ap.parse_args(argv)
     print(rb.machine())
     print(f"uptime: {os.popen('uptime').read().strip()}")
     cases = args.cases.split(",") if args.cases else list(PAIR_CASES)
     parts = args.parts.split(",")
     if "a" in parts:
-        part_a(cases, fill=not args.no_fill, fill_method=args.fill_method)
+        part_a(cases, fill=not args.no_fill, fill_method=args.fill_method, dense_weight=args.suggest_dense)
     if "b" in parts:
         part_b(args.sequences.split(",") if args.sequences else list(SEQUENCES))
     if "c" in parts:

@@ -63,6 +63,10 @@ class CarryReport:
 #: final GT error pcow 9.76 / 8.04 -> 7.69 / 6.63 %, demo 0.32 / 0.84 -> 0.26 / 0.75 %, cheburashka
 #: unchanged (3.21 / 3.44 -> 3.18 / 3.43 %) on poses 1 / 2.
 GUIDE_PAIRS = 15
+#: weight of a third non-rigid start with the suggested pairs' ZoomOut map as the NRICP dense
+#: term (0: not tried).  Off: measured at 3, the least-stretched choice picks it on the demo
+#: (final 0.26 -> 0.17 % on pose 1 but 0.75 -> 0.84 % on pose 2) and never on pcow, at 1.5x the time.
+DENSE_WEIGHT = 0.0
 
 
 def _start_similarity(previous: Mesh, scan: Mesh):
@@ -153,6 +157,10 @@ def carry_landmarks(previous: Mesh, scan: Mesh, source_vertex, options=None) -> 
     runs = [("free", opts, none)]
     if how == "suggested":
         runs.append(("guided", _released(opts), (ps, pt)))
+        if DENSE_WEIGHT > 0:  # the pairs' ZoomOut map as the NRICP dense term
+            import dataclasses
+
+            runs.append(("dense", dataclasses.replace(_released(opts), dense_weight=DENSE_WEIGHT), (ps, pt)))
     best = None
     for name, o, (a, b) in runs:
         r = register(previous.V, previous.F, scan.V, scan.F, a, b, options=o, V_init=V0, compute_metrics=False)
