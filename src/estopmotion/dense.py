@@ -15,6 +15,13 @@ bending (isometry), the area normalisation to scale.  Distances come from the he
 Confidence per vertex (0..1): ``exp(-(r / (sigma * mean |g|))^2)`` with ``r`` the descriptor
 residual of the match, ``sigma = CONFIDENCE_SIGMA``; near-symmetric ambiguity or a stretch
 that breaks isometry raises ``r``.
+
+Functional maps (Ovsjanikov et al. 2012) refine that map: :func:`zoomout` (Melzi et al. 2019)
+alternates between the functional map of a point map in the two Laplacian eigenbases and the
+point map of it, growing the basis, which turns the seed's local errors into a smooth,
+near-isometric map; :func:`zoomout_matches` scores every match by its cycle consistency with
+the inverse map and its kept geodesic coordinates.  ``dense_correspondence(method="zoomout")``
+(the default) returns that map; measured in docs/benchmarks.md ("Functional-map refinement").
 """
 from __future__ import annotations
 

@@ -1,9 +1,9 @@
 """NRICP term from dense correspondences (thesis Enhancement 3; ``NricpOptions.dense_weight``).
 
-``dense_weight * sum_i c_i |[v_i, 1] X_i - u_i|^2`` with ``u_i`` the geodesic-coordinate match
-of template vertex ``i`` on the target and ``c_i`` its confidence
-(:func:`estopmotion.dense.dense_correspondence`, computed once per NRICP run from the rest
-template and the run's landmark pairs).  Unlike the closest-point data term (5.2), the pull
+``dense_weight * sum_i c_i |[v_i, 1] X_i - u_i|^2`` with ``u_i`` the match of template vertex
+``i`` on the target and ``c_i`` its confidence (:func:`estopmotion.dense.dense_correspondence`,
+by default the geodesic-coordinate map of the run's landmark pairs refined by ZoomOut,
+computed once per NRICP run from the rest template).  Unlike the closest-point data term (5.2), the pull
 does not depend on where the template currently is, so it keeps a part from locking onto the
 wrong neighbour (a leg onto the next leg) while the stiffness is high.  The weight fades with
 the stiffness, ``alpha / alpha_0`` of the schedule, so that the last, soft levels follow the
