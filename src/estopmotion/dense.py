@@ -162,11 +162,14 @@ def laplacian_eigenpairs(V: np.ndarray, F: np.ndarray, k: int) -> tuple[np.ndarr
     import robust_laplacian
     import scipy.sparse.linalg as sla
 
+    from threadpoolctl import threadpool_limits
+
     Vu = (V - V.mean(0)) / np.sqrt(face_areas(V, F).sum())
     L, M = robust_laplacian.mesh_laplacian(np.ascontiguousarray(Vu), np.ascontiguousarray(F))
     k = int(min(k + 1, len(V) - 2))
     v0 = np.random.default_rng(0).standard_normal(len(V))
-    lam, phi = sla.eigsh(L, k, M, sigma=-1e-8, which="LM", v0=v0)
+    with threadpool_limits(1, user_api="blas"):  # see zoomout_matches: faster, and as the pipeline runs it
+        lam, phi = sla.eigsh(L, k, M, sigma=-1e-8, which="LM", v0=v0)
     order = np.argsort(lam)
     lam, phi = lam[order][1:], phi[:, order][:, 1:]
     return np.maximum(lam, 1e-12), phi, np.asarray(M.diagonal())
@@ -332,14 +335,20 @@ def zoomout_matches(A: SpectralShape, B: SpectralShape, src_idx, tgt_vertex) -> 
     """
     from scipy.spatial import cKDTree
 
+    from threadpoolctl import threadpool_limits
+
     src_idx, tgt_vertex = np.asarray(src_idx, np.int64), np.asarray(tgt_vertex, np.int64)
     if len(src_idx) < 3:
         raise LandmarkError(f"{len(src_idx)} landmark pairs: a functional map needs at least 3")
     ga = geodesic_coordinates(A.solver, src_idx)
     gb = geodesic_coordinates(B.solver, tgt_vertex)
     T0 = cKDTree(gb).query(ga)[1].astype(np.int64)
-    T, _, C = zoomout(A.phi, B.phi, T0, samples_a=A.samples, samples_b=B.samples)
-    back = inverse_point_map(A.phi, B.phi, C)
+    # one BLAS thread, as the pipeline's stages (pipeline/threads.py): the products here and
+    # ARPACK's are small, and a second busy-waiting BLAS thread on a loaded machine made the
+    # moved-copy suggestion (tests/test_correspond.py) 5x slower (7.9 s against 1.6 s at load 6)
+    with threadpool_limits(1, user_api="blas"):
+        T, _, C = zoomout(A.phi, B.phi, T0, samples_a=A.samples, samples_b=B.samples)
+        back = inverse_point_map(A.phi, B.phi, C)
     cycle = np.linalg.norm(A.V[back[T]] - A.V, axis=1) / A.diag
     geo = np.linalg.norm(gb[T] - ga, axis=1) / np.maximum(np.linalg.norm(ga, axis=1), 1e-12)
     conf = np.exp(-(cycle / CYCLE_SIGMA) ** 2 - (geo / MAP_GEODESIC_SIGMA) ** 2)
