@@ -6,6 +6,8 @@ Run from the repository root::
     .venv/bin/python bench/register.py --quick    # skip the 100k-face case
     .venv/bin/python bench/register.py --cases pcow-3.5k,tosca-horse
     .venv/bin/python bench/register.py --parts    # part-based registration (issue 12), see run_parts_bench
+    .venv/bin/python bench/register.py --parts --parts-cases twist --parts-inits parts --parts-options '{"icp": true}'
+    .venv/bin/python bench/register.py --quadruped    # TOSCA lying -> walking pairs (issue 12), see run_quadruped_bench
 
 Cases (the meshes come from ``<repo>/../shared/data``, never copied into the repo):
 
@@ -15,15 +17,26 @@ Cases (the meshes come from ``<repo>/../shared/data``, never copied into the rep
   case runs with ``final_landmark_weight=0``).  Compared with thesis Table 5.4 (Hausdorff 0.0353).
 * ``tosca-<shape>``: TOSCA 5k remeshes (each pose its own connectivity), ground truth from the
   ``.vts`` files (line k of A.vts corresponds to line k of B.vts, 1-based ids).
+* ``cheburashka-3.5k``: cragl's cheburashka, pose 01 -> pose 11, built like the pcow cases.
 * ``pcow-<size>``: the elastic cow, pose 1 -> pose 50 (same connectivity, so vertex i <-> i is
   ground truth).  The template is pose 1 decimated / subdivided to about 1k, 3.5k, 20k and 100k
   faces (ground truth of a resampled vertex: its barycentric position on pose 1 carried to
   pose 50); the target is pose 50 isotropically re-meshed, so connectivities differ.
+  ``pcow-5.8k`` is pose 1 as shipped (5,804 faces, not resampled): issue 16's Fast_RNRR pair.
+  (The pcow target pose is ``PCOW_POSE``, 25 unless set; the ``horse-<size>`` cases are the
+  galloping horse's frames 1 -> 5 made the same way.)
 
 Every method gets the same inputs and landmarks (15 farthest-point-sampled template vertices
 with their ground-truth target positions) in the same run; trimesh gets the template already
 aligned by the same landmark similarity (it has no initial alignment of its own) and its
-default steps.  Peak memory is the process' peak RSS (VmHWM, reset before each method through
+default steps.  Fast_RNRR (Yao et al. CVPR 2020, research-only licence: never in this repo) runs
+too when ``ESTOPMOTION_FAST_RNRR`` names its binary, built outside the repo as described in
+docs/benchmarks.md ("Registration speed"): the same similarity start and landmarks, one OpenMP
+thread like ours; otherwise one line on stderr says it was skipped.  "seconds" is wall time
+(ours: ``register()``, alignment + NRICP; Fast_RNRR: its whole process, file I/O included),
+"solver s" the sparse solver's (ours: factorisations + PCG, wall and CPU; Fast_RNRR: its own
+"non-rigid run time", wall), "CPU s" the process CPU time, which a shared machine's load inflates far less than the
+wall time.  Peak memory is the process' peak RSS (VmHWM, reset before each method through
 /proc/self/clear_refs), so it includes the Python process and loaded libraries.
 """
 from __future__ import annotations
@@ -167,6 +180,11 @@ CASES = {
     "tosca-centaur": lambda: case_tosca("centaur", "centaur0", "centaur2"),
     "pcow-3.5k": lambda: case_pair("cragl-hyperspectral-skinning/pcow/1.obj",
                                    f"cragl-hyperspectral-skinning/pcow/{POSE}.obj", 3500),
+    # the cow as shipped (5804 faces, no resampling) onto its re-meshed pose: issue 16's Fast_RNRR pair
+    "pcow-5.8k": lambda: case_pair("cragl-hyperspectral-skinning/pcow/1.obj",
+                                   f"cragl-hyperspectral-skinning/pcow/{POSE}.obj", 5804),
+    "cheburashka-3.5k": lambda: case_pair("cragl-hyperspectral-skinning/cheburashka/cheburashka-01.obj",
+                                          "cragl-hyperspectral-skinning/cheburashka/cheburashka-11.obj", 3500),
     "horse-1k": lambda: case_pair(*HORSE, 1000),
     "horse-3.5k": lambda: case_pair(*HORSE, 3500),
     "horse-20k": lambda: case_pair(*HORSE, 20000),
@@ -183,9 +201,16 @@ OPTIONS: dict = {}
 
 def run_ours(c: dict):
     opts = {**c.get("options", {}), **OPTIONS}
+    cpu = time.process_time()
     res = register(c["Vs"], c["Fs"], c["Vt"], c["Ft"], c["li"], c["lt"], options=NricpOptions(**opts),
                    compute_metrics=False)
+    res.solver["cpu_seconds"] = time.process_time() - cpu
     return res.V, res.seconds, res
+
+
+def solver_seconds(stats: dict, key: str = "solve_seconds") -> float:
+    """Seconds in the sparse solver (factorisations + PCG) of a run, over its coarse / graph / full passes."""
+    return float(stats.get(key, 0.0)) + sum(solver_seconds(v, key) for v in stats.values() if isinstance(v, dict))
 
 
 def run_init(c: dict, name: str):
@@ -215,6 +240,55 @@ def run_trimesh(c: dict, which: str):
     t = time.perf_counter()
     V = fn(src, tgt, source_landmarks=c["li"], target_positions=c["lt"])
     return np.asarray(V, dtype=np.float64), time.perf_counter() - t, None
+
+
+FAST_RNRR_ENV = "ESTOPMOTION_FAST_RNRR"
+# Fast_RNRR's node sampling / graph set-up took over 3 minutes and 12 GB of RAM on horse-20k
+# here before it was stopped: run it only on templates up to this size
+FAST_RNRR_MAX_FACES = 12000
+
+
+def _write_obj(path: Path, V: np.ndarray, F: np.ndarray) -> None:
+    with open(path, "w") as fh:
+        fh.write("".join(f"v {x:.17g} {y:.17g} {z:.17g}\n" for x, y, z in V))
+        fh.write("".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in F))
+
+
+def run_fast_rnrr(c: dict, binary: str):
+    """Fast_RNRR (Yao et al. CVPR 2020; built outside the repo, see docs/benchmarks.md) on the same
+    pair: the template after the same landmark similarity as ours, the same landmarks (each target
+    point as its nearest target vertex: Fast_RNRR takes vertex ids on both sides).  Returns
+    ``(V, whole-process wall seconds, info)`` with its own non-rigid time and the child's CPU time."""
+    import re
+    import resource
+    import subprocess
+    import tempfile
+
+    from scipy.spatial import cKDTree
+
+    T = similarity_transform(c["Vs"][c["li"]], c["lt"])
+    with tempfile.TemporaryDirectory(prefix="bench-fast-rnrr-") as d:
+        d = Path(d)
+        _write_obj(d / "src.obj", apply_transform(T, c["Vs"]), c["Fs"])
+        _write_obj(d / "tgt.obj", c["Vt"], c["Ft"])
+        lt_v = cKDTree(c["Vt"]).query(c["lt"])[1]
+        (d / "landmarks.txt").write_text("".join(f"{a} {b}\n" for a, b in zip(c["li"], lt_v)))
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t = time.perf_counter()
+        p = subprocess.run([binary, str(d / "src.obj"), str(d / "tgt.obj"), str(d / "out_"), str(d / "landmarks.txt")],
+                           capture_output=True, text=True, cwd=d, env={**os.environ, "OMP_NUM_THREADS": "1"})
+        sec = time.perf_counter() - t
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        out = d / "out_res.obj"
+        if p.returncode != 0 or not out.is_file():
+            raise RuntimeError(f"exit {p.returncode}: {(p.stdout + p.stderr).strip().splitlines()[-1:]} ")
+        V = load_mesh(out).V
+    m = re.search(r"non-rigid run time = ([0-9.eE+-]+)", p.stdout)
+    info = {"solver_seconds": float(m.group(1)) if m else float("nan"),
+            "cpu_seconds": (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)}
+    if V.shape != c["Vs"].shape:
+        raise RuntimeError(f"wrote {len(V)} vertices for {len(c['Vs'])}")
+    return V, sec, info
 
 
 def measure(c: dict, V: np.ndarray) -> dict:
@@ -340,6 +414,9 @@ def twist(V, angle, z0=-0.5, z1=1.0):
     return np.einsum("nij,nj->ni", R, V)
 
 
+PARTS_OPTIONS: dict = {}  # --parts-options: PartsOptions fields for every parts run
+PARTS_FILTER: list = []  # --parts-cases: run only the cases whose name contains one of these
+RUN_FILTER: list = []  # --parts-inits: run only these inits (rigid, deform, parts, parts auto, ...)
 SCAN_PARTS: dict = {}  # case name prefix -> the scan's parts file (the twists: the analytic split)
 
 
@@ -379,6 +456,92 @@ def parts_cases():
                LandmarkPairs(li, gt[li], np.full(len(li), -1)), pf, gt)
 
 
+QUADRUPEDS = (("cat0", "cat2"), ("horse15", "horse0"))  # lying/crouching -> walking-like pairs of TOSCA
+
+
+def geodesic_fps(V, F, candidates, k: int) -> np.ndarray:
+    """``k`` vertices of ``candidates`` by farthest-point sampling of the geodesic (edge-graph)
+    distance, started at the candidate farthest from the first one: on a quadruped the first
+    picks are the extremities (paws, tail tip, nose, ears), the next ones knees and hips -- a
+    reproducible stand-in for landmarks placed on the limbs by hand."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import dijkstra
+
+    from estopmotion.geometry import unique_edges
+
+    E = unique_edges(F)
+    w = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
+    G = sp.coo_matrix((np.r_[w, w], (np.r_[E[:, 0], E[:, 1]], np.r_[E[:, 1], E[:, 0]])), shape=(len(V),) * 2).tocsr()
+    cand = np.asarray(candidates)
+    out = [int(cand[np.argmax(dijkstra(G, indices=int(cand[0]))[cand])])]
+    dmin = dijkstra(G, indices=out[0])
+    for _ in range(k - 1):
+        out.append(int(cand[np.argmax(dmin[cand])]))
+        dmin = np.minimum(dmin, dijkstra(G, indices=out[-1]))
+    return np.array(out)
+
+
+def quadruped_cases():
+    """(name, template, target, pairs, parts file, ground truth) for :data:`QUADRUPEDS`, each with
+    12 farthest-point (Euclidean) landmarks and 16 geodesic farthest-point ("limb") landmarks.
+
+    The parts file stands in for one an artist paints once on the template: motion segmentation
+    (:func:`estopmotion.segment.segment_motion`, 8 parts at most) of the template carried to the
+    target by the ground truth, then every part without a landmark merged into its neighbours
+    (what the init's error message asks for)."""
+    import tempfile
+
+    from scipy.spatial import cKDTree
+
+    from estopmotion.landmarks import LandmarkPairs
+    from estopmotion.mesh import Mesh
+    from estopmotion.segment import grow_labels, make_parts, save_parts, segment_motion
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench-quad-"))
+    for a, b in QUADRUPEDS:
+        c = case_tosca(a, a, b)
+        A, Bm = Mesh(c["Vs"], c["Fs"]), Mesh(c["Vt"], c["Ft"])
+        gt = np.full((len(A.V), 3), np.nan)
+        gt[c["gt_idx"]] = c["gt"]
+        _, nn = cKDTree(A.V[c["gt_idx"]]).query(A.V)
+        carried = A.V + (c["gt"] - A.V[c["gt_idx"]])[nn]
+        motion = segment_motion(A.V, carried, A.F, k=8)
+        diag = float(np.linalg.norm(np.ptp(Bm.V, axis=0)))
+        disp = 100 * float(np.nanmean(np.linalg.norm(A.V - gt, axis=1))) / diag
+        for label, li in (("12 FPS", c["gt_idx"][fps(A.V[c["gt_idx"]], 12)]),
+                          ("16 geodesic-FPS (limbs)", geodesic_fps(A.V, A.F, c["gt_idx"], 16))):
+            have = np.bincount(motion.labels[li], minlength=motion.count) > 0
+            parts = make_parts(grow_labels(A.F, np.where(have[motion.labels], motion.labels, -1)))
+            pf = tmp / f"{a}-{len(li)}.parts.json"
+            save_parts(pf, parts, A.F)
+            yield (f"TOSCA {a}->{b} (mean displacement {disp:.0f} % diag), {label} landmarks, {parts.count} parts",
+                   A, Bm, LandmarkPairs(li, gt[li], np.full(len(li), -1)), pf, gt)
+
+
+def run_quadruped_bench() -> int:
+    """Inits rigid, parts (the parts file of :func:`quadruped_cases`) and parts auto on the TOSCA
+    quadruped pose pairs; the same columns as :func:`run_parts_bench`."""
+    from estopmotion.inits import get_init
+    from estopmotion.inits.parts import PartsOptions
+
+    print(machine())
+    print("| case | init | seconds | GT mean % diag | GT max % diag | surface Hausdorff | vertex Hausdorff | "
+          "area > 2 % | flipped | collapsed |")
+    print("|" + "---|" * 10)
+    for name, a, b, pairs, pf, gt in quadruped_cases():
+        if PARTS_FILTER and not any(f in name for f in PARTS_FILTER):
+            continue
+        runs = [("rigid", {}), ("parts", {"parts": PartsOptions(parts=str(pf), **PARTS_OPTIONS)}),
+                ("parts auto", {"parts": PartsOptions(**PARTS_OPTIONS)})]
+        for init, opt in runs:
+            if RUN_FILTER and init not in RUN_FILTER:
+                continue
+            t = time.perf_counter()
+            mesh, res = get_init(init.split()[0]).load()(a, b, pairs, opt, None)
+            _parts_row(name, init, time.perf_counter() - t, mesh, res, gt, False)
+    return 0
+
+
 def run_parts_bench(unfold: bool = False) -> int:
     """Inits rigid, deform, parts (a parts file: motion segmentation of the rigid result for
     Hellidropter, the analytic split for the twists) and parts auto, on :func:`parts_cases`.
@@ -397,13 +560,17 @@ def run_parts_bench(unfold: bool = False) -> int:
     for name, a, b, pairs, pf, gt in parts_cases():
         if unfold and pf == "auto-only":
             continue
-        runs = [("rigid", {}), ("deform", {}), ("parts", None), ("parts auto", {"parts": PartsOptions()})]
+        if PARTS_FILTER and not any(f in name for f in PARTS_FILTER):
+            continue
+        runs = [("rigid", {}), ("deform", {}), ("parts", None), ("parts auto", {"parts": PartsOptions(**PARTS_OPTIONS)})]
         if pf == "auto-only":
             runs = [runs[0], runs[3]]
         spf = next((v for k, v in SCAN_PARTS.items() if name.startswith(k + " ")), None)
         if spf is not None:
-            runs.append(("parts + scan parts", {"parts": PartsOptions(parts=str(pf), scan_parts=str(spf))}))
+            runs.append(("parts + scan parts", {"parts": PartsOptions(parts=str(pf), scan_parts=str(spf), **PARTS_OPTIONS)}))
         first = None
+        if RUN_FILTER:
+            runs = [r for r in runs if r[0] in RUN_FILTER or (r[0] == "rigid" and pf is None and "parts" in RUN_FILTER)]
         for init, opt in runs:
             if init == "parts":
                 if pf is None:  # motion segmentation of the whole-body result
@@ -411,7 +578,7 @@ def run_parts_bench(unfold: bool = False) -> int:
 
                     pf = Path(tempfile.mkdtemp(prefix="bench-parts-")) / "h.parts.json"
                     save_parts(pf, segment_motion(a.V, first.V, a.F), a.F)
-                opt = {"parts": PartsOptions(parts=str(pf))}
+                opt = {"parts": PartsOptions(parts=str(pf), **PARTS_OPTIONS)}
             for uf in ((False, True) if unfold else (False,)):
                 o = {**opt, "register": NricpOptions(unfold=True)} if uf else opt
                 label = init + (" + unfold" if uf else "")
@@ -446,6 +613,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default=None, help="comma-separated case names (default: all)")
     ap.add_argument("--quick", action="store_true", help="skip the 100k-face case")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="run ours and Fast_RNRR this many times each and report the best times")
     ap.add_argument("--no-trimesh", action="store_true")
     ap.add_argument("--inits", default=None,
                     help="comma-separated INITS entries to compare instead of ours/trimesh, e.g. rigid,deform,auto")
@@ -457,13 +626,23 @@ def main(argv=None) -> int:
     ap.add_argument("--parts", action="store_true",
                     help="the part-based registration cases instead (issue 12): Hellidropter1->2 with 12 landmarks "
                          "and a synthetic part twisted 60/90/150 degrees, inits rigid/deform/parts/parts auto")
+    ap.add_argument("--quadruped", action="store_true",
+                    help="TOSCA quadruped pose pairs (issue 12): 12 FPS and 16 limb landmarks, inits rigid/parts/parts auto")
+    ap.add_argument("--parts-options", default="{}", help="with --parts: PartsOptions fields as JSON")
+    ap.add_argument("--parts-cases", default=None, help="with --parts: comma-separated substrings of case names")
+    ap.add_argument("--parts-inits", default=None, help="with --parts: comma-separated inits (e.g. 'parts,parts auto')")
     args = ap.parse_args(argv)
     import json
 
+    PARTS_OPTIONS.update(json.loads(args.parts_options))
+    PARTS_FILTER.extend(args.parts_cases.split(",") if args.parts_cases else [])
+    RUN_FILTER.extend(args.parts_inits.split(",") if args.parts_inits else [])
     OPTIONS.update(json.loads(args.options))
     if not DATA.is_dir():
         print(f"shared data not found at {DATA}", file=sys.stderr)
         return 1
+    if args.quadruped:
+        return run_quadruped_bench()
     if args.parts:
         return run_parts_bench(unfold=args.unfold)
     if args.thesis_landmarks:
@@ -473,10 +652,14 @@ def main(argv=None) -> int:
     if args.quick:
         names = [n for n in names if not n.endswith("100k")]
     print(machine())
-    hdr = ("| case | faces (template/target) | method | seconds | GT error mean % diag | GT p95 % | "
-           "Hausdorff (unit box; one-sided result->target) | landmark residual | peak RSS MB | trimesh time / ours |")
+    hdr = ("| case | faces (template/target) | method | seconds | solver s | CPU s | GT error mean % diag | GT p95 % | "
+           "Hausdorff (unit box; one-sided result->target) | landmark residual | peak RSS MB | time / ours |")
     print(hdr)
-    print("|" + "---|" * 10)
+    print("|" + "---|" * 12)
+    fast_rnrr = os.environ.get(FAST_RNRR_ENV)
+    if not fast_rnrr and not args.inits:
+        print(f"Fast_RNRR comparison skipped: set {FAST_RNRR_ENV}=/path/to/Fast_RNRR (built outside the repo, "
+              "see docs/benchmarks.md)", file=sys.stderr)
     for name in names:
         c = CASES[name]()
         methods = ["ours"]
@@ -493,7 +676,7 @@ def main(argv=None) -> int:
                 gt = f"{100 * r['gt_mean']:.2f}" if "gt_mean" in r else "n/a"
                 gt95 = f"{100 * r['gt_p95']:.2f}" if "gt_p95" in r else "n/a"
                 label = f"init {m}" + (f" -> {picked}" if picked != m else "")
-                print(f"| {name} | {len(c['Fs'])}/{len(c['Ft'])} | {label} | {sec:.2f} | {gt} | {gt95} | "
+                print(f"| {name} | {len(c['Fs'])}/{len(c['Ft'])} | {label} | {sec:.2f} | | | {gt} | {gt95} | "
                       f"{r['hausdorff']:.4f} ({r['h_ab']:.4f}) | {r['landmark']:.4f} | {peak_mb():.0f} | |", flush=True)
             continue
         try:
@@ -505,30 +688,52 @@ def main(argv=None) -> int:
         if not args.no_trimesh:
             if len(c["Fs"]) <= TRIMESH_MAX_FACES:
                 methods += ["amberg", "sumner"]
+        if fast_rnrr and len(c["Fs"]) <= FAST_RNRR_MAX_FACES:
+            methods.append("fast_rnrr")
         t_ours = None
         for m in methods:
             peak_reset()
+            solver_s = cpu_s = ""
             if m == "ours":
-                V, sec, res = run_ours(c)
-                t_ours = sec
+                # --repeat: best wall / solver / CPU time of that many runs (a shared machine's load
+                # only ever adds time); the result is deterministic, so any run's V will do
+                runs = [run_ours(c) for _ in range(args.repeat)]
+                V, res = runs[0][0], runs[0][2]
+                sec = t_ours = min(r[1] for r in runs)
+                solver_s = (f"{min(solver_seconds(r[2].solver) for r in runs):.2f} "
+                            f"(CPU {min(solver_seconds(r[2].solver, 'solve_cpu_seconds') for r in runs):.2f})")
+                cpu_s = f"{min(r[2].solver['cpu_seconds'] for r in runs):.2f}"
+            elif m == "fast_rnrr":
+                try:
+                    runs = [run_fast_rnrr(c, fast_rnrr) for _ in range(args.repeat)]
+                except Exception as exc:  # e.g. its graph radius on an uneven template (docs/benchmarks.md)
+                    print(f"| {name} | {len(c['Fs'])}/{len(c['Ft'])} | Fast_RNRR | failed: {exc} | | | | | | | | |",
+                          flush=True)
+                    continue
+                V, sec = runs[0][0], min(r[1] for r in runs)
+                solver_s = f"{min(r[2]['solver_seconds'] for r in runs):.2f}"
+                cpu_s = f"{min(r[2]['cpu_seconds'] for r in runs):.2f}"
             else:
                 try:
                     V, sec, res = run_trimesh(c, m)
                 except Exception as exc:  # e.g. sumner's tetrahedra on a degenerate sliver
                     print(f"| {name} | {len(c['Fs'])}/{len(c['Ft'])} | trimesh nricp_{m} | failed: "
-                          f"{type(exc).__name__}: {exc} | | | | | | |", flush=True)
+                          f"{type(exc).__name__}: {exc} | | | | | | | | |", flush=True)
                     continue
             mem = peak_mb()
             r = measure(c, V)
             gt = f"{100 * r['gt_mean']:.2f}" if "gt_mean" in r else "n/a"
             gt95 = f"{100 * r['gt_p95']:.2f}" if "gt_p95" in r else "n/a"
-            ratio = "1" if m == "ours" else f"{sec / t_ours:.1f}x"
-            label = "estopmotion" if m == "ours" else f"trimesh nricp_{m}"
-            print(f"| {name} | {len(c['Fs'])}/{len(c['Ft'])} | {label} | {sec:.2f} | {gt} | {gt95} | "
+            ratio = "1" if m == "ours" else f"{sec / t_ours:.2f}x"
+            label = {"ours": "estopmotion", "fast_rnrr": "Fast_RNRR (whole process)"}.get(m, f"trimesh nricp_{m}")
+            print(f"| {name} | {len(c['Fs'])}/{len(c['Ft'])} | {label} | {sec:.2f} | {solver_s} | {cpu_s} | {gt} | {gt95} | "
                   f"{r['hausdorff']:.4f} ({r['h_ab']:.4f}) | {r['landmark']:.4f} | {mem:.0f} | {ratio} |", flush=True)
+        if fast_rnrr and len(c["Fs"]) > FAST_RNRR_MAX_FACES:
+            print(f"| {name} | {len(c['Fs'])}/{len(c['Ft'])} | Fast_RNRR | skipped: > {FAST_RNRR_MAX_FACES} faces "
+                  f"(at 20k it ran > 3 min with 12 GB here) | | | | | | | | |", flush=True)
         if len(c["Fs"]) > TRIMESH_MAX_FACES and not args.no_trimesh:
             print(f"| {name} | {len(c['Fs'])}/{len(c['Ft'])} | trimesh (both) | skipped: > {TRIMESH_MAX_FACES} "
-                  f"faces would take many minutes | | | | | | |", flush=True)
+                  f"faces would take many minutes | | | | | | | | |", flush=True)
     return 0
 
 

@@ -109,7 +109,10 @@ def test_a_twisted_part_is_registered_better_than_by_whole_body_nricp(angle, tmp
     m_r, _ = get_init("rigid").load()(src, tgt, pairs, {}, None)
     e_p, e_r = correspondence_error(m_p.V, gt), correspondence_error(m_r.V, gt)
     assert r_p.guard["flipped_faces"] == 0 and r_p.solver["parts"]["sizes"] == [int(x) for x in parts.sizes()]
-    assert e_p["mean"] < 0.6 * e_r["mean"]  # the max (in the joint) is about the same: see bench/register.py
+    # the issue's targets (mean < 0.5 %, max < 3 % of the diagonal), met here at 60 degrees; at 90
+    # the mean is, and the max is well below whole-body NRICP's (bench/register.py --parts)
+    assert e_p["mean"] < 0.005 and e_p["mean"] < 0.5 * e_r["mean"]  # fractions of the diagonal
+    assert e_p["max"] < (0.03 if angle == 60 else 0.6 * e_r["max"])
 
 
 def test_cli_register_with_parts_and_its_bad_input(tmp_path, capsys):
@@ -214,3 +217,125 @@ def test_part_rejection_cancels_exactly_the_pairs_on_other_parts():
     finally:
         nr.EXTRA_TERMS.pop("part_rejection")
     assert np.allclose(same.V, free.V, atol=1e-10)
+
+
+def test_the_screw_blend_turns_a_joint_vertex_by_its_weight_times_the_angle():
+    """Two parts turned 0 and 150 degrees about the same axis (through a point off the origin):
+    the log-linear blend (Alexa 2002) turns a vertex of weight w by exactly w * 150 degrees about
+    that axis; dual quaternions do not (they are 10-15 degrees off at this angle)."""
+    from estopmotion.inits.parts import blend_rigid_log
+
+    rng = np.random.default_rng(0)
+    Y = rng.normal(size=(50, 3))
+    w = rng.uniform(0, 1, 50)
+    W = np.stack([1 - w, w], 1)
+    p = np.array([0.5, -1.0, 2.0])
+    R1 = Rotation.from_rotvec(np.radians(150) * np.array([0, 0, 1.0])).as_matrix()
+    R = np.stack([np.eye(3), R1])
+    t = np.stack([np.zeros(3), p - R1 @ p])  # the turn about the axis through p
+    out = blend_rigid_log(R, t, W, Y)
+    want = np.einsum("nij,nj->ni", Rotation.from_rotvec(np.outer(np.radians(150) * w, [0, 0, 1])).as_matrix(), Y - p) + p
+    assert np.allclose(out, want, atol=1e-9)
+    T = np.stack([np.eye(4), np.eye(4)])
+    T[1, :3, :3], T[1, :3, 3] = R1, t[1]
+    dq = blend_similarities(Y, T, W, center=np.zeros(3), blend="dq")
+    assert np.abs(dq - want).max() > 0.05  # the case the screw blend is for
+
+
+def test_a_landmark_in_a_joint_asks_for_the_weight_that_placed_it():
+    """A landmark moved by the blend of its part (identity) and the other part (90 degrees) with
+    weight 0.3 gets 0.3 back; one moved by its own part alone gets no anchor."""
+    from estopmotion.inits.parts import landmark_weights
+
+    V, _ = dumbbell(20, 16)
+    lab = (V[:, 2] > 0).astype(int)
+    T = np.stack([np.eye(4), _similarity(90, [0, 0, 1], 1.0, [0, 0, 0])])
+    v_joint = int(np.flatnonzero(lab == 0)[np.argmax(V[lab == 0, 0] + V[lab == 0, 2])])
+    v_rigid = int(np.flatnonzero(lab == 0)[0])
+    src = np.array([v_joint, v_rigid])
+    W = np.zeros((2, 2))
+    W[0] = [0.7, 0.3]
+    W[1] = [1.0, 0.0]
+    tgt = blend_similarities(V[src], T, W, center=V.mean(0), blend="log")
+    ids, vals = landmark_weights(V, lab, T, src, tgt, blend="log")
+    assert list(ids) == [v_joint] and np.allclose(vals, [[0.7, 0.3]], atol=1e-9)
+
+
+def test_a_part_with_one_landmark_swings_about_its_joint():
+    """A two-part bar bent 90 degrees at its middle, one landmark on the moved end: the moved
+    part is hinged at the joint (its border ring stays on the fixed part's motion) and its
+    landmark is met, where a translation alone would pull the joint apart."""
+    from estopmotion.inits.parts import part_transforms
+
+    V, F = dumbbell(24, 16)
+    lab = (V[:, 2] > 0).astype(int)
+    ring = np.unique(F[(lab[F] == 1).any(1) & (lab[F] == 0).any(1)])
+    ring = ring[lab[ring] == 1]
+    c = V[ring].mean(0)  # the joint: the centre of part 1's border ring
+    R = Rotation.from_rotvec(np.radians(60) * np.array([1.0, 0, 0])).as_matrix()
+    moved = np.where((lab == 1)[:, None], (V - c) @ R.T + c, V)  # part 1 turned 60 degrees about the joint
+    base = np.flatnonzero(lab == 0)
+    src = np.concatenate([base[farthest_point_sample(V[base], 6)], [int(np.argmax(V[:, 2]))]])
+    T = part_transforms(V, lab, 2, src, moved[src], F=F)
+    tip = src[-1]
+    assert np.linalg.norm(V[tip] @ T[1, :3, :3].T + T[1, :3, 3] - moved[tip]) < 0.02
+    assert np.linalg.norm(c @ T[1, :3, :3].T + T[1, :3, 3] - c) < 0.02  # the joint stays where it was
+    T_old = part_transforms(V, lab, 2, src, moved[src])  # without the faces: translated only
+    assert np.abs(V[ring] @ T_old[1, :3, :3].T + T_old[1, :3, 3] - moved[ring]).max() > 0.5
+
+
+def test_project_scan_parts_per_pose_are_checked_and_reach_the_init(tmp_path):
+    """``[[poses]] scan_parts``: only with init parts and a template parts file; a scan parts file
+    naming a part the template lacks is refused before any work; a good one is an input of the run."""
+    import shutil
+
+    from estopmotion.errors import ProjectError
+    from estopmotion.io import load_mesh
+    from estopmotion.pipeline.validate import prepare
+    from estopmotion.segment import PartsError
+
+    from test_pipeline import demo_dir
+
+    shutil.copytree(demo_dir(), tmp_path / "p")
+    d = tmp_path / "p"
+    toml = d / "character.toml"
+    text = toml.read_text()
+    tm, scan = load_mesh(d / "template.obj"), load_mesh(d / "pose_1.obj")
+    save_parts(d / "parts.json", make_parts((tm.V[:, 0] > np.median(tm.V[:, 0])).astype(int), ["back", "front"]), tm.F)
+    with_sp = text.replace('landmarks = "template_to_pose_1.landmarks.json"',
+                           'landmarks = "template_to_pose_1.landmarks.json"\nscan_parts = "pose_1.parts.json"')
+    assert with_sp != text
+    toml.write_text(with_sp)
+    with pytest.raises(ProjectError, match="scan_parts, which needs .*init = \"parts\""):
+        prepare(toml)
+    toml.write_text(with_sp.replace('init = "deform"', 'init = "parts"\nparts = "parts.json"'))
+    lab = (scan.V[:, 0] > np.median(scan.V[:, 0])).astype(int)
+    save_parts(d / "pose_1.parts.json", make_parts(lab, ["back", "nose"]), scan.F)
+    with pytest.raises(PartsError, match="scan part 'nose' is not a part of the template"):
+        prepare(toml)
+    save_parts(d / "pose_1.parts.json", make_parts(lab, ["back", "front"]), scan.F)
+    inputs = prepare(toml)
+    assert inputs.project.poses[1].scan_parts == d / "pose_1.parts.json"
+    assert str(d / "pose_1.parts.json") in inputs.digests
+
+
+def test_icp_of_a_part_core_recovers_its_rigid_motion():
+    """Part 1 of a lobed dumbbell turned 40 degrees about a tilted axis; its similarity started
+    5 degrees off: ICP of the part's core on the moved surface brings it within a seventh of that
+    (point-to-point ICP converges slowly along a nearly round surface)."""
+    from estopmotion.closest import SurfaceIndex
+    from estopmotion.geometry import vertex_normals
+    from estopmotion.inits.parts import icp_parts
+
+    V, F = lobed(30, 24)
+    lab = (V[:, 2] > 0.25).astype(int)
+    T1 = _similarity(40, np.array([0.2, 0.3, 1.0]) / np.linalg.norm([0.2, 0.3, 1.0]), 1.0, [0.1, -0.2, 0.3])
+    moved = np.where((lab == 1)[:, None], V @ T1[:3, :3].T + T1[:3, 3], V)
+    W = np.stack([1.0 - lab, lab], 1).astype(float)
+    T = np.stack([np.eye(4), _similarity(5, [1, 0, 0], 1.0, [0, 0, 0]) @ T1])
+    src = farthest_point_sample(V, 8)
+    out = icp_parts(V, F, T, W, SurfaceIndex(moved, F), vertex_normals(moved, F), src, moved[src])
+    core = lab == 1
+    err_before = np.abs(V[core] @ T[1, :3, :3].T + T[1, :3, 3] - moved[core]).max()
+    err_after = np.abs(V[core] @ out[1, :3, :3].T + out[1, :3, 3] - moved[core]).max()
+    assert err_before > 0.1 and err_after < 0.15 * err_before and np.allclose(out[0], np.eye(4), atol=1e-6)

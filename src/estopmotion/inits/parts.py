@@ -5,23 +5,34 @@ landmarks).  Registering parts separately tears the mesh, so here the parts only
 *start*, and one whole-body NRICP (:func:`estopmotion.register.register`) finishes:
 
 1. each part ``k`` gets the similarity ``T_k`` (Umeyama) of the landmark pairs on it; a part
-   whose landmarks do not span a plane (one or two, or collinear) keeps the rotation and scale
-   of the all-landmark similarity and is moved so its landmarks' centroid lands on theirs;
+   whose landmarks do not span a plane (one or two, or collinear) is hinged at its border with
+   a part already placed (:func:`_joint_fit`: a leg with one landmark on its paw swings about
+   the hip), or, without such a neighbour, keeps the rotation and scale of the all-landmark
+   similarity and is moved so its landmarks' centroid lands on theirs;
 2. skinning weights: the one-hot part indicators diffused over the template by one implicit
    heat step ``(M - t L) W = M H`` (cotangent Laplacian ``L``, Voronoi mass ``M``, libigl),
    ``t = (transition * diagonal)**2``; the constant is in the kernel of ``L``, so every
    vertex's weights sum to 1 and the blend spans a few ``transition`` diagonals around each
    border (our choice: the thesis blends nothing, it registers the parts separately; cutting
    the heat kernel's tails with a smoothstep made narrower joints that folded);
-3. blending: dual-quaternion skinning (Kavan et al. 2007) of the parts' rigid motions after a
+3. joints with a landmark in them: the weight that landmark asks for (:func:`landmark_weights`:
+   the blend of its two parts that lands it on its target) is held there and the joint's band
+   re-solved around it (:func:`joint_weights`: a volumetric biharmonic spline by default), then
+   the parts' similarities are refitted with the new weights (twice): where the scan shows how
+   far along the joint the turn has got, the start follows it instead of the heat kernel's profile;
+4. blending: the screw (log-linear) blend of the parts' rigid motions (Alexa 2002,
+   :func:`blend_rigid_log`; or dual-quaternion skinning, Kavan et al. 2007) after a
    per-vertex log-blended scale, which, unlike linear blending, does not collapse a joint
    whose parts turned far apart (150 degrees);
-4. the fold guard (:func:`estopmotion.metrics.fold_guard`) checks the blended start: where
-   faces flipped, the transition is widened (doubled, up to three times) before NRICP runs.
+5. the fold guard (:func:`estopmotion.metrics.fold_guard`) checks the blended start: where
+   faces flipped, wider transitions (2, 4, 8 times) are tried and the narrowest with the fewest
+   flipped faces kept (until issue 12's second round: the first without any, up to 8 times
+   wider, which on the TOSCA cat blurred every leg over the body).
 
 ``parts = "auto"``: the parts come from motion segmentation
 (:func:`estopmotion.segment.segment_motion`) of a first whole-body registration (init
-``rigid``); parts with fewer than three landmarks join their neighbours.
+``rigid``); parts with fewer than three landmarks join their neighbours; of the two results the
+one closer to the scan (Chamfer) is returned (:func:`_closer_of`, ``solver["parts"]["kept"]``).
 """
 from __future__ import annotations
 
@@ -47,6 +58,16 @@ class PartsOptions:
     the CLI and the pipeline so the cache follows the file's content); ``scan_parts``: a parts
     file of the scan whose part names are the template's: NRICP then rejects every
     correspondence that lands on another part than its template vertex's (CLI ``--scan-parts``).
+    ``fit_weights``: landmarks inside a joint set the blend there (:func:`landmark_weights`,
+    :func:`joint_weights`; recommended True); ``blend``: ``"log"`` (recommended: the screw
+    blend of Alexa 2002, :func:`blend_rigid_log`) or ``"dq"`` (dual quaternions, Kavan et al.
+    2007, the blend before issue 12's second round); ``volumetric``: a joint's weights are spread
+    through the solid (:func:`_volumetric_band`; recommended True) rather than along the
+    surface; ``joint_stiffness``: NRICP's stiffness in the middle of a joint relative to inside
+    a part (:func:`joint_stiffness`; 1 = uniform, recommended; 0.1 lowered the twist's max error
+    by a tenth but doubled the folds on the TOSCA cat, docs/benchmarks.md); ``unfold``: NRICP's
+    finish opens the faces it folded (:mod:`estopmotion.register.unfold`, as
+    ``NricpOptions.unfold``, which is off for the other inits; recommended True).
     """
 
     parts: str = "auto"
@@ -54,6 +75,12 @@ class PartsOptions:
     max_parts: int = 4
     digest: str = ""
     scan_parts: str | None = None
+    joint_stiffness: float = 1.0
+    fit_weights: bool = True
+    blend: str = "log"
+    volumetric: bool = True
+    unfold: bool = True
+    icp: bool = False
 
     def validate(self) -> None:
         if not isinstance(self.parts, str) or not self.parts:
@@ -62,6 +89,13 @@ class PartsOptions:
             raise OptionError(f"transition must be in (0, 1] (fraction of the diagonal), got {self.transition!r}")
         if not (isinstance(self.max_parts, int) and 1 <= self.max_parts <= 32):
             raise OptionError(f"max_parts must be an integer in 1..32, got {self.max_parts!r}")
+        if self.blend not in ("log", "dq"):
+            raise OptionError(f"blend must be 'log' or 'dq', got {self.blend!r}")
+        for name in ("fit_weights", "volumetric", "unfold", "icp"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise OptionError(f"{name} must be true or false, got {getattr(self, name)!r}")
+        if not (isinstance(self.joint_stiffness, (int, float)) and 0 < self.joint_stiffness <= 1):
+            raise OptionError(f"joint_stiffness must be in (0, 1], got {self.joint_stiffness!r}")
 
 
 def check_part_landmarks(parts, pairs: LandmarkPairs, where: str | None = None) -> None:
@@ -74,35 +108,105 @@ def check_part_landmarks(parts, pairs: LandmarkPairs, where: str | None = None) 
                             "the parts file", where)
 
 
+def _spans_plane(P: np.ndarray) -> bool:
+    """Three or more points not (nearly) collinear: enough for a similarity of their own."""
+    if len(P) < 3:
+        return False
+    sv = np.linalg.svd(P - P.mean(0), compute_uv=False)
+    return bool(sv[1] > 1e-3 * max(sv[0], 1e-300))
+
+
+def _joint_fit(V0: np.ndarray, P: np.ndarray, Q: np.ndarray, w: np.ndarray, ring: np.ndarray,
+               T_parent: np.ndarray) -> np.ndarray:
+    """Similarity of a part with too few landmarks to turn on its own (``P`` -> ``Q``, weights
+    ``w``): it stays attached at its joint and swings about it, as a skeleton's bone would.
+
+    The joint is the centroid of ``ring`` (the part's vertices next to the part ``T_parent``
+    already placed); it follows ``T_parent`` with 10 times the landmarks' weight, so the fit
+    (weighted Kabsch of the parent-scaled points) is nearly a turn about it that brings the
+    landmarks onto their targets; the ring's vertices, following ``T_parent`` with a tenth of
+    the landmarks' weight, only fix the twist about the line joint -> landmark, which one or
+    two landmarks leave free.  The part keeps the parent's scale.  A leg with one landmark on
+    its paw swings about the hip onto it, where a translation alone would tear it from the body.
+    """
+    from ..transforms import similarity_transform
+
+    s = float(np.cbrt(np.linalg.det(T_parent[:3, :3])))
+    tw = max(1.0, float(w.sum()))
+    X = np.vstack([P, V0[ring].mean(0, keepdims=True), V0[ring]])
+    Y = X[len(P):] @ T_parent[:3, :3].T + T_parent[:3, 3]
+    Y = np.vstack([Q, Y])
+    wr = np.concatenate([w, [10.0 * tw], np.full(len(ring), 0.1 * tw / len(ring))])
+    T = similarity_transform(s * X, Y, scale=False, weights=wr)
+    S = np.eye(4)
+    S[:3, :3] *= s
+    return T @ S
+
+
 def part_transforms(V0: np.ndarray, labels: np.ndarray, k: int, src: np.ndarray, tgt: np.ndarray,
-                    weights: np.ndarray | None = None) -> np.ndarray:
+                    weights: np.ndarray | None = None, F: np.ndarray | None = None) -> np.ndarray:
     """``(k, 4, 4)`` similarity per part from the landmark pairs on it (see the module docstring, step 1).
 
     ``weights`` ``(n, k)`` (the skinning weights): a landmark counts for part ``i`` with weight
     ``weights[v, i]**2``, so one in the middle of a joint, which moved half with each part,
-    does not tilt either part's similarity much.
+    does not tilt either part's similarity much.  ``F`` (the faces): a part whose landmarks of
+    weight above 1/2 do not span a plane is hinged at its border with a neighbour already placed
+    (:func:`_joint_fit`; parts are placed in order, those with their own similarity first);
+    without ``F``, or without such a neighbour, it keeps the all-landmark rotation and scale,
+    moved so its landmarks' centroid lands on theirs.
     """
     from ..transforms import similarity_transform
 
     T_all = similarity_transform(V0[src], tgt, scale=True)
     out = np.repeat(T_all[None], k, axis=0)
     lab = labels[src]
+    placed = np.zeros(k, dtype=bool)
+    pending = []
     for i in range(k):
         on = lab == i
         P, Q = V0[src[on]], tgt[on]
         if len(P) == 0:
             continue
-        w = None if weights is None else np.maximum(weights[src[on], i] ** 2, 1e-6)
-        sv = np.linalg.svd(P - P.mean(0), compute_uv=False) if len(P) >= 3 else np.zeros(3)
-        if len(P) >= 3 and sv[1] > 1e-3 * max(sv[0], 1e-300):
+        w = np.ones(len(P)) if weights is None else np.maximum(weights[src[on], i] ** 2, 1e-6)
+        if _spans_plane(P[w > 0.25]):  # landmarks that mostly move with the part (weight > 1/2) turn it
             out[i] = similarity_transform(P, Q, scale=True, weights=w)
-        else:  # too few to turn the part: the global rotation and scale, moved onto its landmarks
-            out[i][:3, 3] += Q.mean(0) - (P.mean(0) @ T_all[:3, :3].T + T_all[:3, 3])
+            placed[i] = True
+        else:
+            pending.append((i, P, Q, w))
+    if F is not None and placed.any() and pending:
+        from ..geometry import unique_edges
+
+        E = unique_edges(F)
+        E = E[labels[E[:, 0]] != labels[E[:, 1]]]  # edges across a border
+        a, b = np.r_[E[:, 0], E[:, 1]], np.r_[E[:, 1], E[:, 0]]  # both directions
+        while pending:
+            for item in pending:
+                i, P, Q, w = item
+                mine = (labels[a] == i) & placed[labels[b]]
+                if not mine.any():
+                    continue
+                parent = int(np.bincount(labels[b[mine]], minlength=k).argmax())
+                ring = np.unique(a[mine & (labels[b] == parent)])
+                out[i] = _joint_fit(V0, P, Q, w, ring, out[parent])
+                placed[i] = True
+                pending.remove(item)
+                break
+            else:
+                break
+    for i, P, Q, w in pending:  # too few to turn the part: the global rotation and scale, moved onto its landmarks
+        out[i][:3, 3] += Q.mean(0) - (P.mean(0) @ T_all[:3, :3].T + T_all[:3, 3])
     return out
 
 
-def skinning_weights(V: np.ndarray, F: np.ndarray, labels: np.ndarray, k: int, transition: float) -> np.ndarray:
-    """``(n, k)`` weights: one implicit heat step of the one-hot part indicators (module docstring, step 2)."""
+def skinning_weights(V: np.ndarray, F: np.ndarray, labels: np.ndarray, k: int, transition: float,
+                     anchors: tuple[np.ndarray, np.ndarray] | None = None, volumetric: bool = False) -> np.ndarray:
+    """``(n, k)`` weights: one implicit heat step of the one-hot part indicators (module docstring, step 2).
+
+    ``anchors`` ``(ids (a,), values (a, k))``: weights the landmarks asked for
+    (:func:`landmark_weights`); the bands of the joints holding them are then re-solved around
+    them (:func:`joint_weights`; ``volumetric``: through the solid, :func:`_volumetric_band`,
+    else along the surface).  Our addition (the thesis blends nothing).
+    """
     import scipy.sparse as sp
 
     from ..geometry import bounding_box_diagonal, cotangent_laplacian, mass_matrix
@@ -118,7 +222,94 @@ def skinning_weights(V: np.ndarray, F: np.ndarray, labels: np.ndarray, k: int, t
     t = (transition * bounding_box_diagonal(V)) ** 2
     W = SPDFactor(sp.csr_matrix(M - t * L)).solve(M @ H)
     W = np.clip(W, 0.0, None)
-    return W / np.maximum(W.sum(1, keepdims=True), 1e-300)
+    W = W / np.maximum(W.sum(1, keepdims=True), 1e-300)
+    if anchors is not None and len(anchors[0]):
+        if volumetric:
+            from ..geometry import vertex_adjacency
+
+            W = joint_weights(L, M, W, anchors, V=V, A=vertex_adjacency(F, n))
+        else:
+            W = joint_weights(L, M, W, anchors)
+    return W
+
+
+def _volumetric_band(V: np.ndarray, A, W: np.ndarray, free: np.ndarray, val: np.ndarray, ids: np.ndarray,
+                     rings: int = 2, max_points: int = 1000) -> np.ndarray:
+    """The free band's weights by the volumetric biharmonic spline of the fixed values around it.
+
+    The fixed values are the anchors' and those of the ``rings`` rings of fixed vertices around
+    the band (two rings: the weights leave the band with the slope they had); they are
+    interpolated in space by ``f(x) = sum_j c_j |x - x_j| + d^T [x, 1]``, the radial basis of the
+    biharmonic equation in three dimensions (Duchon 1977; Carr et al. 2001), so the transition
+    is spread through the solid between the band's edges as in a bent piece of clay, not along
+    the surface (where a neck that widens into a ball would take the blend around the ball's
+    underside).  At most ``max_points`` constraints (a regular subset of the rings).
+    """
+    m = free.copy()
+    for _ in range(int(rings)):
+        m = m | (A @ m.astype(np.float64) > 0)
+    ring = np.flatnonzero(m & ~free)
+    ring = ring[:: max(1, int(np.ceil(len(ring) / max_points)))]
+    c = np.unique(np.concatenate([ring, ids]))
+    X = V[c]
+    Phi = np.linalg.norm(X[:, None] - X[None], axis=2)
+    P = np.hstack([X, np.ones((len(X), 1))])
+    K = np.block([[Phi, P], [P.T, np.zeros((4, 4))]])
+    rhs = np.vstack([val[c], np.zeros((4, W.shape[1]))])
+    try:
+        coef = np.linalg.solve(K, rhs)
+    except np.linalg.LinAlgError:  # coplanar constraints: the affine part is not determined
+        coef = np.linalg.lstsq(K, rhs, rcond=None)[0]
+    out = val.copy()
+    fi = np.flatnonzero(free)
+    for lo in range(0, len(fi), 2000):  # in chunks: a (rows x constraints) distance block at a time
+        Y = V[fi[lo:lo + 2000]]
+        out[fi[lo:lo + 2000]] = (np.linalg.norm(Y[:, None] - X[None], axis=2) @ coef[: len(c)]
+                                 + np.hstack([Y, np.ones((len(Y), 1))]) @ coef[len(c):])
+    out = np.clip(out, 0.0, None)
+    return out / np.maximum(out.sum(1, keepdims=True), 1e-300)
+
+
+def joint_weights(L, M, W: np.ndarray, anchors: tuple[np.ndarray, np.ndarray], core: float = 0.99,
+                  V: np.ndarray | None = None, A=None) -> np.ndarray:
+    """Weights ``(n, k)`` re-solved inside the joints that hold an anchor: biharmonic, everything else fixed.
+
+    An anchor ``(id, values)`` between parts ``a`` and ``b`` (its two largest values) frees the
+    band of that joint: the vertices where ``a`` and ``b`` together weigh more than ``core``
+    (recommended 0.99) and each of them more than ``1 - core``.  The free vertices get the
+    minimiser of the biharmonic energy ``tr(W^T L M^-1 L W)`` (Jacobson et al. 2011, bounded
+    biharmonic weights, without the bounds: clipped to [0, 1] and renormalised) with the anchors
+    at their values and every other vertex at its heat weight; fixed values that sum to one give
+    free ones that sum to one.
+    """
+    import scipy.sparse as sp
+
+    from ..sparse import SPDFactor
+
+    n, k = W.shape
+    ids = np.asarray(anchors[0], dtype=np.int64)
+    vals = np.asarray(anchors[1], dtype=np.float64)
+    free = np.zeros(n, dtype=bool)
+    for v in vals:
+        a, b = np.argsort(v)[-2:]
+        free |= (W[:, a] + W[:, b] > core) & (np.minimum(W[:, a], W[:, b]) > 1.0 - core)
+    free[ids] = False
+    if not free.any():
+        return W
+    val = W.copy()
+    val[ids] = vals
+    if V is not None:
+        return _volumetric_band(V, A, W, free, val, ids)
+    fi, xi = np.flatnonzero(free), np.flatnonzero(~free)
+    mi = 1.0 / np.maximum(M.diagonal(), 1e-300)
+    L = sp.csr_matrix(L)
+    Q = sp.csr_matrix(L.T @ sp.diags(mi) @ L)
+    Qff = Q[fi][:, fi]
+    rhs = -(Q[fi][:, xi] @ val[xi])
+    out = val.copy()
+    out[fi] = SPDFactor(sp.csr_matrix(Qff + 1e-12 * abs(Qff.diagonal()).mean() * sp.identity(len(fi)))).solve(rhs)
+    out = np.clip(out, 0.0, None)
+    return out / np.maximum(out.sum(1, keepdims=True), 1e-300)
 
 
 def _quat(R: np.ndarray) -> np.ndarray:
@@ -134,18 +325,68 @@ def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.concatenate([w1 * w2 - (v1 * v2).sum(-1, keepdims=True), w1 * v2 + w2 * v1 + np.cross(v1, v2)], -1)
 
 
-def blend_similarities(V0: np.ndarray, T: np.ndarray, W: np.ndarray) -> np.ndarray:
-    """Positions of ``V0`` under the per-part similarities ``T`` ``(k, 4, 4)`` blended by ``W`` ``(n, k)``.
+def _hat(w: np.ndarray) -> np.ndarray:
+    """``(..., 3, 3)`` cross-product matrices of ``(..., 3)`` vectors."""
+    z = np.zeros(w.shape[:-1])
+    return np.stack([np.stack([z, -w[..., 2], w[..., 1]], -1), np.stack([w[..., 2], z, -w[..., 0]], -1),
+                     np.stack([-w[..., 1], w[..., 0], z], -1)], -2)
 
-    The scale is blended in log space and applied about the template's centroid, the rigid
-    motions by dual quaternions (antipodal quaternions aligned with each vertex's heaviest part).
+
+def _se3_v(w: np.ndarray) -> np.ndarray:
+    """``V(w) = I + (1 - cos a)/a^2 [w] + (a - sin a)/a^3 [w]^2`` (``a = |w|``), which maps a
+    twist's linear part to the translation of its exponential, ``(..., 3, 3)``."""
+    a = np.linalg.norm(w, axis=-1)[..., None, None]
+    small = a < 1e-8
+    a_ = np.where(small, 1.0, a)
+    c1 = np.where(small, 0.5, (1 - np.cos(a_)) / a_ ** 2)
+    c2 = np.where(small, 1.0 / 6.0, (a_ - np.sin(a_)) / a_ ** 3)
+    K = _hat(w)
+    return np.eye(3) + c1 * K + c2 * (K @ K)
+
+
+def blend_rigid_log(R: np.ndarray, t: np.ndarray, W: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """``Y`` ``(n, 3)`` moved by the log-linear blend of the rigid motions ``y -> R_k y + t_k``
+    (``R`` ``(k, 3, 3)``, ``t`` ``(k, 3)``) with weights ``W`` ``(n, k)``: Alexa 2002 ("Linear
+    combination of transformations"), taken relative to each vertex's heaviest part ``a``,
+
+        M(v) = M_a exp( sum_k W_vk log(M_a^-1 M_k) )      (se(3) exponential and logarithm),
+
+    which for two parts is the screw geodesic (ScLERP): a part turned by ``phi`` about an axis
+    gives a joint vertex of weight ``w`` the turn ``w phi`` exactly (dual-quaternion blending
+    is only close to that, and 10-15 degrees off at ``phi`` = 150).
     """
     from scipy.spatial.transform import Rotation
 
-    c = V0.mean(0)
+    k = len(R)
+    Rrel = np.einsum("aji,bjk->abik", R, R)  # R_a^T R_b
+    trel = np.einsum("aji,abj->abi", R, t[None, :, :] - t[:, None, :])  # R_a^T (t_b - t_a)
+    w = Rotation.from_matrix(Rrel.reshape(-1, 3, 3)).as_rotvec().reshape(k, k, 3)
+    u = np.linalg.solve(_se3_v(w), trel[..., None])[..., 0]  # (k, k, 3)
+    a = W.argmax(1)
+    ww = np.einsum("nb,nbi->ni", W, w[a])
+    uu = np.einsum("nb,nbi->ni", W, u[a])
+    Rb = Rotation.from_rotvec(ww).as_matrix()
+    tb = np.einsum("nij,nj->ni", _se3_v(ww), uu)
+    Yl = np.einsum("nij,nj->ni", Rb, Y) + tb  # the relative motion, then part a's
+    return np.einsum("nij,nj->ni", R[a], Yl) + t[a]
+
+
+def blend_similarities(V0: np.ndarray, T: np.ndarray, W: np.ndarray, center: np.ndarray | None = None,
+                       blend: str = "dq") -> np.ndarray:
+    """Positions of ``V0`` under the per-part similarities ``T`` ``(k, 4, 4)`` blended by ``W`` ``(n, k)``.
+
+    The scale is blended in log space and applied about ``center`` (default: the centroid of
+    ``V0``, the template's), the rigid motions by dual quaternions (antipodal quaternions aligned
+    with each vertex's heaviest part).
+    """
+    from scipy.spatial.transform import Rotation
+
+    c = V0.mean(0) if center is None else np.asarray(center, dtype=np.float64)
     s = np.cbrt(np.linalg.det(T[:, :3, :3]))
     R = T[:, :3, :3] / s[:, None, None]
     t = T[:, :3, 3] + (s[:, None] * np.einsum("kij,j->ki", R, c))  # x -> R (s (x - c)) + t'
+    if blend == "log":
+        return blend_rigid_log(R, t, W, np.exp(W @ np.log(s))[:, None] * (V0 - c))
     q = _quat(R)
     qd = 0.5 * _qmul(np.concatenate([np.zeros((len(t), 1)), t], 1), q)
     ref = q[W.argmax(1)]
@@ -162,41 +403,185 @@ def blend_similarities(V0: np.ndarray, T: np.ndarray, W: np.ndarray) -> np.ndarr
     return np.einsum("nij,nj->ni", Rv, sv[:, None] * (V0 - c)) + tv
 
 
-def parts_start(source: Mesh, pairs: LandmarkPairs, parts, *, transition: float = 0.05) -> tuple[np.ndarray, dict]:
-    """The blended start of the template on the scan (target coordinates) and what it did."""
+def joint_stiffness(W: np.ndarray, low: float) -> np.ndarray:
+    """Per-vertex NRICP stiffness factor ``(n,)`` from the skinning weights ``W`` ``(n, k)``
+    (``vertex_stiffness`` of :func:`estopmotion.register.register`): 1 inside a part (one weight
+    1), ``low`` where two parts weigh the same (the middle of a joint), ``low + (1 - low) d**2``
+    with ``d`` the difference of the vertex's two largest weights.
+    """
+    Ws = np.sort(W, axis=1)
+    d = Ws[:, -1] - (Ws[:, -2] if W.shape[1] > 1 else 0.0)
+    return low + (1.0 - low) * d ** 2
+
+
+def _pair_blends(V0: np.ndarray, T: np.ndarray, v: np.ndarray, own: int, grid: np.ndarray,
+                 blend: str = "dq") -> tuple[np.ndarray, np.ndarray]:
+    """Blended positions ``(k, g, 3)`` of the template point ``v`` with weight ``1 - w`` on part
+    ``own`` and ``w`` on part ``b``, for every part ``b`` and every ``w`` of ``grid``; and those weights ``(k, g, k)``."""
+    k, g = len(T), len(grid)
+    Wg = np.zeros((k, g, k))
+    Wg[:, :, own] = 1.0 - grid[None, :]
+    Wg[np.arange(k), :, np.arange(k)] += grid[None, :]
+    Wg[own, :, :] = 0.0
+    Wg[own, :, own] = 1.0
+    P = blend_similarities(np.repeat(v[None], k * g, 0), T, Wg.reshape(-1, k), center=V0.mean(0), blend=blend)
+    return P.reshape(k, g, 3), Wg
+
+
+def landmark_weights(V0: np.ndarray, labels: np.ndarray, T: np.ndarray, src: np.ndarray, tgt: np.ndarray,
+                     W: np.ndarray | None = None, gain: float = 0.5, steps: int = 41, blend: str = "dq",
+                     band: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+    """The skinning weights each landmark asks for: ``(ids (a,), values (a, k))``.
+
+    A landmark between two parts (in a joint) moved partly with each: for every landmark the
+    blend (:func:`blend_similarities`) of its own part ``a`` with weight ``1 - w`` and one other
+    part ``b`` with weight ``w`` is evaluated on a grid of ``steps`` values of ``w`` in [0, 1], and
+    the ``(b, w)`` that brings it closest to its target is kept when it removes at least ``gain``
+    (recommended 0.5) of the residual of its own part's similarity alone: a landmark whose
+    residual comes from a deformation inside its part (a squashed body), which no blend explains,
+    gives no anchor.  With the heat weights ``W`` ``(n, k)`` only landmarks in a joint count:
+    ``b`` must weigh more than ``band`` (recommended 1e-3) at the landmark.  Our addition (the thesis has no blend): the transition then follows the
+    landmarks in a joint instead of the heat kernel's profile.
+    """
+    grid = np.linspace(0.0, 1.0, int(steps))
+    ids, vals = [], []
+    for v_id, q in zip(src, tgt):
+        own = int(labels[v_id])
+        P, Wg = _pair_blends(V0, T, V0[v_id], own, grid, blend)
+        r = np.linalg.norm(P - q, axis=2)  # (k, g)
+        if W is not None:  # only the parts whose band reaches the landmark
+            r[(W[v_id] <= band) & (np.arange(len(T)) != own)] = np.inf
+        r0 = r[own, 0]
+        b, j = np.unravel_index(np.argmin(r), r.shape)
+        if r[b, j] <= (1.0 - gain) * r0 and r0 > 0:
+            ids.append(int(v_id))
+            vals.append(Wg[b, j])
+    k = len(T)
+    return np.asarray(ids, dtype=np.int64), np.asarray(vals, dtype=np.float64).reshape(-1, k)
+
+
+def icp_parts(V0: np.ndarray, F: np.ndarray, T: np.ndarray, W: np.ndarray, index, normals: np.ndarray,
+              src: np.ndarray, tgt: np.ndarray, core: float = 0.99, min_vertices: int = 30) -> np.ndarray:
+    """Each part's similarity refined by similarity ICP of its core on the scan
+    (:func:`estopmotion.register.rigid.rigid_icp`, Besl & McKay 1992, its landmarks kept in).
+
+    The core: the vertices whose weight of the part exceeds ``core`` and the faces among them;
+    parts with fewer than ``min_vertices`` core vertices keep their landmark fit.  Where a
+    joint's landmarks pull a part's Umeyama fit (a few degrees on the twist), the part's own
+    surface sets it right, so the blend in the joint starts from the parts' true motions.
+    """
+    from ..register.rigid import rigid_icp
+    from ..transforms import apply_transform
+
+    out = T.copy()
+    for i in range(len(T)):
+        mask = W[:, i] > core
+        if mask.sum() < min_vertices:
+            continue
+        ff = F[mask[F].all(1)]
+        if len(ff) < min_vertices:
+            continue
+        remap = -np.ones(len(V0), dtype=np.int64)
+        ids = np.flatnonzero(mask)
+        remap[ids] = np.arange(len(ids))
+        on = mask[src]
+        P = apply_transform(T[i], V0[ids])
+        C = rigid_icp(P, remap[ff], index, normals, remap[src[on]], tgt[on])
+        out[i] = C @ T[i]
+    return out
+
+
+def _start_candidates(source: Mesh, parts, src, tgt, transition: float, fit_weights: bool, blend: str,
+                      volumetric: bool, icp=None):
+    """``(W, T, anchors)`` of the heat weights and, with ``fit_weights``, of the anchored ones
+    (:func:`landmark_weights`, :func:`skinning_weights` with anchors, the similarities refitted; twice).
+    ``icp`` ``(scan index, scan vertex normals)``: every fit refined on the scan (:func:`icp_parts`)."""
+    def fit(W):
+        T = part_transforms(source.V, parts.labels, parts.count, src, tgt, W, source.F)
+        return T if icp is None else icp_parts(source.V, source.F, T, W, *icp, src, tgt)
+
+    W0 = W = skinning_weights(source.V, source.F, parts.labels, parts.count, transition)
+    T = fit(W)
+    out = [(W0, T, None)]
+    if fit_weights and parts.count > 1:
+        for _ in range(2):
+            anchors = landmark_weights(source.V, parts.labels, T, src, tgt, W0, blend=blend)
+            if not len(anchors[0]):
+                break
+            W = skinning_weights(source.V, source.F, parts.labels, parts.count, transition, anchors,
+                                 volumetric=volumetric)
+            T = fit(W)
+        else:
+            out.append((W, T, anchors))
+    return out
+
+
+def parts_start(source: Mesh, pairs: LandmarkPairs, parts, *, transition: float = 0.05,
+                fit_weights: bool = True, blend: str = "log", volumetric: bool = True,
+                target: Mesh | None = None, icp_refine: bool = False) -> tuple[np.ndarray, dict]:
+    """The blended start of the template on the scan (target coordinates) and what it did.
+
+    ``fit_weights``: the weights are also re-solved with the landmarks' own
+    (:func:`landmark_weights`) as anchors and the parts' similarities refitted with them; with
+    the scan (``target``) that start is kept only when its vertices lie closer to the scan on
+    average (a landmark whose residual comes from a deformation inside its part can ask for a
+    blend that only fits the landmark: measured on TOSCA horse0->horse7, where the anchored start
+    was 0.15 % of the diagonal farther from the scan and its ground-truth error 0.5 % higher,
+    while on the twists it was closer and lower).  Without ``target`` the anchored start is used.
+    """
     from ..geometry import UnitBox
     from ..metrics import fold_guard
 
     src = np.asarray(pairs.source_vertex, dtype=np.int64)
+    tgt = np.asarray(pairs.target_point, dtype=np.float64)
     scale0 = UnitBox.of(source.V).scale
-    for attempt in range(4):
-        W = skinning_weights(source.V, source.F, parts.labels, parts.count, transition)
-        T = part_transforms(source.V, parts.labels, parts.count, src, np.asarray(pairs.target_point), W)
-        V = blend_similarities(source.V, T, W)
+    index = icp = None
+    if target is not None and (fit_weights or icp_refine) and parts.count > 1:
+        from ..closest import SurfaceIndex
+
+        index = SurfaceIndex(target.V, target.F)
+        if icp_refine:
+            from ..geometry import vertex_normals
+
+            icp = (index, vertex_normals(target.V, target.F))
+    best = None
+    for attempt in range(4):  # the narrowest transition with the fewest flipped faces
+        cands = _start_candidates(source, parts, src, tgt, transition, fit_weights, blend, volumetric, icp)
+        Vs = [blend_similarities(source.V, T, W, blend=blend) for W, T, _ in cands]
+        pick = len(cands) - 1
+        if index is not None and len(cands) > 1:
+            pick = int(np.argmin([index.query(X).distances.mean() for X in Vs]))
+        (W, T, anchors), V = cands[pick], Vs[pick]
         guard = fold_guard(source.V, V, source.F, scale0=scale0, scale=UnitBox.of(V).scale)
-        if guard["flipped_faces"] == 0 or attempt == 3:
+        if best is None or guard["flipped_faces"] < best[0]["flipped_faces"]:
+            best = (guard, V, W, anchors, transition)
+        if guard["flipped_faces"] == 0:
             break
         transition *= 2.0
+    guard, V, W, anchors, transition = best
     return V, {"parts": list(parts.names), "sizes": [int(x) for x in parts.sizes()], "transition": transition,
-               "start_guard": guard}
+               "start_guard": guard, "anchors": 0 if anchors is None else int(len(anchors[0])), "weights": W}
 
 
 def _auto_parts(source: Mesh, target: Mesh, pairs: LandmarkPairs, opts, register_options, progress):
     """Motion segmentation of a first whole-body registration; parts with fewer than three landmarks
-    (no similarity of their own: typically the band of a joint) join their neighbours."""
+    (no similarity of their own: typically the band of a joint) join their neighbours.
+
+    Returns ``(parts, first mesh, first RegistrationResult)``: the first registration competes
+    with the part-based one (:func:`run`)."""
     from ..register import register_meshes
     from ..segment import grow_labels, make_parts, segment_motion
 
     kw = {"options": register_options} if register_options is not None else {}
-    first, _ = register_meshes(source, target, pairs, compute_metrics=False, **kw)
+    first, first_res = register_meshes(source, target, pairs, **kw)
     parts = segment_motion(source.V, first.V, source.F, k=opts.max_parts)
     have = np.bincount(parts.labels[np.asarray(pairs.source_vertex)], minlength=parts.count) >= 3
     if not have.any():
-        return make_parts(np.zeros(source.n_vertices, dtype=np.int64))
+        return make_parts(np.zeros(source.n_vertices, dtype=np.int64)), first, first_res
     if not have.all():
         lab = np.where(have[parts.labels], parts.labels, -1)
         parts = make_parts(grow_labels(source.F, lab))
-    return parts
+    return parts, first, first_res
 
 
 def scan_face_parts(parts, scan_parts, scan_F: np.ndarray, where: str | None = None) -> np.ndarray:
@@ -245,14 +630,19 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
     popt = options.get("parts") or PartsOptions()
     popt.validate()
     ropt = options.get("register") or NricpOptions()
+    if popt.unfold and not ropt.unfold:  # the parts init opens its folds (PartsOptions.unfold)
+        ropt = dataclasses.replace(ropt, unfold=True)
     report(progress, 0, 3, "parts")
+    first = None
     if popt.parts == "auto":
-        parts = _auto_parts(source, target, pairs, popt, ropt, progress)
+        parts, *first = _auto_parts(source, target, pairs, popt, ropt, progress)
     else:
         parts = load_parts(popt.parts, source.n_vertices, source.F)
         check_part_landmarks(parts, pairs, popt.parts)
     report(progress, 1, 3, "blend")
-    V_init, info = parts_start(source, pairs, parts, transition=popt.transition)
+    V_init, info = parts_start(source, pairs, parts, transition=popt.transition, fit_weights=popt.fit_weights,
+                               blend=popt.blend, volumetric=popt.volumetric, target=target,
+                               icp_refine=popt.icp)
     report(progress, 2, 3, "nricp")
     from ..register import nricp as nr
 
@@ -267,12 +657,34 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
     if hook is not None:
         nr.EXTRA_TERMS["part_rejection"] = hook
     try:
+        ks = None
+        if popt.joint_stiffness != 1.0 and parts.count > 1:
+            ks = joint_stiffness(info.pop("weights"), popt.joint_stiffness)
         res = register(source.V, source.F, target.V, target.F, pairs.source_vertex, pairs.target_point, options=ropt,
-                       V_init=V_init)
+                       V_init=V_init, vertex_stiffness=ks)
     finally:
         if hook is not None:
             nr.EXTRA_TERMS.pop("part_rejection", None)
+    info.pop("weights", None)
     info.update(info_scan)
     res = dataclasses.replace(res, history=[V_init] + list(res.history), solver={**res.solver, "parts": info})
     report(progress, 3, 3, "done")
+    if first is not None:
+        return _closer_of(source, res, *first, info)
+    return source.with_vertices(res.V), res
+
+
+def _closer_of(source: Mesh, res, first_mesh: Mesh, first_res, info: dict):
+    """``parts = "auto"``: the part-based result, or the first whole-body registration when that
+    one lies closer to the scan (smaller symmetric Chamfer distance, :func:`estopmotion.metrics.fit_report`).
+
+    Motion segmentation finds "parts" on a character that only bent or squashed too; their
+    blended start then ends farther from the scan than whole-body NRICP (measured: pcow,
+    cheburashka, TOSCA centaur, docs/benchmarks.md), and on those four cases and the horse the
+    smaller Chamfer distance picked the smaller ground-truth error.
+    """
+    if first_res.fit and res.fit and first_res.fit["chamfer"] < res.fit["chamfer"]:
+        kept = {**info, "kept": "whole-body", "parts_chamfer": float(res.fit["chamfer"])}
+        return first_mesh, dataclasses.replace(first_res, solver={**first_res.solver, "parts": kept})
+    info["kept"] = "parts"
     return source.with_vertices(res.V), res
