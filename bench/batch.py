@@ -111,20 +111,129 @@ def results(out: Path) -> dict:
     return got
 
 
-def run_cli(projects: list[Path], out: Path, workers: int | None) -> float:
+def run_cli(projects: list[Path], out: Path, workers: int | None) -> tuple[float, dict]:
+    """Wall seconds of one CLI run and its timeline (``$ESTOPMOTION_TIMELINE``), with ``launch`` / ``exit`` marks."""
+    import json
+
     cmd = [sys.executable, "-m", "estopmotion.cli", "reconstruct", *map(str, projects), "--out", str(out), "--quiet"]
     if workers:
         cmd += ["--workers", str(workers)]
-    env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
-    t0 = time.perf_counter()
+    tl_path = out.parent / f"{out.name}.timeline.json"
+    env = {**os.environ, "PYTHONPATH": str(REPO / "src"), "ESTOPMOTION_TIMELINE": str(tl_path)}
+    launch, t0 = time.time(), time.perf_counter()
     subprocess.run(cmd, check=True, env=env)
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    tl = json.loads(tl_path.read_text())
+    tl["marks"] = {"launch": launch, **tl["marks"], "exit": launch + wall}
+    return wall, tl
+
+
+# ----------------------------------------------------------------------------------------
+# where the time goes: the timeline of a run, and the best 2-worker schedule of its tasks
+
+
+def _short(label: str) -> str:
+    return label.replace("interpolate and export", "finish").replace("register ", "")
+
+
+def gantt(tl: dict, title: str) -> list[str]:
+    """Markdown lines: the run's phases, then every task (worker, start, end, wall, CPU), then per-worker idle."""
+    m, t = tl["marks"], tl["tasks"]
+    z = m["launch"]
+    lines = [f"\n#### {title}\n", "| phase | from s | to s | s |", "| --- | ---: | ---: | ---: |"]
+    phases = [("interpreter start", "launch", "process"), ("validate every character", "process", "planned"),
+              ("cluster start (parallel with validation)", "process", "cluster"),
+              ("waiting for the cluster after validation", "planned", "submitted"),
+              ("tasks", "submitted", "tasks done"), ("cluster stop, timeline", "tasks done", "closed"),
+              ("exit", "closed", "exit")]
+    for name, a, b in phases:
+        if a in m and b in m:
+            lines.append(f"| {name} | {m[a] - z:.2f} | {m[b] - z:.2f} | {m[b] - m[a]:.2f} |")
+    pids = sorted({v["pid"] for v in t.values() if "pid" in v}, key=lambda p: min(v["start"] for v in t.values()
+                                                                                  if v.get("pid") == p))
+    lines += ["", "| task | worker | start s | end s | wall s | CPU s |", "| --- | ---: | ---: | ---: | ---: | ---: |"]
+    for tid, v in sorted(t.items(), key=lambda kv: kv[1].get("start", 0)):
+        if "start" in v:
+            lines.append(f"| {_short(v['label'])} | {pids.index(v['pid'])} | {v['start'] - z:.2f} | {v['end'] - z:.2f} "
+                         f"| {v['seconds']:.2f} | {v['cpu']:.2f} |")
+    span = m["tasks done"] - m["submitted"]
+    for k, p in enumerate(pids):
+        busy = sum(v["seconds"] for v in t.values() if v.get("pid") == p)
+        cpu = sum(v["cpu"] for v in t.values() if v.get("pid") == p)
+        info = tl.get("workers", {}).get(str(p), {})
+        pre = info.get("preload_seconds")
+        lines.append(f"\nworker {k} (pid {p}): busy {busy:.2f} s ({cpu:.2f} CPU s) of the {span:.2f} s of tasks, idle "
+                     f"{span - busy:.2f} s" + (f"; preload in its forkserver {pre:.2f} s" if pre else ""))
+    return lines
+
+
+def _finish_steps(tl: dict) -> list[str]:
+    lines = []
+    for v in tl["tasks"].values():
+        if v.get("steps"):
+            parts = ", ".join(f"{k} {s:.2f}" for k, s in v["steps"].items())
+            lines.append(f"- {_short(v['label'])} ({v['seconds']:.2f} s): {parts}")
+    return lines
+
+
+def best_schedule(tasks: dict, dur: dict, n: int = 2) -> tuple[float, float, float]:
+    """``(lower bound, list-schedule makespan, critical path)`` of ``tasks`` (id -> deps) on ``n`` workers.
+
+    Lower bound: max(total / n, critical path).  List schedule: whenever a worker is free it
+    takes the ready task with the longest path to the end (the classic critical-path
+    priority, within a few % of optimal for such graphs).
+    """
+    down: dict = {}
+
+    def tail(tid):  # longest path from tid to the end, tid included
+        if tid not in down:
+            kids = [k for k, d in tasks.items() if tid in d]
+            down[tid] = dur[tid] + max((tail(k) for k in kids), default=0.0)
+        return down[tid]
+    crit = max(tail(t) for t in tasks)
+    free, end, done, running = [0.0] * n, {}, set(), []
+    todo = set(tasks)
+    while todo:
+        w = min(range(n), key=lambda i: free[i])
+        now = free[w]
+        ready = [t for t in todo if all(d in end and end[d] <= now for d in tasks[t])]
+        if not ready:  # wait for the next dependency to finish
+            free[w] = min(e for e in end.values() if e > now)
+            continue
+        t = max(ready, key=tail)
+        end[t] = now + dur[t]
+        free[w] = end[t]
+        todo.discard(t)
+    return max(sum(dur.values()) / n, crit), max(end.values()), crit
+
+
+def ideal(tl_serial: dict, wall_serial: float, runs: dict, n: int = 2) -> list[str]:
+    """What ``n`` workers could do with the task durations (wall and CPU) of the serial run and of
+    each parallel run (its own, finer task graph), plus the serial run's time outside the tasks,
+    against the serial run's own total: the speed-up the task graph allows with no cluster cost."""
+    m = tl_serial["marks"]
+    outside = wall_serial - (m["tasks done"] - m["submitted"])
+    serial_total = {w: sum(v[w] for v in tl_serial["tasks"].values() if "start" in v) for w in ("seconds", "cpu")}
+    lines = ["", f"| {n} workers, task times of | sum s | critical path s | lower bound s | "
+             f"list schedule s | + the serial run's {outside:.2f} s outside the tasks | speed-up vs serial |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for label, tl in runs.items():
+        t = tl["tasks"]
+        deps = {k: v["deps"] for k, v in t.items() if "start" in v}
+        for what in ("seconds", "cpu"):
+            dur = {k: t[k][what] for k in deps}
+            lb, ls, crit = best_schedule(deps, dur, n)
+            base = serial_total[what] + outside
+            lines.append(f"| {label}, {what if what == 'cpu' else 'wall'} | {sum(dur.values()):.2f} | {crit:.2f} | "
+                         f"{lb:.2f} | {ls:.2f} | {ls + outside:.2f} | {base / (ls + outside):.2f}x |")
+    return lines
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--workers", default="2", help="comma-separated worker counts to compare with serial")
     ap.add_argument("--repeat", type=int, default=1, help="runs of each configuration (best time kept)")
+    ap.add_argument("--timelines", help="write every configuration's best timeline (JSON) into this file")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
@@ -137,10 +246,14 @@ def main(argv=None) -> int:
         configs = [None] + [int(w) for w in args.workers.split(",")]
         times: dict = {}
         outs: dict = {}
+        tls: dict = {}
         for rep in range(args.repeat):
             for w in configs:
                 out = root / f"out-{w or 'serial'}-{rep}"
-                times.setdefault(w, []).append(run_cli(projects, out, w))
+                wall, tl = run_cli(projects, out, w)
+                times.setdefault(w, []).append(wall)
+                if wall <= min(times[w]):
+                    tls[w] = tl
                 outs[w] = out
         ref = results(outs[None])
         print("\n| run | wall time s (best of %d) | speed-up vs serial | results identical to serial |" % args.repeat)
@@ -151,6 +264,17 @@ def main(argv=None) -> int:
             label = "serial (in-process)" if w is None else f"--workers {w}"
             print(f"| {label} | {min(times[w]):.1f} | {base / min(times[w]):.2f}x | {same} |")
         print(f"\nuptime after: {os.popen('uptime').read().strip()}")
+        for w in configs:
+            label = "serial (in-process)" if w is None else f"--workers {w}"
+            print("\n".join(gantt(tls[w], f"{label}: {min(times[w]):.1f} s")))
+            print("\n".join(_finish_steps(tls[w])))
+        for w in configs[1:]:
+            runs = {"serial run": tls[None], f"--workers {w} run": tls[w]}
+            print("\n".join(ideal(tls[None], min(times[None]), runs, w)))
+        if args.timelines:
+            import json
+
+            Path(args.timelines).write_text(json.dumps({str(w): tls[w] for w in configs}, indent=1))
     return 0
 
 

@@ -99,6 +99,7 @@ def test_a_broken_character_is_one_error_line_and_the_others_finish(serial, cast
         assert len(list((out / name / "obj").glob("*.obj"))) == n_poses  # frames = 0: the key poses only
         assert len(list((out / name / ".cache").glob("register-*.npz"))) == n_poses
     assert "2 of 3 characters done" in proc.stdout
+    assert "reused from cache" not in proc.stdout  # a fresh batch computed everything itself
 
 
 def test_a_folder_of_projects_reruns_from_the_cache_with_the_same_bytes(serial, cast, tmp_path):
@@ -128,14 +129,45 @@ def test_a_killed_batch_resumes_and_ends_with_the_same_bytes(serial, cast, tmp_p
     assert _results(out) == want
 
 
-def test_a_local_cluster_of_two_processes_gives_the_serial_bytes(serial, cast, tmp_path):
+def test_a_local_cluster_of_two_processes_gives_the_serial_bytes(serial, cast, tmp_path, monkeypatch):
     pytest.importorskip("distributed")
+    import json
+
     _, a, b, _ = cast
     out = tmp_path / "cluster"
+    monkeypatch.setenv("ESTOPMOTION_TIMELINE", str(tmp_path / "timeline.json"))
     code = main(["reconstruct", str(a), str(b), "--out", str(out), "--workers", "2", "--quiet"])
     assert code == 0
     want = {k: v for k, v in _results(serial[1]).items() if not k.startswith("broken")}
     assert _results(out) == want
+    for name in ("fish_a", "fish_b"):  # the export steps written by other tasks are in the manifest
+        files = json.loads((out / name / "manifest.json").read_text())["files"]
+        assert files.keys() == json.loads((serial[1] / name / "manifest.json").read_text())["files"].keys()
+    tl = json.loads((tmp_path / "timeline.json").read_text())
+    assert {"planned", "cluster", "submitted", "tasks done", "closed"} <= tl["marks"].keys()
+    assert {"0/analyse", "0/interpolate", "0/glb", "0/obj", "0/finish"} <= tl["tasks"].keys()  # the split graph
+    assert all(t["start"] <= t["end"] and t["cpu"] >= 0 for t in tl["tasks"].values())
+    assert len(tl["workers"]) == 2  # worker processes that import this tree's estopmotion
+    assert {w["estopmotion"] for w in tl["workers"].values()} == {str(SRC / "estopmotion")}
+    # the workers ran the tasks, and this process (the driver) those before the cluster was up
+    assert not {t["pid"] for t in tl["tasks"].values()} - {int(p) for p in tl["workers"]} - {os.getpid()}
+
+
+def test_the_cluster_graph_splits_each_characters_tail_and_orders_it_by_critical_path(cast):
+    from estopmotion.pipeline import batch
+
+    _, a, b, _ = cast
+    jobs = batch.plan([a, b], cast[0] / "plan-out")
+    tasks = batch.graph(jobs, 1, split=True)
+    assert [t.id for t in tasks if t.job == 0] == ["0/pose0", "0/pose1", "0/analyse", "0/interpolate", "0/glb",
+                                                   "0/obj", "0/finish"]
+    deps = {t.id: set(t.deps) for t in tasks}
+    assert deps["0/analyse"] == deps["0/interpolate"] == {"0/pose0", "0/pose1"}
+    assert deps["0/glb"] == {"0/analyse", "0/interpolate"}
+    assert deps["0/finish"] == {"0/pose0", "0/pose1", "0/analyse", "0/interpolate", "0/glb", "0/obj"}
+    prio = batch.priorities(tasks)
+    assert all(prio[d] > prio[t] for t, ds in deps.items() for d in ds)  # a task before everything after it
+    assert not (cast[0] / "plan-out").exists()
 
 
 def test_the_local_cluster_is_bound_to_loopback_and_stopped():

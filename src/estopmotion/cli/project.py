@@ -92,21 +92,33 @@ def run_batch_cli(files: list[Path], out: Path, *, per_character: bool, fresh: b
     if scheduler is not None:
         batch.check_address(scheduler)
     cluster = starting = None
+    timeline = batch.Timeline.from_env()  # ESTOPMOTION_TIMELINE: the phases and tasks' clocks (bench/batch.py)
+    tl = timeline or batch.Timeline()
     if workers is not None or scheduler is not None:  # the cluster starts while the characters are validated
         cluster = batch.dask_client(workers, scheduler)
-        starting = ThreadPoolExecutor(1).submit(cluster.__enter__)
+
+        def start():
+            client = cluster.__enter__()
+            tl.mark("cluster")
+            return client
+        starting = ThreadPoolExecutor(1).submit(start)
     try:
         jobs = batch.plan(files, out, per_character=per_character)
+        tl.mark("planned")
         invalid = [j for j in jobs if not j.ok]
         for job in invalid:  # reported before any work
             click.echo(f"error: {_who(job)}: {job.error}", err=True)
-        client = starting.result() if starting is not None else None
+        # a scheduler must answer before any work; a local cluster still starting: the driver starts the tasks
+        client = starting if workers is not None else starting.result() if starting is not None else None
         if len(invalid) < len(jobs):
             with progress_bar(f"batch ({len(jobs) - len(invalid)} characters)", quiet) as cb:
-                batch.run_batch(jobs, workers=workers, scheduler=scheduler, fresh=fresh, progress=cb, client=client)
+                batch.run_batch(jobs, workers=workers, scheduler=scheduler, fresh=fresh, progress=cb, client=client,
+                                timeline=timeline)
     finally:
         if starting is not None and starting.exception() is None:
             cluster.__exit__(None, None, None)
+        tl.mark("closed")
+        tl.write()
     for job in jobs:
         if job.ok and not quiet:
             s = job.summary

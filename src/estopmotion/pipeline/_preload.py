@@ -9,6 +9,7 @@ Every import is optional: what is not installed is simply not preloaded.
 from __future__ import annotations
 
 import importlib
+import time
 
 MODULES = (
     "estopmotion.pipeline.batch", "estopmotion.pipeline.clean", "estopmotion.pipeline.register",
@@ -34,4 +35,8 @@ def preload() -> list[str]:
     return done
 
 
+_t0 = time.perf_counter()
 preload()
+#: Wall seconds the preload took (in the forkserver; a forked worker inherits the value), and when it ended.
+SECONDS = time.perf_counter() - _t0
+DONE = time.time()

@@ -60,8 +60,47 @@ def _is_fresh(out: Path, step: str, st: dict | None, ran_any: bool) -> bool:
     return not (fmt.kind == "report" and ran_any)
 
 
+def _write_step(ctx: RunContext, anim: Animation, step: str, done: dict) -> dict:
+    """Write one step's files; its manifest entry (files and their SHA-256, seconds, a missing dependency)."""
+    out, ex = ctx.out, ctx.inputs.project.export
+    fmt = WRITERS[step]
+    t0 = time.perf_counter()
+    info: dict = {}
+    if not fmt.available():
+        written, info = [], {"warning": fmt.missing_note(), "missing": fmt.requires}
+    else:
+        if fmt.kind == "report":
+            anim.timings["export"] = sum(float(st["seconds"]) for s, st in done.items() if WRITERS[s].kind != "report")
+            warned = tuple(st["warning"] for st in done.values() if st.get("warning"))
+            view = dataclasses.replace(anim, warnings=tuple(anim.warnings) + warned)
+        else:
+            view = anim
+        written = fmt.load()(view, out, ex)
+    return {"files": {str(Path(p).relative_to(out)): file_digest(p) for p in dict.fromkeys(written)},
+            "seconds": time.perf_counter() - t0, **info}
+
+
+def run_step(ctx: RunContext, anim: Animation, step: str) -> tuple[dict, bool]:
+    """One non-report step alone (a batch task, :mod:`.batch`): ``(its manifest entry, whether it ran)``.
+
+    Skipped, as in :func:`run`, when the manifest of a finished export with the same key
+    lists its files unchanged.  Writes only the step's own files (never ``manifest.json``):
+    :func:`run` takes the entry through ``products["export_steps"]``.
+    """
+    if WRITERS[step].kind == "report":
+        raise ValueError("the report step runs last, in run()")
+    old = _old_state(ctx.out / MANIFEST, export_key(ctx, anim)).get(step)
+    if _is_fresh(ctx.out, step, old, False):
+        return old, False
+    return _write_step(ctx, anim, step, {}), True
+
+
 def run(ctx: RunContext, products: dict) -> dict:
-    """Products: ``manifest`` (the dict written to ``OUT/manifest.json``)."""
+    """Products: ``manifest`` (the dict written to ``OUT/manifest.json``).
+
+    ``products["export_steps"]`` (optional): step -> ``(manifest entry, ran)`` of steps
+    :func:`run_step` already did (in other processes); taken when their files verify.
+    """
     anim: Animation = products["animation"]
     out, ex = ctx.out, ctx.inputs.project.export
     key = export_key(ctx, anim)
@@ -69,9 +108,10 @@ def run(ctx: RunContext, products: dict) -> dict:
     steps = export_steps(ex.formats, ex.preview)
     state = {k: v for k, v in _old_state(man_path, key).items() if k in steps}
     ran_any = False
-
-    def step_warnings() -> list[str]:
-        return [st["warning"] for st in state.values() if st.get("warning")]
+    for step, (entry, ran) in (products.get("export_steps") or {}).items():
+        if step in steps and _files_ok(out, entry.get("files", {})):
+            state[step] = entry
+            ran_any = ran_any or ran
 
     def manifest(complete: bool) -> dict:
         files: dict = {}
@@ -80,36 +120,21 @@ def run(ctx: RunContext, products: dict) -> dict:
         return {
             "format": "estopmotion.manifest/1", "key": key, "complete": complete, "character": anim.name,
             "frames": int(len(anim.frames)), "key_frames": [int(i) for i in anim.key_index],
-            "fps": ex.fps, "hold": ex.hold, "files": files, "steps": state, "warnings": step_warnings(),
+            "fps": ex.fps, "hold": ex.hold, "files": files, "steps": state,
+            "warnings": [st["warning"] for st in state.values() if st.get("warning")],
         }
-
-    def export_seconds() -> float:
-        return sum(float(state[s]["seconds"]) for s in steps if s in state and WRITERS[s].kind != "report")
 
     with ctx.bars("export") as cb:
         for i, step in enumerate(steps):
             cb(i, len(steps), step)
             if _is_fresh(out, step, state.get(step), ran_any):
                 continue
-            fmt = WRITERS[step]
-            t0 = time.perf_counter()
-            info: dict = {}
-            if not fmt.available():
-                written, info = [], {"warning": fmt.missing_note(), "missing": fmt.requires}
-            else:
-                if fmt.kind == "report":
-                    anim.timings["export"] = export_seconds()
-                    view = dataclasses.replace(anim, warnings=tuple(anim.warnings) + tuple(step_warnings()))
-                else:
-                    view = anim
-                written = fmt.load()(view, out, ex)
+            state[step] = _write_step(ctx, anim, step, {s: state[s] for s in steps if s in state})
             ran_any = True
-            state[step] = {"files": {str(Path(p).relative_to(out)): file_digest(p) for p in dict.fromkeys(written)},
-                           "seconds": time.perf_counter() - t0, **info}
             write_json_atomic(man_path, manifest(False))
         cb(len(steps), len(steps), "done")
     ctx.cached["export"] = not ran_any
-    anim.timings["export"] = export_seconds()
+    anim.timings["export"] = sum(float(state[s]["seconds"]) for s in steps if s in state and WRITERS[s].kind != "report")
     result = manifest(True)
     if ran_any or not man_path.exists():
         write_json_atomic(man_path, result)

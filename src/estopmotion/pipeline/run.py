@@ -100,6 +100,28 @@ def reconstruct_held(inputs: Inputs, out_dir: str | Path, *, progress: StageProg
         return _animation(ctx, _run_phase(ctx, "reconstruct", {}))
 
 
+def run_stage_held(inputs: Inputs, out_dir: str | Path, stage: str) -> bool:
+    """Fill ``out_dir/.cache`` for the reconstruct stage ``stage`` alone (a batch task, :mod:`.batch`).
+
+    Runs the stages before it (their results come from the cache) except those with
+    ``extras``, whose products only feed :attr:`Animation.extras` (the report), so that
+    ``analyse`` and ``interpolate`` run side by side in two processes.  Returns whether
+    ``stage`` was reused from the cache.  The caller holds ``out_dir``'s lock.
+    """
+    names = [st.name for st in STAGES if st.phase == "reconstruct"]
+    if stage not in names:
+        raise ValueError(f"no reconstruct stage {stage!r}")
+    ctx = RunContext(inputs, Path(out_dir), Cache(out_dir))
+    products: dict = {}
+    with pipeline_threads():
+        for st in STAGES:
+            if st.phase == "reconstruct" and (st.name == stage or not st.extras):
+                products.update(st.load()(ctx, products))
+            if st.name == stage:
+                break
+    return bool(ctx.cached.get(stage))
+
+
 def write_outputs(inputs: Inputs, anim: Animation, out_dir: str | Path, *,
                   progress: StageProgress | None = None) -> dict:
     """Run the ``output`` stages (export) into ``out_dir``; returns the manifest (see :mod:`.export`)."""
@@ -110,12 +132,15 @@ def write_outputs(inputs: Inputs, anim: Animation, out_dir: str | Path, *,
 
 
 def write_outputs_held(inputs: Inputs, anim: Animation, out_dir: str | Path, *,
-                       progress: StageProgress | None = None) -> dict:
-    """:func:`write_outputs` for a caller that already checked ``out_dir`` and holds its lock (see :mod:`.batch`)."""
+                       progress: StageProgress | None = None, export_steps: dict | None = None) -> dict:
+    """:func:`write_outputs` for a caller that already checked ``out_dir`` and holds its lock (see :mod:`.batch`).
+
+    ``export_steps``: export steps other processes already wrote (:func:`.export.run_step`).
+    """
     out = Path(out_dir)
     ctx = RunContext(inputs, out, Cache(out), progress or no_progress, timings=anim.timings, cached=anim.cached)
     with pipeline_threads():
-        return _run_phase(ctx, "output", {"animation": anim})["manifest"]
+        return _run_phase(ctx, "output", {"animation": anim, "export_steps": export_steps or {}})["manifest"]
 
 
 def run(project: Project | str | Path, out_dir: str | Path, *,
