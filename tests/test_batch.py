@@ -180,6 +180,10 @@ def test_the_local_cluster_is_bound_to_loopback_and_stopped():
         assert len(info["workers"]) == 2
         assert all(a.startswith("tcp://127.0.0.1:") for a in addresses)
         assert client.submit(os.getpid).result() != os.getpid()  # worker processes, not threads
+        # glibc's malloc as in-process, not Dask's MALLOC_TRIM_THRESHOLD_ (13x the page faults, ~20 % CPU)
+        environs = client.run(lambda: open("/proc/self/environ", "rb").read()).values()
+        assert environs and not any(b"MALLOC_TRIM_THRESHOLD_=" in e for e in environs)
+        assert all(b"OPENBLAS_NUM_THREADS=1" in e for e in environs)
     host, port = addresses[0][len("tcp://"):].rsplit(":", 1)
     with pytest.raises(OSError):  # the scheduler is gone with the block
         socket.create_connection((host, int(port)), timeout=1).close()

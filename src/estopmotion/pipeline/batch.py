@@ -578,17 +578,24 @@ def _forkserver() -> Iterator[None]:
     here, first thing (before this process imports dask.distributed and starts the
     scheduler), so its imports run on the other core while the driver validates the inputs;
     it starts with :data:`FORKSERVER_ENV` (one BLAS / OpenMP thread before numpy loads).
+
+    The workers keep glibc's malloc defaults, as in-process, not Dask's
+    ``MALLOC_TRIM_THRESHOLD_=65536``: with it glibc returns freed memory at once and stops
+    adapting its mmap threshold, so every array over 128 kB is a fresh mmap; one cheburashka
+    pose then took 13x the page faults and ~20 % more CPU (docs/benchmarks.md, "Batch scaling").
     """
     import multiprocessing
 
-    if "forkserver" not in multiprocessing.get_all_start_methods():
-        yield
-        return
-    start_forkserver()
+    fork = "forkserver" in multiprocessing.get_all_start_methods()
+    if fork:
+        start_forkserver()
     import dask
-    import distributed  # noqa: F401 - its configuration defaults, for the key below
+    import distributed  # noqa: F401 - its configuration defaults, for the keys below
 
-    with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}):
+    config = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}  # unset: see above
+    if fork:
+        config["distributed.worker.multiprocessing-method"] = "forkserver"
+    with dask.config.set(config):
         yield
 
 
