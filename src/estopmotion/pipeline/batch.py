@@ -391,13 +391,18 @@ def _export_steps(proj) -> list[str]:
     return list(export_steps(proj.export.formats, proj.export.preview))
 
 
-def priorities(tasks: list[Task]) -> dict[str, int]:
-    """Each task's longest estimated path to the end of the batch (ms): the critical-path order a
-    free worker should take ready tasks in (the longest chains of work start first)."""
+def _children(tasks: list[Task]) -> dict[str, list[str]]:
     kids: dict[str, list[str]] = {t.id: [] for t in tasks}
     for t in tasks:
         for d in t.deps:
             kids[d].append(t.id)
+    return kids
+
+
+def priorities(tasks: list[Task]) -> dict[str, int]:
+    """Each task's longest estimated path to the end of the batch (ms): the critical-path order a
+    free worker should take ready tasks in (the longest chains of work start first)."""
+    kids = _children(tasks)
     cost = {t.id: t.cost for t in tasks}
     tail: dict[str, float] = {}
     for t in reversed(tasks):  # a topological order, reversed: every child first
@@ -438,22 +443,20 @@ def _run_dask(client, tasks: list[Task], progress: BatchProgress) -> dict[str, d
     from concurrent.futures import Future, ThreadPoolExecutor
 
     run = uuid.uuid4().hex  # task keys unique on a scheduler other drivers may share
-    prio = priorities(tasks)
+    prio, kids = priorities(tasks), _children(tasks)
     by_id = {t.id: t for t in tasks}
-    kids: dict[str, list[str]] = {t.id: [] for t in tasks}
-    for t in tasks:
-        for d in t.deps:
-            kids[d].append(t.id)
     waiting = {t.id: set(t.deps) for t in tasks}
     ready = [t.id for t in tasks if not t.deps]
     results: dict[str, dict] = {}
     done_q: queue.Queue = queue.Queue()  # (task id or None for the cluster, finished future)
     starting = client if isinstance(client, Future) else None
+    if starting is not None and starting.done():  # up already (or failed: raised here, before any work)
+        client, starting = starting.result(), None
     client = None if starting is not None else client
     scattered: dict[int, object] = {}
     on_cluster = 0
     inline = ThreadPoolExecutor(1) if starting is not None else None
-    inline_busy = False
+    inline_tid: str | None = None  # the task the driver runs itself, if any
 
     def scatter() -> None:
         jobs = list(dict.fromkeys(t.job for t in tasks))
@@ -462,7 +465,7 @@ def _run_dask(client, tasks: list[Task], progress: BatchProgress) -> dict[str, d
                                                   hash=False, broadcast=True)))
 
     def launch() -> None:
-        nonlocal on_cluster, inline_busy
+        nonlocal on_cluster, inline_tid
         if client is not None:
             while ready and on_cluster < _slots(client):
                 tid = max(ready, key=prio.__getitem__)
@@ -472,13 +475,13 @@ def _run_dask(client, tasks: list[Task], progress: BatchProgress) -> dict[str, d
                                     key=f"estopmotion-{run}-{tid}", pure=False, retries=0)
                 fut.add_done_callback(lambda f, tid=tid: done_q.put((tid, f)))
                 on_cluster += 1
-        elif inline is not None and not inline_busy and ready:
+        elif inline is not None and inline_tid is None and ready:
             tid = min(ready, key=lambda k: by_id[k].cost)  # the cluster may be up any moment: a short one
             ready.remove(tid)
             t = by_id[tid]
             fut = inline.submit(t.fn, *t.args, *(results[d] for d in t.deps))
             fut.add_done_callback(lambda f, tid=tid: done_q.put((tid, f)))
-            inline_busy = True
+            inline_tid = tid
 
     if starting is not None:
         starting.add_done_callback(lambda f: done_q.put((None, f)))
@@ -493,8 +496,8 @@ def _run_dask(client, tasks: list[Task], progress: BatchProgress) -> dict[str, d
                 client = fut.result()
                 scatter()
                 continue
-            if isinstance(fut, Future):
-                inline_busy = False
+            if tid == inline_tid:
+                inline_tid = None
             else:
                 on_cluster -= 1
             try:
