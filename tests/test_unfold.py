@@ -19,18 +19,24 @@ def _grid(k: int = 16):
     return V, F
 
 
-def test_registration_fold_opened_on_the_plane():
-    """A landmark dragged two cells across its neighbours at low stiffness folds the plate
-    (target = the plate itself); with unfold no face is flipped, every vertex stays on the
-    plane z = 0 (the scan), the landmarks keep their residual, and vertices away from the
-    fold are bit-identical."""
-    k = 16
+def _folded_plate(k: int = 16):
+    """A 16 x 16 plate whose centre landmark is dragged two cells across its neighbours: the
+    plate, its landmarks and targets, and NRICP options (low final stiffness) that fold it."""
     V, F = _grid(k)
     c = 8 * k + 8
     src = np.array([0, k - 1, k * k - 1, k * k - k, c])
     tgt = V[src].copy()
     tgt[-1] = V[c] + [2.0 / (k - 1), 0, 0]
-    base = dict(stiffness=(1.0, 0.1, 0.02), reverse_weight=0.0, coarse_faces=None)
+    return V, F, src, tgt, dict(stiffness=(1.0, 0.1, 0.02), reverse_weight=0.0, coarse_faces=None)
+
+
+def test_registration_fold_opened_on_the_plane():
+    """A landmark dragged two cells across its neighbours at low stiffness folds the plate
+    (target = the plate itself); with unfold no face is flipped, every vertex stays on the
+    plane z = 0 (the scan), the landmarks keep their residual, and vertices away from the
+    fold are bit-identical."""
+    V, F, src, tgt, base = _folded_plate()
+    c = src[-1]  # the dragged centre vertex
     plain = register(V, F, V, F, src, tgt, options=NricpOptions(**base))
     fixed = register(V, F, V, F, src, tgt, options=NricpOptions(**base, unfold=True))
     assert plain.guard["flipped_faces"] > 0
@@ -69,13 +75,7 @@ def test_a_relaxation_that_costs_the_fit_is_discarded(monkeypatch):
     import sys
 
     reg = sys.modules[register.__module__]  # the package estopmotion.register (its name is also a function)
-    k = 16
-    V, F = _grid(k)
-    c = 8 * k + 8
-    src = np.array([0, k - 1, k * k - 1, k * k - k, c])
-    tgt = V[src].copy()
-    tgt[-1] = V[c] + [2.0 / (k - 1), 0, 0]
-    base = dict(stiffness=(1.0, 0.1, 0.02), reverse_weight=0.0, coarse_faces=None)
+    V, F, src, tgt, base = _folded_plate()
     plain = register(V, F, V, F, src, tgt, options=NricpOptions(**base))
     monkeypatch.setattr(reg, "UNFOLD_MAX_FIT_LOSS", 0.0)
     kept = register(V, F, V, F, src, tgt, options=NricpOptions(**base, unfold=True))
