@@ -429,14 +429,18 @@ def _slots(client) -> int:
     return max(1, sum(int(w.get("nthreads", 1)) for w in workers.values()))
 
 
+#: Run tasks in the driver while the local cluster starts (off: not byte-identical, see _run_dask).
+INLINE_WHILE_STARTING = False
+
+
 def _run_dask(client, tasks: list[Task], progress: BatchProgress) -> dict[str, dict]:
     """Run ``tasks`` on the cluster as a list schedule: whenever a slot is free, the ready task with the
     longest estimated path to the end (:func:`priorities`) goes to the scheduler, which gives it to
     the free worker.  The driver holds the rest back, so no worker queues work another one could do.
 
     ``client`` may be a :class:`concurrent.futures.Future` of the client (a local cluster still
-    starting): until it is there, the driver runs the cheapest ready task itself, one at a time
-    in a thread, instead of waiting idle (the same functions and cache keys: the same bytes).
+    starting): with :data:`INLINE_WHILE_STARTING` the driver would run the cheapest ready task
+    itself until it is there, one at a time in a thread; off (see below), it waits.
     """
     import queue
     import uuid
@@ -455,7 +459,11 @@ def _run_dask(client, tasks: list[Task], progress: BatchProgress) -> dict[str, d
     client = None if starting is not None else client
     scattered: dict[int, object] = {}
     on_cluster = 0
-    inline = ThreadPoolExecutor(1) if starting is not None else None
+    # INLINE_WHILE_STARTING is off: registrations the driver ran in its thread while the local
+    # cluster came up differed in their last bits from the serial run (tests/test_batch.py in a
+    # full test run, twice: the driver's register tasks only, every worker task identical); the
+    # byte-identical promise is worth more than the 1-2 s of start-up it saved.
+    inline = ThreadPoolExecutor(1) if starting is not None and INLINE_WHILE_STARTING else None
     inline_tid: str | None = None  # the task the driver runs itself, if any
 
     def scatter() -> None:
