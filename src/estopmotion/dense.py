@@ -255,28 +255,6 @@ def inverse_point_map(phi_a: np.ndarray, phi_b: np.ndarray, C: np.ndarray) -> np
     return T
 
 
-def descriptor_map(phi_a, mass_a, lam_a, desc_a, phi_b, mass_b, lam_b, desc_b, *, mu: float = 1e-2) -> np.ndarray:
-    """``C (k, k)`` from corresponding functions: ``C beta ~ alpha`` plus Laplacian commutativity.
-
-    ``alpha = phi_a^T M_a desc_a`` and ``beta = phi_b^T M_b desc_b`` are the spectral
-    coefficients of the ``d`` descriptor functions (columns) on each mesh; the energy of
-    Ovsjanikov et al. 2012 (eq. 5) ``|C beta - alpha|^2 + mu sum_ij (lambda_a,i - lambda_b,j)^2
-    C_ij^2`` (the second term: ``C`` commutes with the Laplacian, i.e. the map is near an
-    isometry) separates over the rows of ``C``, each a ``k x k`` linear solve.  ``mu`` is
-    relative to the descriptors' energy; ``k = phi_a.shape[1]``.
-    """
-    k = phi_a.shape[1]
-    A = phi_a.T @ (mass_a[:, None] * desc_a)  # (k, d)
-    B = phi_b.T @ (mass_b[:, None] * desc_b)
-    BBt = B @ B.T
-    la, lb = lam_a[:k], lam_b[:k]
-    scale = np.trace(BBt) / k / max(float(np.mean(lb ** 2)), 1e-12)
-    C = np.empty((k, k))
-    for i in range(k):
-        C[i] = np.linalg.solve(BBt + mu * scale * np.diag((la[i] - lb) ** 2), B @ A[i])
-    return C
-
-
 #: cycle error (fraction of the source diagonal) at which a map match's confidence is ``exp(-1)``
 CYCLE_SIGMA = 0.01
 #: relative geodesic-coordinate residual at which a map match's confidence is ``exp(-1)``
