@@ -322,6 +322,21 @@ def test_cli_rejects_empty_target_and_bad_options(cli_files, capsys):
     assert "increase" in line
 
 
+def test_cross_matrix_is_the_cross_product_and_exponentiates_to_the_rotation():
+    """``[w]x v = w x v`` for a stack of vectors, skew-symmetric, and ``expm([w]x)`` is the rotation
+    by ``|w|`` about ``w`` (Rodrigues)."""
+    from scipy.linalg import expm
+
+    from estopmotion.transforms import cross_matrix
+
+    rng = np.random.default_rng(3)
+    w, v = rng.normal(size=(5, 3)), rng.normal(size=(5, 3))
+    K = cross_matrix(w)
+    assert np.allclose(np.einsum("nij,nj->ni", K, v), np.cross(w, v), atol=1e-14)
+    assert np.array_equal(K, -np.transpose(K, (0, 2, 1)))
+    assert np.allclose(expm(K[0]), Rotation.from_rotvec(w[0]).as_matrix(), atol=1e-12)
+
+
 def test_nearest_rotations_recover_known_rotations_and_flip_reflections():
     """Kabsch for a stack: a rotation times an SPD stretch gives back the rotation; a reflection
     gives a proper rotation (det +1)."""

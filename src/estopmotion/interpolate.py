@@ -50,6 +50,7 @@ from .limits import check_frames
 from .validate import check_arrays
 from .progress import ProgressFn, report
 from .sparse import SPDFactor
+from .transforms import cross_matrix
 
 METHODS = ("arap", "linear")
 EASINGS = ("linear", "ease")
@@ -261,10 +262,7 @@ class ArapPath:
     def build(cls, interp: "ArapInterpolator", V1, rotvec, S, centroid1) -> "ArapPath":
         theta = np.linalg.norm(rotvec, axis=1)
         k = rotvec / np.where(theta > 0, theta, 1.0)[:, None]
-        K = np.zeros((len(k), 3, 3))
-        K[:, 0, 1], K[:, 0, 2] = -k[:, 2], k[:, 1]
-        K[:, 1, 0], K[:, 1, 2] = k[:, 2], -k[:, 0]
-        K[:, 2, 0], K[:, 2, 1] = -k[:, 1], k[:, 0]
+        K = cross_matrix(k)
         K2 = K @ K
         tr = lambda X: np.ascontiguousarray(np.transpose(X, (0, 2, 1)))  # noqa: E731  row convention
         Kt, K2t = tr(K), tr(K2)

@@ -114,6 +114,14 @@ def landmark_frame(source_points: np.ndarray, target_points: np.ndarray, *, scal
     return LandmarkFrame(T=T, targets=apply_transform(invert_transform(T), target_points))
 
 
+def cross_matrix(w: np.ndarray) -> np.ndarray:
+    """``(..., 3, 3)`` cross-product matrices ``[w]x`` of ``(..., 3)`` vectors: ``[w]x v = w x v``."""
+    w = np.asarray(w, dtype=np.float64)
+    z = np.zeros(w.shape[:-1])
+    return np.stack([np.stack([z, -w[..., 2], w[..., 1]], -1), np.stack([w[..., 2], z, -w[..., 0]], -1),
+                     np.stack([-w[..., 1], w[..., 0], z], -1)], -2)
+
+
 def screw_motion(T: np.ndarray):
     """``alpha -> 4x4``: the rigid motion ``T`` (rotation + translation) taken a fraction
     ``alpha`` of the way along its screw (Chasles): a rotation by ``alpha`` times the angle

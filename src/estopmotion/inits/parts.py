@@ -45,6 +45,7 @@ from ..errors import LandmarkError, OptionError
 from ..landmarks import LandmarkPairs
 from ..mesh import Mesh
 from ..progress import ProgressFn, report
+from ..transforms import cross_matrix
 
 
 @dataclass(frozen=True)
@@ -325,13 +326,6 @@ def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.concatenate([w1 * w2 - (v1 * v2).sum(-1, keepdims=True), w1 * v2 + w2 * v1 + np.cross(v1, v2)], -1)
 
 
-def _hat(w: np.ndarray) -> np.ndarray:
-    """``(..., 3, 3)`` cross-product matrices of ``(..., 3)`` vectors."""
-    z = np.zeros(w.shape[:-1])
-    return np.stack([np.stack([z, -w[..., 2], w[..., 1]], -1), np.stack([w[..., 2], z, -w[..., 0]], -1),
-                     np.stack([-w[..., 1], w[..., 0], z], -1)], -2)
-
-
 def _se3_v(w: np.ndarray) -> np.ndarray:
     """``V(w) = I + (1 - cos a)/a^2 [w] + (a - sin a)/a^3 [w]^2`` (``a = |w|``), which maps a
     twist's linear part to the translation of its exponential, ``(..., 3, 3)``."""
@@ -340,7 +334,7 @@ def _se3_v(w: np.ndarray) -> np.ndarray:
     a_ = np.where(small, 1.0, a)
     c1 = np.where(small, 0.5, (1 - np.cos(a_)) / a_ ** 2)
     c2 = np.where(small, 1.0 / 6.0, (a_ - np.sin(a_)) / a_ ** 3)
-    K = _hat(w)
+    K = cross_matrix(w)
     return np.eye(3) + c1 * K + c2 * (K @ K)
 
 
