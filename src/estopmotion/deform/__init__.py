@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import MeshError, OptionError
-from ..geometry import UnitBox, boundary_loops, edge_topology, face_areas
+from ..geometry import UnitBox, boundary_loops, edge_topology, face_areas, vertex_areas
 from ..landmarks import check_pairs
 from ..limits import check_deform_steps
 from ..progress import ProgressFn, report
@@ -380,7 +380,7 @@ class ResolutionScale:
         topo = edge_topology(Fc)
         ef = topo.edge_faces
         edge_area = (area[ef[:, 0]] + np.where(ef[:, 1] >= 0, area[np.maximum(ef[:, 1], 0)], 0.0)) / 3.0
-        vertex_area = np.bincount(Fc.ravel(), weights=np.repeat(area / 3.0, 3), minlength=len(Vc))
+        vertex_area = vertex_areas(Vc, Fc)
         return cls(edge=edges_fine * edge_area / total, face=faces_fine * area / total,
                    vertex=n_fine * vertex_area / total, volume_faces=len(Fc) / faces_fine, radius=float(radius))
 
