@@ -60,6 +60,16 @@ def _is_fresh(out: Path, step: str, st: dict | None, ran_any: bool) -> bool:
     return not (fmt.kind == "report" and ran_any)
 
 
+def _export_seconds(state: dict) -> float:
+    """Seconds of the finished non-report steps in ``state`` (step -> manifest entry)."""
+    return sum(float(st["seconds"]) for s, st in state.items() if WRITERS[s].kind != "report")
+
+
+def _step_warnings(state: dict) -> list[str]:
+    """The warnings (a missing optional dependency) of the steps in ``state``, in its order."""
+    return [st["warning"] for st in state.values() if st.get("warning")]
+
+
 def _write_step(ctx: RunContext, anim: Animation, step: str, done: dict) -> dict:
     """Write one step's files; its manifest entry (files and their SHA-256, seconds, a missing dependency)."""
     out, ex = ctx.out, ctx.inputs.project.export
@@ -70,9 +80,8 @@ def _write_step(ctx: RunContext, anim: Animation, step: str, done: dict) -> dict
         written, info = [], {"warning": fmt.missing_note(), "missing": fmt.requires}
     else:
         if fmt.kind == "report":
-            anim.timings["export"] = sum(float(st["seconds"]) for s, st in done.items() if WRITERS[s].kind != "report")
-            warned = tuple(st["warning"] for st in done.values() if st.get("warning"))
-            view = dataclasses.replace(anim, warnings=tuple(anim.warnings) + warned)
+            anim.timings["export"] = _export_seconds(done)
+            view = dataclasses.replace(anim, warnings=tuple(anim.warnings) + tuple(_step_warnings(done)))
         else:
             view = anim
         written = fmt.load()(view, out, ex)
@@ -121,7 +130,7 @@ def run(ctx: RunContext, products: dict) -> dict:
             "format": "estopmotion.manifest/1", "key": key, "complete": complete, "character": anim.name,
             "frames": int(len(anim.frames)), "key_frames": [int(i) for i in anim.key_index],
             "fps": ex.fps, "hold": ex.hold, "files": files, "steps": state,
-            "warnings": [st["warning"] for st in state.values() if st.get("warning")],
+            "warnings": _step_warnings(state),
         }
 
     with ctx.bars("export") as cb:
@@ -134,7 +143,7 @@ def run(ctx: RunContext, products: dict) -> dict:
             write_json_atomic(man_path, manifest(False))
         cb(len(steps), len(steps), "done")
     ctx.cached["export"] = not ran_any
-    anim.timings["export"] = sum(float(state[s]["seconds"]) for s in steps if s in state and WRITERS[s].kind != "report")
+    anim.timings["export"] = _export_seconds({s: state[s] for s in steps if s in state})
     result = manifest(True)
     if ran_any or not man_path.exists():
         write_json_atomic(man_path, result)
