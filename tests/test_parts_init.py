@@ -339,3 +339,65 @@ def test_icp_of_a_part_core_recovers_its_rigid_motion():
     err_before = np.abs(V[core] @ T[1, :3, :3].T + T[1, :3, 3] - moved[core]).max()
     err_after = np.abs(V[core] @ out[1, :3, :3].T + out[1, :3, 3] - moved[core]).max()
     assert err_before > 0.1 and err_after < 0.15 * err_before and np.allclose(out[0], np.eye(4), atol=1e-6)
+
+
+def test_arap_to_landmarks_turns_the_start_with_landmarks_turned_rigidly():
+    """Landmarks all turned 70 degrees about a tilted axis and moved: the start turns and moves
+    with them (a rigid motion is the zero of the ARAP energy and the only one that meets landmarks
+    off a line; from the unturned start the local/global iteration needs ~100 steps to get there
+    with 12 landmarks, 400 with 4)."""
+    from estopmotion.inits.parts import arap_to_landmarks
+
+    V, F = lobed(30, 24)
+    T = _similarity(70, np.array([0.3, -0.2, 1.0]) / np.linalg.norm([0.3, -0.2, 1.0]), 1.0, [0.5, 1.0, -2.0])
+    moved = V @ T[:3, :3].T + T[:3, 3]
+    src = farthest_point_sample(V, 12)
+    out = arap_to_landmarks(V, F, V, src, moved[src], iters=100, tol=1e-12)
+    assert np.abs(out[src] - moved[src]).max() < 1e-9  # handles exact
+    assert np.abs(out - moved).max() < 1e-3 * np.ptp(V, axis=0).max()
+
+
+def test_arap_to_landmarks_bends_a_blended_start_onto_its_landmarks_keeping_its_edges():
+    """A dumbbell's blended start turned 70 degrees at its waist where the landmarks on the upper
+    end say 90: they land exactly, no face flips, and the start's edges keep their lengths far
+    better than with a harmonic interpolation of the landmarks' residuals (which shears the bar)."""
+    import scipy.sparse as sp
+
+    from estopmotion.geometry import UnitBox, cotangent_laplacian, unique_edges
+    from estopmotion.inits.parts import arap_to_landmarks
+    from estopmotion.metrics import fold_guard
+    from estopmotion.sparse import SPDFactor
+
+    V, F = dumbbell(40, 16)
+    lab = (V[:, 2] > 0).astype(int)
+    W = skinning_weights(V, F, lab, 2, 0.05)
+    turn = lambda a: np.stack([np.eye(4), _similarity(a, [1, 0, 0], 1.0, [0, 0, 0])])  # noqa: E731
+    X = blend_similarities(V, turn(70), W, blend="log")
+    top, bottom = np.flatnonzero(V[:, 2] > 1.5), np.flatnonzero(V[:, 2] < -1.5)
+    src = np.concatenate([bottom[::7], top[::7]])
+    tgt = blend_similarities(V, turn(90), W, blend="log")[src]
+    out = arap_to_landmarks(V, F, X, src, tgt)
+    E = unique_edges(F)
+    stretch = lambda Y: np.abs(np.linalg.norm(Y[E[:, 0]] - Y[E[:, 1]], axis=1)  # noqa: E731
+                               / np.linalg.norm(X[E[:, 0]] - X[E[:, 1]], axis=1) - 1).mean()
+    L = -cotangent_laplacian(V, F)
+    free = np.setdiff1d(np.arange(len(V)), src)
+    harmonic = X.copy()
+    harmonic[src] = tgt
+    harmonic[free] += SPDFactor(sp.csr_matrix(L[free][:, free])).solve(-(L[free][:, src] @ (tgt - X[src])))
+    assert np.abs(out[src] - tgt).max() < 1e-12
+    assert fold_guard(V, out, F, scale0=UnitBox.of(V).scale, scale=UnitBox.of(out).scale)["flipped_faces"] == 0
+    assert stretch(out) < 0.5 * stretch(harmonic), (stretch(out), stretch(harmonic))
+
+
+def test_the_blended_finish_is_kept_unless_another_is_clearly_closer():
+    from types import SimpleNamespace
+
+    from estopmotion.inits.parts import FINISH_MARGIN, _closest_finish
+
+    r = lambda c: SimpleNamespace(fit={"chamfer": c})  # noqa: E731
+    assert _closest_finish([r(1.0), r(0.5 * (1 + FINISH_MARGIN))]) == 0  # a little closer: not enough
+    assert _closest_finish([r(1.0), r(0.9 * FINISH_MARGIN), r(0.5)]) == 2
+    assert _closest_finish([SimpleNamespace(fit={}), r(0.1)]) == 0  # without metrics: the first
+    with pytest.raises(Exception, match="arap_inner"):
+        PartsOptions(arap_inner=0).validate()

@@ -68,7 +68,15 @@ class PartsOptions:
     a part (:func:`joint_stiffness`; 1 = uniform, recommended; 0.1 lowered the twist's max error
     by a tenth but doubled the folds on the TOSCA cat, docs/benchmarks.md); ``unfold``: NRICP's
     finish opens the faces it folded (:mod:`estopmotion.register.unfold`, as
-    ``NricpOptions.unfold``, which is off for the other inits; recommended True).
+    ``NricpOptions.unfold``, which is off for the other inits; recommended True); ``icp``: every
+    part's similarity refined by ICP of its core on the scan (:func:`icp_parts`; recommended False);
+    ``arap``: the blended start is also bent as rigidly as possible onto the landmarks
+    (:func:`arap_to_landmarks`) and finished by NRICP with at least ``arap_inner`` inner
+    iterations per stiffness level (``NricpOptions.max_inner``; recommended 20: from such a
+    start the default 3 stop long before a level has converged, TOSCA horse15 -> horse0 with
+    limb landmarks 1.77 % with 3, 1.40 with 10, 1.17 with 20); the blended start's finish is
+    kept unless this one ends clearly closer to the scan (:func:`_closest_finish`; recommended
+    True, about 3-6 times the NRICP time of the blended start's finish alone).
     """
 
     parts: str = "auto"
@@ -82,6 +90,8 @@ class PartsOptions:
     volumetric: bool = True
     unfold: bool = True
     icp: bool = False
+    arap: bool = True
+    arap_inner: int = 20
 
     def validate(self) -> None:
         if not isinstance(self.parts, str) or not self.parts:
@@ -92,9 +102,11 @@ class PartsOptions:
             raise OptionError(f"max_parts must be an integer in 1..32, got {self.max_parts!r}")
         if self.blend not in ("log", "dq"):
             raise OptionError(f"blend must be 'log' or 'dq', got {self.blend!r}")
-        for name in ("fit_weights", "volumetric", "unfold", "icp"):
+        for name in ("fit_weights", "volumetric", "unfold", "icp", "arap"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise OptionError(f"{name} must be true or false, got {getattr(self, name)!r}")
+        if not (isinstance(self.arap_inner, (int, np.integer)) and 1 <= self.arap_inner <= 1000):
+            raise OptionError(f"arap_inner must be an integer in 1..1000, got {self.arap_inner!r}")
         if not (isinstance(self.joint_stiffness, (int, float)) and 0 < self.joint_stiffness <= 1):
             raise OptionError(f"joint_stiffness must be in (0, 1], got {self.joint_stiffness!r}")
 
@@ -485,6 +497,64 @@ def icp_parts(V0: np.ndarray, F: np.ndarray, T: np.ndarray, W: np.ndarray, index
     return out
 
 
+def arap_to_landmarks(V0: np.ndarray, F: np.ndarray, X: np.ndarray, ids: np.ndarray, Q: np.ndarray,
+                      iters: int = 30, tol: float = 1e-6, min_weight: float = 1e-2) -> np.ndarray:
+    """The start ``X`` ``(n, 3)`` bent as rigidly as possible until its landmarks ``ids`` sit exactly on ``Q``.
+
+    As-rigid-as-possible surface deformation (Sorkine & Alexa 2007, spokes energy
+    ``sum_i sum_j w_ij |(x_i - x_j) - R_i (r_i - r_j)|^2``) whose rest shape ``r`` is ``X``
+    itself (the blended start, so the joints keep the blend's turn) and whose handles are the
+    landmarks: local steps fit every vertex's rotation ``R_i`` (polar factor of its edge
+    covariance), global steps solve the Laplace system with the handles fixed.  Weights: the
+    template's cotangent weights clamped below at ``min_weight`` (recommended 1e-2) times their
+    mean magnitude (negative cotangents of long thin faces would make the system indefinite).
+    ``iters`` at most (recommended 30: 5 left the TOSCA horse15 -> horse0 finish at 2.33 %, 20-50 at
+    1.7-1.8 %, docs/benchmarks.md), fewer once no vertex moves more than ``tol`` times the bounding
+    box diagonal.  Where per-part similarities cannot describe a pose (a spine that bends),
+    the landmark residual of the blend (4-15 % of the diagonal on the TOSCA cat) is spread over
+    the body instead of left at the landmarks.  Our addition (the thesis has no part blend).
+    """
+    import scipy.sparse as sp
+
+    from ..geometry import bounding_box_diagonal, cotangent_laplacian
+    from ..interpolate import polar_decomposition
+    from ..sparse import SPDFactor
+
+    n = len(V0)
+    ids, inv = np.unique(np.asarray(ids, dtype=np.int64), return_inverse=True)
+    Qa = np.zeros((len(ids), 3))
+    np.add.at(Qa, inv, np.asarray(Q, dtype=np.float64))
+    Qa /= np.bincount(inv, minlength=len(ids))[:, None]  # a vertex named twice: the mean of its targets
+    C = sp.coo_matrix(cotangent_laplacian(V0, F))
+    off = C.row != C.col
+    r, c, w = C.row[off], C.col[off], C.data[off]  # both directions of every edge, w = (cot a + cot b) / 2
+    w = np.maximum(w, min_weight * np.abs(w).mean())
+    L = sp.csr_matrix((-w, (r, c)), shape=(n, n))
+    L = sp.csr_matrix(L - sp.diags(np.asarray(L.sum(1)).ravel()))  # positive semi-definite
+    E = X[r] - X[c]  # rest edges: the start's
+    free = np.ones(n, dtype=bool)
+    free[ids] = False
+    fi = np.flatnonzero(free)
+    Lff, Lfx = L[fi][:, fi], L[fi][:, ids]
+    factor = SPDFactor(sp.csr_matrix(Lff))
+    fixed_rhs = Lfx @ Qa
+    Y = np.array(X, dtype=np.float64)
+    Y[ids] = Qa
+    eps = tol * bounding_box_diagonal(X)
+    for _ in range(int(iters)):
+        cov = (w[:, None, None] * (Y[r] - Y[c])[:, :, None] * E[:, None, :]).reshape(-1, 9)
+        cov = np.stack([np.bincount(r, cov[:, j], minlength=n) for j in range(9)], 1).reshape(n, 3, 3)
+        R, _ = polar_decomposition(cov)
+        be = (0.5 * w)[:, None] * np.einsum("eij,ej->ei", R[r] + R[c], E)
+        b = np.stack([np.bincount(r, be[:, j], minlength=n) for j in range(3)], 1)
+        step = factor.solve(b[fi] - fixed_rhs)
+        moved = float(np.abs(step - Y[fi]).max()) if len(fi) else 0.0
+        Y[fi] = step
+        if moved < eps:
+            break
+    return Y
+
+
 def _start_candidates(source: Mesh, parts, src, tgt, transition: float, fit_weights: bool, blend: str,
                       volumetric: bool, icp=None):
     """``(W, T, anchors)`` of the heat weights and, with ``fit_weights``, of the anchored ones
@@ -654,11 +724,20 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
         ks = None
         if popt.joint_stiffness != 1.0 and parts.count > 1:
             ks = joint_stiffness(info.pop("weights"), popt.joint_stiffness)
-        res = register(source.V, source.F, target.V, target.F, pairs.source_vertex, pairs.target_point, options=ropt,
-                       V_init=V_init, vertex_stiffness=ks)
+        starts, opts = [V_init], [ropt]
+        if popt.arap:  # the second candidate: bent onto the landmarks, finished with more inner iterations
+            starts.append(arap_to_landmarks(source.V, source.F, V_init, pairs.source_vertex, pairs.target_point))
+            opts.append(dataclasses.replace(ropt, max_inner=max(ropt.max_inner, popt.arap_inner)))
+        results = [register(source.V, source.F, target.V, target.F, pairs.source_vertex, pairs.target_point,
+                            options=o, V_init=X, vertex_stiffness=ks) for X, o in zip(starts, opts)]
     finally:
         if hook is not None:
             nr.EXTRA_TERMS.pop("part_rejection", None)
+    pick = _closest_finish(results)
+    V_init, res = starts[pick], results[pick]
+    if popt.arap:
+        info["start"] = ("blend", "arap")[pick]
+        info["finish_chamfer"] = [float(r.fit["chamfer"]) if r.fit else float("nan") for r in results]
     info.pop("weights", None)
     info.update(info_scan)
     res = dataclasses.replace(res, history=[V_init] + list(res.history), solver={**res.solver, "parts": info})
@@ -666,6 +745,29 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
     if first is not None:
         return _closer_of(source, res, *first, info)
     return source.with_vertices(res.V), res
+
+
+#: :func:`_closest_finish` takes a later start's registration only when its Chamfer distance is
+#: below this fraction of the first's.  The ARAP finish runs more inner iterations, which alone
+#: bring an already converged fit a few % closer to the scan while its vertices slide along it:
+#: on the twists (bench and tests/test_parts_init.py) its Chamfer ratio was 0.94-0.97 with a
+#: 0.02-0.07 % of the diagonal *larger* mean ground-truth error; on the four TOSCA quadruped
+#: cases 0.55-0.83 with a smaller one (docs/benchmarks.md, "Parts, third round").
+FINISH_MARGIN = 0.9
+
+
+def _closest_finish(results: list, margin: float = FINISH_MARGIN) -> int:
+    """Index of the registration to keep: the first (the blended start's) unless another ends
+    clearly closer to the scan (symmetric Chamfer distance below ``margin`` times the first's;
+    the smallest of those).  Of the blended start and its ARAP bend onto the landmarks
+    (:func:`arap_to_landmarks`, ``PartsOptions.arap``) neither wins everywhere (ARAP: TOSCA
+    horse15 -> horse0 with limb landmarks, 2.71 -> 1.8 % mean ground-truth error, Chamfer 22 %
+    lower; the blend: the 150-degree twist, 0.45 against 0.52 %, Chamfer equal within 3 %)."""
+    ch = np.array([r.fit["chamfer"] if r.fit else np.inf for r in results], dtype=np.float64)
+    if not np.isfinite(ch[0]):
+        return 0
+    better = np.flatnonzero(ch < margin * ch[0])
+    return int(better[np.argmin(ch[better])]) if len(better) else 0
 
 
 def _closer_of(source: Mesh, res, first_mesh: Mesh, first_res, info: dict):
