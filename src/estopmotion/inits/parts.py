@@ -27,7 +27,12 @@ landmarks).  Registering parts separately tears the mesh, so here the parts only
 5. the fold guard (:func:`estopmotion.metrics.fold_guard`) checks the blended start: where
    faces flipped, wider transitions (2, 4, 8 times) are tried and the narrowest with the fewest
    flipped faces kept (until issue 12's second round: the first without any, up to 8 times
-   wider, which on the TOSCA cat blurred every leg over the body).
+   wider, which on the TOSCA cat blurred every leg over the body);
+6. a second start (``PartsOptions.arap``): the blend bent as rigidly as possible until every
+   landmark sits on its target (:func:`arap_to_landmarks`), where per-part similarities leave
+   a bending spine 4-15 % of the diagonal off at the landmarks; both starts are finished by
+   NRICP (the second with more inner iterations) and the blend's is kept unless the other
+   ends clearly closer to the scan (:func:`_closest_finish`).
 
 ``parts = "auto"``: the parts come from motion segmentation
 (:func:`estopmotion.segment.segment_motion`) of a first whole-body registration (init
@@ -759,10 +764,10 @@ FINISH_MARGIN = 0.9
 def _closest_finish(results: list, margin: float = FINISH_MARGIN) -> int:
     """Index of the registration to keep: the first (the blended start's) unless another ends
     clearly closer to the scan (symmetric Chamfer distance below ``margin`` times the first's;
-    the smallest of those).  Of the blended start and its ARAP bend onto the landmarks
-    (:func:`arap_to_landmarks`, ``PartsOptions.arap``) neither wins everywhere (ARAP: TOSCA
-    horse15 -> horse0 with limb landmarks, 2.71 -> 1.8 % mean ground-truth error, Chamfer 22 %
-    lower; the blend: the 150-degree twist, 0.45 against 0.52 %, Chamfer equal within 3 %)."""
+    the smallest of those; :data:`FINISH_MARGIN`).  Of the blended start and its ARAP bend onto
+    the landmarks (:func:`arap_to_landmarks`, ``PartsOptions.arap``) neither wins everywhere
+    (ARAP: TOSCA horse15 -> horse0 with limb landmarks, 2.71 -> 1.17 % mean ground-truth error,
+    Chamfer 45 % lower; the blend: the 150-degree twist, 0.45 against 0.51 %, Chamfer within 3 %)."""
     ch = np.array([r.fit["chamfer"] if r.fit else np.inf for r in results], dtype=np.float64)
     if not np.isfinite(ch[0]):
         return 0
