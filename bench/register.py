@@ -8,6 +8,7 @@ Run from the repository root::
     .venv/bin/python bench/register.py --parts    # part-based registration (issue 12), see run_parts_bench
     .venv/bin/python bench/register.py --parts --parts-cases twist --parts-inits parts --parts-options '{"icp": true}'
     .venv/bin/python bench/register.py --quadruped    # TOSCA lying -> walking pairs (issue 12), see run_quadruped_bench
+    .venv/bin/python bench/register.py --quadruped --parts-inits rigid --options '{"max_inner": 20}'
 
 Cases (the meshes come from ``<repo>/../shared/data``, never copied into the repo):
 
@@ -520,7 +521,8 @@ def quadruped_cases():
 
 def run_quadruped_bench() -> int:
     """Inits rigid, parts (the parts file of :func:`quadruped_cases`) and parts auto on the TOSCA
-    quadruped pose pairs; the same columns as :func:`run_parts_bench`."""
+    quadruped pose pairs; the same columns as :func:`run_parts_bench`.  ``--options``: the
+    NricpOptions of every run; ``--parts-inits`` / ``--parts-cases`` filter as with ``--parts``."""
     from estopmotion.inits import get_init
     from estopmotion.inits.parts import PartsOptions
 
@@ -536,6 +538,8 @@ def run_quadruped_bench() -> int:
         for init, opt in runs:
             if RUN_FILTER and init not in RUN_FILTER:
                 continue
+            if OPTIONS:  # --options: NricpOptions of every run (e.g. '{"max_inner": 20}')
+                opt = {**opt, "register": NricpOptions(**OPTIONS)}
             t = time.perf_counter()
             mesh, res = get_init(init.split()[0]).load()(a, b, pairs, opt, None)
             _parts_row(name, init, time.perf_counter() - t, mesh, res, gt, False)
