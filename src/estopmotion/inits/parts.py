@@ -81,7 +81,7 @@ class PartsOptions:
     start the default 3 stop long before a level has converged, TOSCA horse15 -> horse0 with
     limb landmarks 1.77 % with 3, 1.40 with 10, 1.17 with 20); the blended start's finish is
     kept unless this one ends clearly closer to the scan (:func:`_closest_finish`; recommended
-    True, about 3-6 times the NRICP time of the blended start's finish alone).
+    True; the second finish takes 1.5-2.5 times the first's on the bench cases).
     """
 
     parts: str = "auto"
@@ -755,9 +755,9 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
 #: :func:`_closest_finish` takes a later start's registration only when its Chamfer distance is
 #: below this fraction of the first's.  The ARAP finish runs more inner iterations, which alone
 #: bring an already converged fit a few % closer to the scan while its vertices slide along it:
-#: on the twists (bench and tests/test_parts_init.py) its Chamfer ratio was 0.94-0.97 with a
+#: on the twists (bench and tests/test_parts_init.py) its Chamfer ratio was 0.94-0.98 with a
 #: 0.02-0.07 % of the diagonal *larger* mean ground-truth error; on the four TOSCA quadruped
-#: cases 0.55-0.83 with a smaller one (docs/benchmarks.md, "Parts, third round").
+#: cases 0.49-0.84 with a smaller one (docs/benchmarks.md, "Parts, third round").
 FINISH_MARGIN = 0.9
 
 
