@@ -30,7 +30,7 @@ from ..transforms import apply_transform, similarity_transform
 from .rigid import rigid_icp
 
 __all__ = ["NricpOptions", "RegistrationResult", "register", "register_meshes", "similarity_transform",
-           "initial_alignment"]
+           "initial_alignment", "fit_metrics"]
 
 
 @dataclass(frozen=True)
@@ -198,22 +198,30 @@ def register(source_V, source_F, target_V, target_F, src_idx, tgt_points, *,
     seconds = time.perf_counter() - t0
     V_u = box.to_unit(V) if options.unfold else tr.V  # off: the residual exactly as before
     lres = float(np.linalg.norm(V_u[src_idx] - box.to_unit(tgt_points), axis=1).mean()) if len(src_idx) else 0.0
-    fit, guard, fd = {}, {}, None
-    if compute_metrics:
-        from ..metrics import fit_report, fold_guard, vertex_distances
-
-        fit = fit_report(V, Fs, Vt, Ft, unit=box, scan_index=scan_index, vertex_distances=True)
-        dv = fit.pop("vertex_distances")
-        hd, ch = fit["hausdorff_surface"], fit["chamfer"]
-        guard = fold_guard(Vs, V, Fs, scale0=UnitBox.of(Vs).scale, scale=box.scale)
-        fd = vertex_distances(V, Fs, Vt, Ft, unit=box, scan_index=scan_index, known=dv)[1]
-    else:
-        hd = ch = float("nan")
+    metrics = (fit_metrics(Vs, V, Fs, Vt, Ft, scan_index=scan_index) if compute_metrics else
+               {"hausdorff": float("nan"), "chamfer": float("nan"), "fit": {}, "guard": {}, "face_distance": None})
     return RegistrationResult(
         V=V, history=[box.from_unit(h) for h in tr.history], energies=list(tr.energies),
-        iterations=tr.iterations, seconds=seconds, landmark_residual=lres, hausdorff=hd, chamfer=ch,
-        alignment=T, level_iterations=tr.level_iterations, accepted_fraction=tr.accepted_fraction,
-        solver=solver, fit=fit, guard=guard, face_distance=fd)
+        iterations=tr.iterations, seconds=seconds, landmark_residual=lres, alignment=T,
+        level_iterations=tr.level_iterations, accepted_fraction=tr.accepted_fraction, solver=solver, **metrics)
+
+
+def fit_metrics(Vs, V, Fs, Vt, Ft, *, scan_index=None) -> dict:
+    """The metrics :func:`register` attaches to its result for the registered positions ``V``
+    (template ``(Vs, Fs)``, scan ``(Vt, Ft)``): ``hausdorff`` and ``chamfer`` (symmetric surface
+    distances, the scan's unit box), ``fit`` (:func:`estopmotion.metrics.fit_report`), ``guard``
+    (:func:`estopmotion.metrics.fold_guard` against the template) and ``face_distance`` (``(m,)``,
+    unit box) -- the keyword arguments of :class:`RegistrationResult` of those names, for a result
+    whose positions were changed after the NRICP (init ``auto``'s merge)."""
+    from ..metrics import fit_report, fold_guard, vertex_distances
+
+    box = UnitBox.of(Vt)
+    fit = fit_report(V, Fs, Vt, Ft, unit=box, scan_index=scan_index, vertex_distances=True)
+    dv = fit.pop("vertex_distances")
+    guard = fold_guard(Vs, V, Fs, scale0=UnitBox.of(Vs).scale, scale=box.scale)
+    fd = vertex_distances(V, Fs, Vt, Ft, unit=box, scan_index=scan_index, known=dv)[1]
+    return {"hausdorff": fit["hausdorff_surface"], "chamfer": fit["chamfer"], "fit": fit, "guard": guard,
+            "face_distance": fd}
 
 
 def register_meshes(source, target, pairs, **kw):
