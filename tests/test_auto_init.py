@@ -152,3 +152,47 @@ def test_after_the_clay_a_clearly_better_plain_registration_is_kept(monkeypatch)
         assert res.solver["auto"]["picked"] == kept
         assert res.hausdorff == (h_plain if kept == "rigid" else h_clay)
         assert any("checked" in w for w in res.solver["auto"]["why"])
+
+
+def _result(V0, V, F, Vt, Ft):
+    from estopmotion.register import RegistrationResult, fit_metrics
+
+    return RegistrationResult(V=V, history=[], energies=[], iterations=0, seconds=0.0, landmark_residual=0.0,
+                              alignment=np.eye(4), **fit_metrics(V0, V, F, Vt, Ft))
+
+
+def test_merge_takes_the_other_registration_only_where_the_kept_one_is_off_the_scan():
+    """auto.merge: the kept registration lies on the scan except a bulge near one pole (pushed
+    out by 0.15 of the radius), the other one lies on it everywhere: the merge takes the
+    other's positions on the bulge, blends them in smoothly, leaves every vertex beyond the
+    blend exactly where the kept one had it, and brings the Hausdorff distance to the other's
+    without a flipped face."""
+    V, F = icosphere(3)
+    bump = np.clip(1 - np.linalg.norm(V - [0, 0, 1], axis=1) / 0.5, 0, 1) ** 2  # 0 beyond 0.5 of the pole
+    kept_V = V * (1 + 0.15 * bump)[:, None]
+    ids = np.flatnonzero(V[:, 2] < 0)[::15]
+    pairs = _pairs(ids, V[ids])
+    kept = (Mesh(V, F).with_vertices(kept_V), _result(V, kept_V, F, V, F))
+    other = (Mesh(V, F), _result(V, V.copy(), F, V, F))
+    mesh, res, info = auto.merge(Mesh(V, F), Mesh(V, F), pairs, kept, other)
+    assert info["kept"] and info["vertices"] > 0
+    # what is left off the scan is below the noise the merge ignores (the scan's sampling resolution)
+    assert kept[1].hausdorff > 0.05 and res.hausdorff < min(0.25 * kept[1].hausdorff, info["noise"])
+    assert res.guard["flipped_faces"] == 0 and res.solver["merge"]["kept"]
+    far = np.linalg.norm(V - [0, 0, 1], axis=1) > 0.5 + info["ramp"] + 0.2  # beyond the bulge, its ramp and a ring
+    assert far.sum() > len(V) // 2 and np.array_equal(mesh.V[far], kept_V[far])
+    # the blend weights: 1 on the selection, within [0, 1], 0 beyond the ramp
+    sel = bump > 0.2
+    w = auto.blend_weights(V, F, sel, 0.3)
+    assert np.all(w[sel] == 1) and w.min() >= 0 and w.max() <= 1
+    assert np.all(w[np.linalg.norm(V - [0, 0, 1], axis=1) > np.linalg.norm(V[sel] - [0, 0, 1], axis=1).max() + 0.3] == 0)
+
+
+def test_merge_keeps_the_kept_registration_when_the_other_is_nowhere_closer():
+    V, F = icosphere(3)
+    W = V * 1.01  # both on the scan within its sampling resolution
+    ids = np.arange(0, len(V), 23)
+    kept = (Mesh(V, F), _result(V, V.copy(), F, V, F))
+    other = (Mesh(V, F).with_vertices(W), _result(V, W, F, V, F))
+    mesh, res, info = auto.merge(Mesh(V, F), Mesh(V, F), _pairs(ids, V[ids]), kept, other)
+    assert not info["kept"] and info["vertices"] == 0 and res is kept[1] and mesh is kept[0]

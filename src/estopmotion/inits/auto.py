@@ -34,7 +34,11 @@ registration is then **polished**: one more NRICP from its result over the last
 Hausdorff distance to the scan is not higher.  (The two are compared before the polish: it
 brings every start onto the surface -- the elastic cow's clay from 0.032 to 0.0145, below the
 plain one's 0.0155 -- but not its correspondence: the clay's ground-truth error there stays
-12 % above the plain one's.)  The choice and why are recorded in ``RegistrationResult.solver["auto"]``.  Measured against
+12 % above the plain one's.)  Finally the two are **merged by region** (:func:`merge`): the
+other candidate, polished too, replaces the kept one, with a smooth blend, where the kept one
+lies farther from the scan by more than the scan's sampling resolution (a patch the kept NRICP
+left off the scan, e.g. where its correspondences were rejected by the normal test), when that
+lowers the Hausdorff distance without adding flipped faces.  The choice and why are recorded in ``RegistrationResult.solver["auto"]``.  Measured against
 the fixed choices in docs/benchmarks.md ("Init auto").
 """
 from __future__ import annotations
@@ -78,6 +82,20 @@ CHECK_MARGIN = 0.25
 #: init there (horse clay 0.0217 -> 0.0185, plain 0.0190 -> 0.0160, parts 0.0221 -> 0.0156;
 #: centaur plain 0.0361 -> 0.0342) with the ground-truth error equal or lower.
 POLISH_LEVELS = 2
+#: Length of the blend of a merged region (:func:`merge`) into the kept registration, over the
+#: largest distance between the two registrations' positions of the region's vertices: the
+#: weight falls from 1 to 0 (smoothstep) over that length of the kept mesh's edges.  On TOSCA
+#: centaur0 -> 2 and horse0 -> 7 (10k faces), taking the plain registration where the clay lay
+#: farther from the scan, 1 / 1.5 / 2 / 3 gave Hausdorff 0.0336 / 0.0356 / 0.0355 / 0.0347 and
+#: 0.0177 / 0.0186 / 0.0185 / 0.0188 with ground-truth error 1.20 / 1.20 / 1.22 / 1.23 % and
+#: 0.924 / 0.925 / 0.928 / 0.935 % (the clay: 0.0444, 1.21 %; 0.0222, 0.92 %) after the fold
+#: repair; a ramp of 3 rings of 1-ring means (diffusion, no length) gave 0.0342 but 10 more
+#: flipped faces on the centaur.
+MERGE_RAMP = 1.0
+#: Rounds of the merge's fold repair: the vertices of faces the blend flipped (not flipped in
+#: the kept registration) and their 1-ring move half-way to their 1-ring mean, three times a
+#: round (centaur: 20 flipped faces after the blend, 12 after 10 rounds, the clay's 12).
+REPAIR_ROUNDS = 10
 #: Grid cells along the template's longest side for the sampled overlap.
 OVERLAP_GRID = 24
 
@@ -210,6 +228,108 @@ def polish(source: Mesh, target: Mesh, pairs: LandmarkPairs, mesh: Mesh, res, re
     return source.with_vertices(p.V), out, {**info, "kept": True}
 
 
+def _vertex_distance(F: np.ndarray, n: int, face_distance: np.ndarray) -> np.ndarray:
+    """``(n,)`` distance of every vertex's incident faces to the scan (the largest; unit box):
+    a face that spans air counts for its corners too."""
+    d = np.zeros(n)
+    np.maximum.at(d, np.asarray(F).ravel(), np.repeat(np.asarray(face_distance, dtype=np.float64), 3))
+    return d
+
+
+def blend_weights(V: np.ndarray, F: np.ndarray, selected: np.ndarray, ramp: float) -> np.ndarray:
+    """``(n,)`` weights in [0, 1]: 1 on the ``selected`` vertices, falling to 0 with the edge-path
+    distance ``r`` from them along the mesh ``(V, F)`` as the smoothstep of ``1 - r / ramp``
+    (mesh units; :func:`merge` passes :data:`MERGE_RAMP` times the largest displacement it blends)."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import dijkstra
+
+    from ..geometry import edge_lengths, unique_edges
+
+    n = len(V)
+    E = unique_edges(np.asarray(F))
+    L = edge_lengths(np.asarray(V, dtype=np.float64), E)
+    G = sp.coo_matrix((np.r_[L, L], (np.r_[E[:, 0], E[:, 1]], np.r_[E[:, 1], E[:, 0]])), shape=(n, n)).tocsr()
+    r = dijkstra(G, indices=np.flatnonzero(selected), min_only=True, limit=ramp)
+    x = np.clip(1.0 - r / ramp, 0.0, 1.0) if ramp > 0 else np.asarray(selected, dtype=np.float64)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def open_blend_folds(V0: np.ndarray, V: np.ndarray, F: np.ndarray, flipped: np.ndarray,
+                     rounds: int = REPAIR_ROUNDS) -> np.ndarray:
+    """``V`` with the folds a blend made smoothed out: faces flipped (:func:`estopmotion.metrics.flipped_faces`
+    against the template ``V0``) that are not in ``flipped`` (the faces already flipped before
+    the blend), their vertices and 1-ring moved half-way to their 1-ring mean three times a
+    round, at most ``rounds`` rounds (recommended :data:`REPAIR_ROUNDS`); a copy."""
+    from ..geometry import vertex_adjacency
+    from ..metrics import flipped_faces
+
+    V, F = np.array(V, dtype=np.float64), np.asarray(F)
+    A = vertex_adjacency(F, len(V)).astype(np.float64)
+    deg = np.maximum(np.asarray(A.sum(axis=1)).ravel(), 1.0)
+    for _ in range(rounds):
+        new = flipped_faces(V0, V, F) & ~flipped
+        if not new.any():
+            break
+        m = np.zeros(len(V), dtype=bool)
+        m[F[new].ravel()] = True
+        m |= (A @ m.astype(np.float64)) > 0
+        for _ in range(3):
+            V[m] = 0.5 * V[m] + 0.5 * (A @ V)[m] / deg[m, None]
+    return V
+
+
+def merge(source: Mesh, target: Mesh, pairs: LandmarkPairs, kept: tuple, other: tuple):
+    """Per-region merge of two registrations of ``source`` onto ``target`` (``(mesh, result)``
+    each, with metrics): where a vertex of the ``kept`` one lies farther from the scan than the
+    ``other``'s by more than the scan's sampling resolution
+    (:func:`estopmotion.analysis.motion.sampling_resolution`, how finely the scan fixes a vertex
+    along it: smaller differences are noise), it takes the other's position, blended into the
+    kept one over :data:`MERGE_RAMP` times the largest distance between the two there
+    (:func:`blend_weights`); the folds the blend makes are smoothed out (:func:`open_blend_folds`).
+    Returns ``(mesh, result, info)``, the merged pair only when its surface Hausdorff distance
+    is lower and it has no more flipped faces than the kept one.
+
+    Why: the kept registration has the better correspondence (the analysis and the check chose
+    it) but can leave a patch off the scan where the other one fits it -- the TOSCA centaur's
+    front leg, where template and scan normals are 96-124 degrees apart and the clay's NRICP
+    rejects every correspondence (docs/benchmarks.md, issue 13).  Distances are the results'
+    ``face_distance`` (unit box of the target); no ground truth.
+    """
+    from ..analysis.motion import sampling_resolution
+    from ..geometry import UnitBox
+    from ..metrics import flipped_faces
+    from ..register import fit_metrics
+
+    (mk, rk), (mo, ro) = kept, other
+    info = {"vertices": 0, "blended": 0, "hausdorff_before": getattr(rk, "hausdorff", None),
+            "hausdorff_after": None, "kept": False}
+    if getattr(rk, "face_distance", None) is None or getattr(ro, "face_distance", None) is None:
+        return mk, rk, info
+    n, F = len(mk.V), np.asarray(source.F)
+    box = UnitBox.of(target.V)
+    noise = sampling_resolution(target.V, target.F) * float(box.scale)
+    sel = _vertex_distance(F, n, rk.face_distance) > _vertex_distance(F, n, ro.face_distance) + noise
+    info.update(vertices=int(sel.sum()), noise=noise)
+    if not sel.any():
+        return mk, rk, info
+    ramp = MERGE_RAMP * float(np.linalg.norm(mo.V[sel] - mk.V[sel], axis=1).max())
+    w = blend_weights(mk.V, F, sel, ramp)
+    V = mk.V + w[:, None] * (mo.V - mk.V)
+    V = open_blend_folds(source.V, V, F, flipped_faces(source.V, mk.V, F))
+    met = fit_metrics(source.V, V, F, target.V, target.F)
+    src = np.asarray(pairs.source_vertex)
+    lres = (float(np.linalg.norm(box.to_unit(V[src]) - box.to_unit(np.asarray(pairs.target_point)), axis=1).mean())
+            if len(src) else 0.0)
+    flips = (rk.guard.get("flipped_faces", 0), met["guard"]["flipped_faces"])
+    info.update(blended=int((w > 0).sum()), ramp=ramp, hausdorff_after=met["hausdorff"], flipped_before=int(flips[0]),
+                flipped_after=int(flips[1]))
+    if not (met["hausdorff"] < rk.hausdorff and flips[1] <= flips[0]):
+        return mk, rk, info
+    info["kept"] = True
+    out = dataclasses.replace(rk, V=V, landmark_residual=lres, solver={**rk.solver, "merge": info}, **met)
+    return source.with_vertices(V), out, info
+
+
 def _run(source, target, pairs, init: str, opts: dict, progress):
     """The table's ``init``, or for ``"clay"`` the clay with all its steps, then NRICP."""
     from . import get_init
@@ -237,6 +357,23 @@ def _polished(source, target, pairs, mesh, res, opts: dict, why: list[str]):
     return mesh, res
 
 
+def _merged(source, target, pairs, kept: tuple, other: tuple, other_name: str, why: list[str]):
+    """:func:`merge` the kept registration with the other (polished) candidate; the reason appended to ``why``."""
+    mesh, res, info = merge(source, target, pairs, kept, other)
+    if "noise" not in info:
+        why.append(f"not merged with the {other_name} registration (no face distances to compare)")
+    elif not info["vertices"]:
+        why.append(f"not merged with the {other_name} registration: it lies closer to the scan nowhere by more than "
+                   f"the scan's sampling resolution {info['noise']:.4f}")
+    else:
+        why.append(f"merged with the {other_name} registration where it lies closer to the scan by more than the "
+                   f"scan's sampling resolution {info['noise']:.4f} ({info['vertices']} vertices, blended over "
+                   f"{info['blended']}): Hausdorff {info['hausdorff_before']:.4f} -> {info['hausdorff_after']:.4f}, "
+                   f"flipped faces {info['flipped_before']} -> {info['flipped_after']}, "
+                   + ("kept" if info["kept"] else "not better, the unmerged one kept"))
+    return mesh, res
+
+
 def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progress: ProgressFn | None = None):
     """The table's signature: measure, choose, run the chosen init; ``solver["auto"]`` says what and why."""
     from ..deform import DeformOptions
@@ -256,12 +393,17 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
         if h_clay is not None and h_plain is not None and h_plain < (1 - CHECK_MARGIN) * h_clay:
             why.append(f"checked: the plain registration's Hausdorff {h_plain:.4f} is more than {CHECK_MARGIN:.0%} "
                        f"below the clay's {h_clay:.4f}: kept the plain one (rigid)")
-            name, mesh, res = "rigid", plain_mesh, plain
+            name, (mesh, res), (plain_mesh, plain) = "rigid", (plain_mesh, plain), (mesh, res)  # clay: the other
         elif h_clay is not None and h_plain is not None:
             why.append(f"checked: clay Hausdorff {h_clay:.4f}, plain {h_plain:.4f} (kept the clay unless the plain one "
                        f"is more than {CHECK_MARGIN:.0%} lower)")
+        mesh, res = _polished(source, target, pairs, mesh, res, opts, why)
+        other = polish(source, target, pairs, plain_mesh, plain, opts.get("register"))[:2]
+        mesh, res = _merged(source, target, pairs, (mesh, res), other, "clay" if name == "rigid" else "plain", why)
     else:
         mesh, res = _run(source, target, pairs, name, opts, progress)
-    mesh, res = _polished(source, target, pairs, mesh, res, opts, why)
-    record = {"picked": name, "options": changes, "why": why, "measurements": m}
+        mesh, res = _polished(source, target, pairs, mesh, res, opts, why)
+    merged = res.solver.get("merge", {}).get("kept", False)
+    record = {"picked": name, "merged_with": ("clay" if name == "rigid" else "plain") if merged else None,
+              "options": changes, "why": why, "measurements": m}
     return mesh, dataclasses.replace(res, solver={**res.solver, "auto": record})
