@@ -185,7 +185,8 @@ def test_merge_takes_the_other_registration_only_where_the_kept_one_is_off_the_s
     sel = bump > 0.2
     w = auto.blend_weights(V, F, sel, 0.3)
     assert np.all(w[sel] == 1) and w.min() >= 0 and w.max() <= 1
-    assert np.all(w[np.linalg.norm(V - [0, 0, 1], axis=1) > np.linalg.norm(V[sel] - [0, 0, 1], axis=1).max() + 0.3] == 0)
+    r = np.linalg.norm(V - [0, 0, 1], axis=1)  # a path along edges is at least as long as the chord
+    assert np.all(w[r > r[sel].max() + 0.3] == 0)
 
 
 def test_merge_keeps_the_kept_registration_when_the_other_is_nowhere_closer():

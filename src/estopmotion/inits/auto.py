@@ -38,8 +38,9 @@ plain one's 0.0155 -- but not its correspondence: the clay's ground-truth error 
 other candidate, polished too, replaces the kept one, with a smooth blend, where the kept one
 lies farther from the scan by more than the scan's sampling resolution (a patch the kept NRICP
 left off the scan, e.g. where its correspondences were rejected by the normal test), when that
-lowers the Hausdorff distance without adding flipped faces.  The choice and why are recorded in ``RegistrationResult.solver["auto"]``.  Measured against
-the fixed choices in docs/benchmarks.md ("Init auto").
+lowers the Hausdorff distance without adding flipped faces.  The choice and why are recorded
+in ``RegistrationResult.solver["auto"]`` (``merged_with`` names the candidate merged in).
+Measured against the fixed choices in docs/benchmarks.md ("Init auto", "Issue 13, auto merges").
 """
 from __future__ import annotations
 
