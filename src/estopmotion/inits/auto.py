@@ -301,6 +301,7 @@ def merge(source: Mesh, target: Mesh, pairs: LandmarkPairs, kept: tuple, other: 
     from ..metrics import flipped_faces
     from ..register import fit_metrics
 
+    t0 = time.perf_counter()
     (mk, rk), (mo, ro) = kept, other
     info = {"vertices": 0, "blended": 0, "hausdorff_before": getattr(rk, "hausdorff", None),
             "hausdorff_after": None, "kept": False}
@@ -323,7 +324,7 @@ def merge(source: Mesh, target: Mesh, pairs: LandmarkPairs, kept: tuple, other: 
             if len(src) else 0.0)
     flips = (rk.guard.get("flipped_faces", 0), met["guard"]["flipped_faces"])
     info.update(blended=int((w > 0).sum()), ramp=ramp, hausdorff_after=met["hausdorff"], flipped_before=int(flips[0]),
-                flipped_after=int(flips[1]))
+                flipped_after=int(flips[1]), seconds=time.perf_counter() - t0)
     if not (met["hausdorff"] < rk.hausdorff and flips[1] <= flips[0]):
         return mk, rk, info
     info["kept"] = True
@@ -369,7 +370,7 @@ def _merged(source, target, pairs, kept: tuple, other: tuple, other_name: str, w
     else:
         why.append(f"merged with the {other_name} registration where it lies closer to the scan by more than the "
                    f"scan's sampling resolution {info['noise']:.4f} ({info['vertices']} vertices, blended over "
-                   f"{info['blended']}): Hausdorff {info['hausdorff_before']:.4f} -> {info['hausdorff_after']:.4f}, "
+                   f"{info['blended']}; {info['seconds']:.1f} s): Hausdorff {info['hausdorff_before']:.4f} -> {info['hausdorff_after']:.4f}, "
                    f"flipped faces {info['flipped_before']} -> {info['flipped_after']}, "
                    + ("kept" if info["kept"] else "not better, the unmerged one kept"))
     return mesh, res
@@ -386,6 +387,7 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
     opts = dict(options)
     if changes:
         opts["deform"] = dataclasses.replace(dopt, **changes)
+    other_name = None
     if name == "deform":
         why.append("clay runs all its steps (no early 'close enough' stop): the deformation is not small")
         mesh, res = _run(source, target, pairs, "clay", opts, progress)
@@ -399,12 +401,14 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
             why.append(f"checked: clay Hausdorff {h_clay:.4f}, plain {h_plain:.4f} (kept the clay unless the plain one "
                        f"is more than {CHECK_MARGIN:.0%} lower)")
         mesh, res = _polished(source, target, pairs, mesh, res, opts, why)
-        other = polish(source, target, pairs, plain_mesh, plain, opts.get("register"))[:2]
-        mesh, res = _merged(source, target, pairs, (mesh, res), other, "clay" if name == "rigid" else "plain", why)
+        other_name = "clay" if name == "rigid" else "plain"
+        *other, pinfo = polish(source, target, pairs, plain_mesh, plain, opts.get("register"))
+        why.append(f"the {other_name} registration polished too, for the merge ({pinfo['seconds']:.1f} s)")
+        mesh, res = _merged(source, target, pairs, (mesh, res), tuple(other), other_name, why)
     else:
         mesh, res = _run(source, target, pairs, name, opts, progress)
         mesh, res = _polished(source, target, pairs, mesh, res, opts, why)
     merged = res.solver.get("merge", {}).get("kept", False)
-    record = {"picked": name, "merged_with": ("clay" if name == "rigid" else "plain") if merged else None,
+    record = {"picked": name, "merged_with": other_name if merged else None,
               "options": changes, "why": why, "measurements": m}
     return mesh, dataclasses.replace(res, solver={**res.solver, "auto": record})
