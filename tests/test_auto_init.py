@@ -178,7 +178,7 @@ def test_merge_takes_the_other_registration_only_where_the_kept_one_is_off_the_s
     assert info["kept"] and info["vertices"] > 0
     # what is left off the scan is below the noise the merge ignores (the scan's sampling resolution)
     assert kept[1].hausdorff > 0.05 and res.hausdorff < min(0.25 * kept[1].hausdorff, info["noise"])
-    assert res.guard["flipped_faces"] == 0 and res.solver["merge"]["kept"]
+    assert res.guard["flipped_faces"] == 0 and res.guard["collapsed_faces"] == 0 and res.solver["merge"]["kept"]
     far = np.linalg.norm(V - [0, 0, 1], axis=1) > 0.5 + info["ramp"] + 0.2  # beyond the bulge, its ramp and a ring
     assert far.sum() > len(V) // 2 and np.array_equal(mesh.V[far], kept_V[far])
     # the blend weights: 1 on the selection, within [0, 1], 0 beyond the ramp
@@ -197,3 +197,22 @@ def test_merge_keeps_the_kept_registration_when_the_other_is_nowhere_closer():
     other = (Mesh(V, F).with_vertices(W), _result(V, W, F, V, F))
     mesh, res, info = auto.merge(Mesh(V, F), Mesh(V, F), _pairs(ids, V[ids]), kept, other)
     assert not info["kept"] and info["vertices"] == 0 and res is kept[1] and mesh is kept[0]
+
+
+def test_open_blend_folds_opens_a_fold_without_collapsing_faces_and_leaves_the_rest():
+    """auto.open_blend_folds: a vertex of a sphere pushed tangentially past its 1-ring folds
+    faces; the repair re-solves that region to the template's shape: no flipped or collapsed
+    face, the vertices beyond its rings bit-identical."""
+    from estopmotion.metrics import collapsed_faces, flipped_faces
+
+    V0, F = icosphere(3)
+    i = int(np.argmax(V0[:, 2]))  # the pole
+    nb = np.unique(F[(F == i).any(axis=1)])
+    V = V0.copy()
+    V[i] = V0[i] + 2.5 * (V0[nb[nb != i][0]] - V0[i])  # past a neighbour: its faces flip
+    before = flipped_faces(V0, V, F)
+    assert before.any()
+    out = auto.open_blend_folds(V0, V, F, np.zeros(len(F), dtype=bool))
+    assert not flipped_faces(V0, out, F).any() and not collapsed_faces(V0, out, F).any()
+    far = np.linalg.norm(V0 - V0[i], axis=1) > 1.0  # beyond the rings of the repair (edge ~0.16)
+    assert far.sum() > len(V0) // 2 and np.array_equal(out[far], V[far])

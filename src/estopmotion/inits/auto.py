@@ -38,7 +38,7 @@ plain one's 0.0155 -- but not its correspondence: the clay's ground-truth error 
 other candidate, polished too, replaces the kept one, with a smooth blend, where the kept one
 lies farther from the scan by more than the scan's sampling resolution (a patch the kept NRICP
 left off the scan, e.g. where its correspondences were rejected by the normal test), when that
-lowers the Hausdorff distance without adding flipped faces.  The choice and why are recorded
+lowers the Hausdorff distance without adding flipped or collapsed faces.  The choice and why are recorded
 in ``RegistrationResult.solver["auto"]`` (``merged_with`` names the candidate merged in).
 Measured against the fixed choices in docs/benchmarks.md ("Init auto", "Issue 13, auto merges").
 """
@@ -87,16 +87,15 @@ POLISH_LEVELS = 2
 #: largest distance between the two registrations' positions of the region's vertices: the
 #: weight falls from 1 to 0 (smoothstep) over that length of the kept mesh's edges.  On TOSCA
 #: centaur0 -> 2 and horse0 -> 7 (10k faces), taking the plain registration where the clay lay
-#: farther from the scan, 1 / 1.5 / 2 / 3 gave Hausdorff 0.0336 / 0.0356 / 0.0355 / 0.0347 and
-#: 0.0177 / 0.0186 / 0.0185 / 0.0188 with ground-truth error 1.20 / 1.20 / 1.22 / 1.23 % and
-#: 0.924 / 0.925 / 0.928 / 0.935 % (the clay: 0.0444, 1.21 %; 0.0222, 0.92 %) after the fold
-#: repair; a ramp of 3 rings of 1-ring means (diffusion, no length) gave 0.0342 but 10 more
-#: flipped faces on the centaur.
+#: farther from the scan, 1 / 2 gave Hausdorff 0.0360 / 0.0478 and 0.0185 / 0.0185 with
+#: ground-truth error 1.21 / 1.24 % and 0.92 / 0.93 % (the clay: 0.0444, 1.21 %; 0.0222,
+#: 0.92 %) after the fold repair; a ramp of 3 rings of 1-ring means (diffusion, no length)
+#: gave 0.0342 but 10 more flipped faces on the centaur.
 MERGE_RAMP = 1.0
-#: Rounds of the merge's fold repair: the vertices of faces the blend flipped (not flipped in
-#: the kept registration) and their 1-ring move half-way to their 1-ring mean, three times a
-#: round (centaur: 20 flipped faces after the blend, 12 after 10 rounds, the clay's 12).
-REPAIR_ROUNDS = 10
+#: Rounds of the merge's fold repair (:func:`open_blend_folds`), each a ring wider (as
+#: :func:`estopmotion.register.unfold.unfold`'s ``rounds``): centaur 20 flipped faces after the
+#: blend, 9 after the repair (the clay alone 12), no collapsed face.
+REPAIR_ROUNDS = 4
 #: Grid cells along the template's longest side for the sampled overlap.
 OVERLAP_GRID = 24
 
@@ -257,26 +256,38 @@ def blend_weights(V: np.ndarray, F: np.ndarray, selected: np.ndarray, ramp: floa
 
 def open_blend_folds(V0: np.ndarray, V: np.ndarray, F: np.ndarray, flipped: np.ndarray,
                      rounds: int = REPAIR_ROUNDS) -> np.ndarray:
-    """``V`` with the folds a blend made smoothed out: faces flipped (:func:`estopmotion.metrics.flipped_faces`
-    against the template ``V0``) that are not in ``flipped`` (the faces already flipped before
-    the blend), their vertices and 1-ring moved half-way to their 1-ring mean three times a
-    round, at most ``rounds`` rounds (recommended :data:`REPAIR_ROUNDS`); a copy."""
-    from ..geometry import vertex_adjacency
-    from ..metrics import flipped_faces
+    """``V`` with the folds a blend made opened: every connected region of faces flipped
+    (:func:`estopmotion.metrics.flipped_faces` against the template ``V0``) that are not in
+    ``flipped`` (the faces flipped before the blend) is re-solved, its outside fixed, so that
+    its edges match the template's turned and scaled by the region's best similarity (the
+    Poisson system of :mod:`estopmotion.register.unfold`, without a scan: it keeps each face's
+    shape, where smoothing toward the 1-ring mean collapsed 78 faces on the TOSCA centaur);
+    grown by a ring a round while such folds remain, at most ``rounds`` rounds (recommended
+    :data:`REPAIR_ROUNDS`).  Returns a copy."""
+    from scipy.sparse.csgraph import connected_components
 
-    V, F = np.array(V, dtype=np.float64), np.asarray(F)
-    A = vertex_adjacency(F, len(V)).astype(np.float64)
-    deg = np.maximum(np.asarray(A.sum(axis=1)).ravel(), 1.0)
-    for _ in range(rounds):
-        new = flipped_faces(V0, V, F) & ~flipped
+    from ..geometry import unique_edges, vertex_adjacency
+    from ..metrics import flipped_faces
+    from ..register.unfold import _grow, _relax_region
+
+    V0, out, F = np.asarray(V0, dtype=np.float64), np.array(V, dtype=np.float64), np.asarray(F)
+    n = len(out)
+    A, E = vertex_adjacency(F, n), unique_edges(F)
+    for r in range(rounds):
+        new = flipped_faces(V0, out, F) & ~flipped
         if not new.any():
             break
-        m = np.zeros(len(V), dtype=bool)
-        m[F[new].ravel()] = True
-        m |= (A @ m.astype(np.float64)) > 0
-        for _ in range(3):
-            V[m] = 0.5 * V[m] + 0.5 * (A @ V)[m] / deg[m, None]
-    return V
+        seed = np.zeros(n, dtype=bool)
+        seed[F[new].ravel()] = True
+        region = _grow(seed, A, r)
+        ids = np.flatnonzero(region)
+        _, lab = connected_components(A[region][:, region], directed=False)
+        for c in np.unique(lab):
+            free = np.zeros(n, dtype=bool)
+            free[ids[lab == c]] = True
+            if not free.all():  # something fixed must hold the region
+                out = _relax_region(V0, out, E, free, A)
+    return out
 
 
 def merge(source: Mesh, target: Mesh, pairs: LandmarkPairs, kept: tuple, other: tuple):
@@ -288,7 +299,7 @@ def merge(source: Mesh, target: Mesh, pairs: LandmarkPairs, kept: tuple, other: 
     kept one over :data:`MERGE_RAMP` times the largest distance between the two there
     (:func:`blend_weights`); the folds the blend makes are smoothed out (:func:`open_blend_folds`).
     Returns ``(mesh, result, info)``, the merged pair only when its surface Hausdorff distance
-    is lower and it has no more flipped faces than the kept one.
+    is lower and it has no more flipped or collapsed faces than the kept one.
 
     Why: the kept registration has the better correspondence (the analysis and the check chose
     it) but can leave a patch off the scan where the other one fits it -- the TOSCA centaur's
@@ -323,9 +334,11 @@ def merge(source: Mesh, target: Mesh, pairs: LandmarkPairs, kept: tuple, other: 
     lres = (float(np.linalg.norm(box.to_unit(V[src]) - box.to_unit(np.asarray(pairs.target_point)), axis=1).mean())
             if len(src) else 0.0)
     flips = (rk.guard.get("flipped_faces", 0), met["guard"]["flipped_faces"])
+    collapsed = (rk.guard.get("collapsed_faces", 0), met["guard"]["collapsed_faces"])
     info.update(blended=int((w > 0).sum()), ramp=ramp, hausdorff_after=met["hausdorff"], flipped_before=int(flips[0]),
-                flipped_after=int(flips[1]), seconds=time.perf_counter() - t0)
-    if not (met["hausdorff"] < rk.hausdorff and flips[1] <= flips[0]):
+                flipped_after=int(flips[1]), collapsed_before=int(collapsed[0]), collapsed_after=int(collapsed[1]),
+                seconds=time.perf_counter() - t0)
+    if not (met["hausdorff"] < rk.hausdorff and flips[1] <= flips[0] and collapsed[1] <= collapsed[0]):
         return mk, rk, info
     info["kept"] = True
     out = dataclasses.replace(rk, V=V, landmark_residual=lres, solver={**rk.solver, "merge": info}, **met)
@@ -371,7 +384,8 @@ def _merged(source, target, pairs, kept: tuple, other: tuple, other_name: str, w
         why.append(f"merged with the {other_name} registration where it lies closer to the scan by more than the "
                    f"scan's sampling resolution {info['noise']:.4f} ({info['vertices']} vertices, blended over "
                    f"{info['blended']}; {info['seconds']:.1f} s): Hausdorff {info['hausdorff_before']:.4f} -> {info['hausdorff_after']:.4f}, "
-                   f"flipped faces {info['flipped_before']} -> {info['flipped_after']}, "
+                   f"flipped faces {info['flipped_before']} -> {info['flipped_after']}, collapsed "
+                   f"{info['collapsed_before']} -> {info['collapsed_after']}, "
                    + ("kept" if info["kept"] else "not better, the unmerged one kept"))
     return mesh, res
 
