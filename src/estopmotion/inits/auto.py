@@ -38,8 +38,8 @@ plain one's 0.0155 -- but not its correspondence: the clay's ground-truth error 
 other candidate, polished too, replaces the kept one, with a smooth blend, where the kept one
 lies farther from the scan by more than the scan's sampling resolution (a patch the kept NRICP
 left off the scan, e.g. where its correspondences were rejected by the normal test), when that
-lowers the Hausdorff distance without adding flipped or collapsed faces.  The choice and why are recorded
-in ``RegistrationResult.solver["auto"]`` (``merged_with`` names the candidate merged in).
+lowers the Hausdorff distance without adding flipped or collapsed faces.  The choice and why are
+recorded in ``RegistrationResult.solver["auto"]`` (``merged_with`` names the candidate merged in).
 Measured against the fixed choices in docs/benchmarks.md ("Init auto", "Issue 13, auto merges").
 """
 from __future__ import annotations
@@ -297,7 +297,7 @@ def merge(source: Mesh, target: Mesh, pairs: LandmarkPairs, kept: tuple, other: 
     (:func:`estopmotion.analysis.motion.sampling_resolution`, how finely the scan fixes a vertex
     along it: smaller differences are noise), it takes the other's position, blended into the
     kept one over :data:`MERGE_RAMP` times the largest distance between the two there
-    (:func:`blend_weights`); the folds the blend makes are smoothed out (:func:`open_blend_folds`).
+    (:func:`blend_weights`); the folds the blend makes are opened (:func:`open_blend_folds`).
     Returns ``(mesh, result, info)``, the merged pair only when its surface Hausdorff distance
     is lower and it has no more flipped or collapsed faces than the kept one.
 
