@@ -383,7 +383,8 @@ def _merged(source, target, pairs, kept: tuple, other: tuple, other_name: str, w
     else:
         why.append(f"merged with the {other_name} registration where it lies closer to the scan by more than the "
                    f"scan's sampling resolution {info['noise']:.4f} ({info['vertices']} vertices, blended over "
-                   f"{info['blended']}; {info['seconds']:.1f} s): Hausdorff {info['hausdorff_before']:.4f} -> {info['hausdorff_after']:.4f}, "
+                   f"{info['blended']}; {info['seconds']:.1f} s): Hausdorff {info['hausdorff_before']:.4f} -> "
+                   f"{info['hausdorff_after']:.4f}, "
                    f"flipped faces {info['flipped_before']} -> {info['flipped_after']}, collapsed "
                    f"{info['collapsed_before']} -> {info['collapsed_after']}, "
                    + ("kept" if info["kept"] else "not better, the unmerged one kept"))
