@@ -44,19 +44,19 @@ from ..metrics import flipped_faces
 from ..transforms import similarity_transform
 
 
-def _grow(mask: np.ndarray, A: sp.csr_matrix, rings: int) -> np.ndarray:
+def grow_rings(mask: np.ndarray, A: sp.csr_matrix, rings: int) -> np.ndarray:
     """``mask`` grown by ``rings`` rings of the adjacency ``A``."""
     for _ in range(rings):
         mask = mask | (A @ mask.astype(np.float64) > 0)
     return mask
 
 
-def _relax_region(V0: np.ndarray, V: np.ndarray, E: np.ndarray, free: np.ndarray, A: sp.csr_matrix,
+def relax_region(V0: np.ndarray, V: np.ndarray, E: np.ndarray, free: np.ndarray, A: sp.csr_matrix,
                   goal: np.ndarray | None = None, mu: float = 0.0) -> np.ndarray:
     """Positions of the ``free`` vertices (bool mask, one connected region) solving the Poisson
     system above with every other vertex fixed at ``V``, plus ``mu |x_i - goal_i|^2`` per free
     vertex when ``goal`` ``(n, 3)`` is given (the pull back onto the scan); returns a copy of ``V``."""
-    ring = _grow(free, A, 1) & ~free
+    ring = grow_rings(free, A, 1) & ~free
     idx = np.flatnonzero(free)
     fit = np.flatnonzero(ring) if ring.sum() >= 3 else np.flatnonzero(free | ring)
     T = similarity_transform(V0[fit], V[fit], scale=True)
@@ -141,7 +141,7 @@ def unfold(V0: np.ndarray, V: np.ndarray, F: np.ndarray, *, rings: int = 1, roun
         for r in range(int(rounds)):
             seed = np.zeros(n, dtype=bool)
             seed[F[flip].ravel()] = True
-            region = _grow(seed, A, int(rings) + r) & ~(pinned & pin)
+            region = grow_rings(seed, A, int(rings) + r) & ~(pinned & pin)
             moved |= region
             if index is not None:
                 out = _smooth_on_scan(V0, out, F, A, region, index, iters)
@@ -152,7 +152,7 @@ def unfold(V0: np.ndarray, V: np.ndarray, F: np.ndarray, *, rings: int = 1, roun
                     free = np.zeros(n, dtype=bool)
                     free[ids[lab == c]] = True
                     if not free.all():  # something fixed must hold the region
-                        out = _relax_region(V0, out, E, free, A)
+                        out = relax_region(V0, out, E, free, A)
                         info["poisson_regions"] += 1
             flip = flipped_faces(V0, out, F)
             if not flip.any():
