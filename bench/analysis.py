@@ -155,7 +155,7 @@ def _motion_rows(label: str, a, dt: float) -> None:
                   f"{m.affine_residual:.3f} | {m.rotation_deg:.1f} | {m.scale:.3f} | {vol} / {m.area_ratio:.3f} | "
                   f"{', '.join(f'{x:.3f}' for x in m.stretches)} | {m.bend_deg:.0f} ({m.net_bend_deg:.0f}) | "
                   f"**{m.animation_class.motion}** (rigid tol. {m.tolerances['rigid']:.3g}, bend tol. "
-                  f"{m.tolerances['bend']:.3g}) | {dt:.1f} |")
+                  f"{m.tolerances['bend']:.3g}, axis share {m.bend_axis_share:.2f}) | {dt:.1f} |")
     if a.score is not None:
         s = a.score
         print(f"|  | score U/N/E/I {' / '.join(f'{v:.3g}' for v in s.row())} -> {s.best_two[0].value} + "

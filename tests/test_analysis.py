@@ -317,6 +317,27 @@ def test_motion_sine_wave_is_harmonic():
     assert pm.animation_class is AnimationClass.HARMONIC and pm.bend_turns >= 2
 
 
+def test_motion_faces_turning_about_every_axis_are_not_a_skeleton_bend():
+    """A sphere under a smooth swirl ``(sin 3y, sin 3z, sin 3x) / 10``: faces turn 25 degrees
+    about every axis (axis share ~1/3, below 2/3) with the volume kept within 0.2 %: a shape
+    deformation (squash and stretch), although its rotation range and affine residual would
+    pass as a bend; the bar bent about z alone has share ~1 and stays a skeleton bend."""
+    from estopmotion.interpolate import rig_rotate, smooth_weights
+
+    V, F = icosphere(3)
+    W = V + 0.1 * np.c_[np.sin(3 * V[:, 1]), np.sin(3 * V[:, 2]), np.sin(3 * V[:, 0])]
+    (pm,) = Mo.measure_motion(V, W, F)
+    assert pm.bend_deg > Mo.BEND_DEG and pm.affine_residual > Mo.AFFINE_TOL
+    assert pm.volume_ratio == pytest.approx(1.0, abs=0.005)
+    assert pm.bend_axis_share < 0.45
+    assert pm.animation_class is AnimationClass.SQUASH_STRETCH and "every axis" in " ".join(pm.reasons)
+    Vb, Fb = _bar()
+    (pm,) = Mo.measure_motion(Vb, rig_rotate(Vb, [0, 0, 0], [0, 0, 1], smooth_weights(Vb[:, 0], -1.5, 1.5), 60.0), Fb)
+    assert pm.bend_axis_share > 0.95 and pm.animation_class.group == "skeleton"
+    assert Mo.axis_share((1.0, 1.0, 1.0)) == pytest.approx(1 / 3) and Mo.axis_share((0.0, 0.0, 5.0)) == 1.0
+    assert Mo.axis_share((2.0, 2.0, 3.0), noise_var=2.0) == 1.0  # only one axis above the noise
+
+
 def _slid(V, F, W, rms, seed=1):
     """``W`` with every vertex slid along the surface (tangential Gaussian offsets of RMS ``rms``):
     what a registration's correspondence does on a coarse scan."""

@@ -45,8 +45,9 @@ next to it in :class:`PartMotion`):
    least :data:`ROTATE_DEG`, else *translate* (also for no measurable motion at all: the
    three almost-rigid rows of Table 2.2 score alike);
 2. similarity residual <= :data:`SIMILARITY_TOL` and ``|s - 1| > SCALE_TOL``: *scale*;
-3. affine residual > :data:`AFFINE_TOL`, bend angle >= :data:`BEND_DEG` and the volume (area
-   of an open part) kept within :data:`ISOMETRY_TOL`: skeleton -- *furl/unfurl* above :data:`FURL_DEG`,
+3. affine residual > :data:`AFFINE_TOL`, bend angle >= :data:`BEND_DEG`, the volume (area
+   of an open part) kept within :data:`ISOMETRY_TOL` and the faces turning about one axis
+   (:data:`SKELETON_AXIS_SHARE` of their rotation spread): skeleton -- *furl/unfurl* above :data:`FURL_DEG`,
    *harmonic* if the angle profile turns, *large bend* when the end-to-end turn exceeds
    :data:`LARGE_BEND_DEG`, else *small bend* (discrete skeleton).  Single-face rotation
    angles are known modulo a full turn (at most 180 degrees each), so a curl past a half
@@ -94,6 +95,18 @@ STRETCH_TOL = 0.03
 #: degree blended bend of a bar: -1 %, although it stretches the area by 14 %), an elastic
 #: blob that bends while it grows (pcow 1 -> 50: volume +13 %) is non-rigid.
 ISOMETRY_TOL = 0.1
+#: Share of the per-face rotation spread (area-weighted covariance of the rotation vectors,
+#: above what the correspondence noise alone spreads) carried by its principal axis, from
+#: which a bend is about a skeleton.  A joint turns its faces about the joint's axis (a bar
+#: bent 25 / 90 / 200 degrees: 0.99-1.00; a sine wave along it 0.92; the demo fish's tail
+#: 0.91-1.00; the cragl gallop 1 -> 9, legs and neck bending in one plane: 0.90), while a
+#: free-form (shape) deformation turns them about every axis (evenly spread: 1/3;
+#: Hellidropter's body registered with the thesis' 23 landmarks: 0.56, 0.60 above its noise;
+#: pcow 1 -> 50: 0.54).  Two thirds: the principal axis carries at least twice the other two
+#: together.  Two joints of one part about orthogonal axes (a bar bent 60-90 degrees in the
+#: middle and twisted as much at one end) still give 0.79-0.87: a skeleton.  Measurements:
+#: docs/benchmarks.md, "A bend turns faces about one axis".
+SKELETON_AXIS_SHARE = 2.0 / 3.0
 #: Bins along the long axis for the bend-angle profile (turning points -> harmonic).
 PROFILE_BINS = 10
 #: Seeded draws of tangential noise for the noise floor (median of the draws; three give the
@@ -125,6 +138,8 @@ class PartMotion:
     area_ratio: float
     bend_deg: float
     bend_axis: tuple[float, float, float]
+    bend_axis_share: float
+    rotation_spread: tuple[float, float, float]
     bend_turns: int
     net_bend_deg: float
     animation_class: AnimationClass
@@ -136,10 +151,11 @@ class PartMotion:
         d = {k: getattr(self, k) for k in (
             "name", "vertices", "size", "rigid_residual", "rotation_deg", "travel", "similarity_residual", "scale",
             "affine_residual", "affine_volume_ratio", "closed", "volume_ratio", "area_ratio", "bend_deg",
-            "bend_turns", "net_bend_deg")}
+            "bend_axis_share", "bend_turns", "net_bend_deg")}
         d = {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in d.items()}
         d["stretches"] = [float(x) for x in self.stretches]
         d["bend_axis"] = [float(x) for x in self.bend_axis]
+        d["rotation_spread"] = [float(x) for x in self.rotation_spread]
         d["animation_class"] = self.animation_class.name
         d["animation_label"] = self.animation_class.label
         d["reasons"] = list(self.reasons)
@@ -216,7 +232,12 @@ def _classify(m: dict, tol: dict) -> tuple[AnimationClass, list[str]]:
         return AnimationClass.SCALE, why
     iso = abs((m["volume_ratio"] if m["volume_ratio"] is not None else m["area_ratio"]) - 1)
     bends = m["affine_residual"] > tol["affine"] and m["bend_deg"] >= tol["bend"]
-    if bends and iso > ISOMETRY_TOL:
+    share = axis_share(m["rotation_spread"], tol.get("rotation_noise_var", 0.0))
+    if bends and share < SKELETON_AXIS_SHARE:
+        why.append(f"rotation range {m['bend_deg']:.3g} deg, but only {share:.2f} of the faces' rotation spread "
+                   f"about one axis (< {SKELETON_AXIS_SHARE:.2f}): turning about every axis, not a bend about a "
+                   "skeleton")
+    elif bends and iso > ISOMETRY_TOL:
         what = "volume" if m["volume_ratio"] is not None else "area"
         why.append(f"rotation range {m['bend_deg']:.3g} deg, but {what} change {iso:.3g} > {ISOMETRY_TOL}: "
                    "not a bend about a skeleton")
@@ -297,7 +318,7 @@ def _measure(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, size: float) -> dict
     m["closed"] = closed
     m["area_ratio"] = float(a1.sum() / a0.sum()) if a0.sum() > 0 else 1.0
     m["volume_ratio"] = float(signed_volume(V1, F) / signed_volume(V0, F)) if closed and signed_volume(V0, F) != 0 else None
-    bend, axis, turns, net = 0.0, (0.0, 0.0, 0.0), 0, 0.0
+    bend, axis, turns, net, spread = 0.0, (0.0, 0.0, 0.0), 0, 0.0, (0.0, 0.0, 0.0)
     good = a0 > 1e-12 * size * size
     if good.sum() >= 3:
         D0 = surface_tetrahedra(V0, F[good])
@@ -309,7 +330,12 @@ def _measure(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, size: float) -> dict
         r = np.degrees(_rotvecs(nearest_rotations(G)))
         w = a0[good]
         rc = r - (w[:, None] * r).sum(0) / w.sum()
-        ev, evec = np.linalg.eigh((w[:, None] * rc).T @ rc)
+        ev, evec = np.linalg.eigh((w[:, None] * rc).T @ rc / w.sum())
+        # the spread without the 4 % of the area that turns most (slivers whose polar
+        # decomposition swings far under shear), as the bend range drops its 2 % tails
+        rn = np.linalg.norm(rc, axis=1)
+        k = rn <= _wpercentile(rn, w, 96)
+        spread = tuple(float(x) for x in np.maximum(np.linalg.eigvalsh((w[k, None] * rc[k]).T @ rc[k] / w[k].sum()), 0))
         ax = evec[:, -1]
         theta = r @ ax
         bend = _wpercentile(theta, w, 98) - _wpercentile(theta, w, 2)
@@ -323,7 +349,25 @@ def _measure(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, size: float) -> dict
         axis = tuple(float(x) for x in ax)
         turns = _turning_points(prof, max(BEND_DEG / 2, 0.15 * bend))
     m["bend_deg"], m["bend_axis"], m["bend_turns"], m["net_bend_deg"] = float(bend), axis, int(turns), net
+    m["rotation_spread"] = spread
+    m["bend_axis_share"] = axis_share(spread)
     return m
+
+
+def axis_share(spread, noise_var: float = 0.0) -> float:
+    """Share of a rotation spread carried by its principal axis, above isotropic noise.
+
+    ``spread`` are the eigenvalues (deg^2) of the area-weighted covariance of the per-face
+    rotation vectors; ``noise_var`` the per-axis variance that correspondence noise alone
+    gives (isotropic, so subtracted from each).  ``(l_max - n) / (sum l - 3 n)``: 1 for faces
+    turning about one axis, 1/3 for rotations spread evenly; 1 when nothing is left above
+    the noise (no bend to call non-skeletal; the bend test decides then).
+    """
+    ev = np.sort(np.asarray(spread, dtype=np.float64))
+    rest = float(ev.sum() - 3 * noise_var)
+    if rest <= 1e-12 * max(float(ev.sum()), 1e-300):
+        return 1.0
+    return float(np.clip((ev[-1] - noise_var) / rest, 1.0 / 3.0, 1.0))
 
 
 def _rough_fraction(V0: np.ndarray, F: np.ndarray, D: np.ndarray) -> float:
@@ -353,7 +397,9 @@ def _noise_floor(V0: np.ndarray, F: np.ndarray, size: float, noise: float, seed:
         g -= (g * N).sum(axis=1)[:, None] * N  # along the surface: the direction a registration slides
         g *= noise / max(float(np.sqrt((g ** 2).sum(axis=1).mean())), 1e-300)
         draws.append(_measure(V0, V0 + g, F, size))
-    return {k: float(np.median([d[k] for d in draws])) for k in set(_FLOOR_OF.values())}
+    out = {k: float(np.median([d[k] for d in draws])) for k in set(_FLOOR_OF.values())}
+    out["rotation_var"] = float(np.median([np.mean(d["rotation_spread"]) for d in draws]))
+    return out
 
 
 def _tolerances(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, size: float, noise: float) -> dict:
@@ -368,13 +414,15 @@ def _tolerances(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, size: float, nois
     every bend (the demo fish's 35 degree tail, resolution 0.025 on a 0.071-edge template).
     """
     if noise <= 0:
-        return dict(TOLERANCES)
+        return {**TOLERANCES, "rotation_noise_var": 0.0}
     whole = _noise_floor(V0, F, size, noise)
     D = V1 - apply_transform(similarity_transform(V0, V1, scale=False), V0)
     rough_noise = min(noise, _rough_fraction(V0, F, D)) if len(F) else noise
     rough = _noise_floor(V0, F, size, rough_noise) if rough_noise > 0 else dict.fromkeys(whole, 0.0)
     per_face = {"bend", "large_bend", "furl"}
-    return {k: float(np.hypot(v, (rough if k in per_face else whole)[_FLOOR_OF[k]])) for k, v in TOLERANCES.items()}
+    tol = {k: float(np.hypot(v, (rough if k in per_face else whole)[_FLOOR_OF[k]])) for k, v in TOLERANCES.items()}
+    tol["rotation_noise_var"] = float(rough.get("rotation_var", 0.0))  # deg^2 per axis, for the axis share
+    return tol
 
 
 def measure_part(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, name: str = "whole",
@@ -414,6 +462,7 @@ def measure_part(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, name: str = "who
         raise OptionError(f"part {name!r} has all its vertices at one point")
     m = _measure(V0, V1, F, size)
     tol = _tolerances(V0, V1, F, size, float(noise))
+    m["bend_axis_share"] = axis_share(m["rotation_spread"], tol["rotation_noise_var"])  # above the noise
     cls, why = _classify(m, tol)
     if noise > 0:
         why.insert(0, f"correspondence noise {noise:.3g} ({noise / size:.3g} of the part's size): tolerances raised "
