@@ -401,3 +401,18 @@ def test_the_blended_finish_is_kept_unless_another_is_clearly_closer():
     assert _closest_finish([SimpleNamespace(fit={}), r(0.1)]) == 0  # without metrics: the first
     with pytest.raises(Exception, match="arap_inner"):
         PartsOptions(arap_inner=0).validate()
+
+
+def test_arap_to_landmarks_leaves_a_shell_without_landmarks_where_it_was():
+    """A second, separate shell with no landmark on it (an eye, a button): the system stays
+    solvable and that shell stays at its start while the landmarks on the first are met."""
+    from estopmotion.inits.parts import arap_to_landmarks
+
+    V, F = dumbbell(20, 16)
+    V2, F2 = np.vstack([V, 0.2 * V + [3.0, 0, 0]]), np.vstack([F, F + len(V)])
+    src = farthest_point_sample(V, 6)
+    tgt = V[src] + [0.0, 0.0, 0.3]
+    out = arap_to_landmarks(V2, F2, V2, src, tgt)
+    assert np.abs(out[src] - tgt).max() < 1e-12 and np.isfinite(out).all()
+    assert np.abs(out[len(V):] - V2[len(V):]).max() < 1e-6
+    assert np.abs(out[:len(V)] - (V + [0.0, 0.0, 0.3])).max() < 1e-3  # a translation: met rigidly

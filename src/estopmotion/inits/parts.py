@@ -513,8 +513,8 @@ def arap_to_landmarks(V0: np.ndarray, F: np.ndarray, X: np.ndarray, ids: np.ndar
     covariance), global steps solve the Laplace system with the handles fixed.  Weights: the
     template's cotangent weights clamped below at ``min_weight`` (recommended 1e-2) times their
     mean magnitude (negative cotangents of long thin faces would make the system indefinite).
-    ``iters`` at most (recommended 30: 5 left the TOSCA horse15 -> horse0 finish at 2.33 %, 20-50 at
-    1.7-1.8 %, docs/benchmarks.md), fewer once no vertex moves more than ``tol`` times the bounding
+    ``iters`` at most (recommended 30: 5 left the TOSCA horse15 -> horse0 finish with 3 inner
+    iterations at 2.33 %, 20-50 at 1.7-1.8 %, docs/benchmarks.md), fewer once no vertex moves more than ``tol`` times the bounding
     box diagonal.  Where per-part similarities cannot describe a pose (a spine that bends),
     the landmark residual of the blend (4-15 % of the diagonal on the TOSCA cat) is spread over
     the body instead of left at the landmarks.  Our addition (the thesis has no part blend).
@@ -540,9 +540,12 @@ def arap_to_landmarks(V0: np.ndarray, F: np.ndarray, X: np.ndarray, ids: np.ndar
     free = np.ones(n, dtype=bool)
     free[ids] = False
     fi = np.flatnonzero(free)
+    # a faint pull to the start (1e-6 of a mean diagonal entry) keeps the system positive definite
+    # where no landmark holds a piece (a separate shell, an unreferenced vertex): that piece stays put
+    pull = 1e-6 * float(L.diagonal().mean())
     Lff, Lfx = L[fi][:, fi], L[fi][:, ids]
-    factor = SPDFactor(sp.csr_matrix(Lff))
-    fixed_rhs = Lfx @ Qa
+    factor = SPDFactor(sp.csr_matrix(Lff + pull * sp.identity(len(fi))))
+    fixed_rhs = Lfx @ Qa - pull * np.asarray(X, dtype=np.float64)[fi]
     Y = np.array(X, dtype=np.float64)
     Y[ids] = Qa
     eps = tol * bounding_box_diagonal(X)
