@@ -79,7 +79,7 @@ class PartsOptions:
     (:func:`arap_to_landmarks`) and finished by NRICP with at least ``arap_inner`` inner
     iterations per stiffness level (``NricpOptions.max_inner``; recommended 20: from such a
     start the default 3 stop long before a level has converged, TOSCA horse15 -> horse0 with
-    limb landmarks 1.77 % with 3, 1.40 with 10, 1.17 with 20); the blended start's finish is
+    limb landmarks 1.77 % with 3, 1.40 with 10, 1.17-1.18 with 20); the blended start's finish is
     kept unless this one ends clearly closer to the scan (:func:`_closest_finish`; recommended
     True; the second finish takes 1.5-2.5 times the first's on the bench cases).
     """
@@ -769,7 +769,7 @@ def _closest_finish(results: list, margin: float = FINISH_MARGIN) -> int:
     clearly closer to the scan (symmetric Chamfer distance below ``margin`` times the first's;
     the smallest of those; :data:`FINISH_MARGIN`).  Of the blended start and its ARAP bend onto
     the landmarks (:func:`arap_to_landmarks`, ``PartsOptions.arap``) neither wins everywhere
-    (ARAP: TOSCA horse15 -> horse0 with limb landmarks, 2.71 -> 1.17 % mean ground-truth error,
+    (ARAP: TOSCA horse15 -> horse0 with limb landmarks, 2.71 -> 1.18 % mean ground-truth error,
     Chamfer 45 % lower; the blend: the 150-degree twist, 0.45 against 0.51 %, Chamfer within 3 %)."""
     ch = np.array([r.fit["chamfer"] if r.fit else np.inf for r in results], dtype=np.float64)
     if not np.isfinite(ch[0]):
