@@ -15,7 +15,9 @@ Thesis 5.3: "landmark selection could also be replaced by salient point detectio
    isometry too); the extrinsic one can (a proper similarity cannot mirror), and it is loose
    so that bent limbs still count.  The hypothesis with the largest weighted inlier count wins.
 4. Pruning: pairs whose mean relative geodesic distortion to the others exceeds ``geo_tol``
-   are dropped one at a time (worst first); the others are re-admitted when consistent.
+   are dropped one at a time (worst first); the other candidates are re-admitted one at a
+   time, best first, when geodesically consistent and when the similarity refitted with them
+   keeps every pair within ``extrinsic_tol``.
 5. Optional filling up to ``count`` pairs.  ``fill_method = "zoomout"`` (default): a point
    map seeded by the geodesic coordinates of the kept pairs and refined by ZoomOut (Melzi et
    al. 2019, :func:`estopmotion.dense.zoomout_matches`); its most confident matches (cycle
@@ -50,7 +52,9 @@ class SuggestOptions:
         count: pairs to return at most (0: every consistent salient pair); 15 (thesis: 10-15).
         fill: top up to ``count`` with dense geodesic-coordinate matches of farthest-point
             template vertices when fewer salient pairs are consistent; True.
-        geo_tol: relative geodesic distortion a consistent pair may have; 0.15.
+        geo_tol: relative geodesic distortion a consistent pair may have; 0.2 (0.15 before:
+            measured 0.18-0.22 equally good and better on the centaur and pcow, 0.25 worse on
+            the cat; docs/benchmarks.md "Suggested pairs, third round").
         extrinsic_tol: distance under the RANSAC similarity an inlier may have; 0.25
             (loose: bent limbs move far, a mirrored match moves farther).
         iterations: RANSAC hypotheses; 3000.
@@ -66,7 +70,7 @@ class SuggestOptions:
 
     count: int = 15
     fill: bool = True
-    geo_tol: float = 0.15
+    geo_tol: float = 0.2
     extrinsic_tol: float = 0.25
     iterations: int = 3000
     nms_radius: float = 0.06
@@ -169,14 +173,31 @@ def _prune(sel: np.ndarray, ci, cj, GA, GB, geo_tol: float) -> tuple[np.ndarray,
     return sel, D.sum(axis=1) / max(len(sel) - 1, 1)
 
 
-def _readmit(sel, ci, cj, cost, GA, GB, T, A, B, opts) -> np.ndarray:
-    """Add candidates consistent with the kept pairs (geodesically and under ``T``), best first."""
+def _readmit(sel, ci, cj, cost, GA, GB, A, B, opts) -> np.ndarray:
+    """Add candidates consistent with the kept pairs, best first, one at a time.
+
+    A candidate must keep its mean geodesic distortion to the kept pairs below ``geo_tol``,
+    and the similarity refitted to the kept pairs *plus it* must place every one of them within
+    ``extrinsic_tol``.  Refitting per candidate, instead of judging all of them under the kept
+    pairs' similarity, matters when the kept pairs cluster on one part: three pairs on a
+    cat's tail and hind foot extrapolate to its head with 120 % of the diagonal of error, so a
+    right head pair was refused (measured, docs/benchmarks.md "Suggested pairs, third round").
+    """
     pa, pb = A.V[A.salient[ci]], B.V[B.salient[cj]]
-    res = np.linalg.norm(apply_transform(T, pa) - pb, axis=1) / B.diag
     gerr = _rel(GA[np.ix_(ci, ci[sel])], GB[np.ix_(cj, cj[sel])]).mean(axis=1)
-    ok = np.flatnonzero((res < opts.extrinsic_tol) & (gerr < opts.geo_tol))
-    order = np.concatenate([sel, ok[np.argsort(gerr[ok] + cost[ok], kind="stable")]])
-    return _one_to_one(order, ci, cj)
+    ok = np.flatnonzero(gerr < opts.geo_tol)
+    out = [int(c) for c in sel]
+    used_i, used_j = set(ci[out].tolist()), set(cj[out].tolist())
+    for c in ok[np.argsort(gerr[ok] + cost[ok], kind="stable")]:
+        if ci[c] in used_i or cj[c] in used_j:
+            continue
+        trial = out + [int(c)]
+        T = similarity_transform(pa[trial], pb[trial], scale=True)
+        if np.linalg.norm(apply_transform(T, pa[trial]) - pb[trial], axis=1).max() < opts.extrinsic_tol * B.diag:
+            out = trial
+            used_i.add(ci[c])
+            used_j.add(cj[c])
+    return np.asarray(out, dtype=np.int64)
 
 
 def suggest_pairs(template_V, template_F, scan_V, scan_F, options: SuggestOptions = SuggestOptions()) -> Suggestions:
@@ -218,8 +239,7 @@ def suggest_pairs(template_V, template_F, scan_V, scan_F, options: SuggestOption
                             "(different characters, or a scan too broken for geodesics): pick pairs by hand "
                             "(estopmotion pick)")
     sel, _ = _prune(sel, ci, cj, GA, GB, options.geo_tol)
-    T = similarity_transform(A.V[A.salient[ci[sel]]], B.V[B.salient[cj[sel]]], scale=True)
-    sel = _readmit(sel, ci, cj, cost, GA, GB, T, A, B, options)
+    sel = _readmit(sel, ci, cj, cost, GA, GB, A, B, options)
     sel, gerr = _prune(sel, ci, cj, GA, GB, options.geo_tol)
     sig_c = max(float(np.median(cost)), 1e-6)
     conf = np.exp(-(cost[sel] / sig_c) ** 2) * np.exp(-(gerr / options.geo_tol) ** 2)
