@@ -209,3 +209,40 @@ def test_suggestions_fill_with_the_map_and_validate_the_method(moved_pair):
     assert sg.confidence[dense].max() <= sg.confidence[~dense].min() + 1e-12  # listed after the salient ones
     with pytest.raises(OptionError, match="fill_method"):
         SuggestOptions(fill_method="magic").validate()
+
+
+def _salient_set(P, Q):
+    """Stand-ins for two meshes' salient points ``P``, ``Q`` (what ``suggest._readmit`` reads)."""
+    from types import SimpleNamespace
+
+    diag = float(np.linalg.norm(np.vstack([P, Q]).max(0) - np.vstack([P, Q]).min(0)))
+    return (SimpleNamespace(V=P, salient=np.arange(len(P)), diag=diag),
+            SimpleNamespace(V=Q, salient=np.arange(len(Q)), diag=diag))
+
+
+def test_readmission_refits_the_similarity_with_each_candidate():
+    """Four kept pairs on a 'tail', the 'head' bent by 45 degrees about the middle: the tail's
+    own similarity misplaces the head by more than extrinsic_tol, the similarity refitted with
+    the head places all five well, so the (geodesically exact) head pair is admitted.  A
+    mirror-imaged candidate of a well-spread set is still refused."""
+    from scipy.spatial.distance import cdist
+
+    from estopmotion.correspond.suggest import SuggestOptions, _readmit
+    from estopmotion.transforms import apply_transform, similarity_transform
+
+    opts = SuggestOptions()
+    P = np.array([[0, 0, 0], [0.3, 0, 0], [0.1, 0.3, 0], [0.1, 0.1, 0.3], [1.6, 0.1, 0.4]])
+    R, c = Rotation.from_euler("z", 45, degrees=True).as_matrix(), np.array([0.8, 0, 0])
+    Q = P.copy()
+    Q[4] = (P[4] - c) @ R.T + c
+    A, B = _salient_set(P, Q)
+    G = cdist(P, P)  # bending keeps geodesic distances
+    T = similarity_transform(P[:4], Q[:4], scale=True)
+    assert np.linalg.norm(apply_transform(T, P[4:])[0] - Q[4]) / B.diag > opts.extrinsic_tol
+    ids = np.arange(5)
+    assert list(_readmit(ids[:4], ids, ids, np.zeros(5), G, G, A, B, opts)) == [0, 1, 2, 3, 4]
+    P = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [0.5, 0.5, 0.6]])
+    Q = P * np.array([1, 1, -1.0])  # the fifth point mirrored through the others' plane
+    A, B = _salient_set(P, Q)
+    G = cdist(P, P)  # the mirror is an isometry: only the similarity can refuse it
+    assert list(_readmit(ids[:4], ids, ids, np.zeros(5), G, G, A, B, opts)) == [0, 1, 2, 3]

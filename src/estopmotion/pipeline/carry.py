@@ -63,6 +63,11 @@ class CarryReport:
 #: final GT error pcow 9.76 / 8.04 -> 7.69 / 6.63 %, demo 0.32 / 0.84 -> 0.26 / 0.75 %, cheburashka
 #: unchanged (3.21 / 3.44 -> 3.18 / 3.43 %) on poses 1 / 2.
 GUIDE_PAIRS = 15
+#: geodesic tolerance of those suggested pairs (``SuggestOptions.geo_tol``): consecutive key poses
+#: differ by less than a template and a scan, and the looser default 0.2 let wrong pairs in here:
+#: measured with 0.2, cheburashka pose 5 went 4.66 -> 28.95 % and pcow pose 3 10.29 -> 19.76 %
+#: (docs/benchmarks.md "Suggested pairs, third round"); 0.15 is the earlier default.
+GUIDE_GEO_TOL = 0.15
 #: weight of a third non-rigid start with the suggested pairs' ZoomOut map as the NRICP dense
 #: term (0: not tried).  Off: measured at 3, the least-stretched choice picks it on the demo
 #: (final 0.26 -> 0.17 % on pose 1 but 0.75 -> 0.84 % on pose 2) and never on pcow, at 1.5x the time.
@@ -75,7 +80,8 @@ def _start_similarity(previous: Mesh, scan: Mesh):
     from ..register import initial_alignment
 
     try:  # salient pairs topped up to GUIDE_PAIRS by the ZoomOut map (measured: docs/benchmarks.md)
-        sg = suggest_pairs(previous.V, previous.F, scan.V, scan.F, SuggestOptions(count=GUIDE_PAIRS))
+        sg = suggest_pairs(previous.V, previous.F, scan.V, scan.F,
+                           SuggestOptions(count=GUIDE_PAIRS, geo_tol=GUIDE_GEO_TOL))
         src, tgt, how = sg.source_vertex, sg.target_point, "suggested"
     except LandmarkError:  # no consistent salient pairs: assume the scans share a frame
         src = np.arange(0, previous.n_vertices, max(1, previous.n_vertices // 8))[:8]
