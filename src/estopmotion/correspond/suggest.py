@@ -180,7 +180,7 @@ def _readmit(sel, ci, cj, cost, GA, GB, A, B, opts) -> np.ndarray:
     and the similarity refitted to the kept pairs *plus it* must place every one of them within
     ``extrinsic_tol``.  Refitting per candidate, instead of judging all of them under the kept
     pairs' similarity, matters when the kept pairs cluster on one part: three pairs on a
-    cat's tail and hind foot extrapolate to its head with 120 % of the diagonal of error, so a
+    cat's tail and hind foot extrapolate to its head with 123 % of the diagonal of error, so a
     right head pair was refused (measured, docs/benchmarks.md "Suggested pairs, third round").
     """
     pa, pb = A.V[A.salient[ci]], B.V[B.salient[cj]]
