@@ -224,6 +224,33 @@ def test_every_blas_runs_one_thread_inside_the_pipeline_and_is_restored_after():
     assert {k: v for k, v in after.items() if k in before} == before
 
 
+def test_a_stage_in_another_thread_runs_every_blas_at_one_thread_too():
+    """The batch driver runs tasks in a thread while its cluster starts: threadpoolctl lets only one
+    thread set a pthreads OpenBLAS's (process-wide) count, so once the main thread had run a stage
+    the driver's thread used to run every OpenBLAS at its default (here 2 threads), and CHOLMOD's
+    sums came out in another order."""
+    import threading
+
+    from threadpoolctl import threadpool_info
+
+    from estopmotion.pipeline.threads import BLAS_THREADS, pipeline_threads
+
+    before = {i["filepath"]: i["num_threads"] for i in threadpool_info()}
+    with pipeline_threads(share=1):  # the main thread first, as a serial run in the same process
+        pass
+    seen: list = []
+
+    def stage() -> None:
+        with pipeline_threads(share=1):
+            seen.extend(threadpool_info())
+    th = threading.Thread(target=stage)
+    th.start()
+    th.join()
+    assert seen and all(i["num_threads"] == BLAS_THREADS for i in seen if i["user_api"] == "blas")
+    after = {i["filepath"]: i["num_threads"] for i in threadpool_info()}
+    assert {k: v for k, v in after.items() if k in before} == before  # and restored for the main thread
+
+
 def test_the_task_graph_registers_every_pose_before_its_character_finishes(cast):
     from estopmotion.pipeline import batch
 

@@ -14,6 +14,16 @@ workers x all cores oversubscribes the machine).  So, while a stage runs:
   first loaded meanwhile starts at 1 too (``OPENBLAS_NUM_THREADS`` and friends, read when
   the library loads): results are byte-identical whatever the core count or the workers;
 - with ``share`` given (a worker's part of the cores), the OpenMP pools are capped at it.
+
+From any thread: an OpenBLAS with its own pthreads pool has one process-wide thread count,
+and threadpoolctl (3.5+) lets only one "controlling" thread change it, silently ignoring
+the others until that thread calls ``clear_controlling_thread``.  :func:`pipeline_threads`
+used to set the counts without ever clearing, so once the main thread had run a stage, a
+stage run in another thread (a batch driver's task thread) left every OpenBLAS at its
+default, 2 threads here: when the system OpenBLAS under CHOLMOD had been loaded outside the
+pipeline (an ``estopmotion.register`` call in the same process), that thread's
+registrations differed in their last bits (docs/benchmarks.md, "Batch, fifth round").  It
+now takes control for the stage and hands it back, as ``threadpool_limits`` does.
 """
 from __future__ import annotations
 
@@ -34,7 +44,9 @@ def pipeline_threads(share: int | None = None) -> Iterator[None]:
     saved = []
     try:
         os.environ.update({k: str(BLAS_THREADS) for k in _ENV})
-        for lib in ThreadpoolController().lib_controllers:
+        libs = ThreadpoolController().lib_controllers
+        _control(libs, take=True)
+        for lib in libs:
             want = BLAS_THREADS if lib.user_api == "blas" else share
             if want is not None and lib.num_threads != want:
                 saved.append((lib, lib.num_threads))
@@ -43,8 +55,22 @@ def pipeline_threads(share: int | None = None) -> Iterator[None]:
     finally:
         for lib, n in reversed(saved):
             lib.set_num_threads(n)
+        _control([lib for lib, _ in saved], take=False)
         for k, v in saved_env.items():
             if v is None:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+def _control(libs, *, take: bool) -> None:
+    """Make this thread the one allowed to set the pthreads OpenBLAS counts (``take``), or give that back.
+
+    threadpoolctl's ``clear_controlling_thread`` (OpenBLAS controllers only; absent before
+    3.5, when any thread could set them): ``force`` when taking, since the count is
+    process-wide and a stage must run at :data:`BLAS_THREADS` whichever thread last set it.
+    """
+    for lib in libs:
+        clear = getattr(lib, "clear_controlling_thread", None)
+        if clear is not None:
+            clear(force=take)
