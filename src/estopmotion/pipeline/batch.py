@@ -435,56 +435,86 @@ def _run_dask(client, tasks: list[Task], progress: BatchProgress) -> dict[str, d
     the free worker.  The driver holds the rest back, so no worker queues work another one could do.
 
     ``client`` may be a :class:`concurrent.futures.Future` of the client (a local cluster still
-    starting, or failed to start: raised here, before any work); the driver waits for it and
-    runs no task itself.  (Running the cheapest ready task in the driver's thread meanwhile
-    saved 1-2 s, but those registrations differed in their last bits from the serial run in a
-    full test run, every worker task being identical: the byte-identical promise comes first.)
+    starting, or failed to start: raised here, before any work): until it is up the driver runs
+    the cheapest ready task itself, one at a time in a thread, instead of waiting idle (the same
+    functions and cache keys; :func:`~.threads.pipeline_threads` sets the BLAS counts from that
+    thread too, so the bytes are the serial run's).
     """
     import queue
     import uuid
-    from concurrent.futures import Future
+    from concurrent.futures import Future, ThreadPoolExecutor
 
-    if isinstance(client, Future):
-        client = client.result()
     run = uuid.uuid4().hex  # task keys unique on a scheduler other drivers may share
     prio, kids = priorities(tasks), _children(tasks)
     by_id = {t.id: t for t in tasks}
     waiting = {t.id: set(t.deps) for t in tasks}
     ready = [t.id for t in tasks if not t.deps]
     results: dict[str, dict] = {}
-    done_q: queue.Queue = queue.Queue()  # (task id, finished future)
-    jobs = list(dict.fromkeys(t.job for t in tasks))
-    # each character's inputs on every worker once (one message), so any worker can take any task
-    scattered = dict(zip(jobs, client.scatter([next(t.args[0] for t in tasks if t.job == j) for j in jobs],
-                                              hash=False, broadcast=True)))
+    done_q: queue.Queue = queue.Queue()  # (task id, or None for the starting cluster; finished future)
+    starting = client if isinstance(client, Future) else None
+    if starting is not None and starting.done():  # up already (or failed: raised here, before any work)
+        client, starting = starting.result(), None
+    client = None if starting is not None else client
+    scattered: dict[int, object] = {}
     on_cluster = 0
+    inline = ThreadPoolExecutor(1, thread_name_prefix="estopmotion-driver") if starting is not None else None
+    inline_tid: str | None = None  # the task the driver runs itself, if any
+
+    def scatter() -> None:
+        jobs = list(dict.fromkeys(t.job for t in tasks))
+        # each character's inputs on every worker once (one message), so any worker can take any task
+        scattered.update(zip(jobs, client.scatter([next(t.args[0] for t in tasks if t.job == j) for j in jobs],
+                                                  hash=False, broadcast=True)))
 
     def launch() -> None:
-        nonlocal on_cluster
-        while ready and on_cluster < _slots(client):
-            tid = max(ready, key=prio.__getitem__)
+        nonlocal on_cluster, inline_tid
+        if client is not None:
+            while ready and on_cluster < _slots(client):
+                tid = max(ready, key=prio.__getitem__)
+                ready.remove(tid)
+                t = by_id[tid]
+                fut = client.submit(t.fn, scattered[t.job], *t.args[1:], *(results[d] for d in t.deps),
+                                    key=f"estopmotion-{run}-{tid}", pure=False, retries=0)
+                fut.add_done_callback(lambda f, tid=tid: done_q.put((tid, f)))
+                on_cluster += 1
+        elif inline is not None and inline_tid is None and ready:
+            tid = min(ready, key=lambda k: by_id[k].cost)  # the cluster may be up any moment: a short one
             ready.remove(tid)
             t = by_id[tid]
-            fut = client.submit(t.fn, scattered[t.job], *t.args[1:], *(results[d] for d in t.deps),
-                                key=f"estopmotion-{run}-{tid}", pure=False, retries=0)
+            fut = inline.submit(t.fn, *t.args, *(results[d] for d in t.deps))
             fut.add_done_callback(lambda f, tid=tid: done_q.put((tid, f)))
-            on_cluster += 1
+            inline_tid = tid
 
+    if starting is not None:
+        starting.add_done_callback(lambda f: done_q.put((None, f)))
+    else:
+        scatter()
     progress(0, len(tasks), "submitted")
-    while len(results) < len(tasks):
-        launch()
-        tid, fut = done_q.get()
-        on_cluster -= 1
-        try:
-            res = fut.result()
-        except Exception as exc:  # noqa: BLE001 - a worker died (KilledWorker) or similar
-            res = {"error": f"a Dask worker failed on this task: {type(exc).__name__}: {exc}"}
-        results[tid] = res
-        for k in kids[tid]:
-            waiting[k].discard(tid)
-            if not waiting[k]:
-                ready.append(k)
-        progress(len(results), len(tasks), res.get("done") or res.get("error", ""))
+    try:
+        while len(results) < len(tasks):
+            launch()
+            tid, fut = done_q.get()
+            if tid is None:  # the cluster is up (or failed to start: raised here)
+                client = fut.result()
+                scatter()
+                continue
+            if tid == inline_tid:
+                inline_tid = None
+            else:
+                on_cluster -= 1
+            try:
+                res = fut.result()
+            except Exception as exc:  # noqa: BLE001 - a worker died (KilledWorker) or similar
+                res = {"error": f"a Dask worker failed on this task: {type(exc).__name__}: {exc}"}
+            results[tid] = res
+            for k in kids[tid]:
+                waiting[k].discard(tid)
+                if not waiting[k]:
+                    ready.append(k)
+            progress(len(results), len(tasks), res.get("done") or res.get("error", ""))
+    finally:
+        if inline is not None:
+            inline.shutdown(wait=True)
     return results
 
 
