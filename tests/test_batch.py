@@ -163,7 +163,7 @@ def test_the_cluster_graph_splits_each_characters_tail_and_orders_it_by_critical
                                                    "0/obj", "0/finish"]
     deps = {t.id: set(t.deps) for t in tasks}
     assert deps["0/analyse"] == deps["0/interpolate"] == {"0/pose0", "0/pose1"}
-    assert deps["0/glb"] == {"0/analyse", "0/interpolate"}
+    assert deps["0/glb"] == {"0/interpolate"}  # beside analyse: the files do not read the analysis
     assert deps["0/finish"] == {"0/pose0", "0/pose1", "0/analyse", "0/interpolate", "0/glb", "0/obj"}
     prio = batch.priorities(tasks)
     assert all(prio[d] > prio[t] for t, ds in deps.items() for d in ds)  # a task before everything after it

@@ -282,7 +282,7 @@ def task_export(inputs: Inputs, out: str, step: str, blas: int | None, *after: d
         if (failed := _failed(after)) is not None:
             return failed
         with pipeline_threads(blas):
-            anim = reconstruct_held(inputs, out)
+            anim = reconstruct_held(inputs, out, extras=False)  # GLB/OBJ/USD/previews never read the analysis
             entry, ran = run_step(_ctx(inputs, out), anim, step)
         return {"done": f"{inputs.project.name}: {step} written" + ("" if ran else " (unchanged)"), "step": step,
                 "entry": entry, "ran": ran}
@@ -353,8 +353,10 @@ def graph(jobs: list[Job], blas: int | None, *, split: bool = False) -> list[Tas
     """The tasks of every valid job, each after its dependencies (a topological order).
 
     ``split`` (a cluster): after the poses, ``analyse`` and ``interpolate`` side by side, then
-    every export step but the report side by side, then ``finish`` (report, manifest), so
-    that the two workers share one character's tail instead of one of them doing it alone.
+    every export step but the report side by side (after ``interpolate`` only: their files do
+    not read the analysis, so they run beside ``analyse``), then ``finish`` (report,
+    manifest), so that the two workers share one character's tail instead of one of them
+    doing it alone.
     Without it (in-process) one ``finish`` does all that: no task reads the cache twice.
     """
     tasks: list[Task] = []
@@ -379,7 +381,7 @@ def graph(jobs: list[Job], blas: int | None, *, split: bool = False) -> list[Tas
         if getattr(proj, "register_landmarks", "given") == "carry":  # carried poses register after their neighbour
             registered = (add("register", task_stage, ("register",), poses, "register carried poses", "register"),)
         stages = tuple(add(st, task_stage, (st,), registered, st, st) for st in ("analyse", "interpolate"))
-        steps = tuple(add(step, task_export, (step,), stages, f"write {step}", step)
+        steps = tuple(add(step, task_export, (step,), stages[1:], f"write {step}", step)  # beside analyse
                       for step in _export_steps(proj) if step != "report")
         add("finish", task_finish, (), poses + stages + steps, "report and manifest", "report")
     return tasks

@@ -39,9 +39,11 @@ def add_stage(stage: Stage, *, after: str) -> None:
     STAGES.insert(names.index(after) + 1, stage)
 
 
-def _run_phase(ctx: RunContext, phase: str, products: dict) -> dict:
+def _run_phase(ctx: RunContext, phase: str, products: dict, *, extras: bool = True) -> dict:
+    """Run every stage of ``phase`` in order; ``extras=False``: not those whose products only feed
+    :attr:`Animation.extras` (``analyse``: the report's, no other stage reads them)."""
     for stage in STAGES:
-        if stage.phase == phase:
+        if stage.phase == phase and (extras or not stage.extras):
             products.update(stage.load()(ctx, products))
     return products
 
@@ -88,16 +90,19 @@ def reconstruct(project: Project | Inputs | str | Path, out_dir: str | Path, *,
         return reconstruct_held(inputs, out, progress=progress)
 
 
-def reconstruct_held(inputs: Inputs, out_dir: str | Path, *, progress: StageProgress | None = None) -> Animation:
+def reconstruct_held(inputs: Inputs, out_dir: str | Path, *, progress: StageProgress | None = None,
+                     extras: bool = True) -> Animation:
     """:func:`reconstruct` for a caller that already checked ``out_dir`` and holds its lock.
 
     A batch (:mod:`.batch`) holds every character's lock in its driver while the tasks run
-    in worker processes, which call this.
+    in worker processes, which call this.  ``extras=False``: without the stages whose products
+    only feed :attr:`Animation.extras` (``analyse``), so an export step other than the report
+    runs beside them (its files do not read them).
     """
     out = Path(out_dir)
     ctx = RunContext(inputs, out, Cache(out), progress or no_progress)
     with pipeline_threads():  # the same bytes whatever the core count (see .threads)
-        return _animation(ctx, _run_phase(ctx, "reconstruct", {}))
+        return _animation(ctx, _run_phase(ctx, "reconstruct", {}, extras=extras))
 
 
 def run_stage_held(inputs: Inputs, out_dir: str | Path, stage: str) -> bool:
