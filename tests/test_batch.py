@@ -160,14 +160,34 @@ def test_the_cluster_graph_splits_each_characters_tail_and_orders_it_by_critical
     jobs = batch.plan([a, b], cast[0] / "plan-out")
     tasks = batch.graph(jobs, 1, split=True)
     assert [t.id for t in tasks if t.job == 0] == ["0/pose0", "0/pose1", "0/analyse", "0/interpolate", "0/glb",
-                                                   "0/obj", "0/finish"]
+                                                   "0/obj", "0/report-fit", "0/report-plots", "0/finish"]
     deps = {t.id: set(t.deps) for t in tasks}
     assert deps["0/analyse"] == deps["0/interpolate"] == {"0/pose0", "0/pose1"}
-    assert deps["0/glb"] == {"0/interpolate"}  # beside analyse: the files do not read the analysis
-    assert deps["0/finish"] == {"0/pose0", "0/pose1", "0/analyse", "0/interpolate", "0/glb", "0/obj"}
+    # beside analyse: the files and the report's figures do not read the analysis
+    assert deps["0/glb"] == deps["0/report-fit"] == deps["0/report-plots"] == {"0/interpolate"}
+    assert deps["0/finish"] == {"0/pose0", "0/pose1", "0/analyse", "0/interpolate", "0/glb", "0/obj",
+                                "0/report-fit", "0/report-plots"}
     prio = batch.priorities(tasks)
     assert all(prio[d] > prio[t] for t, ds in deps.items() for d in ds)  # a task before everything after it
     assert not (cast[0] / "plan-out").exists()
+
+
+def test_a_report_from_figures_rendered_elsewhere_is_the_report_rendered_in_place(serial, cast, tmp_path):
+    from estopmotion.export import report
+    from estopmotion.pipeline import batch
+    from estopmotion.pipeline.run import reconstruct_held
+
+    _, a, _, _ = cast
+    job = batch.plan([a], serial[1])[0]
+    anim = reconstruct_held(job.inputs, job.out)
+    ex = job.inputs.project.export
+    report.write_report(anim, tmp_path / "in_place.html", base=job.out, settings=ex)
+    names = [n for _, ns in batch.REPORT_TASKS for n in ns]
+    assert sorted(names) == sorted(report.PARTS)  # the tasks render every part once
+    anim.extras[report.PARTS_KEY] = {n: report.part(n, anim, job.out, ex) for n in names}
+    assert anim.extras[report.PARTS_KEY]["fit"] and anim.extras[report.PARTS_KEY]["distortion"]
+    report.write_report(anim, tmp_path / "parts.html", base=job.out, settings=ex)
+    assert (tmp_path / "parts.html").read_bytes() == (tmp_path / "in_place.html").read_bytes()
 
 
 def test_the_local_cluster_is_bound_to_loopback_and_stopped():

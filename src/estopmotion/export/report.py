@@ -227,11 +227,45 @@ SECTIONS: list[ReportSection] = [
 ]
 
 
+#: Where :func:`write_report` finds pieces another process rendered beforehand (``anim.extras[PARTS_KEY]``:
+#: part name -> HTML from :func:`part`; a batch renders them beside the previews, :mod:`~estopmotion.pipeline.batch`).
+PARTS_KEY = "report parts"
+#: The pieces of report.html that :func:`part` renders alone, heaviest first: a section of
+#: :data:`SECTIONS` by name (the fit maps), the energy plot, the two distortion plots.  Their
+#: matplotlib figures are ~85 % of the report's CPU (cheburashka 13k faces: fit maps 36 %,
+#: distortion 31 %, energy 17 %, profiled).
+PARTS = ("fit", "energy", "distortion")
+
+
+def part(name: str, anim: Animation, base: Path, settings: ExportSettings, *, distortions=None) -> str:
+    """One of :data:`PARTS` as the HTML ``write_report`` puts in its place (``""``: nothing to show);
+    the same bytes whichever process renders it.  ``distortions``: :func:`frame_distortions` of
+    ``anim`` when the caller has them."""
+    if name == "energy":
+        ep = energy_plot(anim.poses)
+        return f"<p>{_img(ep, 'image/png', 'energy per iteration')}</p>" if ep else ""
+    if name == "distortion":
+        A, Vd = distortions or frame_distortions(anim.template.F, anim.frames, anim.key_index)
+        per_frame, hist = distortion_plots(A, Vd, anim.key_index)
+        return (f"<p>{_img(per_frame, 'image/png', 'distortion per frame')}</p>\n"
+                f"<p>{_img(hist, 'image/png', 'distortion distribution')}</p>")
+    sec = next((s for s in SECTIONS if s.name == name), None)
+    if sec is None:
+        raise ValueError(f"no report part {name!r}: one of {', '.join(PARTS)}")
+    return sec.render(anim, base, settings) or ""
+
+
+def _part(name: str, anim: Animation, base: Path, settings: ExportSettings, **kw) -> str:
+    """:func:`part`, or what another process rendered for it (``anim.extras[PARTS_KEY]``)."""
+    done = (anim.extras or {}).get(PARTS_KEY) or {}
+    return done[name] if name in done else part(name, anim, base, settings, **kw)
+
+
 def _extra(after: str, anim: Animation, base: Path, settings: ExportSettings) -> list[str]:
     out = []
     for sec in SECTIONS:
         if sec.after == after:
-            h = sec.render(anim, base, settings)
+            h = _part(sec.name, anim, base, settings) if sec.name in PARTS else sec.render(anim, base, settings)
             if h:
                 out.append(h)
     return out
@@ -307,17 +341,15 @@ def write_report(
                  "in the scan's unit box (fractions of its longest bounding-box side, as the thesis reports them). "
                  "align rms: residual of the alignment onto the first pose in scan units (the shape change between "
                  "the poses, not an error).</p>")
-    ep = energy_plot(anim.poses)
+    ep = _part("energy", anim, base, settings)
     if ep:
-        parts.append(f"<p>{_img(ep, 'image/png', 'energy per iteration')}</p>")
+        parts.append(ep)
 
     parts += _extra("registration", anim, base, settings)
 
     parts.append("<h2>Interpolation</h2>")
     A, Vd = frame_distortions(F, anim.frames, anim.key_index)
-    per_frame, hist = distortion_plots(A, Vd, anim.key_index)
-    parts.append(f"<p>{_img(per_frame, 'image/png', 'distortion per frame')}</p>")
-    parts.append(f"<p>{_img(hist, 'image/png', 'distortion distribution')}</p>")
+    parts.append(_part("distortion", anim, base, settings, distortions=(A, Vd)))
     keys = set(int(i) for i in anim.key_index)
     inb = [i for i in range(k) if i not in keys]
     if inb:

@@ -289,6 +289,28 @@ def task_export(inputs: Inputs, out: str, step: str, blas: int | None, *after: d
     return _guard(work)
 
 
+def task_report_part(inputs: Inputs, out: str, names: tuple[str, ...], blas: int | None, *after: dict) -> dict:
+    """Pieces of one character's report.html (:data:`~estopmotion.export.report.PARTS`: the matplotlib
+    figures) rendered beside the other export steps; ``finish`` puts them in place.  None when
+    the export is unchanged (``finish`` then writes no report)."""
+    def work() -> dict:
+        from ..export.report import part
+        from .export import unchanged
+        from .run import reconstruct_held
+
+        if (failed := _failed(after)) is not None:
+            return failed
+        with pipeline_threads(blas):
+            anim = reconstruct_held(inputs, out, extras=False)  # the figures never read the analysis
+            ctx = _ctx(inputs, out)
+            if unchanged(ctx, anim):
+                return {"done": f"{inputs.project.name}: report unchanged", "parts": {}}
+            ex = inputs.project.export
+            parts = {n: part(n, anim, Path(out), ex) for n in names}
+        return {"done": f"{inputs.project.name}: report {', '.join(names)} rendered", "parts": parts}
+    return _guard(work)
+
+
 def _reused(anim, after: tuple[dict, ...]) -> None:
     """What this batch's own tasks computed is not "reused from the cache" in the finishing task."""
     for d in after:
@@ -305,9 +327,14 @@ def task_finish(inputs: Inputs, out: str, blas: int | None, *after: dict) -> dic
         if (failed := _failed(after)) is not None:
             return failed
         steps = {d["step"]: (d["entry"], d["ran"]) for d in after if "step" in d}
+        parts = {k: v for d in after for k, v in d.get("parts", {}).items()}
         with pipeline_threads(blas):
             anim = reconstruct_held(inputs, out)
             _reused(anim, after)
+            if parts:
+                from ..export.report import PARTS_KEY
+
+                anim.extras[PARTS_KEY] = parts
             manifest = write_outputs_held(inputs, anim, out, export_steps=steps)
         return {"done": f"{inputs.project.name}: exported", "frames": int(len(anim.frames)),
                 "method": anim.method, "reused": [s for s, c in anim.cached.items() if c],
@@ -337,16 +364,22 @@ def estimate(kind: str, inputs: Inputs) -> float:
 
     Fitted on bench/batch.py's cast (docs/benchmarks.md, "Batch scaling"): a pose's
     registration ~0.5 s + 1 s per 10k template faces, ARAP ~0.05 s per frame and 10k faces,
-    previews ~0.1 s per frame, the report ~2 s of matplotlib.
+    previews ~0.1 s per frame, the report ~2 s of matplotlib (its fit maps ~40 % of that per 10k
+    faces, the energy and distortion plots most of the rest: the ``report fit`` / ``report
+    plots`` tasks; ``assemble``: the report without them).
     """
     f = inputs.template.n_faces / 1e4
     st = inputs.project.interpolate
     k = (len(inputs.project.poses) - 1) * (st.frames + 1) + 1
     per = {"template": 2.0 * f, "pose": 0.5 + f, "register": 0.1, "analyse": 0.2 + f, "interpolate": 0.05 * k * f,
-           "glb": 0.1, "obj": 0.1 + 0.01 * k * f, "usd": 0.1, "preview": 0.3 + 0.1 * k, "report": 2.0 + f}
+           "glb": 0.1, "obj": 0.1 + 0.01 * k * f, "usd": 0.1, "preview": 0.3 + 0.1 * k,
+           "report": 2.0 + f}
+    parts = {"report fit": 0.1 + 0.4 * f, "report plots": 0.8 + 0.3 * f}  # of the report's; the rest assembles
     if kind == "finish":  # everything after the poses in one task
         return sum(v for n, v in per.items() if n not in ("template", "pose", "register"))
-    return per.get(kind, 0.1)
+    if kind == "assemble":  # the report without the figures other tasks rendered
+        return per["report"] - sum(parts.values())
+    return parts.get(kind, per.get(kind, 0.1))
 
 
 def graph(jobs: list[Job], blas: int | None, *, split: bool = False) -> list[Task]:
@@ -354,9 +387,9 @@ def graph(jobs: list[Job], blas: int | None, *, split: bool = False) -> list[Tas
 
     ``split`` (a cluster): after the poses, ``analyse`` and ``interpolate`` side by side, then
     every export step but the report side by side (after ``interpolate`` only: their files do
-    not read the analysis, so they run beside ``analyse``), then ``finish`` (report,
-    manifest), so that the two workers share one character's tail instead of one of them
-    doing it alone.
+    not read the analysis, so they run beside ``analyse``) and the report's figures in two
+    tasks (:data:`REPORT_TASKS`), then ``finish`` (report.html from those pieces, manifest),
+    so that the two workers share one character's tail instead of one of them doing it alone.
     Without it (in-process) one ``finish`` does all that: no task reads the cache twice.
     """
     tasks: list[Task] = []
@@ -383,8 +416,15 @@ def graph(jobs: list[Job], blas: int | None, *, split: bool = False) -> list[Tas
         stages = tuple(add(st, task_stage, (st,), registered, st, st) for st in ("analyse", "interpolate"))
         steps = tuple(add(step, task_export, (step,), stages[1:], f"write {step}", step)  # beside analyse
                       for step in _export_steps(proj) if step != "report")
-        add("finish", task_finish, (), poses + stages + steps, "report and manifest", "report")
+        parts = tuple(add(f"report-{kind}", task_report_part, (names,), stages[1:], f"report {kind}", f"report {kind}")
+                      for kind, names in REPORT_TASKS)
+        add("finish", task_finish, (), poses + stages + steps + parts, "report and manifest", "assemble")
     return tasks
+
+
+#: The report's figures as two tasks of about equal CPU (:data:`~estopmotion.export.report.PARTS`):
+#: the fit maps, and the energy and distortion plots.
+REPORT_TASKS = (("fit", ("fit",)), ("plots", ("energy", "distortion")))
 
 
 def _export_steps(proj) -> list[str]:

@@ -104,6 +104,14 @@ def run_step(ctx: RunContext, anim: Animation, step: str) -> tuple[dict, bool]:
     return _write_step(ctx, anim, step, {}), True
 
 
+def unchanged(ctx: RunContext, anim: Animation) -> bool:
+    """Whether :func:`run` would write nothing: the manifest of a finished export with the same key
+    lists every step's files unchanged (a batch then renders no report parts beforehand)."""
+    ex = ctx.inputs.project.export
+    old = _old_state(ctx.out / MANIFEST, export_key(ctx, anim))
+    return all(_is_fresh(ctx.out, step, old.get(step), False) for step in export_steps(ex.formats, ex.preview))
+
+
 def run(ctx: RunContext, products: dict) -> dict:
     """Products: ``manifest`` (the dict written to ``OUT/manifest.json``).
 
