@@ -160,13 +160,14 @@ def test_the_cluster_graph_splits_each_characters_tail_and_orders_it_by_critical
     jobs = batch.plan([a, b], cast[0] / "plan-out")
     tasks = batch.graph(jobs, 1, split=True)
     assert [t.id for t in tasks if t.job == 0] == ["0/pose0", "0/pose1", "0/analyse", "0/interpolate", "0/glb",
-                                                   "0/obj", "0/report-fit", "0/report-plots", "0/finish"]
+                                                   "0/obj", "0/report-registration", "0/report-interpolation",
+                                                   "0/finish"]
     deps = {t.id: set(t.deps) for t in tasks}
     assert deps["0/analyse"] == deps["0/interpolate"] == {"0/pose0", "0/pose1"}
     # beside analyse: the files and the report's figures do not read the analysis
-    assert deps["0/glb"] == deps["0/report-fit"] == deps["0/report-plots"] == {"0/interpolate"}
+    assert deps["0/glb"] == deps["0/report-registration"] == deps["0/report-interpolation"] == {"0/interpolate"}
     assert deps["0/finish"] == {"0/pose0", "0/pose1", "0/analyse", "0/interpolate", "0/glb", "0/obj",
-                                "0/report-fit", "0/report-plots"}
+                                "0/report-registration", "0/report-interpolation"}
     prio = batch.priorities(tasks)
     assert all(prio[d] > prio[t] for t, ds in deps.items() for d in ds)  # a task before everything after it
     assert not (cast[0] / "plan-out").exists()

@@ -140,6 +140,43 @@ def distortion_plots(A: list[np.ndarray], Vd: list[np.ndarray], key_index) -> tu
     return per_frame, _fig_png(fig)
 
 
+def _interpolation(anim: Animation, project=None) -> str:
+    """The body of report.html's Interpolation section: distortion per frame and its distribution
+    (plots), the in-betweens' table (as thesis Tables 3.1/3.2) and the per-frame table."""
+    F, k = anim.template.F, len(anim.frames)
+    A, Vd = frame_distortions(F, anim.frames, anim.key_index)
+    per_frame, hist = distortion_plots(A, Vd, anim.key_index)
+    parts = [f"<p>{_img(per_frame, 'image/png', 'distortion per frame')}</p>",
+             f"<p>{_img(hist, 'image/png', 'distortion distribution')}</p>"]
+    keys = set(int(i) for i in anim.key_index)
+    inb = [i for i in range(k) if i not in keys]
+    if inb:
+        a_all = np.concatenate([A[i] for i in inb])
+        v_all = np.concatenate([Vd[i] for i in inb])
+        parts.append("<p>All in-betweens (as thesis Tables 3.1/3.2):</p>")
+        parts.append(_table(
+            ["character", "faces", "landmarks", "method", "area distortion", "σ", "volume distortion", "σ"],
+            [[html.escape(anim.name), str(anim.template.n_faces), _landmark_counts(anim, project), html.escape(str(anim.method)),
+              _fmt(np.nanmean(a_all)), _fmt(np.nanstd(a_all)), _fmt(np.nanmean(v_all)), _fmt(np.nanstd(v_all))]]))
+    vols = [st.get("volume") if isinstance(st, dict) else None for st in (anim.stats or [])]
+    have_vol = len(vols) == k and vols[0] not in (None, 0) and all(v is not None for v in vols)
+    rows = []
+    for i in range(k):
+        row = [f"{i}{' (key)' if i in keys else ''}", _fmt(np.nanmean(A[i])), _fmt(np.nanstd(A[i])),
+               _fmt(np.nanmean(Vd[i])), _fmt(np.nanstd(Vd[i]))]
+        if have_vol:
+            row.append(_fmt(vols[i] / vols[0] - 1.0))
+        rows.append(row)
+    head = ["frame", "area mean", "area σ", "volume mean", "volume σ"]
+    if have_vol:
+        head.append("enclosed volume vs frame 0")
+    parts.append(_table(head, rows))
+    parts.append("<p class='note'>Relative distortion (thesis eq. 3.6) per triangle (area) and per surface "
+                 "tetrahedron (volume, eq. 3.1) of every frame against the key pose that starts its segment; "
+                 "averages are unweighted over faces, as in thesis Tables 3.1/3.2.</p>")
+    return "\n".join(parts)
+
+
 def _fmt(x, digits: int = 4) -> str:
     if x is None:
         return "–"
@@ -231,24 +268,21 @@ SECTIONS: list[ReportSection] = [
 #: part name -> HTML from :func:`part`; a batch renders them beside the previews, :mod:`~estopmotion.pipeline.batch`).
 PARTS_KEY = "report parts"
 #: The pieces of report.html that :func:`part` renders alone, heaviest first: a section of
-#: :data:`SECTIONS` by name (the fit maps), the energy plot, the two distortion plots.  Their
+#: :data:`SECTIONS` by name (the fit maps), the energy plot, the Interpolation section's body
+#: (its two plots and the per-frame distortions, :func:`frame_distortions`, 0.65 s alone).  Their
 #: matplotlib figures are ~85 % of the report's CPU (cheburashka 13k faces: fit maps 36 %,
 #: distortion 31 %, energy 17 %, profiled).
 PARTS = ("fit", "energy", "distortion")
 
 
-def part(name: str, anim: Animation, base: Path, settings: ExportSettings, *, distortions=None) -> str:
+def part(name: str, anim: Animation, base: Path, settings: ExportSettings, *, project=None) -> str:
     """One of :data:`PARTS` as the HTML ``write_report`` puts in its place (``""``: nothing to show);
-    the same bytes whichever process renders it.  ``distortions``: :func:`frame_distortions` of
-    ``anim`` when the caller has them."""
+    the same bytes whichever process renders it (``project``: as :func:`write_report`'s)."""
     if name == "energy":
         ep = energy_plot(anim.poses)
         return f"<p>{_img(ep, 'image/png', 'energy per iteration')}</p>" if ep else ""
     if name == "distortion":
-        A, Vd = distortions or frame_distortions(anim.template.F, anim.frames, anim.key_index)
-        per_frame, hist = distortion_plots(A, Vd, anim.key_index)
-        return (f"<p>{_img(per_frame, 'image/png', 'distortion per frame')}</p>\n"
-                f"<p>{_img(hist, 'image/png', 'distortion distribution')}</p>")
+        return _interpolation(anim, project)
     sec = next((s for s in SECTIONS if s.name == name), None)
     if sec is None:
         raise ValueError(f"no report part {name!r}: one of {', '.join(PARTS)}")
@@ -289,7 +323,6 @@ def write_report(
     path = Path(path)
     base = Path(base) if base is not None else path.parent
     images = images or {}
-    F = anim.template.F
     k = len(anim.frames)
     settings = settings if settings is not None else ExportSettings()
     fps, hold = settings.fps, settings.hold
@@ -348,34 +381,7 @@ def write_report(
     parts += _extra("registration", anim, base, settings)
 
     parts.append("<h2>Interpolation</h2>")
-    A, Vd = frame_distortions(F, anim.frames, anim.key_index)
-    parts.append(_part("distortion", anim, base, settings, distortions=(A, Vd)))
-    keys = set(int(i) for i in anim.key_index)
-    inb = [i for i in range(k) if i not in keys]
-    if inb:
-        a_all = np.concatenate([A[i] for i in inb])
-        v_all = np.concatenate([Vd[i] for i in inb])
-        parts.append("<p>All in-betweens (as thesis Tables 3.1/3.2):</p>")
-        parts.append(_table(
-            ["character", "faces", "landmarks", "method", "area distortion", "σ", "volume distortion", "σ"],
-            [[html.escape(anim.name), str(anim.template.n_faces), _landmark_counts(anim, project), html.escape(str(anim.method)),
-              _fmt(np.nanmean(a_all)), _fmt(np.nanstd(a_all)), _fmt(np.nanmean(v_all)), _fmt(np.nanstd(v_all))]]))
-    vols = [st.get("volume") if isinstance(st, dict) else None for st in (anim.stats or [])]
-    have_vol = len(vols) == k and vols[0] not in (None, 0) and all(v is not None for v in vols)
-    rows = []
-    for i in range(k):
-        row = [f"{i}{' (key)' if i in keys else ''}", _fmt(np.nanmean(A[i])), _fmt(np.nanstd(A[i])),
-               _fmt(np.nanmean(Vd[i])), _fmt(np.nanstd(Vd[i]))]
-        if have_vol:
-            row.append(_fmt(vols[i] / vols[0] - 1.0))
-        rows.append(row)
-    head = ["frame", "area mean", "area σ", "volume mean", "volume σ"]
-    if have_vol:
-        head.append("enclosed volume vs frame 0")
-    parts.append(_table(head, rows))
-    parts.append("<p class='note'>Relative distortion (thesis eq. 3.6) per triangle (area) and per surface "
-                 "tetrahedron (volume, eq. 3.1) of every frame against the key pose that starts its segment; "
-                 "averages are unweighted over faces, as in thesis Tables 3.1/3.2.</p>")
+    parts.append(_part("distortion", anim, base, settings, project=project))
 
     parts += _extra("interpolation", anim, base, settings)
 

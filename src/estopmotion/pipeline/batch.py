@@ -364,9 +364,8 @@ def estimate(kind: str, inputs: Inputs) -> float:
 
     Fitted on bench/batch.py's cast (docs/benchmarks.md, "Batch scaling"): a pose's
     registration ~0.5 s + 1 s per 10k template faces, ARAP ~0.05 s per frame and 10k faces,
-    previews ~0.1 s per frame, the report ~2 s of matplotlib (its fit maps ~40 % of that per 10k
-    faces, the energy and distortion plots most of the rest: the ``report fit`` / ``report
-    plots`` tasks; ``assemble``: the report without them).
+    previews ~0.1 s per frame, the report ~2 s of matplotlib and distortions (the ``report
+    registration`` / ``report interpolation`` tasks most of it; ``assemble``: the rest).
     """
     f = inputs.template.n_faces / 1e4
     st = inputs.project.interpolate
@@ -374,7 +373,7 @@ def estimate(kind: str, inputs: Inputs) -> float:
     per = {"template": 2.0 * f, "pose": 0.5 + f, "register": 0.1, "analyse": 0.2 + f, "interpolate": 0.05 * k * f,
            "glb": 0.1, "obj": 0.1 + 0.01 * k * f, "usd": 0.1, "preview": 0.3 + 0.1 * k,
            "report": 2.0 + f}
-    parts = {"report fit": 0.1 + 0.4 * f, "report plots": 0.8 + 0.3 * f}  # of the report's; the rest assembles
+    parts = {"report registration": 0.4 + 0.4 * f, "report interpolation": 0.6 + 0.03 * k * f}  # the rest assembles
     if kind == "finish":  # everything after the poses in one task
         return sum(v for n, v in per.items() if n not in ("template", "pose", "register"))
     if kind == "assemble":  # the report without the figures other tasks rendered
@@ -422,9 +421,10 @@ def graph(jobs: list[Job], blas: int | None, *, split: bool = False) -> list[Tas
     return tasks
 
 
-#: The report's figures as two tasks of about equal CPU (:data:`~estopmotion.export.report.PARTS`):
-#: the fit maps, and the energy and distortion plots.
-REPORT_TASKS = (("fit", ("fit",)), ("plots", ("energy", "distortion")))
+#: The report's heavy parts (:data:`~estopmotion.export.report.PARTS`) as two tasks of about equal
+#: CPU (cheburashka 13k faces: ~1.2 and ~1.4 s): the registration's figures (fit maps, energy
+#: plot) and the Interpolation section (per-frame distortions, their plots and tables).
+REPORT_TASKS = (("registration", ("fit", "energy")), ("interpolation", ("distortion",)))
 
 
 def _export_steps(proj) -> list[str]:
