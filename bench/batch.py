@@ -4,6 +4,7 @@ Run from the repository root::
 
     .venv/bin/python bench/batch.py               # demo + pcow + cheburashka, serial then --workers 2
     .venv/bin/python bench/batch.py --workers 2,1 # other worker counts
+    .venv/bin/python bench/batch.py --repeat 2 --against /tmp/base/src  # interleaved A/B with another checkout
 
 The cast (built in a temporary folder; the meshes come from ``<repo>/../shared/data`` and are
 never copied into the repo):
@@ -111,15 +112,16 @@ def results(out: Path) -> dict:
     return got
 
 
-def run_cli(projects: list[Path], out: Path, workers: int | None) -> tuple[float, dict]:
-    """Wall seconds of one CLI run and its timeline (``$ESTOPMOTION_TIMELINE``), with ``launch`` / ``exit`` marks."""
+def run_cli(projects: list[Path], out: Path, workers: int | None, src: Path | None = None) -> tuple[float, dict]:
+    """Wall seconds of one CLI run and its timeline (``$ESTOPMOTION_TIMELINE``), with ``launch`` / ``exit`` marks;
+    ``src``: run the package from that ``src`` folder (another checkout) instead of this repository's."""
     import json
 
     cmd = [sys.executable, "-m", "estopmotion.cli", "reconstruct", *map(str, projects), "--out", str(out), "--quiet"]
     if workers:
         cmd += ["--workers", str(workers)]
     tl_path = out.parent / f"{out.name}.timeline.json"
-    env = {**os.environ, "PYTHONPATH": str(REPO / "src"), "ESTOPMOTION_TIMELINE": str(tl_path)}
+    env = {**os.environ, "PYTHONPATH": str(src or REPO / "src"), "ESTOPMOTION_TIMELINE": str(tl_path)}
     launch, t0 = time.time(), time.perf_counter()
     subprocess.run(cmd, check=True, env=env)
     wall = time.perf_counter() - t0
@@ -229,11 +231,22 @@ def ideal(tl_serial: dict, wall_serial: float, runs: dict, n: int = 2) -> list[s
     return lines
 
 
+def _against(src: Path, projects: list[Path], root: Path, w: int | None, rep: int) -> tuple[float, bool]:
+    """One run of the other tree: ``(wall seconds, same results as that tree's serial run of this repeat)``
+    (its cache keys hold its own source digest, so it is compared with itself)."""
+    out = root / f"against-{w or 'serial'}-{rep}"
+    wall, _ = run_cli(projects, out, w, src)
+    ref = root / f"against-serial-{rep}"
+    return wall, results(out) == results(ref)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--workers", default="2", help="comma-separated worker counts to compare with serial")
     ap.add_argument("--repeat", type=int, default=1, help="runs of each configuration (best time kept)")
     ap.add_argument("--timelines", help="write every configuration's best timeline (JSON) into this file")
+    ap.add_argument("--against", type=Path, help="another checkout's src folder (e.g. `git worktree add /tmp/base "
+                    "main`, then /tmp/base/src): every run also with it, interleaved, as an A/B in the same minutes")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
@@ -247,14 +260,19 @@ def main(argv=None) -> int:
         times: dict = {}
         outs: dict = {}
         tls: dict = {}
+        other: dict = {}
         for rep in range(args.repeat):
             for w in configs:
                 out = root / f"out-{w or 'serial'}-{rep}"
+                if args.against and rep % 2:  # the other tree first every second repeat
+                    other.setdefault(w, []).append(_against(args.against, projects, root, w, rep))
                 wall, tl = run_cli(projects, out, w)
                 times.setdefault(w, []).append(wall)
                 if wall <= min(times[w]):
                     tls[w] = tl
                 outs[w] = out
+                if args.against and not rep % 2:
+                    other.setdefault(w, []).append(_against(args.against, projects, root, w, rep))
         ref = results(outs[None])
         print("\n| run | wall time s (best of %d) | speed-up vs serial | results identical to serial |" % args.repeat)
         print("| --- | ---: | ---: | --- |")
@@ -263,6 +281,17 @@ def main(argv=None) -> int:
             same = "yes" if results(outs[w]) == ref else "NO"
             label = "serial (in-process)" if w is None else f"--workers {w}"
             print(f"| {label} | {min(times[w]):.1f} | {base / min(times[w]):.2f}x | {same} |")
+        if args.against:
+            print(f"\n| run | this tree s | {args.against} s | this tree faster by | results identical to its own serial |")
+            print("| --- | ---: | ---: | ---: | --- |")
+            for w in configs:
+                label = "serial (in-process)" if w is None else f"--workers {w}"
+                theirs = min(t for t, _ in other[w])
+                same = "yes" if all(ok for _, ok in other[w]) else "NO"
+                print(f"| {label} | {min(times[w]):.1f} | {theirs:.1f} | {theirs / min(times[w]):.2f}x | {same} |")
+            base_o = min(t for t, _ in other[None])
+            print("\n" + ", ".join(f"--workers {w}: this tree {base / min(times[w]):.2f}x, the other "
+                                   f"{base_o / min(t for t, _ in other[w]):.2f}x its serial" for w in configs[1:]))
         print(f"\nuptime after: {os.popen('uptime').read().strip()}")
         for w in configs:
             label = "serial (in-process)" if w is None else f"--workers {w}"
