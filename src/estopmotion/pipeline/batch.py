@@ -291,8 +291,8 @@ def task_export(inputs: Inputs, out: str, step: str, blas: int | None, *after: d
 
 def task_report_part(inputs: Inputs, out: str, names: tuple[str, ...], blas: int | None, *after: dict) -> dict:
     """Pieces of one character's report.html (:data:`~estopmotion.export.report.PARTS`: the matplotlib
-    figures) rendered beside the other export steps; ``finish`` puts them in place.  None when
-    the export is unchanged (``finish`` then writes no report)."""
+    figures) rendered beside the other export steps; ``finish`` puts them in place.  No parts
+    when the export is unchanged (``finish`` then writes no report; a part it lacks it renders)."""
     def work() -> dict:
         from ..export.report import part
         from .export import unchanged
@@ -371,8 +371,7 @@ def estimate(kind: str, inputs: Inputs) -> float:
     st = inputs.project.interpolate
     k = (len(inputs.project.poses) - 1) * (st.frames + 1) + 1
     per = {"template": 2.0 * f, "pose": 0.5 + f, "register": 0.1, "analyse": 0.2 + f, "interpolate": 0.05 * k * f,
-           "glb": 0.1, "obj": 0.1 + 0.01 * k * f, "usd": 0.1, "preview": 0.3 + 0.1 * k,
-           "report": 2.0 + f}
+           "glb": 0.1, "obj": 0.1 + 0.01 * k * f, "usd": 0.1, "preview": 0.3 + 0.1 * k, "report": 2.0 + f}
     parts = {"report registration": 0.4 + 0.4 * f, "report interpolation": 0.6 + 0.03 * k * f}  # the rest assembles
     if kind == "finish":  # everything after the poses in one task
         return sum(v for n, v in per.items() if n not in ("template", "pose", "register"))
