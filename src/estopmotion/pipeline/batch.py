@@ -282,10 +282,32 @@ def task_export(inputs: Inputs, out: str, step: str, blas: int | None, *after: d
         if (failed := _failed(after)) is not None:
             return failed
         with pipeline_threads(blas):
-            anim = reconstruct_held(inputs, out)
+            anim = reconstruct_held(inputs, out, extras=False)  # GLB/OBJ/USD/previews never read the analysis
             entry, ran = run_step(_ctx(inputs, out), anim, step)
         return {"done": f"{inputs.project.name}: {step} written" + ("" if ran else " (unchanged)"), "step": step,
                 "entry": entry, "ran": ran}
+    return _guard(work)
+
+
+def task_report_part(inputs: Inputs, out: str, names: tuple[str, ...], blas: int | None, *after: dict) -> dict:
+    """Pieces of one character's report.html (:data:`~estopmotion.export.report.PARTS`: the matplotlib
+    figures) rendered beside the other export steps; ``finish`` puts them in place.  No parts
+    when the export is unchanged (``finish`` then writes no report; a part it lacks it renders)."""
+    def work() -> dict:
+        from ..export.report import part
+        from .export import unchanged
+        from .run import reconstruct_held
+
+        if (failed := _failed(after)) is not None:
+            return failed
+        with pipeline_threads(blas):
+            anim = reconstruct_held(inputs, out, extras=False)  # the figures never read the analysis
+            ctx = _ctx(inputs, out)
+            if unchanged(ctx, anim):
+                return {"done": f"{inputs.project.name}: report unchanged", "parts": {}}
+            ex = inputs.project.export
+            parts = {n: part(n, anim, Path(out), ex) for n in names}
+        return {"done": f"{inputs.project.name}: report {', '.join(names)} rendered", "parts": parts}
     return _guard(work)
 
 
@@ -305,9 +327,14 @@ def task_finish(inputs: Inputs, out: str, blas: int | None, *after: dict) -> dic
         if (failed := _failed(after)) is not None:
             return failed
         steps = {d["step"]: (d["entry"], d["ran"]) for d in after if "step" in d}
+        parts = {k: v for d in after for k, v in d.get("parts", {}).items()}
         with pipeline_threads(blas):
             anim = reconstruct_held(inputs, out)
             _reused(anim, after)
+            if parts:
+                from ..export.report import PARTS_KEY
+
+                anim.extras[PARTS_KEY] = parts
             manifest = write_outputs_held(inputs, anim, out, export_steps=steps)
         return {"done": f"{inputs.project.name}: exported", "frames": int(len(anim.frames)),
                 "method": anim.method, "reused": [s for s, c in anim.cached.items() if c],
@@ -337,24 +364,30 @@ def estimate(kind: str, inputs: Inputs) -> float:
 
     Fitted on bench/batch.py's cast (docs/benchmarks.md, "Batch scaling"): a pose's
     registration ~0.5 s + 1 s per 10k template faces, ARAP ~0.05 s per frame and 10k faces,
-    previews ~0.1 s per frame, the report ~2 s of matplotlib.
+    previews ~0.1 s per frame, the report ~2 s of matplotlib and distortions (the ``report
+    registration`` / ``report interpolation`` tasks most of it; ``assemble``: the rest).
     """
     f = inputs.template.n_faces / 1e4
     st = inputs.project.interpolate
     k = (len(inputs.project.poses) - 1) * (st.frames + 1) + 1
     per = {"template": 2.0 * f, "pose": 0.5 + f, "register": 0.1, "analyse": 0.2 + f, "interpolate": 0.05 * k * f,
            "glb": 0.1, "obj": 0.1 + 0.01 * k * f, "usd": 0.1, "preview": 0.3 + 0.1 * k, "report": 2.0 + f}
+    parts = {"report registration": 0.4 + 0.4 * f, "report interpolation": 0.6 + 0.03 * k * f}  # the rest assembles
     if kind == "finish":  # everything after the poses in one task
         return sum(v for n, v in per.items() if n not in ("template", "pose", "register"))
-    return per.get(kind, 0.1)
+    if kind == "assemble":  # the report without the figures other tasks rendered
+        return per["report"] - sum(parts.values())
+    return parts.get(kind, per.get(kind, 0.1))
 
 
 def graph(jobs: list[Job], blas: int | None, *, split: bool = False) -> list[Task]:
     """The tasks of every valid job, each after its dependencies (a topological order).
 
     ``split`` (a cluster): after the poses, ``analyse`` and ``interpolate`` side by side, then
-    every export step but the report side by side, then ``finish`` (report, manifest), so
-    that the two workers share one character's tail instead of one of them doing it alone.
+    every export step but the report side by side (after ``interpolate`` only: their files do
+    not read the analysis, so they run beside ``analyse``) and the report's figures in two
+    tasks (:data:`REPORT_TASKS`), then ``finish`` (report.html from those pieces, manifest),
+    so that the two workers share one character's tail instead of one of them doing it alone.
     Without it (in-process) one ``finish`` does all that: no task reads the cache twice.
     """
     tasks: list[Task] = []
@@ -379,10 +412,18 @@ def graph(jobs: list[Job], blas: int | None, *, split: bool = False) -> list[Tas
         if getattr(proj, "register_landmarks", "given") == "carry":  # carried poses register after their neighbour
             registered = (add("register", task_stage, ("register",), poses, "register carried poses", "register"),)
         stages = tuple(add(st, task_stage, (st,), registered, st, st) for st in ("analyse", "interpolate"))
-        steps = tuple(add(step, task_export, (step,), stages, f"write {step}", step)
+        steps = tuple(add(step, task_export, (step,), stages[1:], f"write {step}", step)  # beside analyse
                       for step in _export_steps(proj) if step != "report")
-        add("finish", task_finish, (), poses + stages + steps, "report and manifest", "report")
+        parts = tuple(add(f"report-{kind}", task_report_part, (names,), stages[1:], f"report {kind}", f"report {kind}")
+                      for kind, names in REPORT_TASKS)
+        add("finish", task_finish, (), poses + stages + steps + parts, "report and manifest", "assemble")
     return tasks
+
+
+#: The report's heavy parts (:data:`~estopmotion.export.report.PARTS`) as two tasks of about equal
+#: CPU (cheburashka 13k faces: ~1.2 and ~1.4 s): the registration's figures (fit maps, energy
+#: plot) and the Interpolation section (per-frame distortions, their plots and tables).
+REPORT_TASKS = (("registration", ("fit", "energy")), ("interpolation", ("distortion",)))
 
 
 def _export_steps(proj) -> list[str]:
@@ -435,56 +476,86 @@ def _run_dask(client, tasks: list[Task], progress: BatchProgress) -> dict[str, d
     the free worker.  The driver holds the rest back, so no worker queues work another one could do.
 
     ``client`` may be a :class:`concurrent.futures.Future` of the client (a local cluster still
-    starting, or failed to start: raised here, before any work); the driver waits for it and
-    runs no task itself.  (Running the cheapest ready task in the driver's thread meanwhile
-    saved 1-2 s, but those registrations differed in their last bits from the serial run in a
-    full test run, every worker task being identical: the byte-identical promise comes first.)
+    starting, or failed to start: raised here, before any work): until it is up the driver runs
+    the cheapest ready task itself, one at a time in a thread, instead of waiting idle (the same
+    functions and cache keys; :func:`~.threads.pipeline_threads` sets the BLAS counts from that
+    thread too, so the bytes are the serial run's).
     """
     import queue
     import uuid
-    from concurrent.futures import Future
+    from concurrent.futures import Future, ThreadPoolExecutor
 
-    if isinstance(client, Future):
-        client = client.result()
     run = uuid.uuid4().hex  # task keys unique on a scheduler other drivers may share
     prio, kids = priorities(tasks), _children(tasks)
     by_id = {t.id: t for t in tasks}
     waiting = {t.id: set(t.deps) for t in tasks}
     ready = [t.id for t in tasks if not t.deps]
     results: dict[str, dict] = {}
-    done_q: queue.Queue = queue.Queue()  # (task id, finished future)
-    jobs = list(dict.fromkeys(t.job for t in tasks))
-    # each character's inputs on every worker once (one message), so any worker can take any task
-    scattered = dict(zip(jobs, client.scatter([next(t.args[0] for t in tasks if t.job == j) for j in jobs],
-                                              hash=False, broadcast=True)))
+    done_q: queue.Queue = queue.Queue()  # (task id, or None for the starting cluster; finished future)
+    starting = client if isinstance(client, Future) else None
+    if starting is not None and starting.done():  # up already (or failed: raised here, before any work)
+        client, starting = starting.result(), None
+    client = None if starting is not None else client
+    scattered: dict[int, object] = {}
     on_cluster = 0
+    inline = ThreadPoolExecutor(1, thread_name_prefix="estopmotion-driver") if starting is not None else None
+    inline_tid: str | None = None  # the task the driver runs itself, if any
+
+    def scatter() -> None:
+        jobs = list(dict.fromkeys(t.job for t in tasks))
+        # each character's inputs on every worker once (one message), so any worker can take any task
+        scattered.update(zip(jobs, client.scatter([next(t.args[0] for t in tasks if t.job == j) for j in jobs],
+                                                  hash=False, broadcast=True)))
 
     def launch() -> None:
-        nonlocal on_cluster
-        while ready and on_cluster < _slots(client):
-            tid = max(ready, key=prio.__getitem__)
+        nonlocal on_cluster, inline_tid
+        if client is not None:
+            while ready and on_cluster < _slots(client):
+                tid = max(ready, key=prio.__getitem__)
+                ready.remove(tid)
+                t = by_id[tid]
+                fut = client.submit(t.fn, scattered[t.job], *t.args[1:], *(results[d] for d in t.deps),
+                                    key=f"estopmotion-{run}-{tid}", pure=False, retries=0)
+                fut.add_done_callback(lambda f, tid=tid: done_q.put((tid, f)))
+                on_cluster += 1
+        elif inline is not None and inline_tid is None and ready:
+            tid = min(ready, key=lambda k: by_id[k].cost)  # the cluster may be up any moment: a short one
             ready.remove(tid)
             t = by_id[tid]
-            fut = client.submit(t.fn, scattered[t.job], *t.args[1:], *(results[d] for d in t.deps),
-                                key=f"estopmotion-{run}-{tid}", pure=False, retries=0)
+            fut = inline.submit(t.fn, *t.args, *(results[d] for d in t.deps))
             fut.add_done_callback(lambda f, tid=tid: done_q.put((tid, f)))
-            on_cluster += 1
+            inline_tid = tid
 
+    if starting is not None:
+        starting.add_done_callback(lambda f: done_q.put((None, f)))
+    else:
+        scatter()
     progress(0, len(tasks), "submitted")
-    while len(results) < len(tasks):
-        launch()
-        tid, fut = done_q.get()
-        on_cluster -= 1
-        try:
-            res = fut.result()
-        except Exception as exc:  # noqa: BLE001 - a worker died (KilledWorker) or similar
-            res = {"error": f"a Dask worker failed on this task: {type(exc).__name__}: {exc}"}
-        results[tid] = res
-        for k in kids[tid]:
-            waiting[k].discard(tid)
-            if not waiting[k]:
-                ready.append(k)
-        progress(len(results), len(tasks), res.get("done") or res.get("error", ""))
+    try:
+        while len(results) < len(tasks):
+            launch()
+            tid, fut = done_q.get()
+            if tid is None:  # the cluster is up (or failed to start: raised here)
+                client = fut.result()
+                scatter()
+                continue
+            if tid == inline_tid:
+                inline_tid = None
+            else:
+                on_cluster -= 1
+            try:
+                res = fut.result()
+            except Exception as exc:  # noqa: BLE001 - a worker died (KilledWorker) or similar
+                res = {"error": f"a Dask worker failed on this task: {type(exc).__name__}: {exc}"}
+            results[tid] = res
+            for k in kids[tid]:
+                waiting[k].discard(tid)
+                if not waiting[k]:
+                    ready.append(k)
+            progress(len(results), len(tasks), res.get("done") or res.get("error", ""))
+    finally:
+        if inline is not None:
+            inline.shutdown(wait=True)
     return results
 
 
