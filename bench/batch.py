@@ -112,6 +112,18 @@ def results(out: Path) -> dict:
     return got
 
 
+def _machine_busy() -> float:
+    """CPU seconds the whole machine has been busy (every process, user + system) since boot,
+    from /proc/stat (0 where it is absent): the difference over a run counts the scheduler, nannies
+    and driver too, which the tasks' own CPU times leave out."""
+    try:
+        f = [int(x) for x in Path("/proc/stat").read_text().split("\n")[0].split()[1:]]
+    except OSError:
+        return 0.0
+    idle = f[3] + (f[4] if len(f) > 4 else 0)
+    return (sum(f[:8]) - idle) / os.sysconf("SC_CLK_TCK")
+
+
 def run_cli(projects: list[Path], out: Path, workers: int | None, src: Path | None = None) -> tuple[float, dict]:
     """Wall seconds of one CLI run and its timeline (``$ESTOPMOTION_TIMELINE``), with ``launch`` / ``exit`` marks;
     ``src``: run the package from that ``src`` folder (another checkout) instead of this repository's."""
@@ -122,11 +134,12 @@ def run_cli(projects: list[Path], out: Path, workers: int | None, src: Path | No
         cmd += ["--workers", str(workers)]
     tl_path = out.parent / f"{out.name}.timeline.json"
     env = {**os.environ, "PYTHONPATH": str(src or REPO / "src"), "ESTOPMOTION_TIMELINE": str(tl_path)}
-    launch, t0 = time.time(), time.perf_counter()
+    busy0, launch, t0 = _machine_busy(), time.time(), time.perf_counter()
     subprocess.run(cmd, check=True, env=env)
     wall = time.perf_counter() - t0
     tl = json.loads(tl_path.read_text())
     tl["marks"] = {"launch": launch, **tl["marks"], "exit": launch + wall}
+    tl["machine_cpu"] = _machine_busy() - busy0
     return wall, tl
 
 
@@ -274,13 +287,15 @@ def main(argv=None) -> int:
                 if args.against and not rep % 2:
                     other.setdefault(w, []).append(_against(args.against, projects, root, w, rep))
         ref = results(outs[None])
-        print("\n| run | wall time s (best of %d) | speed-up vs serial | results identical to serial |" % args.repeat)
-        print("| --- | ---: | ---: | --- |")
+        print("\n| run | wall time s (best of %d) | speed-up vs serial | results identical to serial "
+              "| machine CPU s of that run (every process) |" % args.repeat)
+        print("| --- | ---: | ---: | --- | ---: |")
         base = min(times[None])
         for w in configs:
             same = "yes" if results(outs[w]) == ref else "NO"
             label = "serial (in-process)" if w is None else f"--workers {w}"
-            print(f"| {label} | {min(times[w]):.1f} | {base / min(times[w]):.2f}x | {same} |")
+            print(f"| {label} | {min(times[w]):.1f} | {base / min(times[w]):.2f}x | {same} "
+                  f"| {tls[w].get('machine_cpu', 0.0):.1f} |")
         if args.against:
             print(f"\n| run | this tree s | {args.against} s | this tree faster by | results identical to its own serial |")
             print("| --- | ---: | ---: | ---: | --- |")
