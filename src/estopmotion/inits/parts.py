@@ -32,7 +32,13 @@ landmarks).  Registering parts separately tears the mesh, so here the parts only
    landmark sits on its target (:func:`arap_to_landmarks`), where per-part similarities leave
    a bending spine 4-15 % of the diagonal off at the landmarks; both starts are finished by
    NRICP (the second with more inner iterations) and the blend's is kept unless the other
-   ends clearly closer to the scan (:func:`_closest_finish`).
+   ends clearly closer to the scan (:func:`_closest_finish`);
+7. the joints' profiles (``PartsOptions.profile``): with the parts' similarities refined on the
+   scan (:func:`icp_parts`), every joint's transition along its axis (:func:`joint_axis`) is
+   fitted to the scan and the landmarks (:func:`fit_profiles`: a monotone piecewise-linear profile,
+   twelve numbers per joint), and that start replaces the blend unless it folds more faces or ends
+   farther from the scan (:func:`_profile_start`): the heat kernel's profile, its long tails and
+   the anchors' uneven spread round a tube left the 150-degree twist 8-10 degrees behind.
 
 ``parts = "auto"``: the parts come from motion segmentation
 (:func:`estopmotion.segment.segment_motion`) of a first whole-body registration (init
@@ -81,7 +87,13 @@ class PartsOptions:
     start the default 3 stop long before a level has converged, TOSCA horse15 -> horse0 with
     limb landmarks 1.77 % with 3, 1.40 with 10, 1.17-1.18 with 20); the blended start's finish is
     kept unless this one ends clearly closer to the scan (:func:`_closest_finish`; recommended
-    True; the second finish takes 1.5-2.5 times the first's on the bench cases).
+    True; the second finish takes 1.5-2.5 times the first's on the bench cases).  ``profile``:
+    every joint's transition along its axis is fitted to the scan (:func:`fit_profiles`, the parts'
+    similarities refined by :func:`icp_parts` first) and that start kept unless it folds more faces
+    or lies farther from the scan (:func:`_profile_start`; recommended True: the synthetic twist
+    60 / 90 / 150 degrees 0.18 / 1.82, 0.27 / 2.64, 0.45 / 4.18 -> 0.05 / 0.38, 0.06 / 0.58,
+    0.10 / 0.95 % mean / max of the diagonal; rejected, so unchanged, on Hellidropter and the
+    TOSCA quadrupeds, at 0.5-3 s).
     """
 
     parts: str = "auto"
@@ -97,6 +109,7 @@ class PartsOptions:
     icp: bool = False
     arap: bool = True
     arap_inner: int = 20
+    profile: bool = True
 
     def validate(self) -> None:
         if not isinstance(self.parts, str) or not self.parts:
@@ -107,7 +120,7 @@ class PartsOptions:
             raise OptionError(f"max_parts must be an integer in 1..32, got {self.max_parts!r}")
         if self.blend not in ("log", "dq"):
             raise OptionError(f"blend must be 'log' or 'dq', got {self.blend!r}")
-        for name in ("fit_weights", "volumetric", "unfold", "icp", "arap"):
+        for name in ("fit_weights", "volumetric", "unfold", "icp", "arap", "profile"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise OptionError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if not (isinstance(self.arap_inner, (int, np.integer)) and 1 <= self.arap_inner <= 1000):
@@ -590,7 +603,8 @@ def _start_candidates(source: Mesh, parts, src, tgt, transition: float, fit_weig
 
 def parts_start(source: Mesh, pairs: LandmarkPairs, parts, *, transition: float = 0.05,
                 fit_weights: bool = True, blend: str = "log", volumetric: bool = True,
-                target: Mesh | None = None, icp_refine: bool = False) -> tuple[np.ndarray, dict]:
+                target: Mesh | None = None, icp_refine: bool = False,
+                profile: bool = False) -> tuple[np.ndarray, dict]:
     """The blended start of the template on the scan (target coordinates) and what it did.
 
     ``fit_weights``: the weights are also re-solved with the landmarks' own
@@ -600,6 +614,8 @@ def parts_start(source: Mesh, pairs: LandmarkPairs, parts, *, transition: float 
     blend that only fits the landmark: measured on TOSCA horse0->horse7, where the anchored start
     was 0.15 % of the diagonal farther from the scan and its ground-truth error 0.5 % higher,
     while on the twists it was closer and lower).  Without ``target`` the anchored start is used.
+    ``profile`` (needs ``target``): then every joint's profile fitted to the scan
+    (:func:`_profile_start`, on the joints of the narrowest transition), ``info["profile"]``.
     """
     from ..geometry import UnitBox
     from ..metrics import fold_guard
@@ -607,15 +623,16 @@ def parts_start(source: Mesh, pairs: LandmarkPairs, parts, *, transition: float 
     src = np.asarray(pairs.source_vertex, dtype=np.int64)
     tgt = np.asarray(pairs.target_point, dtype=np.float64)
     scale0 = UnitBox.of(source.V).scale
-    index = icp = None
-    if target is not None and (fit_weights or icp_refine) and parts.count > 1:
+    index = icp = scan = None
+    if target is not None and (fit_weights or icp_refine or profile) and parts.count > 1:
         from ..closest import SurfaceIndex
 
         index = SurfaceIndex(target.V, target.F)
-        if icp_refine:
+        if icp_refine or profile:
             from ..geometry import vertex_normals
 
-            icp = (index, vertex_normals(target.V, target.F))
+            scan = (index, vertex_normals(target.V, target.F))
+            icp = scan if icp_refine else None
     best = None
     for attempt in range(4):  # the narrowest transition with the fewest flipped faces
         cands = _start_candidates(source, parts, src, tgt, transition, fit_weights, blend, volumetric, icp)
@@ -626,13 +643,44 @@ def parts_start(source: Mesh, pairs: LandmarkPairs, parts, *, transition: float 
         (W, T, anchors), V = cands[pick], Vs[pick]
         guard = fold_guard(source.V, V, source.F, scale0=scale0, scale=UnitBox.of(V).scale)
         if best is None or guard["flipped_faces"] < best[0]["flipped_faces"]:
-            best = (guard, V, W, anchors, transition)
+            best = (guard, V, W, anchors, transition, T)
+        if attempt == 0:
+            W_heat = cands[0][0]  # the profile fit's joints: the bands of the narrowest transition
         if guard["flipped_faces"] == 0:
             break
         transition *= 2.0
-    guard, V, W, anchors, transition = best
+    guard, V, W, anchors, transition, T = best
+    extra = {}
+    if profile and scan is not None:
+        V, W, guard, extra["profile"] = _profile_start(source, parts, src, tgt, scan, blend, V, W, guard, T, W_heat,
+                                                       refined=icp_refine)
     return V, {"parts": list(parts.names), "sizes": [int(x) for x in parts.sizes()], "transition": transition,
-               "start_guard": guard, "anchors": 0 if anchors is None else int(len(anchors[0])), "weights": W}
+               "start_guard": guard, "anchors": 0 if anchors is None else int(len(anchors[0])), "weights": W, **extra}
+
+
+def _profile_start(source: Mesh, parts, src, tgt, scan, blend: str, V, W, guard, T, W_heat, refined: bool = False):
+    """The start with every joint's profile fitted to the scan (:func:`fit_profiles`), the parts'
+    similarities first refined on the scan (:func:`icp_parts`, unless ``refined``), or the given
+    start ``V`` (weights ``W``, fold guard ``guard``) when that fit folds more faces or does not
+    bring the start closer to the scan (mean closest-point distance).
+
+    Returns ``(V, W, guard, info)`` with ``info = {"kept", "distance": [given, fitted]}``.
+    Why the guard: on a tube (the twist) the joint's axis carries the transition and the fit
+    removes the start's lag; at a hip or a shoulder of the TOSCA quadrupeds the same fit folded
+    24-77 faces of the start (docs/benchmarks.md, "Parts, fourth round").
+    """
+    from ..geometry import UnitBox
+    from ..metrics import fold_guard
+
+    index, normals = scan
+    Tp = T if refined else icp_parts(source.V, source.F, T, W_heat, index, normals, src, tgt)
+    Wp = fit_profiles(source.V, source.F, parts.labels, Tp, W_heat, index, normals, src, tgt, blend=blend)
+    Vp = blend_similarities(source.V, Tp, Wp, blend=blend)
+    gp = fold_guard(source.V, Vp, source.F, scale0=UnitBox.of(source.V).scale, scale=UnitBox.of(Vp).scale)
+    d = [float(index.query(X).distances.mean()) for X in (V, Vp)]
+    kept = gp["flipped_faces"] <= guard["flipped_faces"] and d[1] < d[0]
+    info = {"kept": bool(kept), "distance": d, "flipped": int(gp["flipped_faces"])}
+    return (Vp, Wp, gp, info) if kept else (V, W, guard, info)
 
 
 def _auto_parts(source: Mesh, target: Mesh, pairs: LandmarkPairs, opts, register_options, progress):
@@ -714,7 +762,7 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
     report(progress, 1, 3, "blend")
     V_init, info = parts_start(source, pairs, parts, transition=popt.transition, fit_weights=popt.fit_weights,
                                blend=popt.blend, volumetric=popt.volumetric, target=target,
-                               icp_refine=popt.icp)
+                               icp_refine=popt.icp, profile=popt.profile)
     report(progress, 2, 3, "nricp")
     from ..register import nricp as nr
 
@@ -792,3 +840,158 @@ def _closer_of(source: Mesh, res, first_mesh: Mesh, first_res, info: dict):
         return first_mesh, dataclasses.replace(first_res, solver={**first_res.solver, "parts": kept})
     info["kept"] = "parts"
     return source.with_vertices(res.V), res
+
+
+#: Knots of the joint profile ``g`` (:func:`profile_weights`) on the normalised axial coordinate in [0, 1].
+PROFILE_KNOTS = np.linspace(0.0, 1.0, 13)
+
+
+def joint_axis(V0: np.ndarray, F: np.ndarray, labels: np.ndarray, lo: int,
+               hi: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(centre (3,), axis (3,))`` of the joint between parts ``lo`` and ``hi``: the border
+    loop's centroid and the normal of its least-squares plane (smallest principal axis of the
+    vertices on edges across the border), oriented towards ``hi``'s centroid; ``None`` when
+    the parts do not touch.  On a tube the border loop goes round it and its normal is the
+    tube's axis."""
+    from ..geometry import unique_edges
+
+    E = unique_edges(F)
+    la, lb = labels[E[:, 0]], labels[E[:, 1]]
+    on = ((la == lo) & (lb == hi)) | ((la == hi) & (lb == lo))
+    if on.sum() < 3:
+        return None
+    P = V0[np.unique(E[on])]
+    c = P.mean(0)
+    d = np.linalg.svd(P - c, full_matrices=False)[2][-1]
+    if (V0[labels == hi].mean(0) - c) @ d < 0:
+        d = -d
+    return c, d
+
+
+def joint_coordinates(V0: np.ndarray, F: np.ndarray, labels: np.ndarray, W: np.ndarray, band: float = 1e-3):
+    """The joints of the skinning weights ``W`` ``(n, k)`` and every joint vertex's place along its joint's axis.
+
+    Returns ``(ids (m,), lo (m,), hi (m,), u (m,), pair (m,))``: the vertices whose second-largest
+    weight exceeds ``band`` (recommended 1e-3), the two parts ``lo < hi`` of their two largest
+    weights, their position along the joint's axis (:func:`joint_axis`) scaled to [0, 1] over the
+    joint's vertices (0 on ``lo``'s side), and the joint's index.  Vertices of a joint whose
+    parts do not touch are left out.
+    """
+    order = np.argsort(W, axis=1)
+    a, b = order[:, -1], order[:, -2]
+    ids = np.flatnonzero(W[np.arange(len(W)), b] > band)
+    lo, hi = np.minimum(a[ids], b[ids]), np.maximum(a[ids], b[ids])
+    keys, pair = np.unique(lo * W.shape[1] + hi, return_inverse=True)
+    u = np.full(len(ids), np.nan)
+    for p, key in enumerate(keys):
+        ax = joint_axis(V0, F, labels, int(key // W.shape[1]), int(key % W.shape[1]))
+        if ax is None:
+            continue
+        on = pair == p
+        s = (V0[ids[on]] - ax[0]) @ ax[1]
+        u[on] = (s - s.min()) / max(s.max() - s.min(), 1e-300)
+    keep = np.isfinite(u)
+    _, pair = np.unique(pair[keep], return_inverse=True)
+    return ids[keep], lo[keep], hi[keep], u[keep], pair
+
+
+def profile_values(x: np.ndarray) -> np.ndarray:
+    """Monotone profile values at :data:`PROFILE_KNOTS` from free parameters ``x`` ``(K - 1,)``:
+    ``G_0 = 0``, ``G_j = sum_{i<j} e^{x_i} / sum_i e^{x_i}`` (so ``G_K = 1`` and ``G`` never
+    decreases); equal ``x_i`` give the identity ``G = knots`` (uniform knots)."""
+    e = np.exp(x - x.max())
+    return np.concatenate([[0.0], np.cumsum(e) / e.sum()])
+
+
+def _profile_rows(W: np.ndarray, lo: np.ndarray, hi: np.ndarray, u: np.ndarray, pair: np.ndarray,
+                  X: np.ndarray) -> np.ndarray:
+    """Rows ``W`` ``(m, k)`` of joint vertices with the weights of ``lo`` / ``hi`` set to
+    ``s (1 - g)`` / ``s g``, ``s`` their sum and ``g = g_pair(u)`` (:func:`profile_weights`)."""
+    G = np.stack([profile_values(x) for x in X])  # (p, K)
+    j = np.clip(np.searchsorted(PROFILE_KNOTS, u, side="right") - 1, 0, len(PROFILE_KNOTS) - 2)
+    f = (u - PROFILE_KNOTS[j]) / (PROFILE_KNOTS[j + 1] - PROFILE_KNOTS[j])
+    g = (1 - f) * G[pair, j] + f * G[pair, j + 1]
+    out = W.copy()
+    r = np.arange(len(W))
+    s = W[r, lo] + W[r, hi]
+    out[r, lo], out[r, hi] = s * (1 - g), s * g
+    return out
+
+
+def profile_weights(W: np.ndarray, joints, X: np.ndarray) -> np.ndarray:
+    """``W`` ``(n, k)`` with every joint's profile remapped to ``g_p(u)`` (:func:`joint_coordinates`).
+
+    ``joints``: ``(ids, lo, hi, u, pair)`` of :func:`joint_coordinates`; ``X`` ``(p, K - 1)``: the
+    parameters of :func:`profile_values` of every joint ``p``; ``g_p`` is piecewise linear through
+    ``(PROFILE_KNOTS, profile_values(X[p]))``.  The two weights of a joint vertex keep their sum,
+    so the weights still sum to one; ``X = 0`` gives ``g(u) = u``, the weight linear along the axis.
+    """
+    ids, lo, hi, u, pair = joints
+    out = W.copy()
+    out[ids] = _profile_rows(W[ids], lo, hi, u, pair, X)
+    return out
+
+
+def fit_profiles(V0: np.ndarray, F: np.ndarray, labels: np.ndarray, T: np.ndarray, W: np.ndarray, index,
+                 normals: np.ndarray, src: np.ndarray, tgt: np.ndarray, blend: str = "log", iters: int = 4,
+                 landmark_weight: float = 1.0, smooth: float = 2e-3, max_points: int = 2000) -> np.ndarray:
+    """Skinning weights ``(n, k)`` whose transition along every joint's axis is fitted to the scan.
+
+    Every joint's profile ``g(u)`` (:func:`profile_weights`: monotone, piecewise linear through
+    :data:`PROFILE_KNOTS` on the axial coordinate ``u`` of :func:`joint_coordinates`) is chosen so
+    the blend of the parts' similarities ``T`` (:func:`blend_similarities`, kept fixed) lies on the
+    scan: ``iters`` (recommended 4) rounds of point-to-plane ICP (Chen & Medioni 1992), closest
+    points ``c_v`` and normals ``n_v`` of the scan (``index``, vertex ``normals``) then a
+    trust-region least-squares solve (``scipy.optimize.least_squares``, at most 50 evaluations) of
+
+        sum_v (n_v . (x_v(g) - c_v))^2 + landmark_weight sum_l |x_l(g) - q_l|^2
+            + smooth^2 (m / p) sum_j (G_{j-1} - 2 G_j + G_{j+1})^2
+
+    in units of the template's bounding-box diagonal, over at most ``max_points`` joint vertices
+    (a regular subset, ``m`` of them, and the landmarks'), ``p`` joints, ``G`` the knot values.
+    Twelve parameters per joint instead of one weight per vertex: the fit is posed where the
+    scan shows how far the turn has got at each place along the axis (a non-circular
+    cross-section), which the closest-point term of NRICP, acting vertex by vertex against the
+    stiffness term, barely corrects (the twist's 8-10 degree lag, docs/benchmarks.md).
+    """
+    import scipy.sparse as sp
+    from scipy.optimize import least_squares
+
+    from ..geometry import bounding_box_diagonal
+
+    ids, lo, hi, u, pair = joints = joint_coordinates(V0, F, labels, W)
+    if not len(ids):
+        return W
+    npair = int(pair.max()) + 1
+    K = len(PROFILE_KNOTS)
+    c = V0.mean(0)
+    diag = bounding_box_diagonal(V0)
+    lm = np.isin(src, ids)
+    sub = np.union1d(np.arange(0, len(ids), max(1, int(np.ceil(len(ids) / max_points)))), np.searchsorted(ids, src[lm]))
+    pos, lt = np.searchsorted(ids[sub], src[lm]), tgt[lm] / diag
+    Vs, Ws, ps = V0[ids[sub]], W[ids[sub]], pair[sub]
+    sl, ss = np.sqrt(landmark_weight), smooth * np.sqrt(len(sub) / npair)
+    # a residual depends on its own joint's parameters only (a landmark: on its vertex's joint)
+    owner = np.concatenate([ps, np.repeat(ps[pos], 3), np.repeat(np.arange(npair), K - 2)])
+    sparsity = sp.csr_matrix(np.repeat(owner[:, None] == np.arange(npair)[None], K - 1, axis=1).astype(np.int8))
+
+    def positions(xx):
+        X = xx.reshape(npair, K - 1)
+        Wx = _profile_rows(Ws, lo[sub], hi[sub], u[sub], ps, X)
+        return blend_similarities(Vs, T, Wx, center=c, blend=blend) / diag
+
+    x = np.zeros(npair * (K - 1))
+    for _ in range(int(iters)):
+        cp = index.query(positions(x) * diag)
+        nv = (normals[index.F[cp.faces]] * cp.barycentric[:, :, None]).sum(1)
+        nv /= np.maximum(np.linalg.norm(nv, axis=1, keepdims=True), 1e-300)
+        cq = cp.points / diag
+
+        def res(xx):
+            P = positions(xx)
+            G = np.stack([profile_values(r) for r in xx.reshape(npair, K - 1)])
+            return np.concatenate([((P - cq) * nv).sum(1), sl * (P[pos] - lt).ravel(),
+                                   ss * np.diff(G, 2, axis=1).ravel()])
+
+        x = least_squares(res, x, method="trf", max_nfev=50, jac_sparsity=sparsity).x
+    return profile_weights(W, joints, x.reshape(npair, K - 1))
