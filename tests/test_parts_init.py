@@ -89,6 +89,8 @@ def test_options_validate():
     PartsOptions().validate()
     with pytest.raises(Exception, match="transition"):
         PartsOptions(transition=0).validate()
+    with pytest.raises(Exception, match="profile"):
+        PartsOptions(profile="yes").validate()
 
 
 @pytest.mark.parametrize("angle", [60, 90, 150])
@@ -484,3 +486,24 @@ def test_a_fitted_profile_recovers_the_transition_that_made_the_scan():
     assert np.abs(Wf - W_true).max() < 0.05 < np.abs(W - W_true).max()
     err = np.linalg.norm(blend_similarities(V, T, Wf, blend="log") - scan, axis=1).max()
     assert err < 0.002 * bounding_box_diagonal(V)
+
+
+def test_a_start_already_on_its_scan_keeps_its_own_profile():
+    """The guard of the profile start: when the scan is the blended start itself (distance 0), no
+    fit can bring it closer, so the given start, weights and fold guard come back unchanged."""
+    from estopmotion.closest import SurfaceIndex
+    from estopmotion.geometry import vertex_normals
+    from estopmotion.inits.parts import _profile_start
+    from estopmotion.metrics import fold_guard
+
+    V, F = lobed(30, 24)
+    parts = make_parts((V[:, 2] > 0.25).astype(int), ["body", "top"])
+    W = skinning_weights(V, F, parts.labels, 2, 0.05)
+    T = np.stack([np.eye(4), _similarity(90, [0, 0, 1], 1.0, [0, 0, 0])])
+    X = blend_similarities(V, T, W, blend="log")
+    src = farthest_point_sample(V, 12)
+    guard = fold_guard(V, X, F)
+    out, Wo, go, info = _profile_start(Mesh(V, F), parts, src, X[src], (SurfaceIndex(X, F), vertex_normals(X, F)),
+                                       "log", X, W, guard, T, W)
+    assert not info["kept"] and info["distance"][0] < 1e-12
+    assert out is X and Wo is W and go is guard
