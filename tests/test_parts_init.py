@@ -507,3 +507,38 @@ def test_a_start_already_on_its_scan_keeps_its_own_profile():
                                        "log", X, W, guard, T, W)
     assert not info["kept"] and info["distance"][0] < 1e-12
     assert out is X and Wo is W and go is guard
+
+
+def test_a_fitted_axis_recovers_a_transition_across_a_slanted_border():
+    """The parts split by a slanted plane (z + 0.4 x = 0.25), the scan blended with a smoothstep
+    along z: the border loop's normal is 22 degrees off z, so a profile on that axis cannot
+    match, and fitting the axis too (``fit_axis``) recovers the weights; with a zero tilt the
+    tilted coordinate is the border-normal one."""
+    from estopmotion.closest import SurfaceIndex
+    from estopmotion.geometry import bounding_box_diagonal, vertex_normals
+    from estopmotion.inits.parts import (PROFILE_KNOTS, _profile_rows, _tilted_coordinate, fit_profiles,
+                                         joint_axis, joint_coordinates)
+
+    V, F = lobed(30, 24)
+    lab = (V[:, 2] + 0.4 * V[:, 0] > 0.25).astype(int)
+    W = skinning_weights(V, F, lab, 2, 0.05)
+    ids, lo, hi, u, pair = joint_coordinates(V, F, lab, W)
+    c, d = joint_axis(V, F, lab, 0, 1)
+    assert 15 < np.degrees(np.arccos(d[2])) < 30
+    e1 = np.linalg.svd(d[None])[2][1]
+    assert np.allclose(_tilted_coordinate(V, ids, pair, [(c, d, e1, np.cross(d, e1))], np.zeros((1, 2))), u)
+    z = V[ids, 2]
+    uz = (z - z.min()) / (z.max() - z.min())
+    G = PROFILE_KNOTS ** 2 * (3 - 2 * PROFILE_KNOTS)
+    W_true = W.copy()
+    W_true[ids] = _profile_rows(W[ids], lo, hi, uz, pair, np.log(np.diff(G))[None])
+    T = np.stack([np.eye(4), _similarity(120, [0, 0, 1], 1.0, [0, 0, 0])])
+    scan = blend_similarities(V, T, W_true, blend="log")
+    src = farthest_point_sample(V, 12)
+    index, nrm = SurfaceIndex(scan, F), vertex_normals(scan, F)
+    err = {}
+    for fit_axis in (False, True):
+        Wf = fit_profiles(V, F, lab, T, W, index, nrm, src, scan[src], fit_axis=fit_axis)
+        err[fit_axis] = np.linalg.norm(blend_similarities(V, T, Wf, blend="log") - scan, axis=1).max()
+    diag = bounding_box_diagonal(V)
+    assert err[True] < 0.005 * diag < 0.02 * diag < err[False]

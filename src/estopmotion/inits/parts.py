@@ -932,9 +932,23 @@ def profile_weights(W: np.ndarray, joints, X: np.ndarray) -> np.ndarray:
     return out
 
 
+def _tilted_coordinate(V0: np.ndarray, ids: np.ndarray, pair: np.ndarray, axes, tilt: np.ndarray) -> np.ndarray:
+    """``u`` ``(m,)`` of :func:`joint_coordinates` along every joint's axis tilted by ``tilt`` ``(p, 2)``:
+    ``d = (d0 + t1 e1 + t2 e2) / |.|`` with ``e1, e2`` perpendicular to the axis ``d0``, the
+    positions scaled to [0, 1] over the joint's vertices."""
+    u = np.empty(len(ids))
+    for p, (c, d0, e1, e2) in enumerate(axes):
+        on = pair == p
+        d = d0 + tilt[p, 0] * e1 + tilt[p, 1] * e2
+        t = (V0[ids[on]] - c) @ (d / np.linalg.norm(d))
+        u[on] = (t - t.min()) / max(t.max() - t.min(), 1e-300)
+    return u
+
+
 def fit_profiles(V0: np.ndarray, F: np.ndarray, labels: np.ndarray, T: np.ndarray, W: np.ndarray, index,
                  normals: np.ndarray, src: np.ndarray, tgt: np.ndarray, blend: str = "log", iters: int = 4,
-                 landmark_weight: float = 1.0, smooth: float = 2e-3, max_points: int = 2000) -> np.ndarray:
+                 landmark_weight: float = 1.0, smooth: float = 2e-3, max_points: int = 1000,
+                 fit_axis: bool = True) -> np.ndarray:
     """Skinning weights ``(n, k)`` whose transition along every joint's axis is fitted to the scan.
 
     Every joint's profile ``g(u)`` (:func:`profile_weights`: monotone, piecewise linear through
@@ -942,17 +956,21 @@ def fit_profiles(V0: np.ndarray, F: np.ndarray, labels: np.ndarray, T: np.ndarra
     the blend of the parts' similarities ``T`` (:func:`blend_similarities`, kept fixed) lies on the
     scan: ``iters`` (recommended 4) rounds of point-to-plane ICP (Chen & Medioni 1992), closest
     points ``c_v`` and normals ``n_v`` of the scan (``index``, vertex ``normals``) then a
-    trust-region least-squares solve (``scipy.optimize.least_squares``, at most 50 evaluations) of
+    trust-region least-squares solve (``scipy.optimize.least_squares``, at most 20 evaluations) of
 
         sum_v (n_v . (x_v(g) - c_v))^2 + landmark_weight sum_l |x_l(g) - q_l|^2
             + smooth^2 (m / p) sum_j (G_{j-1} - 2 G_j + G_{j+1})^2
 
-    in units of the template's bounding-box diagonal, over at most ``max_points`` joint vertices
-    (a regular subset, ``m`` of them, and the landmarks'), ``p`` joints, ``G`` the knot values.
-    Twelve parameters per joint instead of one weight per vertex: the fit is posed where the
-    scan shows how far the turn has got at each place along the axis (a non-circular
-    cross-section), which the closest-point term of NRICP, acting vertex by vertex against the
-    stiffness term, barely corrects (the twist's 8-10 degree lag, docs/benchmarks.md).
+    in units of the template's bounding-box diagonal, over at most ``max_points`` (recommended
+    1000) joint vertices (a regular subset, ``m`` of them, and the landmarks'), ``p`` joints,
+    ``G`` the knot values.
+    ``fit_axis`` (recommended True): the axis's direction is fitted too (two more numbers per
+    joint, :func:`_tilted_coordinate`), since a border drawn across a limb at a slant tilts the
+    border loop's normal off the limb.  Twelve to fourteen parameters per joint instead of one
+    weight per vertex: the fit is posed where the scan shows how far the turn has got at each
+    place along the axis (a non-circular cross-section), which the closest-point term of NRICP,
+    acting vertex by vertex against the stiffness term, barely corrects (the twist's 8-10 degree
+    lag, docs/benchmarks.md).
     """
     import scipy.sparse as sp
     from scipy.optimize import least_squares
@@ -964,6 +982,14 @@ def fit_profiles(V0: np.ndarray, F: np.ndarray, labels: np.ndarray, T: np.ndarra
         return W
     npair = int(pair.max()) + 1
     K = len(PROFILE_KNOTS)
+    na = 2 if fit_axis else 0
+    npar = K - 1 + na
+    axes = []
+    for p in range(npair):
+        i0 = np.flatnonzero(pair == p)[0]
+        c, d0 = joint_axis(V0, F, labels, int(lo[i0]), int(hi[i0]))
+        e1 = np.linalg.svd(d0[None])[2][1]
+        axes.append((c, d0, e1, np.cross(d0, e1)))
     c = V0.mean(0)
     diag = bounding_box_diagonal(V0)
     lm = np.isin(src, ids)
@@ -973,14 +999,17 @@ def fit_profiles(V0: np.ndarray, F: np.ndarray, labels: np.ndarray, T: np.ndarra
     sl, ss = np.sqrt(landmark_weight), smooth * np.sqrt(len(sub) / npair)
     # a residual depends on its own joint's parameters only (a landmark: on its vertex's joint)
     owner = np.concatenate([ps, np.repeat(ps[pos], 3), np.repeat(np.arange(npair), K - 2)])
-    sparsity = sp.csr_matrix(np.repeat(owner[:, None] == np.arange(npair)[None], K - 1, axis=1).astype(np.int8))
+    sparsity = sp.csr_matrix(np.repeat(owner[:, None] == np.arange(npair)[None], npar, axis=1).astype(np.int8))
+
+    def coords(X):
+        return _tilted_coordinate(V0, ids, pair, axes, X[:, K - 1:]) if na else u
 
     def positions(xx):
-        X = xx.reshape(npair, K - 1)
-        Wx = _profile_rows(Ws, lo[sub], hi[sub], u[sub], ps, X)
+        X = xx.reshape(npair, npar)
+        Wx = _profile_rows(Ws, lo[sub], hi[sub], coords(X)[sub], ps, X[:, : K - 1])
         return blend_similarities(Vs, T, Wx, center=c, blend=blend) / diag
 
-    x = np.zeros(npair * (K - 1))
+    x = np.zeros(npair * npar)
     for _ in range(int(iters)):
         cp = index.query(positions(x) * diag)
         nv = (normals[index.F[cp.faces]] * cp.barycentric[:, :, None]).sum(1)
@@ -989,9 +1018,10 @@ def fit_profiles(V0: np.ndarray, F: np.ndarray, labels: np.ndarray, T: np.ndarra
 
         def res(xx):
             P = positions(xx)
-            G = np.stack([profile_values(r) for r in xx.reshape(npair, K - 1)])
+            G = np.stack([profile_values(r) for r in xx.reshape(npair, npar)[:, : K - 1]])
             return np.concatenate([((P - cq) * nv).sum(1), sl * (P[pos] - lt).ravel(),
                                    ss * np.diff(G, 2, axis=1).ravel()])
 
-        x = least_squares(res, x, method="trf", max_nfev=50, jac_sparsity=sparsity).x
-    return profile_weights(W, joints, x.reshape(npair, K - 1))
+        x = least_squares(res, x, method="trf", max_nfev=20, jac_sparsity=sparsity).x
+    X = x.reshape(npair, npar)
+    return profile_weights(W, (ids, lo, hi, coords(X), pair), X[:, : K - 1])
