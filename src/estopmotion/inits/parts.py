@@ -36,9 +36,10 @@ landmarks).  Registering parts separately tears the mesh, so here the parts only
 7. the joints' profiles (``PartsOptions.profile``): with the parts' similarities refined on the
    scan (:func:`icp_parts`), every joint's transition along its axis (:func:`joint_axis`) is
    fitted to the scan and the landmarks (:func:`fit_profiles`: a monotone piecewise-linear profile,
-   twelve numbers per joint), and that start replaces the blend unless it folds more faces or ends
-   farther from the scan (:func:`_profile_start`): the heat kernel's profile, its long tails and
-   the anchors' uneven spread round a tube left the 150-degree twist 8-10 degrees behind.
+   twelve numbers per joint, and the axis's direction), and that start replaces the blend unless it
+   folds more faces or is not much closer to the scan (:func:`_profile_start`): the heat kernel's
+   profile, its long tails and the anchors' uneven spread round a tube left the 150-degree twist
+   8-10 degrees behind.
 
 ``parts = "auto"``: the parts come from motion segmentation
 (:func:`estopmotion.segment.segment_motion`) of a first whole-body registration (init
@@ -658,11 +659,22 @@ def parts_start(source: Mesh, pairs: LandmarkPairs, parts, *, transition: float 
                "start_guard": guard, "anchors": 0 if anchors is None else int(len(anchors[0])), "weights": W, **extra}
 
 
+#: :func:`_profile_start` keeps the fitted profile only when it brings the start's mean distance to
+#: the scan below this fraction of the blend's.  The fit lowers that distance wherever it runs (it
+#: minimises it); a large drop says the blend's profile was what kept the start off the scan.
+#: Measured: the twists' fits 0.08-0.23 of the blend's distance (parts file and parts auto, 60-150
+#: degrees); Hellidropter 1 -> 2 with parts auto 0.55, where the fitted start's finish had a larger
+#: surface Hausdorff (0.0388 -> 0.0462) and far area (0.14 -> 0.29 %) (docs/benchmarks.md, "Parts,
+#: fourth round").
+PROFILE_MARGIN = 0.35
+
+
 def _profile_start(source: Mesh, parts, src, tgt, scan, blend: str, V, W, guard, T, W_heat, refined: bool = False):
     """The start with every joint's profile fitted to the scan (:func:`fit_profiles`), the parts'
     similarities first refined on the scan (:func:`icp_parts`, unless ``refined``), or the given
     start ``V`` (weights ``W``, fold guard ``guard``) when that fit folds more faces or does not
-    bring the start closer to the scan (mean closest-point distance).
+    bring the start's mean closest-point distance to the scan below :data:`PROFILE_MARGIN` times
+    the given start's.
 
     Returns ``(V, W, guard, info)`` with ``info = {"kept", "distance": [given, fitted]}``.
     Why the guard: on a tube (the twist) the joint's axis carries the transition and the fit
@@ -678,7 +690,7 @@ def _profile_start(source: Mesh, parts, src, tgt, scan, blend: str, V, W, guard,
     Vp = blend_similarities(source.V, Tp, Wp, blend=blend)
     gp = fold_guard(source.V, Vp, source.F, scale0=UnitBox.of(source.V).scale, scale=UnitBox.of(Vp).scale)
     d = [float(index.query(X).distances.mean()) for X in (V, Vp)]
-    kept = gp["flipped_faces"] <= guard["flipped_faces"] and d[1] < d[0]
+    kept = gp["flipped_faces"] <= guard["flipped_faces"] and d[1] < PROFILE_MARGIN * d[0]
     info = {"kept": bool(kept), "distance": d, "flipped": int(gp["flipped_faces"])}
     return (Vp, Wp, gp, info) if kept else (V, W, guard, info)
 
