@@ -89,12 +89,12 @@ class PartsOptions:
     limb landmarks 1.77 % with 3, 1.40 with 10, 1.17-1.18 with 20); the blended start's finish is
     kept unless this one ends clearly closer to the scan (:func:`_closest_finish`; recommended
     True; the second finish takes 1.5-2.5 times the first's on the bench cases).  ``profile``:
-    every joint's transition along its axis is fitted to the scan (:func:`fit_profiles`, the parts'
-    similarities refined by :func:`icp_parts` first) and that start kept unless it folds more faces
-    or lies farther from the scan (:func:`_profile_start`; recommended True: the synthetic twist
-    60 / 90 / 150 degrees 0.18 / 1.82, 0.27 / 2.64, 0.45 / 4.18 -> 0.05 / 0.38, 0.06 / 0.58,
-    0.10 / 0.95 % mean / max of the diagonal; rejected, so unchanged, on Hellidropter and the
-    TOSCA quadrupeds, at 0.5-3 s).
+    every joint's transition along its axis, and the axis, are fitted to the scan
+    (:func:`fit_profiles`, the parts' similarities refined by :func:`icp_parts` first) and that
+    start kept unless it folds more faces or is not much closer to the scan (:func:`_profile_start`,
+    :data:`PROFILE_MARGIN`; recommended True: the synthetic twist 60 / 90 / 150 degrees 0.18 / 1.82,
+    0.27 / 2.64, 0.45 / 4.18 -> 0.05 / 0.33, 0.06 / 0.51, 0.09 / 0.86 % mean / max of the diagonal;
+    rejected, so the result is unchanged, on Hellidropter and the TOSCA cases, at 1-4 s).
     """
 
     parts: str = "auto"
