@@ -416,3 +416,47 @@ def test_arap_to_landmarks_leaves_a_shell_without_landmarks_where_it_was():
     assert np.abs(out[src] - tgt).max() < 1e-12 and np.isfinite(out).all()
     assert np.abs(out[len(V):] - V2[len(V):]).max() < 1e-6
     assert np.abs(out[:len(V)] - (V + [0.0, 0.0, 0.3])).max() < 1e-3  # a translation: met rigidly
+
+
+def test_the_continuation_schedule_is_geometric_between_the_default_ends():
+    """Every level lowers the stiffness by the same factor, from NricpOptions' first to its last
+    level; the part init's options and NRICP's accept it, and an increasing one is refused."""
+    from estopmotion.inits.parts import ARAP_STIFFNESS, continuation_schedule
+    from estopmotion.register import NricpOptions
+
+    a = np.asarray(continuation_schedule(50.0, 0.4, 16))
+    assert len(a) == 16 and a[0] == 50.0 and abs(a[-1] - 0.4) < 1e-12
+    ratio = a[1:] / a[:-1]
+    assert np.allclose(ratio, (0.4 / 50.0) ** (1 / 15), rtol=1e-12, atol=0) and (ratio < 1).all()
+    assert ARAP_STIFFNESS == continuation_schedule() and ARAP_STIFFNESS[-1] == pytest.approx(NricpOptions().stiffness[-1])
+    assert continuation_schedule(3.0, 3.0, 1) == (3.0,)
+    NricpOptions(stiffness=ARAP_STIFFNESS).validate()
+    PartsOptions().validate()
+    PartsOptions(arap_stiffness=None).validate()
+    for bad in ((1.0, 2.0), (), (1.0, -1.0)):
+        with pytest.raises(Exception, match="arap_stiffness"):
+            PartsOptions(arap_stiffness=bad).validate()
+    with pytest.raises(Exception, match="schedule"):
+        continuation_schedule(0.4, 50.0)
+
+
+def test_the_arap_finish_runs_the_continuation_schedule(tmp_path, monkeypatch):
+    """The ARAP start's finish runs one NRICP level per entry of ``arap_stiffness`` (the blend's
+    finish keeps the registration options' six), and lands its landmarks as the other does."""
+    import estopmotion.inits.parts as parts_mod
+    from estopmotion.inits import get_init
+    from estopmotion.register import NricpOptions
+
+    V, F = lobed(24, 20)
+    Vt, Ft = lobed(31, 23)
+    gt, Vt = twist(V, 90), twist(Vt, 90)
+    save_parts(tmp_path / "p.json", make_parts((V[:, 2] > 0.25).astype(int), ["body", "top"]), F)
+    li = farthest_point_sample(V, 12)
+    pairs = LandmarkPairs(li, gt[li], np.full(len(li), -1))
+    monkeypatch.setattr(parts_mod, "_closest_finish", lambda results, margin=0.9: 1)  # keep the ARAP finish
+    for sched, levels in ((parts_mod.continuation_schedule(50.0, 0.4, 9), 9), (None, len(NricpOptions().stiffness))):
+        opt = {"parts": PartsOptions(parts=str(tmp_path / "p.json"), arap_stiffness=sched)}
+        mesh, res = get_init("parts").load()(Mesh(V, F), Mesh(Vt, Ft), pairs, opt, None)
+        assert res.solver["parts"]["start"] == "arap"
+        assert len(res.level_iterations) == levels
+        assert np.linalg.norm(mesh.V[li] - gt[li], axis=1).max() < 1e-2 * np.linalg.norm(np.ptp(Vt, axis=0))

@@ -53,6 +53,29 @@ from ..progress import ProgressFn, report
 from ..transforms import cross_matrix
 
 
+def continuation_schedule(first: float = 50.0, last: float = 0.4, levels: int = 16) -> tuple[float, ...]:
+    """NRICP stiffness levels ``alpha_l = first (last / first)**(l / (levels - 1))``, ``l = 0..levels-1``.
+
+    The geometric schedule of Amberg et al. 2007 (section 3.2: "alpha is decreased" from a stiff
+    start, each level initialised by the previous one) between the same ends as
+    ``NricpOptions.stiffness`` (50 -> 0.4, dimensionless), but in finer steps: with 16 levels each
+    lowers the stiffness by a factor 0.72 instead of 0.33-0.42.  A continuation: every level
+    starts next to its own minimum, so a start 20-32 % of the diagonal from its pose slides less
+    along the scan before the soft levels (TOSCA quadrupeds with limb landmarks, the part init's
+    ARAP finish at 20 inner iterations: cat 2.04 / 8.57 -> 1.91 / 7.95 % mean / max ground-truth
+    error, horse 1.18 / 6.63 -> 1.04 / 6.50 %, docs/benchmarks.md "Parts, fourth round").
+    Recommended: the defaults (16 levels; 11 gave 1.94 / 8.09 and 1.07 / 6.51, 24 within 0.02 %
+    of 16).
+    """
+    if not (first > 0 and last > 0 and last <= first and int(levels) >= 1):
+        raise OptionError(f"a stiffness schedule needs first >= last > 0 and levels >= 1, got {first}, {last}, {levels}")
+    return tuple(float(x) for x in np.geomspace(float(first), float(last), int(levels)))
+
+
+#: the stiffness schedule of the part init's ARAP finish (:func:`continuation_schedule`, ``PartsOptions.arap_stiffness``)
+ARAP_STIFFNESS = continuation_schedule()
+
+
 @dataclass(frozen=True)
 class PartsOptions:
     """Options of init ``parts`` (``[register] parts`` in character.toml, ``--parts`` of ``register``).
@@ -82,6 +105,9 @@ class PartsOptions:
     limb landmarks 1.77 % with 3, 1.40 with 10, 1.17-1.18 with 20); the blended start's finish is
     kept unless this one ends clearly closer to the scan (:func:`_closest_finish`; recommended
     True; the second finish takes 1.5-2.5 times the first's on the bench cases).
+    ``arap_stiffness``: the stiffness schedule of that finish (``NricpOptions.stiffness``;
+    recommended :data:`ARAP_STIFFNESS`, 16 levels 50 -> 0.4, :func:`continuation_schedule`;
+    ``None``: the registration options' schedule, as before issue 12's fourth round).
     """
 
     parts: str = "auto"
@@ -97,6 +123,7 @@ class PartsOptions:
     icp: bool = False
     arap: bool = True
     arap_inner: int = 20
+    arap_stiffness: tuple[float, ...] | None = ARAP_STIFFNESS
 
     def validate(self) -> None:
         if not isinstance(self.parts, str) or not self.parts:
@@ -112,6 +139,11 @@ class PartsOptions:
                 raise OptionError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if not (isinstance(self.arap_inner, (int, np.integer)) and 1 <= self.arap_inner <= 1000):
             raise OptionError(f"arap_inner must be an integer in 1..1000, got {self.arap_inner!r}")
+        if self.arap_stiffness is not None:
+            a = np.asarray(self.arap_stiffness, dtype=float)
+            if a.ndim != 1 or len(a) == 0 or not np.isfinite(a).all() or (a <= 0).any() or (np.diff(a) > 0).any():
+                raise OptionError(f"arap_stiffness must be a non-increasing schedule of positive numbers, got "
+                                  f"{self.arap_stiffness!r}")
         if not (isinstance(self.joint_stiffness, (int, float)) and 0 < self.joint_stiffness <= 1):
             raise OptionError(f"joint_stiffness must be in (0, 1], got {self.joint_stiffness!r}")
 
@@ -733,9 +765,12 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
         if popt.joint_stiffness != 1.0 and parts.count > 1:
             ks = joint_stiffness(info.pop("weights"), popt.joint_stiffness)
         starts, opts = [V_init], [ropt]
-        if popt.arap:  # the second candidate: bent onto the landmarks, finished with more inner iterations
+        if popt.arap:  # the second candidate: bent onto the landmarks, finished with more inner iterations and levels
             starts.append(arap_to_landmarks(source.V, source.F, V_init, pairs.source_vertex, pairs.target_point))
-            opts.append(dataclasses.replace(ropt, max_inner=max(ropt.max_inner, popt.arap_inner)))
+            o = dataclasses.replace(ropt, max_inner=max(ropt.max_inner, popt.arap_inner))
+            if popt.arap_stiffness is not None and np.ndim(ropt.landmark_weight) == 0:  # (per-level weights: keep theirs)
+                o = dataclasses.replace(o, stiffness=tuple(float(x) for x in popt.arap_stiffness))
+            opts.append(o)
         results = [register(source.V, source.F, target.V, target.F, pairs.source_vertex, pairs.target_point,
                             options=o, V_init=X, vertex_stiffness=ks) for X, o in zip(starts, opts)]
     finally:
