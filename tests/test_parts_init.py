@@ -441,8 +441,9 @@ def test_the_continuation_schedule_is_geometric_between_the_default_ends():
 
 
 def test_the_arap_finish_runs_the_continuation_schedule(tmp_path, monkeypatch):
-    """The ARAP start's finish runs one NRICP level per entry of ``arap_stiffness`` (the blend's
-    finish keeps the registration options' six), and lands its landmarks as the other does."""
+    """On a large pose (``large_pose`` 0 makes every pose one) the ARAP start's finish runs one
+    NRICP level per entry of ``arap_stiffness`` (else the registration options' six), and lands
+    its landmarks as the other does."""
     import estopmotion.inits.parts as parts_mod
     from estopmotion.inits import get_init
     from estopmotion.register import NricpOptions
@@ -454,9 +455,31 @@ def test_the_arap_finish_runs_the_continuation_schedule(tmp_path, monkeypatch):
     li = farthest_point_sample(V, 12)
     pairs = LandmarkPairs(li, gt[li], np.full(len(li), -1))
     monkeypatch.setattr(parts_mod, "_closest_finish", lambda results, margin=0.9: 1)  # keep the ARAP finish
-    for sched, levels in ((parts_mod.continuation_schedule(50.0, 0.4, 9), 9), (None, len(NricpOptions().stiffness))):
-        opt = {"parts": PartsOptions(parts=str(tmp_path / "p.json"), arap_stiffness=sched)}
+    six = len(NricpOptions().stiffness)
+    for sched, large, levels in ((parts_mod.continuation_schedule(50.0, 0.4, 9), 0.0, 9), (None, 0.0, six),
+                                 (parts_mod.continuation_schedule(50.0, 0.4, 9), 0.5, six)):
+        opt = {"parts": PartsOptions(parts=str(tmp_path / "p.json"), arap_stiffness=sched, large_pose=large,
+                                     arap_dense_weight=0.0)}  # (the schedule alone)
         mesh, res = get_init("parts").load()(Mesh(V, F), Mesh(Vt, Ft), pairs, opt, None)
-        assert res.solver["parts"]["start"] == "arap"
+        info = res.solver["parts"]
+        assert info["start"] == "arap" and info["large_pose"] == (large == 0.0) and 0 < info["landmark_miss"] < 0.5
         assert len(res.level_iterations) == levels
         assert np.linalg.norm(mesh.V[li] - gt[li], axis=1).max() < 1e-2 * np.linalg.norm(np.ptp(Vt, axis=0))
+
+
+def test_landmark_miss_is_the_mean_landmark_distance_over_the_scan_diagonal():
+    """0 for a start on its landmarks; a start moved by ``d`` misses by ``d`` over the scan's diagonal."""
+    from estopmotion.geometry import bounding_box_diagonal
+    from estopmotion.inits.parts import landmark_miss
+
+    V, _ = lobed(12, 10)
+    ids = np.array([0, 5, 17, 40])
+    scan = 2.0 * V
+    assert landmark_miss(V, ids, V[ids], scan) == 0.0
+    shift = np.array([0.3, -0.4, 0.0])  # |shift| = 0.5
+    assert landmark_miss(V + shift, ids, V[ids], scan) == pytest.approx(0.5 / bounding_box_diagonal(scan), rel=1e-12)
+    assert landmark_miss(V, ids[:0], V[ids[:0]], scan) == 0.0
+    with pytest.raises(Exception, match="large_pose"):
+        PartsOptions(large_pose=-1.0).validate()
+    with pytest.raises(Exception, match="arap_dense_weight"):
+        PartsOptions(arap_dense_weight=float("nan")).validate()

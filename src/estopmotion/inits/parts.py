@@ -108,6 +108,19 @@ class PartsOptions:
     ``arap_stiffness``: the stiffness schedule of that finish (``NricpOptions.stiffness``;
     recommended :data:`ARAP_STIFFNESS`, 16 levels 50 -> 0.4, :func:`continuation_schedule`;
     ``None``: the registration options' schedule, as before issue 12's fourth round).
+    ``arap_dense_weight``: that finish's ``NricpOptions.dense_weight`` at least (thesis
+    Enhancement 3, :mod:`estopmotion.register.dense_term`: every vertex also pulled towards its
+    geodesic-coordinate match from the landmarks, fading with the stiffness), which holds the
+    vertices between far-apart landmarks where the closest points let them slide along the
+    scan; recommended 3 (TOSCA quadrupeds, limb landmarks: cat 1.91 -> 1.81 %, horse 1.04 ->
+    0.98 % mean ground-truth error; 10 halves the error with spread landmarks but adds folds
+    with limb ones, docs/benchmarks.md "Parts, fourth round"); 0: off.  Those two apply only to
+    a large pose: where the blended start misses its landmarks by more than ``large_pose`` of
+    the scan's diagonal on average (:func:`landmark_miss`; recommended 0.05: the TOSCA
+    quadruped pairs miss by 6-23 %, where they lower the error; Hellidropter, the twists and
+    TOSCA horse0 -> horse7 by 0.3-4.1 %, where the ARAP start is already near its pose and the
+    longer schedule only slid vertices along the scan, vertex Hausdorff +2-5 %); elsewhere the
+    ARAP finish is the registration options' schedule and dense weight, as before.
     """
 
     parts: str = "auto"
@@ -124,6 +137,8 @@ class PartsOptions:
     arap: bool = True
     arap_inner: int = 20
     arap_stiffness: tuple[float, ...] | None = ARAP_STIFFNESS
+    arap_dense_weight: float = 3.0
+    large_pose: float = 0.05
 
     def validate(self) -> None:
         if not isinstance(self.parts, str) or not self.parts:
@@ -144,6 +159,11 @@ class PartsOptions:
             if a.ndim != 1 or len(a) == 0 or not np.isfinite(a).all() or (a <= 0).any() or (np.diff(a) > 0).any():
                 raise OptionError(f"arap_stiffness must be a non-increasing schedule of positive numbers, got "
                                   f"{self.arap_stiffness!r}")
+        if not (isinstance(self.arap_dense_weight, (int, float)) and np.isfinite(self.arap_dense_weight)
+                and self.arap_dense_weight >= 0):
+            raise OptionError(f"arap_dense_weight must be >= 0, got {self.arap_dense_weight!r}")
+        if not (isinstance(self.large_pose, (int, float)) and np.isfinite(self.large_pose) and self.large_pose >= 0):
+            raise OptionError(f"large_pose must be >= 0 (fraction of the diagonal), got {self.large_pose!r}")
         if not (isinstance(self.joint_stiffness, (int, float)) and 0 < self.joint_stiffness <= 1):
             raise OptionError(f"joint_stiffness must be in (0, 1], got {self.joint_stiffness!r}")
 
@@ -768,8 +788,12 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
         if popt.arap:  # the second candidate: bent onto the landmarks, finished with more inner iterations and levels
             starts.append(arap_to_landmarks(source.V, source.F, V_init, pairs.source_vertex, pairs.target_point))
             o = dataclasses.replace(ropt, max_inner=max(ropt.max_inner, popt.arap_inner))
-            if popt.arap_stiffness is not None and np.ndim(ropt.landmark_weight) == 0:  # (per-level weights: keep theirs)
-                o = dataclasses.replace(o, stiffness=tuple(float(x) for x in popt.arap_stiffness))
+            info["landmark_miss"] = landmark_miss(V_init, pairs.source_vertex, pairs.target_point, target.V)
+            info["large_pose"] = bool(info["landmark_miss"] > popt.large_pose)
+            if info["large_pose"]:  # far from its pose between the landmarks: finer levels, a dense pull
+                o = dataclasses.replace(o, dense_weight=max(ropt.dense_weight, float(popt.arap_dense_weight)))
+                if popt.arap_stiffness is not None and np.ndim(ropt.landmark_weight) == 0:  # (per-level weights: keep theirs)
+                    o = dataclasses.replace(o, stiffness=tuple(float(x) for x in popt.arap_stiffness))
             opts.append(o)
         results = [register(source.V, source.F, target.V, target.F, pairs.source_vertex, pairs.target_point,
                             options=o, V_init=X, vertex_stiffness=ks) for X, o in zip(starts, opts)]
@@ -788,6 +812,22 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
     if first is not None:
         return _closer_of(source, res, *first, info)
     return source.with_vertices(res.V), res
+
+
+def landmark_miss(X: np.ndarray, ids: np.ndarray, Q: np.ndarray, scan_V: np.ndarray) -> float:
+    """Mean distance of the start's landmark vertices ``X[ids]`` to their targets ``Q``, as a
+    fraction of the scan's bounding-box diagonal (dimensionless).
+
+    How far the per-part similarities are from describing the pose: a rigid part motion gives
+    0, a spine or neck that bends between the landmarks of one part (TOSCA quadrupeds: 0.06-0.23
+    for the blended start) a large value; the part init's ARAP finish treats a start above
+    ``PartsOptions.large_pose`` (recommended 0.05) as a large pose.
+    """
+    from ..geometry import bounding_box_diagonal
+
+    d = np.linalg.norm(np.asarray(X, dtype=np.float64)[np.asarray(ids, dtype=np.int64)] - np.asarray(Q, dtype=np.float64),
+                       axis=1)
+    return float(d.mean() / max(bounding_box_diagonal(np.asarray(scan_V, dtype=np.float64)), 1e-300)) if len(d) else 0.0
 
 
 #: :func:`_closest_finish` takes a later start's registration only when its Chamfer distance is
