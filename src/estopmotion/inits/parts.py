@@ -32,7 +32,10 @@ landmarks).  Registering parts separately tears the mesh, so here the parts only
    landmark sits on its target (:func:`arap_to_landmarks`), where per-part similarities leave
    a bending spine 4-15 % of the diagonal off at the landmarks; both starts are finished by
    NRICP (the second with more inner iterations) and the blend's is kept unless the other
-   ends clearly closer to the scan (:func:`_closest_finish`).
+   ends clearly closer to the scan (:func:`_closest_finish`); on a large pose (the blend misses
+   its landmarks by more than ``PartsOptions.large_pose``, :func:`landmark_miss`) that second
+   finish runs a finer stiffness schedule (:func:`continuation_schedule`) and the dense
+   correspondence term, which hold the vertices between far-apart landmarks.
 
 ``parts = "auto"``: the parts come from motion segmentation
 (:func:`estopmotion.segment.segment_motion`) of a first whole-body registration (init
