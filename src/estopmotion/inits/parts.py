@@ -122,7 +122,8 @@ class PartsOptions:
     the scan's diagonal on average (:func:`landmark_miss`; recommended 0.05: the TOSCA
     quadruped pairs miss by 6-23 %, where they lower the error; Hellidropter, the twists and
     TOSCA horse0 -> horse7 by 0.3-4.1 %, where the ARAP start is already near its pose and the
-    longer schedule only slid vertices along the scan, vertex Hausdorff +2-5 %); elsewhere the
+    longer schedule only slid vertices along the scan: Hellidropter's vertex Hausdorff +2-3 %, up
+    to +29 % with the dense pull as well); elsewhere the
     ARAP finish is the registration options' schedule and dense weight, as before.
     """
 
