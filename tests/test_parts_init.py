@@ -542,3 +542,68 @@ def test_a_fitted_axis_recovers_a_transition_across_a_slanted_border():
         err[fit_axis] = np.linalg.norm(blend_similarities(V, T, Wf, blend="log") - scan, axis=1).max()
     diag = bounding_box_diagonal(V)
     assert err[True] < 0.005 * diag < 0.02 * diag < err[False]
+def test_the_continuation_schedule_is_geometric_between_the_default_ends():
+    """Every level lowers the stiffness by the same factor, from NricpOptions' first to its last
+    level; the part init's options and NRICP's accept it, and an increasing one is refused."""
+    from estopmotion.inits.parts import ARAP_STIFFNESS, continuation_schedule
+    from estopmotion.register import NricpOptions
+
+    a = np.asarray(continuation_schedule(50.0, 0.4, 16))
+    assert len(a) == 16 and a[0] == 50.0 and abs(a[-1] - 0.4) < 1e-12
+    ratio = a[1:] / a[:-1]
+    assert np.allclose(ratio, (0.4 / 50.0) ** (1 / 15), rtol=1e-12, atol=0) and (ratio < 1).all()
+    assert ARAP_STIFFNESS == continuation_schedule() and ARAP_STIFFNESS[-1] == pytest.approx(NricpOptions().stiffness[-1])
+    assert continuation_schedule(3.0, 3.0, 1) == (3.0,)
+    NricpOptions(stiffness=ARAP_STIFFNESS).validate()
+    PartsOptions().validate()
+    PartsOptions(arap_stiffness=None).validate()
+    for bad in ((1.0, 2.0), (), (1.0, -1.0)):
+        with pytest.raises(Exception, match="arap_stiffness"):
+            PartsOptions(arap_stiffness=bad).validate()
+    with pytest.raises(Exception, match="schedule"):
+        continuation_schedule(0.4, 50.0)
+
+
+def test_the_arap_finish_runs_the_continuation_schedule(tmp_path, monkeypatch):
+    """On a large pose (``large_pose`` 0 makes every pose one) the ARAP start's finish runs one
+    NRICP level per entry of ``arap_stiffness`` (else the registration options' six), and lands
+    its landmarks as the other does."""
+    import estopmotion.inits.parts as parts_mod
+    from estopmotion.inits import get_init
+    from estopmotion.register import NricpOptions
+
+    V, F = lobed(24, 20)
+    Vt, Ft = lobed(31, 23)
+    gt, Vt = twist(V, 90), twist(Vt, 90)
+    save_parts(tmp_path / "p.json", make_parts((V[:, 2] > 0.25).astype(int), ["body", "top"]), F)
+    li = farthest_point_sample(V, 12)
+    pairs = LandmarkPairs(li, gt[li], np.full(len(li), -1))
+    monkeypatch.setattr(parts_mod, "_closest_finish", lambda results, margin=0.9: 1)  # keep the ARAP finish
+    six = len(NricpOptions().stiffness)
+    for sched, large, levels in ((parts_mod.continuation_schedule(50.0, 0.4, 9), 0.0, 9), (None, 0.0, six),
+                                 (parts_mod.continuation_schedule(50.0, 0.4, 9), 0.5, six)):
+        opt = {"parts": PartsOptions(parts=str(tmp_path / "p.json"), arap_stiffness=sched, large_pose=large,
+                                     arap_dense_weight=0.0)}  # (the schedule alone)
+        mesh, res = get_init("parts").load()(Mesh(V, F), Mesh(Vt, Ft), pairs, opt, None)
+        info = res.solver["parts"]
+        assert info["start"] == "arap" and info["large_pose"] == (large == 0.0) and 0 < info["landmark_miss"] < 0.5
+        assert len(res.level_iterations) == levels
+        assert np.linalg.norm(mesh.V[li] - gt[li], axis=1).max() < 1e-2 * np.linalg.norm(np.ptp(Vt, axis=0))
+
+
+def test_landmark_miss_is_the_mean_landmark_distance_over_the_scan_diagonal():
+    """0 for a start on its landmarks; a start moved by ``d`` misses by ``d`` over the scan's diagonal."""
+    from estopmotion.geometry import bounding_box_diagonal
+    from estopmotion.inits.parts import landmark_miss
+
+    V, _ = lobed(12, 10)
+    ids = np.array([0, 5, 17, 40])
+    scan = 2.0 * V
+    assert landmark_miss(V, ids, V[ids], scan) == 0.0
+    shift = np.array([0.3, -0.4, 0.0])  # |shift| = 0.5
+    assert landmark_miss(V + shift, ids, V[ids], scan) == pytest.approx(0.5 / bounding_box_diagonal(scan), rel=1e-12)
+    assert landmark_miss(V, ids[:0], V[ids[:0]], scan) == 0.0
+    with pytest.raises(Exception, match="large_pose"):
+        PartsOptions(large_pose=-1.0).validate()
+    with pytest.raises(Exception, match="arap_dense_weight"):
+        PartsOptions(arap_dense_weight=float("nan")).validate()

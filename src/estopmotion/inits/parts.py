@@ -32,7 +32,10 @@ landmarks).  Registering parts separately tears the mesh, so here the parts only
    landmark sits on its target (:func:`arap_to_landmarks`), where per-part similarities leave
    a bending spine 4-15 % of the diagonal off at the landmarks; both starts are finished by
    NRICP (the second with more inner iterations) and the blend's is kept unless the other
-   ends clearly closer to the scan (:func:`_closest_finish`);
+   ends clearly closer to the scan (:func:`_closest_finish`); on a large pose (the blend misses
+   its landmarks by more than ``PartsOptions.large_pose``, :func:`landmark_miss`) that second
+   finish runs a finer stiffness schedule (:func:`continuation_schedule`) and the dense
+   correspondence term, which hold the vertices between far-apart landmarks;
 7. the joints' profiles (``PartsOptions.profile``): with the parts' similarities refined on the
    scan (:func:`icp_parts`), every joint's transition along its axis (:func:`joint_axis`) is
    fitted to the scan and the landmarks (:func:`fit_profiles`: a monotone piecewise-linear profile,
@@ -58,6 +61,29 @@ from ..landmarks import LandmarkPairs
 from ..mesh import Mesh
 from ..progress import ProgressFn, report
 from ..transforms import cross_matrix
+
+
+def continuation_schedule(first: float = 50.0, last: float = 0.4, levels: int = 16) -> tuple[float, ...]:
+    """NRICP stiffness levels ``alpha_l = first (last / first)**(l / (levels - 1))``, ``l = 0..levels-1``.
+
+    The geometric schedule of Amberg et al. 2007 (section 3.2: "alpha is decreased" from a stiff
+    start, each level initialised by the previous one) between the same ends as
+    ``NricpOptions.stiffness`` (50 -> 0.4, dimensionless), but in finer steps: with 16 levels each
+    lowers the stiffness by a factor 0.72 instead of 0.33-0.42.  A continuation: every level
+    starts next to its own minimum, so a start 20-32 % of the diagonal from its pose slides less
+    along the scan before the soft levels (TOSCA quadrupeds with limb landmarks, the part init's
+    ARAP finish at 20 inner iterations: cat 2.04 / 8.57 -> 1.91 / 7.95 % mean / max ground-truth
+    error, horse 1.18 / 6.63 -> 1.04 / 6.50 %, docs/benchmarks.md "Parts, fourth round").
+    Recommended: the defaults (16 levels; 11 gave 1.94 / 8.09 and 1.07 / 6.51, 24 within 0.02 %
+    of 16).
+    """
+    if not (first > 0 and last > 0 and last <= first and int(levels) >= 1):
+        raise OptionError(f"a stiffness schedule needs first >= last > 0 and levels >= 1, got {first}, {last}, {levels}")
+    return tuple(float(x) for x in np.geomspace(float(first), float(last), int(levels)))
+
+
+#: the stiffness schedule of the part init's ARAP finish (:func:`continuation_schedule`, ``PartsOptions.arap_stiffness``)
+ARAP_STIFFNESS = continuation_schedule()
 
 
 @dataclass(frozen=True)
@@ -95,6 +121,23 @@ class PartsOptions:
     :data:`PROFILE_MARGIN`; recommended True: the synthetic twist 60 / 90 / 150 degrees 0.18 / 1.82,
     0.27 / 2.64, 0.45 / 4.18 -> 0.05 / 0.33, 0.06 / 0.51, 0.09 / 0.86 % mean / max of the diagonal;
     rejected, so the result is unchanged, on Hellidropter and the TOSCA cases, at 1-4 s).
+    ``arap_stiffness``: the stiffness schedule of that finish (``NricpOptions.stiffness``;
+    recommended :data:`ARAP_STIFFNESS`, 16 levels 50 -> 0.4, :func:`continuation_schedule`;
+    ``None``: the registration options' schedule, as before issue 12's fourth round).
+    ``arap_dense_weight``: that finish's ``NricpOptions.dense_weight`` at least (thesis
+    Enhancement 3, :mod:`estopmotion.register.dense_term`: every vertex also pulled towards its
+    geodesic-coordinate match from the landmarks, fading with the stiffness), which holds the
+    vertices between far-apart landmarks where the closest points let them slide along the
+    scan; recommended 3 (TOSCA quadrupeds, limb landmarks: cat 1.91 -> 1.81 %, horse 1.04 ->
+    0.98 % mean ground-truth error; 10 halves the error with spread landmarks but adds folds
+    with limb ones, docs/benchmarks.md "Parts, fourth round"); 0: off.  Those two apply only to
+    a large pose: where the blended start misses its landmarks by more than ``large_pose`` of
+    the scan's diagonal on average (:func:`landmark_miss`; recommended 0.05: the TOSCA
+    quadruped pairs miss by 6-23 %, where they lower the error; Hellidropter, the twists and
+    TOSCA horse0 -> horse7 by 0.3-4.1 %, where the ARAP start is already near its pose and the
+    longer schedule only slid vertices along the scan: Hellidropter's vertex Hausdorff +2-3 %, up
+    to +29 % with the dense pull as well); elsewhere the
+    ARAP finish is the registration options' schedule and dense weight, as before.
     """
 
     parts: str = "auto"
@@ -111,6 +154,9 @@ class PartsOptions:
     arap: bool = True
     arap_inner: int = 20
     profile: bool = True
+    arap_stiffness: tuple[float, ...] | None = ARAP_STIFFNESS
+    arap_dense_weight: float = 3.0
+    large_pose: float = 0.05
 
     def validate(self) -> None:
         if not isinstance(self.parts, str) or not self.parts:
@@ -126,6 +172,16 @@ class PartsOptions:
                 raise OptionError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if not (isinstance(self.arap_inner, (int, np.integer)) and 1 <= self.arap_inner <= 1000):
             raise OptionError(f"arap_inner must be an integer in 1..1000, got {self.arap_inner!r}")
+        if self.arap_stiffness is not None:
+            a = np.asarray(self.arap_stiffness, dtype=float)
+            if a.ndim != 1 or len(a) == 0 or not np.isfinite(a).all() or (a <= 0).any() or (np.diff(a) > 0).any():
+                raise OptionError(f"arap_stiffness must be a non-increasing schedule of positive numbers, got "
+                                  f"{self.arap_stiffness!r}")
+        if not (isinstance(self.arap_dense_weight, (int, float)) and np.isfinite(self.arap_dense_weight)
+                and self.arap_dense_weight >= 0):
+            raise OptionError(f"arap_dense_weight must be >= 0, got {self.arap_dense_weight!r}")
+        if not (isinstance(self.large_pose, (int, float)) and np.isfinite(self.large_pose) and self.large_pose >= 0):
+            raise OptionError(f"large_pose must be >= 0 (fraction of the diagonal), got {self.large_pose!r}")
         if not (isinstance(self.joint_stiffness, (int, float)) and 0 < self.joint_stiffness <= 1):
             raise OptionError(f"joint_stiffness must be in (0, 1], got {self.joint_stiffness!r}")
 
@@ -793,9 +849,16 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
         if popt.joint_stiffness != 1.0 and parts.count > 1:
             ks = joint_stiffness(info.pop("weights"), popt.joint_stiffness)
         starts, opts = [V_init], [ropt]
-        if popt.arap:  # the second candidate: bent onto the landmarks, finished with more inner iterations
+        if popt.arap:  # the second candidate: bent onto the landmarks, finished with more inner iterations and levels
             starts.append(arap_to_landmarks(source.V, source.F, V_init, pairs.source_vertex, pairs.target_point))
-            opts.append(dataclasses.replace(ropt, max_inner=max(ropt.max_inner, popt.arap_inner)))
+            o = dataclasses.replace(ropt, max_inner=max(ropt.max_inner, popt.arap_inner))
+            info["landmark_miss"] = landmark_miss(V_init, pairs.source_vertex, pairs.target_point, target.V)
+            info["large_pose"] = bool(info["landmark_miss"] > popt.large_pose)
+            if info["large_pose"]:  # far from its pose between the landmarks: finer levels, a dense pull
+                o = dataclasses.replace(o, dense_weight=max(ropt.dense_weight, float(popt.arap_dense_weight)))
+                if popt.arap_stiffness is not None and np.ndim(ropt.landmark_weight) == 0:  # (per-level weights: keep theirs)
+                    o = dataclasses.replace(o, stiffness=tuple(float(x) for x in popt.arap_stiffness))
+            opts.append(o)
         results = [register(source.V, source.F, target.V, target.F, pairs.source_vertex, pairs.target_point,
                             options=o, V_init=X, vertex_stiffness=ks) for X, o in zip(starts, opts)]
     finally:
@@ -813,6 +876,22 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
     if first is not None:
         return _closer_of(source, res, *first, info)
     return source.with_vertices(res.V), res
+
+
+def landmark_miss(X: np.ndarray, ids: np.ndarray, Q: np.ndarray, scan_V: np.ndarray) -> float:
+    """Mean distance of the start's landmark vertices ``X[ids]`` to their targets ``Q``, as a
+    fraction of the scan's bounding-box diagonal (dimensionless).
+
+    How far the per-part similarities are from describing the pose: a rigid part motion gives
+    0, a spine or neck that bends between the landmarks of one part (TOSCA quadrupeds: 0.06-0.23
+    for the blended start) a large value; the part init's ARAP finish treats a start above
+    ``PartsOptions.large_pose`` (recommended 0.05) as a large pose.
+    """
+    from ..geometry import bounding_box_diagonal
+
+    d = np.linalg.norm(np.asarray(X, dtype=np.float64)[np.asarray(ids, dtype=np.int64)] - np.asarray(Q, dtype=np.float64),
+                       axis=1)
+    return float(d.mean() / max(bounding_box_diagonal(np.asarray(scan_V, dtype=np.float64)), 1e-300)) if len(d) else 0.0
 
 
 #: :func:`_closest_finish` takes a later start's registration only when its Chamfer distance is
