@@ -232,7 +232,7 @@ def _classify(m: dict, tol: dict) -> tuple[AnimationClass, list[str]]:
         return AnimationClass.SCALE, why
     iso = abs((m["volume_ratio"] if m["volume_ratio"] is not None else m["area_ratio"]) - 1)
     bends = m["affine_residual"] > tol["affine"] and m["bend_deg"] >= tol["bend"]
-    share = axis_share(m["rotation_spread"], tol.get("rotation_noise_var", 0.0))
+    share = m["bend_axis_share"]  # above the noise (measure_part)
     if bends and share < SKELETON_AXIS_SHARE:
         why.append(f"rotation range {m['bend_deg']:.3g} deg, but only {share:.2f} of the faces' rotation spread "
                    f"about one axis (< {SKELETON_AXIS_SHARE:.2f}): turning about every axis, not a bend about a "
@@ -350,7 +350,6 @@ def _measure(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, size: float) -> dict
         turns = _turning_points(prof, max(BEND_DEG / 2, 0.15 * bend))
     m["bend_deg"], m["bend_axis"], m["bend_turns"], m["net_bend_deg"] = float(bend), axis, int(turns), net
     m["rotation_spread"] = spread
-    m["bend_axis_share"] = axis_share(spread)
     return m
 
 

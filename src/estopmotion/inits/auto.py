@@ -264,11 +264,9 @@ def open_blend_folds(V0: np.ndarray, V: np.ndarray, F: np.ndarray, flipped: np.n
     shape, where smoothing toward the 1-ring mean collapsed 78 faces on the TOSCA centaur);
     grown by a ring a round while such folds remain, at most ``rounds`` rounds (recommended
     :data:`REPAIR_ROUNDS`).  Returns a copy."""
-    from scipy.sparse.csgraph import connected_components
-
     from ..geometry import unique_edges, vertex_adjacency
     from ..metrics import flipped_faces
-    from ..register.unfold import grow_rings, relax_region
+    from ..register.unfold import grow_rings, relax_components
 
     V0, out, F = np.asarray(V0, dtype=np.float64), np.array(V, dtype=np.float64), np.asarray(F)
     n = len(out)
@@ -279,14 +277,7 @@ def open_blend_folds(V0: np.ndarray, V: np.ndarray, F: np.ndarray, flipped: np.n
             break
         seed = np.zeros(n, dtype=bool)
         seed[F[new].ravel()] = True
-        region = grow_rings(seed, A, r)
-        ids = np.flatnonzero(region)
-        _, lab = connected_components(A[region][:, region], directed=False)
-        for c in np.unique(lab):
-            free = np.zeros(n, dtype=bool)
-            free[ids[lab == c]] = True
-            if not free.all():  # something fixed must hold the region
-                out = relax_region(V0, out, E, free, A)
+        out, _ = relax_components(V0, out, E, grow_rings(seed, A, r), A)
     return out
 
 

@@ -95,6 +95,25 @@ def _smooth_on_scan(V0, V, F, A, free, index, iters: int) -> np.ndarray:
     return out
 
 
+def relax_components(V0: np.ndarray, V: np.ndarray, E: np.ndarray, region: np.ndarray,
+                     A: sp.csr_matrix) -> tuple[np.ndarray, int]:
+    """Every connected piece of the ``region`` (bool mask over the vertices) re-solved by
+    :func:`relax_region`, one after the other, the rest of the mesh fixed; a piece that would be
+    the whole mesh is skipped (nothing fixed would hold it).  Returns the new positions (a copy
+    when anything was solved) and how many pieces were solved."""
+    n = len(V)
+    nc, lab = connected_components(A[region][:, region], directed=False)
+    ids = np.flatnonzero(region)
+    out, solved = V, 0
+    for c in range(nc):
+        free = np.zeros(n, dtype=bool)
+        free[ids[lab == c]] = True
+        if not free.all():  # something fixed must hold the region
+            out = relax_region(V0, out, E, free, A)
+            solved += 1
+    return out, solved
+
+
 def unfold(V0: np.ndarray, V: np.ndarray, F: np.ndarray, *, rings: int = 1, rounds: int = 4,
            target: tuple[np.ndarray, np.ndarray] | None = None, iters: int = 20,
            fixed: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
@@ -146,14 +165,8 @@ def unfold(V0: np.ndarray, V: np.ndarray, F: np.ndarray, *, rings: int = 1, roun
             if index is not None:
                 out = _smooth_on_scan(V0, out, F, A, region, index, iters)
             else:
-                nc, lab = connected_components(A[region][:, region], directed=False)
-                ids = np.flatnonzero(region)
-                for c in range(nc):
-                    free = np.zeros(n, dtype=bool)
-                    free[ids[lab == c]] = True
-                    if not free.all():  # something fixed must hold the region
-                        out = relax_region(V0, out, E, free, A)
-                        info["poisson_regions"] += 1
+                out, solved = relax_components(V0, out, E, region, A)
+                info["poisson_regions"] += solved
             flip = flipped_faces(V0, out, F)
             if not flip.any():
                 break
