@@ -53,7 +53,8 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
-DATA = REPO.parent / "shared" / "data"
+# the shared data beside the repository; ESTOPMOTION_DATA for a worktree elsewhere
+DATA = Path(os.environ.get("ESTOPMOTION_DATA", REPO.parent / "shared" / "data"))
 
 from estopmotion.closest import SurfaceIndex  # noqa: E402
 from estopmotion.geometry import UnitBox  # noqa: E402

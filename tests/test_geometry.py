@@ -381,3 +381,31 @@ def test_suppress_nearby_keeps_the_best_of_each_cluster():
     V = np.array([[0.0, 0, 0], [0.05, 0, 0], [1, 0, 0], [1.04, 0, 0], [3, 0, 0]])
     assert suppress_nearby(V, [1, 0, 3, 2, 4], 0.1) == [1, 3, 4]
     assert suppress_nearby(V, [2, 4], 0.1, kept=[3]) == [3, 4]
+
+
+def test_pinched_closed_fans_are_nonmanifold():
+    # two closed spheres glued at one vertex: every edge has two faces, the vertex two closed fans
+    V1, F1 = icosphere(1)
+    F2 = np.where(F1 == 0, 0, F1 + len(V1) - 1)[:, ::-1]  # the copy's vertex 0 is the first's
+    V = np.concatenate([V1, 2 * V1[0] - V1[1:]])  # the copy mirrored through that vertex
+    F = np.concatenate([F1, F2])
+    assert (G.edge_topology(F).edge_face_count == 2).all()
+    assert G.nonmanifold_vertices(F, len(V)).tolist() == [0]
+
+
+def test_component_roots_partition_equals_scipy():
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    rng = np.random.default_rng(3)
+    for n, m in ((1, 0), (50, 20), (2000, 1900)):
+        a, b = rng.integers(0, n, m), rng.integers(0, n, m)
+        lab = G.component_roots(n, a, b)
+        count, ref = connected_components(sp.coo_matrix((np.ones(m), (a, b)), shape=(n, n)), directed=False)
+        assert len(np.unique(lab)) == count
+        assert len(np.unique(np.stack([lab, ref], 1), axis=0)) == count  # one label of ours per component
+        assert (lab == np.minimum.reduceat(np.arange(n)[np.argsort(ref, kind="stable")],
+                                           np.flatnonzero(np.r_[True, np.diff(np.sort(ref)) > 0]))[ref]).all()
+    # a long path given in shuffled order: one component labelled by its smallest node
+    order = rng.permutation(5000)
+    assert (G.component_roots(5000, order[:-1], order[1:]) == 0).all()

@@ -172,8 +172,6 @@ def nonmanifold_vertices(F: np.ndarray, n: int) -> np.ndarray:
     Corners ``(f, k)`` are graph nodes; two corners of the same vertex are joined when their
     faces share an edge through that vertex.  A manifold vertex has one component of corners.
     """
-    from scipy.sparse.csgraph import connected_components as cc
-
     topo = edge_topology(F)
     m = len(F)
     inner = topo.interior
@@ -185,14 +183,39 @@ def nonmanifold_vertices(F: np.ndarray, n: int) -> np.ndarray:
         k1 = np.argmax(F[f1] == v[:, None], axis=1)
         rows.append(3 * f0 + k0)
         cols.append(3 * f1 + k1)
-    r = np.concatenate(rows)
-    c = np.concatenate(cols)
-    G = sp.coo_matrix((np.ones(len(r)), (r, c)), shape=(3 * m, 3 * m))
-    ncomp, lab = cc(G, directed=False)
+    lab = component_roots(3 * m, np.concatenate(rows), np.concatenate(cols))
     vert_of_corner = F.ravel()
-    pairs = np.unique(vert_of_corner * np.int64(ncomp) + lab)  # distinct (vertex, fan) pairs
-    fans = np.bincount(pairs // ncomp, minlength=n)
+    pairs = np.unique(vert_of_corner * np.int64(3 * m) + lab)  # distinct (vertex, fan) pairs
+    fans = np.bincount(pairs // (3 * m), minlength=n)
     return np.flatnonzero(fans > 1)
+
+
+def component_roots(count: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``(count,)`` label of every node of the undirected graph with edges ``(a[k], b[k])``:
+    the smallest node of its connected component.
+
+    Hooking and pointer jumping in numpy (Shiloach & Vishkin 1982): every round links the
+    root of each edge's larger label to the smaller one, then points every node at its root;
+    rounds stop when every edge joins equal labels.  The same partition as
+    ``scipy.sparse.csgraph.connected_components`` (other label values), without importing
+    SciPy's graph package and, through it, ``scipy.sparse.linalg`` (~0.1 s of the ``register``
+    command's start-up, docs/benchmarks.md "Issue 16, registration speed").
+    """
+    a = np.asarray(a, dtype=np.int64)
+    b = np.asarray(b, dtype=np.int64)
+    lab = np.arange(count, dtype=np.int64)
+    while True:
+        la, lb = lab[a], lab[b]
+        differ = la != lb
+        if not differ.any():
+            return lab
+        lo, hi = np.minimum(la[differ], lb[differ]), np.maximum(la[differ], lb[differ])
+        np.minimum.at(lab, hi, lo)  # hi is a root (lab[hi] == hi): it now points lower, never in a cycle
+        while True:  # point every node at its root
+            up = lab[lab]
+            if (up == lab).all():
+                break
+            lab = up
 
 
 def boundary_loops(F: np.ndarray) -> list[np.ndarray]:

@@ -164,8 +164,6 @@ def check_fit(pairs: LandmarkPairs, template, scan, path: str | Path | None = No
     and keeps strongly articulated poses.  The layout check needs at least 5 pairs.
     ``scan_index``: a :class:`~estopmotion.closest.SurfaceIndex` of ``scan`` already built, or None.
     """
-    from scipy.spatial.distance import pdist
-
     from .closest import SurfaceIndex
 
     path = path if path is not None else pairs.path
@@ -181,8 +179,8 @@ def check_fit(pairs: LandmarkPairs, template, scan, path: str | Path | None = No
         )
     if len(pairs) < 5:
         return
-    da = pdist(template.V[pairs.source_vertex])
-    db = pdist(pairs.target_point)
+    da = _pairwise_distances(template.V[pairs.source_vertex])
+    db = _pairwise_distances(pairs.target_point)
     if da.std() == 0 or db.std() == 0:
         return
     r = float(np.corrcoef(da, db)[0, 1])
@@ -193,6 +191,15 @@ def check_fit(pairs: LandmarkPairs, template, scan, path: str | Path | None = No
             "is this landmark file for another scan?",
             path,
         )
+
+
+def _pairwise_distances(P: np.ndarray) -> np.ndarray:
+    """Distances between every two of the points ``P`` ``(k, 3)``, pair ``(i, j)`` with ``i < j`` in
+    row order (the order of ``scipy.spatial.distance.pdist``, which :func:`check_fit` used: that
+    import cost ~0.1 s of the ``register`` command for ~200 distances)."""
+    P = np.asarray(P, dtype=np.float64)
+    i, j = np.triu_indices(len(P), k=1)
+    return np.sqrt(((P[i] - P[j]) ** 2).sum(axis=1))
 
 
 def farthest_point_sample(V: np.ndarray, k: int, seed: int = 0) -> np.ndarray:
