@@ -2,7 +2,7 @@
 
 cli -> wiring (pipeline, project, inits, clayreg, demo) -> stages (cleanup, stiffness, deform,
 register, interpolate, export) -> foundation (mesh, io, geometry, closest, metrics, landmarks,
-sparse, errors, fileio, progress, transforms, coarse, animation).  Imports inside functions
+sparse, errors, fileio, progress, transforms, coarse, animation, threads).  Imports inside functions
 count too (a lazy import is still a dependency).
 """
 from __future__ import annotations
@@ -23,7 +23,7 @@ LAYER = {
     # stiffness: the plasticine material model (4.49-4.59), an array-in kernel that imports only errors;
     # virtual clay and NRICP's local stiffness (Enhancement 2) both build on it, so it is foundation
     **dict.fromkeys(["mesh", "io", "validate", "geometry", "closest", "metrics", "landmarks", "sparse", "errors",
-                     "fileio", "limits", "progress", "transforms", "coarse", "animation", "stiffness", "dense", "__init__",
+                     "fileio", "limits", "progress", "transforms", "coarse", "animation", "stiffness", "dense", "threads", "__init__",
                      "__version__"], FOUNDATION),
 }
 ALLOWED_STAGE_EDGES: set[tuple[str, str]] = set()

@@ -122,7 +122,10 @@ def register(source: Path, target: Path, landmarks: Path, out: Path, report_path
                 scan_face_parts(tparts, load_parts(scan_parts, tgt.n_vertices, tgt.F), tgt.F, str(scan_parts))
         elif scan_parts is not None:
             raise OptionError("--scan-parts needs --parts PARTS.json (the template's parts, named like the scan's)")
-    with progress_bar("register", quiet) as cb:
+    from ..threads import pipeline_threads
+
+    # one BLAS thread, as reconstruct runs it: the same bytes on any machine (see ..threads)
+    with progress_bar("register", quiet) as cb, pipeline_threads():
         mesh, res = entry.load()(src, tgt, pairs, options, cb)
     save_mesh(mesh.with_vertices(mesh.V, path=str(out)), out)
     if fit_map is not None:
