@@ -287,6 +287,27 @@ def test_cli_register_writes_mesh_and_report(cli_files, capsys):
     assert len(rep["energies"]) == rep["iterations"] and rep["hausdorff"] < 0.01
 
 
+def test_cli_register_runs_at_one_blas_thread(cli_files, capsys, monkeypatch):
+    # as reconstruct does (estopmotion.threads): CHOLMOD's sums, and so the result, do not
+    # depend on the machine's core count
+    from threadpoolctl import threadpool_info
+
+    import estopmotion.inits.rigid as rigid
+
+    seen, run = [], rigid.run
+
+    def probe(*args, **kw):
+        seen.extend(i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas")
+        return run(*args, **kw)
+
+    monkeypatch.setattr(rigid, "run", probe)
+    d, _ = cli_files
+    code, err = _run(["register", str(d / "template.obj"), str(d / "scan.obj"), "--landmarks", str(d / "pairs.json"),
+                      "--out", str(d / "out.obj"), "--quiet"], capsys)
+    assert code == 0, err
+    assert seen and set(seen) == {1}
+
+
 def _error_case(capsys, d, args):
     code, err = _run(["register", *args, "--out", str(d / "bad.obj"), "--quiet"], capsys)
     lines = [ln for ln in err.strip().splitlines() if ln]
