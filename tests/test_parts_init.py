@@ -607,3 +607,67 @@ def test_landmark_miss_is_the_mean_landmark_distance_over_the_scan_diagonal():
         PartsOptions(large_pose=-1.0).validate()
     with pytest.raises(Exception, match="arap_dense_weight"):
         PartsOptions(arap_dense_weight=float("nan")).validate()
+
+
+def _strip(m: int):
+    """A strip of ``2 (m + 1)`` vertices ``(i, 0, 0)`` and ``(i, 1, 0)``, ``i = 0..m``, two
+    triangles per unit square (the diagonal from ``(i, 0)`` to ``(i + 1, 1)``)."""
+    V = np.array([(i, j, 0.0) for i in range(m + 1) for j in (0, 1)], dtype=float)
+    F = np.array([f for i in range(m) for f in ((2 * i, 2 * i + 2, 2 * i + 3), (2 * i, 2 * i + 3, 2 * i + 1))])
+    return V, F
+
+
+def test_landmark_gap_is_the_farthest_edge_path_to_a_landmark_over_the_diagonal():
+    """On a strip of ``m`` unit squares, a landmark at one bottom corner is ``m - 1 + sqrt 2``
+    edges' length from the far top corner (one diagonal, then along the top row); a second
+    landmark at the far end leaves the middle of the strip farthest; more landmarks never lengthen
+    the gap; a piece without a landmark is infinitely far."""
+    from estopmotion.inits.parts import landmark_gap
+
+    m = 10
+    V, F = _strip(m)
+    diag = np.sqrt(m ** 2 + 1.0)
+    assert landmark_gap(V, F, [0]) == pytest.approx((m - 1 + np.sqrt(2)) / diag, rel=1e-12)
+    both = landmark_gap(V, F, [0, 2 * m])  # (0, 0) and (m, 0): the top vertex (5, 1) is 4 + sqrt 2 from either
+    assert both == pytest.approx((m / 2 - 1 + np.sqrt(2)) / diag, rel=1e-12)
+    assert landmark_gap(V, F, [0, 2 * m, m]) <= both < landmark_gap(V, F, [0])
+    assert landmark_gap(2.5 * V, F, [0]) == pytest.approx(landmark_gap(V, F, [0]), rel=1e-12)  # scale-free
+    V2, F2 = np.vstack([V, V + [0, 0, 5.0]]), np.vstack([F, F + len(V)])
+    assert landmark_gap(V2, F2, [0]) == np.inf
+
+
+def test_a_large_pose_far_from_its_landmarks_gets_the_gap_dense_weight(tmp_path, monkeypatch):
+    """The ARAP finish of a large pose pulls towards the dense matches with ``gap_dense_weight``
+    when the landmark gap exceeds ``landmark_gap``, else with ``arap_dense_weight``; the blended
+    start's finish keeps the registration options' weight, and the gap is recorded."""
+    import importlib
+
+    import estopmotion.inits.parts as parts_mod
+    from estopmotion.inits import get_init
+
+    reg = importlib.import_module("estopmotion.register")  # the package (``estopmotion.register`` is also its function)
+
+    V, F = lobed(24, 20)
+    Vt, Ft = lobed(31, 23)
+    gt, Vt = twist(V, 90), twist(Vt, 90)
+    save_parts(tmp_path / "p.json", make_parts((V[:, 2] > 0.25).astype(int), ["body", "top"]), F)
+    li = farthest_point_sample(V, 12)
+    pairs = LandmarkPairs(li, gt[li], np.full(len(li), -1))
+    gap = parts_mod.landmark_gap(V, F, li)
+    assert 0 < gap < 1
+    seen, register = [], reg.register
+
+    def spy(*a, options, **kw):
+        seen.append(options.dense_weight)
+        return register(*a, options=options, **kw)
+
+    monkeypatch.setattr(reg, "register", spy)
+    for limit, want in ((0.5 * gap, 2.0), (2.0 * gap, 0.5)):
+        seen.clear()
+        opt = {"parts": PartsOptions(parts=str(tmp_path / "p.json"), large_pose=0.0, arap_dense_weight=0.5,
+                                     gap_dense_weight=2.0, landmark_gap=limit)}
+        _, res = get_init("parts").load()(Mesh(V, F), Mesh(Vt, Ft), pairs, opt, None)
+        assert seen == [0.0, want] and res.solver["parts"]["landmark_gap"] == pytest.approx(gap, rel=1e-12)
+    for bad in ({"gap_dense_weight": -1.0}, {"landmark_gap": 0.0}):
+        with pytest.raises(Exception, match=next(iter(bad))):
+            PartsOptions(**bad).validate()

@@ -35,7 +35,8 @@ landmarks).  Registering parts separately tears the mesh, so here the parts only
    ends clearly closer to the scan (:func:`_closest_finish`); on a large pose (the blend misses
    its landmarks by more than ``PartsOptions.large_pose``, :func:`landmark_miss`) that second
    finish runs a finer stiffness schedule (:func:`continuation_schedule`) and the dense
-   correspondence term, which hold the vertices between far-apart landmarks;
+   correspondence term, which hold the vertices between far-apart landmarks, pulling harder
+   where the landmarks leave a large gap (:func:`landmark_gap`);
 7. the joints' profiles (``PartsOptions.profile``): with the parts' similarities refined on the
    scan (:func:`icp_parts`), every joint's transition along its axis (:func:`joint_axis`) is
    fitted to the scan and the landmarks (:func:`fit_profiles`: a monotone piecewise-linear profile,
@@ -130,14 +131,22 @@ class PartsOptions:
     vertices between far-apart landmarks where the closest points let them slide along the
     scan; recommended 3 (TOSCA quadrupeds, limb landmarks: cat 1.91 -> 1.81 %, horse 1.04 ->
     0.98 % mean ground-truth error; 10 halves the error with spread landmarks but adds folds
-    with limb ones, docs/benchmarks.md "Parts, fourth round"); 0: off.  Those two apply only to
-    a large pose: where the blended start misses its landmarks by more than ``large_pose`` of
-    the scan's diagonal on average (:func:`landmark_miss`; recommended 0.05: the TOSCA
-    quadruped pairs miss by 6-23 %, where they lower the error; Hellidropter, the twists and
-    TOSCA horse0 -> horse7 by 0.3-4.1 %, where the ARAP start is already near its pose and the
-    longer schedule only slid vertices along the scan: Hellidropter's vertex Hausdorff +2-3 %, up
-    to +29 % with the dense pull as well); elsewhere the
-    ARAP finish is the registration options' schedule and dense weight, as before.
+    with limb ones, docs/benchmarks.md "Parts, fourth round"); 0: off.  ``gap_dense_weight``
+    replaces it where the landmarks leave a vertex farther than ``landmark_gap`` of the
+    template's diagonal along the mesh (:func:`landmark_gap`): there the closest points and the
+    landmarks alone cannot place the vertices, and the dense matches are the only pull
+    (recommended 10 and 0.2: the TOSCA quadrupeds' 12 spread landmarks leave gaps of 0.26 / 0.37
+    (cat / horse), where 10 takes the mean ground-truth error with a parts file from 2.96 / 2.14
+    to 1.98 / 1.81 %; their 16 limb landmarks 0.16 / 0.18, where 10 added folds and raised the
+    maximum, and TOSCA cat0 -> cat2 with 20 landmarks 0.15, so those keep 3;
+    docs/benchmarks.md "Parts, fifth round").  Those apply only to a large pose: where the
+    blended start misses its landmarks by more than ``large_pose`` of the scan's diagonal on
+    average (:func:`landmark_miss`; recommended 0.05: the TOSCA quadruped pairs miss by 6-23 %,
+    where they lower the error; Hellidropter, the twists and TOSCA horse0 -> horse7 by 0.3-4.1 %,
+    where the ARAP start is already near its pose and the longer schedule only slid vertices
+    along the scan: Hellidropter's vertex Hausdorff +2-3 %, up to +29 % with the dense pull as
+    well); elsewhere the ARAP finish is the registration options' schedule and dense weight, as
+    before.
     """
 
     parts: str = "auto"
@@ -157,6 +166,8 @@ class PartsOptions:
     arap_stiffness: tuple[float, ...] | None = ARAP_STIFFNESS
     arap_dense_weight: float = 3.0
     large_pose: float = 0.05
+    gap_dense_weight: float = 10.0
+    landmark_gap: float = 0.2
 
     def validate(self) -> None:
         if not isinstance(self.parts, str) or not self.parts:
@@ -180,6 +191,11 @@ class PartsOptions:
         if not (isinstance(self.arap_dense_weight, (int, float)) and np.isfinite(self.arap_dense_weight)
                 and self.arap_dense_weight >= 0):
             raise OptionError(f"arap_dense_weight must be >= 0, got {self.arap_dense_weight!r}")
+        if not (isinstance(self.gap_dense_weight, (int, float)) and np.isfinite(self.gap_dense_weight)
+                and self.gap_dense_weight >= 0):
+            raise OptionError(f"gap_dense_weight must be >= 0, got {self.gap_dense_weight!r}")
+        if not (isinstance(self.landmark_gap, (int, float)) and np.isfinite(self.landmark_gap) and self.landmark_gap > 0):
+            raise OptionError(f"landmark_gap must be > 0 (fraction of the diagonal), got {self.landmark_gap!r}")
         if not (isinstance(self.large_pose, (int, float)) and np.isfinite(self.large_pose) and self.large_pose >= 0):
             raise OptionError(f"large_pose must be >= 0 (fraction of the diagonal), got {self.large_pose!r}")
         if not (isinstance(self.joint_stiffness, (int, float)) and 0 < self.joint_stiffness <= 1):
@@ -855,7 +871,9 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
             info["landmark_miss"] = landmark_miss(V_init, pairs.source_vertex, pairs.target_point, target.V)
             info["large_pose"] = bool(info["landmark_miss"] > popt.large_pose)
             if info["large_pose"]:  # far from its pose between the landmarks: finer levels, a dense pull
-                o = dataclasses.replace(o, dense_weight=max(ropt.dense_weight, float(popt.arap_dense_weight)))
+                info["landmark_gap"] = landmark_gap(source.V, source.F, pairs.source_vertex)
+                dw = popt.gap_dense_weight if info["landmark_gap"] > popt.landmark_gap else popt.arap_dense_weight
+                o = dataclasses.replace(o, dense_weight=max(ropt.dense_weight, float(dw)))
                 if popt.arap_stiffness is not None and np.ndim(ropt.landmark_weight) == 0:  # (per-level weights: keep theirs)
                     o = dataclasses.replace(o, stiffness=tuple(float(x) for x in popt.arap_stiffness))
             opts.append(o)
@@ -892,6 +910,32 @@ def landmark_miss(X: np.ndarray, ids: np.ndarray, Q: np.ndarray, scan_V: np.ndar
     d = np.linalg.norm(np.asarray(X, dtype=np.float64)[np.asarray(ids, dtype=np.int64)] - np.asarray(Q, dtype=np.float64),
                        axis=1)
     return float(d.mean() / max(bounding_box_diagonal(np.asarray(scan_V, dtype=np.float64)), 1e-300)) if len(d) else 0.0
+
+
+def landmark_gap(V: np.ndarray, F: np.ndarray, ids: np.ndarray) -> float:
+    """The largest distance of a template vertex to its nearest landmark vertex along the mesh,
+    as a fraction of the template's bounding-box diagonal (dimensionless).
+
+    ``max_v min_l d_G(v, a_l)`` with ``d_G`` the shortest path over the edge graph (Dijkstra from
+    all landmarks ``ids`` at once; it exceeds the geodesic distance by a few % on a regular
+    mesh); a vertex of a piece without a landmark counts as infinitely far.  How far the
+    registration has to reach from the landmarks: the TOSCA quadrupeds' 12 farthest-point
+    landmarks (spread by Euclidean distance over a lying body) leave 0.26 (cat0) and 0.37
+    (horse15), their 16 geodesic farthest-point ones (the extremities first) 0.16 and 0.18; the
+    20 farthest-point landmarks of TOSCA cat0 -> cat2 0.15 (docs/benchmarks.md "Parts, fifth
+    round").  ``PartsOptions.landmark_gap`` (0.2) sets the dense pull of a large pose by it.
+    """
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import dijkstra
+
+    from ..geometry import bounding_box_diagonal, unique_edges
+
+    V = np.asarray(V, dtype=np.float64)
+    E = unique_edges(np.asarray(F, dtype=np.int64))
+    w = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
+    G = sp.coo_matrix((np.r_[w, w], (np.r_[E[:, 0], E[:, 1]], np.r_[E[:, 1], E[:, 0]])), shape=(len(V),) * 2).tocsr()
+    d = dijkstra(G, indices=np.unique(np.asarray(ids, dtype=np.int64)), min_only=True)
+    return float(d.max() / max(bounding_box_diagonal(V), 1e-300))
 
 
 #: :func:`_closest_finish` takes a later start's registration only when its Chamfer distance is
