@@ -96,10 +96,14 @@ def fps_pairs(c: dict, k: int):
     return li, G[li]
 
 
-def part_a(names, fill: bool = True, fill_method: str | None = None, dense_weight: float = 0.0) -> None:
+def part_a(names, fill: bool = True, fill_method: str | None = None, dense_weight: float = 0.0,
+           stability: float | None = None) -> None:
     extra = {"fill_method": fill_method} if fill_method else {}
+    if stability:
+        extra["stability"] = stability
     dw = f" | suggested pairs + dense_weight={dense_weight:g} % | ratio to hand-made (else FPS) |" if dense_weight else " |"
-    print(f"\n### (a) suggested pairs (fill-up by dense matches: {fill}, {fill_method or 'default'})\n")
+    print(f"\n### (a) suggested pairs (fill-up by dense matches: {fill}, {fill_method or 'default'}, "
+          f"stability {stability})\n")
     print("| case | pairs (salient + dense) | within 2 % diag (salient only) | median error % diag | seconds | "
           "GT error from suggested pairs % | from 15 FPS true pairs % | ratio | from hand-made pairs % | ratio" + dw)
     print("|" + "---|" * (12 if dense_weight else 10))
@@ -223,13 +227,16 @@ def main(argv=None) -> int:
     ap.add_argument("--fill-method", default=None, help="part a's fill-up: zoomout (default) or geodesic")
     ap.add_argument("--suggest-dense", type=float, default=0.0,
                     help="part a: also register from the suggested pairs with this dense_weight")
+    ap.add_argument("--stability", type=float, default=None,
+                    help="part a: SuggestOptions.stability (the leave-one-out test of the fill-up; default off)")
     args = ap.parse_args(argv)
     print(rb.machine())
     print(f"uptime: {os.popen('uptime').read().strip()}")
     cases = args.cases.split(",") if args.cases else list(PAIR_CASES)
     parts = args.parts.split(",")
     if "a" in parts:
-        part_a(cases, fill=not args.no_fill, fill_method=args.fill_method, dense_weight=args.suggest_dense)
+        part_a(cases, fill=not args.no_fill, fill_method=args.fill_method, dense_weight=args.suggest_dense,
+               stability=args.stability)
     if "b" in parts:
         part_b(args.sequences.split(",") if args.sequences else list(SEQUENCES))
     if "c" in parts:

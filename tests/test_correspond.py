@@ -122,6 +122,7 @@ def test_cli_suggest_writes_pairs_with_confidence(tmp_path, moved_pair):
 @pytest.mark.parametrize("args, needle", [
     (["--count", "-3"], "count must be"),
     (["--count", "x"], "is not a valid integer"),
+    (["--stability", "2"], "stability must be"),
 ])
 def test_cli_suggest_bad_input_is_one_error_line(tmp_path, capsys, args, needle):
     out = tmp_path / "s.json"
@@ -209,6 +210,57 @@ def test_suggestions_fill_with_the_map_and_validate_the_method(moved_pair):
     assert sg.confidence[dense].max() <= sg.confidence[~dense].min() + 1e-12  # listed after the salient ones
     with pytest.raises(OptionError, match="fill_method"):
         SuggestOptions(fill_method="magic").validate()
+
+
+def test_leave_one_out_maps_move_the_matches_a_wrong_pair_decides(moved_pair):
+    """Seed pairs all right: leaving any one out barely moves the map's matches (they are
+    decided by the whole seed), and the matches that stay put are at least as accurate as the
+    rest.  One pair wrong: the map follows it near its end, and leaving it out moves those
+    matches, so the spread grows.  The functional map read on a subset of rows gives those
+    rows of ZoomOut's point map."""
+    from estopmotion.dense import (leave_one_out_maps, point_map, seed_spread, spectral_shape, zoomout,
+                                   zoomout_functional_map, zoomout_matches)
+    from estopmotion.landmarks import farthest_point_sample
+
+    t, (Vs, Fs), Vm = moved_pair
+    SA, SB = spectral_shape(t.V, t.F), spectral_shape(Vs, Fs)
+    li = farthest_point_sample(t.V, 6)
+    tv = np.argmin(np.linalg.norm(Vs[None] - Vm[li][:, None], axis=2), axis=1)
+    rows = np.arange(0, len(t.V), 7)
+
+    mm = zoomout_matches(SA, SB, li, tv)
+    good = seed_spread(SA, SB, leave_one_out_maps(SA, SB, li, tv), mm.target_vertex, rows)
+    err = np.linalg.norm(Vs[mm.target_vertex[rows]] - Vm[rows], axis=1) / SB.diag
+    assert np.median(good) < 0.01 and err[good < 0.015].mean() <= err.mean() + 1e-12
+
+    bad = tv.copy()
+    bad[0] = int(np.argmax(np.linalg.norm(Vs - Vs[tv[0]], axis=1)))  # the far end of the scan
+    mb = zoomout_matches(SA, SB, li, bad)
+    moved = seed_spread(SA, SB, leave_one_out_maps(SA, SB, li, bad), mb.target_vertex, rows)
+    assert np.mean(moved) > 2 * np.mean(good)
+
+    T0 = mm.target_vertex
+    C = zoomout_functional_map(SA.phi, SB.phi, T0, samples_a=SA.samples, samples_b=SB.samples)
+    T, _, _ = zoomout(SA.phi, SB.phi, T0, samples_a=SA.samples, samples_b=SB.samples)
+    assert (point_map(SA.phi[rows], SB.phi, C)[0] == T[rows]).all()
+
+
+def test_suggestion_stability_option(moved_pair):
+    """The leave-one-out test only drops fill-up pairs (never adds a salient one), and the option validates."""
+    from estopmotion.correspond import SuggestOptions, suggest_pairs
+    from estopmotion.errors import OptionError
+
+    t, (Vs, Fs), Vm = moved_pair
+    off = suggest_pairs(t.V, t.F, Vs, Fs, SuggestOptions(count=15))
+    on = suggest_pairs(t.V, t.F, Vs, Fs, SuggestOptions(count=15, stability=0.015))
+    sal = np.array(on.kind) == "salient"
+    assert (on.source_vertex[sal] == off.source_vertex[np.array(off.kind) == "salient"]).all()
+    diag = np.linalg.norm(Vs.max(0) - Vs.min(0))
+    err = np.linalg.norm(on.target_point - Vm[on.source_vertex], axis=1) / diag
+    assert np.mean(err[~sal] < 0.02) >= 0.8
+    for bad in (0.0, 1.0, float("nan")):
+        with pytest.raises(OptionError, match="stability"):
+            SuggestOptions(stability=bad).validate()
 
 
 def _salient_set(P, Q):

@@ -232,6 +232,21 @@ def zoomout(phi_a: np.ndarray, phi_b: np.ndarray, T0: np.ndarray, *, start: int 
     Returns ``(T (n_a,), residual (n_a,), C (stop, stop))``; ``residual`` is the spectral
     distance of each match (small where the map is locally consistent).
     """
+    C = zoomout_functional_map(phi_a, phi_b, T0, start=start, stop=stop, step=step, samples_a=samples_a,
+                               samples_b=samples_b)
+    k = C.shape[0]
+    T, r = point_map(phi_a[:, :k], phi_b[:, :k], C)
+    return T, r, C
+
+
+def zoomout_functional_map(phi_a: np.ndarray, phi_b: np.ndarray, T0: np.ndarray, *, start: int = ZOOMOUT_START,
+                           stop: int | None = None, step: int = ZOOMOUT_STEP, samples_a: np.ndarray | None = None,
+                           samples_b: np.ndarray | None = None) -> np.ndarray:
+    """The last ``(stop, stop)`` functional map of :func:`zoomout` (same arguments), before its final point map.
+
+    Only ``T0[samples_a]`` is read.  The point map of any vertices ``rows`` of A is then
+    ``point_map(phi_a[rows, :stop], phi_b[:, :stop], C)``, as :func:`zoomout` does for all of them.
+    """
     stop = min(phi_a.shape[1], phi_b.shape[1]) if stop is None else stop
     sa = np.arange(len(phi_a)) if samples_a is None else np.asarray(samples_a)
     sb = None if samples_b is None else np.asarray(samples_b)
@@ -243,9 +258,7 @@ def zoomout(phi_a: np.ndarray, phi_b: np.ndarray, T0: np.ndarray, *, start: int 
         Ts, _ = point_map(phi_a[sa, :k], phi_b[:, :k], C, sb)
     T[sa] = Ts
     k = ks[-1]
-    C = functional_map(phi_a[:, :k], phi_b[:, :k], T, rows=sa)
-    T, r = point_map(phi_a[:, :k], phi_b[:, :k], C)
-    return T, r, C
+    return functional_map(phi_a[:, :k], phi_b[:, :k], T, rows=sa)
 
 
 def inverse_point_map(phi_a: np.ndarray, phi_b: np.ndarray, C: np.ndarray) -> np.ndarray:
@@ -331,3 +344,55 @@ def zoomout_matches(A: SpectralShape, B: SpectralShape, src_idx, tgt_vertex) -> 
     geo = np.linalg.norm(gb[T] - ga, axis=1) / np.maximum(np.linalg.norm(ga, axis=1), 1e-12)
     conf = np.exp(-(cycle / CYCLE_SIGMA) ** 2 - (geo / MAP_GEODESIC_SIGMA) ** 2)
     return MapMatches(T, cycle, geo, conf)
+
+
+def leave_one_out_maps(A: SpectralShape, B: SpectralShape, src_idx, tgt_vertex) -> list[np.ndarray]:
+    """The ZoomOut functional maps of :func:`zoomout_matches` seeded with each landmark pair left out in turn.
+
+    ``k >= 4`` pairs give ``k`` maps ``(ZOOMOUT_MAX, ZOOMOUT_MAX)`` (each from ``k - 1`` pairs);
+    :func:`seed_spread` reads matches from them.  Cost: ``k`` times the spectral part of
+    ZoomOut on the sample vertices, without its final all-vertex point map.
+    """
+    from scipy.spatial import cKDTree
+
+    from threadpoolctl import threadpool_limits
+
+    src_idx, tgt_vertex = np.asarray(src_idx, np.int64), np.asarray(tgt_vertex, np.int64)
+    if len(src_idx) < 4:
+        raise LandmarkError(f"{len(src_idx)} landmark pairs: leaving one out needs at least 4")
+    ga = geodesic_coordinates(A.solver, src_idx)[A.samples]
+    gb = geodesic_coordinates(B.solver, tgt_vertex)
+    T0 = np.zeros(len(A.V), np.int64)
+    out = []
+    with threadpool_limits(1, user_api="blas"):  # as zoomout_matches
+        for i in range(len(src_idx)):
+            keep = np.delete(np.arange(len(src_idx)), i)
+            T0[A.samples] = cKDTree(gb[:, keep]).query(ga[:, keep])[1]
+            out.append(zoomout_functional_map(A.phi, B.phi, T0, samples_a=A.samples, samples_b=B.samples))
+    return out
+
+
+def seed_spread(A: SpectralShape, B: SpectralShape, maps: list[np.ndarray], target_vertex, rows) -> np.ndarray:
+    """``(len(rows),)`` how far each match moves when one seed pair is left out, fraction of B's diagonal.
+
+    For template vertex ``x`` in ``rows`` matched to ``target_vertex[x]``: the largest distance
+    from that target to ``x``'s match under each of the ``maps`` (:func:`leave_one_out_maps`).
+    A match the whole seed agrees on stays put; one decided by a single (possibly wrong) pair,
+    or by the map's arbitrary choice where the seed is ambiguous, moves.  A stability test by
+    perturbing the input, our choice (not in Melzi et al. 2019).  Measured on the 9 benchmark
+    pairs (docs/benchmarks.md "Suggested pairs, fourth round"): Spearman correlation with the
+    true error 0.27-0.88 (the map's confidence, :class:`MapMatches`: 0.21-0.83), higher than the
+    confidence's on the centaur (0.88 / 0.57), cheburashka (0.77 / 0.41) and cat (0.27 / 0.21),
+    lower on the horse, pcow, wolf and demo poses 0-1 (where the confidence ranks better).
+    """
+    from threadpoolctl import threadpool_limits
+
+    rows = np.asarray(rows, np.int64)
+    base = B.V[np.asarray(target_vertex, np.int64)[rows]]
+    spread = np.zeros(len(rows))
+    with threadpool_limits(1, user_api="blas"):
+        for C in maps:
+            k = C.shape[0]
+            j, _ = point_map(A.phi[rows, :k], B.phi[:, :k], C)
+            spread = np.maximum(spread, np.linalg.norm(B.V[j] - base, axis=1))
+    return spread / B.diag

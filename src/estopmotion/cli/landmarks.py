@@ -22,7 +22,11 @@ def landmarks():
 @click.option("--count", type=int, default=None,
               help="Pairs to suggest at most (default: 15; 0: every consistent salient pair).")
 @click.option("--seed", type=int, default=None, help="RANSAC seed (default: 0; results are deterministic).")
-def suggest(template: Path, scan: Path, out: Path, count: int | None, seed: int | None) -> int:
+@click.option("--stability", type=float, default=None,
+              help="Fill up only with map matches that move less than this fraction of the scan diagonal when "
+                   "any one salient pair is left out (e.g. 0.015): fewer, surer pairs to check; default off.")
+def suggest(template: Path, scan: Path, out: Path, count: int | None, seed: int | None,
+            stability: float | None) -> int:
     """Suggest landmark pairs TEMPLATE -> SCAN from salient points, written to --out.
 
     Extremities and curvature features of both meshes are matched by their heat/wave-kernel
@@ -34,7 +38,7 @@ def suggest(template: Path, scan: Path, out: Path, count: int | None, seed: int 
     from ..landmarks import save_landmarks
     from .pick import _check_out
 
-    opts = SuggestOptions(**given(count=count, seed=seed))
+    opts = SuggestOptions(**given(count=count, seed=seed, stability=stability))
     opts.validate()
     _check_out(out, (template, scan))
     tpl = load_checked(template)

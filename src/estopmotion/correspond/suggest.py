@@ -66,6 +66,17 @@ class SuggestOptions:
         fill_method: "zoomout" (functional-map refinement of the dense seed, Melzi et al.
             2019; measured better on every benchmark pair, docs/benchmarks.md) or "geodesic"
             (geodesic coordinates of the kept pairs only); "zoomout".
+        stability: with ``fill_method = "zoomout"`` and at least 4 kept pairs, a map match is
+            filled in only when it moves less than this (fraction of the scan diagonal) under
+            every map seeded with one kept pair left out (:func:`estopmotion.dense.seed_spread`);
+            None (off).  Measured at 0.015 (docs/benchmarks.md "Suggested pairs, fourth round"):
+            more fill-up pairs within 2 % (8 of the 9 benchmark pairs at >= 80 %, was 7; cat
+            71 -> 89 %, pcow 53 -> 77 %, none lower), but registration from the pairs worse on
+            the cat (4.11 -> 5.29 % GT error), pcow and cheburashka.  Our reading, not proven:
+            the matches it drops lie farther out (on the cat the fill-up moves toward the body),
+            where a roughly right pair still guides the registration.
+            For fewer, surer pairs to check by hand (the leave-one-out maps: ~1 s of CPU more,
+            cat 1.9-2.3 -> 3.2-3.3 s).
     """
 
     count: int = 15
@@ -77,8 +88,11 @@ class SuggestOptions:
     seed: int = 0
     refine: bool = True
     fill_method: str = "zoomout"
+    stability: float | None = None
 
     def validate(self) -> None:
+        if self.stability is not None and not (np.isfinite(self.stability) and 0 < self.stability < 1):
+            raise OptionError(f"stability must be in (0, 1) or None, got {self.stability}")
         if self.fill_method not in FILL_METHODS:
             raise OptionError(f"fill_method must be one of {', '.join(FILL_METHODS)}, got {self.fill_method!r}")
         if isinstance(self.count, bool) or not isinstance(self.count, int) or not 0 <= self.count <= 1000:
@@ -332,10 +346,11 @@ def _fill_map(A: ShapeInfo, B: ShapeInfo, src, tv, conf, kinds, opts: SuggestOpt
     Candidates are the template vertices whose match lies within ``extrinsic_tol`` of where
     the pairs' similarity puts them (which side is which on a mirror-symmetric character),
     ordered by the map's confidence (:class:`estopmotion.dense.MapMatches`) and thinned to one
-    per ``nms_radius`` around the kept pairs and each other, each scan vertex used once.
+    per ``nms_radius`` around the kept pairs and each other, each scan vertex used once.  With
+    ``opts.stability`` only candidates whose match passes the leave-one-out test
+    (:func:`_stable_matches`) are taken.
     """
     from ..dense import spectral_shape, zoomout_matches
-    from ..landmarks import suppress_nearby
 
     SA = spectral_shape(A.V, A.F, solver=A.geo, phi=A.phi)
     SB = spectral_shape(B.V, B.F, solver=B.geo, phi=B.phi)
@@ -345,18 +360,60 @@ def _fill_map(A: ShapeInfo, B: ShapeInfo, src, tv, conf, kinds, opts: SuggestOpt
     order = np.argsort(-mm.confidence, kind="stable")
     order = order[ext[order] < opts.extrinsic_tol]
     used = set(int(j) for j in tv)
-    order = [int(v) for v in order if int(mm.target_vertex[v]) not in used]
-    picked = suppress_nearby(A.V, order, opts.nms_radius * A.diag, [int(v) for v in src])[len(src):]
-    extra, seen = [], set(used)
-    for v in picked:
-        j = int(mm.target_vertex[v])
-        if j in seen:
-            continue
-        seen.add(j)
-        extra.append(v)
+    order = np.asarray([int(v) for v in order if int(mm.target_vertex[v]) not in used], dtype=np.int64)
+    stable, chunk = _stable_matches(SA, SB, src, tv, mm.target_vertex, opts), len(order)
+    if stable is not None:  # the test on a prefix of the order at a time, until the fill-up is full
+        chunk = STABILITY_CHUNK
+    kept, extra = [], []
+    for s in range(0, len(order), max(chunk, 1)):
+        kept += [int(v) for v in order[s:s + chunk]] if stable is None else stable(order[s:s + chunk])
+        extra = _spread_picks(A, src, kept, mm.target_vertex, used, opts)
         if len(src) + len(extra) >= opts.count:
             break
     floor = float(min(conf))
     extra = np.asarray(extra, dtype=np.int64)
     return (np.concatenate([src, extra]), np.concatenate([tv, mm.target_vertex[extra]]),
             np.concatenate([conf, mm.confidence[extra] * floor]), list(kinds) + ["dense"] * len(extra))
+
+
+#: candidates given the leave-one-out test at a time (the test stops once the fill-up is full)
+STABILITY_CHUNK = 512
+
+
+def _stable_matches(SA, SB, src, tv, target_vertex, opts: SuggestOptions):
+    """A filter of candidate template vertices: those whose map match is stable under leaving one pair out.
+
+    :func:`estopmotion.dense.seed_spread` below ``opts.stability``.  None (every candidate
+    passes) with ``stability=None`` or fewer than 4 kept pairs: two pairs left cannot place a
+    match (a mirror image fits them as well), so every match would move.
+    """
+    from ..dense import leave_one_out_maps, seed_spread
+
+    if opts.stability is None or len(src) < 4:
+        return None
+    maps = leave_one_out_maps(SA, SB, src, tv)
+
+    def stable(rows: np.ndarray) -> list[int]:
+        rows = np.asarray(rows, dtype=np.int64)
+        if len(rows) == 0:
+            return []
+        return [int(v) for v in rows[seed_spread(SA, SB, maps, target_vertex, rows) < opts.stability]]
+
+    return stable
+
+
+def _spread_picks(A: ShapeInfo, src, order: list[int], target_vertex, used: set, opts: SuggestOptions) -> list[int]:
+    """The first of ``order`` one per ``nms_radius`` (around the kept pairs and each other), each scan vertex once."""
+    from ..landmarks import suppress_nearby
+
+    picked = suppress_nearby(A.V, order, opts.nms_radius * A.diag, [int(v) for v in src])[len(src):]
+    extra, seen = [], set(used)
+    for v in picked:
+        j = int(target_vertex[v])
+        if j in seen:
+            continue
+        seen.add(j)
+        extra.append(v)
+        if len(src) + len(extra) >= opts.count:
+            break
+    return extra
