@@ -86,6 +86,40 @@ def test_order_carries_forward_then_backward():
     assert _order(prods, False) == [(0, None), (1, None), (2, None), (3, None)]
 
 
+def test_a_flagged_carry_is_retried_with_more_pairs_and_kept_only_when_better(monkeypatch):
+    """Reliable: one carry.  Flagged: a second one with RETRY_GUIDE_PAIRS pairs, kept only when
+    its layout correlation is higher without a larger projection; a carry without suggested
+    pairs (identity start) is not retried."""
+    import estopmotion.pipeline.carry as carry
+    from estopmotion.landmarks import LandmarkPairs
+
+    calls = []
+
+    def fake(reports):
+        def _carry(previous, scan, src, options, guide_pairs):
+            calls.append(guide_pairs)
+            proj, layout, how = reports[guide_pairs]
+            lp = LandmarkPairs(src, np.full((len(src), 3), float(guide_pairs)), np.full(len(src), -1))
+            return lp, carry.CarryReport(proj, proj, layout, how)
+        return _carry
+
+    src = np.arange(4)
+    G, R = carry.GUIDE_PAIRS, carry.RETRY_GUIDE_PAIRS
+    cases = [  # (first, retry) -> pairs whose carry is returned, carries made
+        (((0.001, 0.99, "suggested, free"), (0.001, 1.0, "suggested, free")), G, [G]),  # reliable
+        (((0.001, 0.90, "suggested, free"), (0.001, 0.93, "suggested, guided")), R, [G, R]),  # better layout
+        (((0.001, 0.90, "suggested, free"), (0.001, 0.85, "suggested, guided")), G, [G, R]),  # worse layout
+        (((0.001, 0.90, "suggested, free"), (0.030, 0.93, "suggested, guided")), G, [G, R]),  # projects farther
+        (((0.030, 0.99, "suggested, free"), (0.010, 0.995, "suggested, free")), R, [G, R]),  # nearer and better
+        (((0.001, 0.90, "identity, free"), (0.001, 0.99, "identity, free")), G, [G]),  # no pairs: no retry
+    ]
+    for (first, retry), kept, made in cases:
+        calls.clear()
+        monkeypatch.setattr(carry, "_carry", fake({G: first, R: retry}))
+        lp, _ = carry.carry_landmarks(None, None, src)
+        assert lp.target_point[0, 0] == kept and calls == made
+
+
 def test_reconstruct_carries_and_names_unreliable_poses(tmp_path, monkeypatch):
     """reconstruct with one labelled pose: the others are carried (their meta says from where) and
     a carry judged unreliable is named in the animation's warnings (report.html shows them)."""

@@ -16,7 +16,9 @@ not reach the scan there) and the correlation of the pairwise landmark distances
 with those of the carried points (the measure of :func:`estopmotion.landmarks.check_fit`;
 bending keeps it near 1).  A pose is flagged when the projection exceeds
 :data:`MAX_PROJECTION` of the scan diagonal or the correlation is below
-:data:`MIN_LAYOUT_CORRELATION`.
+:data:`MIN_LAYOUT_CORRELATION`.  A flagged pose is carried once more with
+:data:`RETRY_GUIDE_PAIRS` suggested pairs, and that second carry is kept when its layout is
+kept better without a larger projection (:func:`carry_landmarks`).
 """
 from __future__ import annotations
 
@@ -74,14 +76,24 @@ GUIDE_GEO_TOL = 0.15
 DENSE_WEIGHT = 0.0
 
 
-def _start_similarity(previous: Mesh, scan: Mesh):
+#: suggested pairs of the second carry of a pose flagged unreliable (:func:`carry_landmarks`).
+#: Measured (docs/benchmarks.md "Suggested pairs, fourth round"): 40 guide pairs for every pose
+#: carry cheburashka better (poses 4-5: 5.12 / 4.66 -> 2.83 / 3.03 %) but break pcow's poses
+#: 3-4 and the demo's pose 2; as the retry of flagged poses only, kept when the layout is kept
+#: better, it changes cheburashka pose 4 (5.12 -> 2.98 %, then pose 5 4.66 -> 3.06 %) and pcow
+#: poses 3-4 (7.61 / 6.78 -> 6.94 / 4.06 %) and leaves every other pose as it was.  25 for every
+#: pose was worse than 40 on cheburashka and pcow (not tried as the retry).
+RETRY_GUIDE_PAIRS = 40
+
+
+def _start_similarity(previous: Mesh, scan: Mesh, guide_pairs: int = GUIDE_PAIRS):
     """Similarity placing ``previous`` on ``scan`` (suggested pairs + similarity ICP, else ICP alone), and the pairs."""
     from ..correspond import SuggestOptions, suggest_pairs
     from ..register import initial_alignment
 
-    try:  # salient pairs topped up to GUIDE_PAIRS by the ZoomOut map (measured: docs/benchmarks.md)
+    try:  # salient pairs topped up to guide_pairs by the ZoomOut map (measured: docs/benchmarks.md)
         sg = suggest_pairs(previous.V, previous.F, scan.V, scan.F,
-                           SuggestOptions(count=GUIDE_PAIRS, geo_tol=GUIDE_GEO_TOL))
+                           SuggestOptions(count=guide_pairs, geo_tol=GUIDE_GEO_TOL))
         src, tgt, how = sg.source_vertex, sg.target_point, "suggested"
     except LandmarkError:  # no consistent salient pairs: assume the scans share a frame
         src = np.arange(0, previous.n_vertices, max(1, previous.n_vertices // 8))[:8]
@@ -146,13 +158,35 @@ def carry_landmarks(previous: Mesh, scan: Mesh, source_vertex, options=None) -> 
     -------
     (LandmarkPairs, CarryReport)
         Target points on ``scan`` (``target_vertex`` -1) and the reliability measures.
+
+    Notes
+    -----
+    When the carry is flagged (:attr:`CarryReport.unreliable`), it is done once more with
+    :data:`RETRY_GUIDE_PAIRS` suggested pairs guiding the non-rigid start, and the second one
+    is kept when its layout correlation is higher and its largest projection no larger than
+    the first's (or :data:`MAX_PROJECTION`).  More pairs pin more of a bend that the 15 left
+    free, but on other poses they pin a wrong one (measured), so only a pose already in
+    doubt tries them and only a better-kept layout keeps them.  Not in the thesis (5.2 names
+    10-15 pairs per pose); the rule and the count are ours.
     """
+    src = np.asarray(source_vertex, dtype=np.int64)
+    lp, rep = _carry(previous, scan, src, options, GUIDE_PAIRS)
+    if not rep.unreliable or not rep.alignment.startswith("suggested"):  # no pairs: a retry would repeat it
+        return lp, rep
+    lp2, rep2 = _carry(previous, scan, src, options, RETRY_GUIDE_PAIRS)
+    if (rep2.layout_correlation > rep.layout_correlation
+            and rep2.max_projection <= max(rep.max_projection, MAX_PROJECTION)):
+        return lp2, rep2
+    return lp, rep
+
+
+def _carry(previous: Mesh, scan: Mesh, src: np.ndarray, options, guide_pairs: int) -> tuple[LandmarkPairs, CarryReport]:
+    """One carry of ``src`` from ``previous`` onto ``scan`` with ``guide_pairs`` suggested pairs (steps 1-3 above)."""
     from ..closest import SurfaceIndex
     from ..register import NricpOptions, register
     from ..transforms import apply_transform
 
-    src = np.asarray(source_vertex, dtype=np.int64)
-    T, how, (ps, pt) = _start_similarity(previous, scan)
+    T, how, (ps, pt) = _start_similarity(previous, scan, guide_pairs)
     V0 = apply_transform(T, previous.V)
     opts = options if options is not None else NricpOptions()
     none = (np.zeros(0, np.int64), np.zeros((0, 3)))
@@ -177,6 +211,7 @@ def carry_landmarks(previous: Mesh, scan: Mesh, source_vertex, options=None) -> 
     cp = SurfaceIndex(scan.V, scan.F).query(res.V[src])
     diag = float(np.linalg.norm(scan.V.max(0) - scan.V.min(0)))
     d = cp.distances / diag
+    how = how if guide_pairs == GUIDE_PAIRS or how != "suggested" else f"{how} ({guide_pairs} pairs)"
     rep = CarryReport(float(d.max()), float(d.mean()), layout_correlation(previous.V[src], cp.points),
                       f"{how}, {start}")
     return LandmarkPairs(src, cp.points.copy(), np.full(len(src), -1, np.int64)), rep
