@@ -43,7 +43,7 @@ class CarryReport:
     max_projection: float  # fraction of the scan's bbox diagonal
     mean_projection: float
     layout_correlation: float
-    alignment: str  # "suggested" or "identity" start, then "free" or "guided" non-rigid start
+    alignment: str  # "suggested" (or "suggested (40 pairs)": the retry) or "identity" start, then "free" or "guided"
 
     @property
     def unreliable(self) -> bool:
