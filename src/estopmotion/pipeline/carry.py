@@ -82,9 +82,9 @@ DENSE_WEIGHT = 0.0
 #: 3-4 and the demo's pose 2; as the retry of flagged poses only, kept when the layout is kept
 #: better, it changes cheburashka pose 4 (5.12 -> 2.98 %, then pose 5 4.66 -> 3.06 %) and pcow
 #: poses 3-4 (7.61 / 6.78 -> 6.94 / 4.06 %) and leaves every other pose as it was.  25 for every
-#: pose was worse than 40 on cheburashka (3.4-4.2 % against 2.8-3.3 %); as the retry, 25 made
-#: pcow pose 4 worse (6.78 -> 7.95 %, kept on a layout gain of 0.002): a barely better layout
-#: does not promise a better carry, and 40 is what measured safe on the 11 benchmark poses.
+#: pose was worse than 40 on cheburashka (3.4-4.2 % against 2.8-3.3 %); as the retry, 25 left
+#: pcow pose 4 worse than before (6.78 -> 7.95 %; its retry kept on a layout gain of 0.002): a
+#: barely better layout is weak evidence, and 40 is what measured safe on the 11 benchmark poses.
 RETRY_GUIDE_PAIRS = 40
 
 
