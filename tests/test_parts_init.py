@@ -564,6 +564,19 @@ def test_the_continuation_schedule_is_geometric_between_the_default_ends():
         continuation_schedule(0.4, 50.0)
 
 
+def _twisted_top(tmp_path):
+    """A lobed template and its re-meshed copy with the top turned 90 degrees, the parts file
+    ``p.json`` (body / top) in ``tmp_path`` and 12 farthest-point landmarks on the ground truth:
+    ``(V, F, Vt, Ft, gt, li, pairs)``."""
+    V, F = lobed(24, 20)
+    Vt, Ft = lobed(31, 23)
+    gt, Vt = twist(V, 90), twist(Vt, 90)
+    save_parts(tmp_path / "p.json", make_parts((V[:, 2] > 0.25).astype(int), ["body", "top"]), F)
+    li = farthest_point_sample(V, 12)
+    pairs = LandmarkPairs(li, gt[li], np.full(len(li), -1))
+    return V, F, Vt, Ft, gt, li, pairs
+
+
 def test_the_arap_finish_runs_the_continuation_schedule(tmp_path, monkeypatch):
     """On a large pose (``large_pose`` 0 makes every pose one) the ARAP start's finish runs one
     NRICP level per entry of ``arap_stiffness`` (else the registration options' six), and lands
@@ -572,12 +585,7 @@ def test_the_arap_finish_runs_the_continuation_schedule(tmp_path, monkeypatch):
     from estopmotion.inits import get_init
     from estopmotion.register import NricpOptions
 
-    V, F = lobed(24, 20)
-    Vt, Ft = lobed(31, 23)
-    gt, Vt = twist(V, 90), twist(Vt, 90)
-    save_parts(tmp_path / "p.json", make_parts((V[:, 2] > 0.25).astype(int), ["body", "top"]), F)
-    li = farthest_point_sample(V, 12)
-    pairs = LandmarkPairs(li, gt[li], np.full(len(li), -1))
+    V, F, Vt, Ft, gt, li, pairs = _twisted_top(tmp_path)
     monkeypatch.setattr(parts_mod, "_closest_finish", lambda results, margin=0.9: 1)  # keep the ARAP finish
     six = len(NricpOptions().stiffness)
     for sched, large, levels in ((parts_mod.continuation_schedule(50.0, 0.4, 9), 0.0, 9), (None, 0.0, six),
@@ -647,12 +655,7 @@ def test_a_large_pose_far_from_its_landmarks_gets_the_gap_dense_weight(tmp_path,
 
     reg = importlib.import_module("estopmotion.register")  # the package (``estopmotion.register`` is also its function)
 
-    V, F = lobed(24, 20)
-    Vt, Ft = lobed(31, 23)
-    gt, Vt = twist(V, 90), twist(Vt, 90)
-    save_parts(tmp_path / "p.json", make_parts((V[:, 2] > 0.25).astype(int), ["body", "top"]), F)
-    li = farthest_point_sample(V, 12)
-    pairs = LandmarkPairs(li, gt[li], np.full(len(li), -1))
+    V, F, Vt, Ft, gt, li, pairs = _twisted_top(tmp_path)
     gap = parts_mod.landmark_gap(V, F, li)
     assert 0 < gap < 1
     seen, register = [], reg.register
