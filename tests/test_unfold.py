@@ -81,3 +81,81 @@ def test_a_relaxation_that_costs_the_fit_is_discarded(monkeypatch):
     kept = register(V, F, V, F, src, tgt, options=NricpOptions(**base, unfold=True))
     assert np.array_equal(kept.V, plain.V) and kept.guard["flipped_faces"] == plain.guard["flipped_faces"] > 0
     assert "rejected" in kept.solver["unfold"] and kept.solver["unfold"]["moved_vertices"] == 0
+
+
+def _pushed(V, F, v, d):
+    """``V`` with vertex ``v`` moved by ``d`` (and its fold checked)."""
+    W = V.copy()
+    W[v] += d
+    assert flipped_faces(V, W, F).any()
+    return W
+
+
+def test_untangle_opens_an_in_plane_fold_and_stays_on_the_plane():
+    """A vertex pushed 2.2 cells across its neighbours within the plane (the scan is the plate
+    itself): the barrier untangling leaves no flipped face, every vertex on z = 0, the pinned
+    landmark where it was, and the vertices beyond the region's rings bit-identical."""
+    from estopmotion.register.unfold import untangle
+
+    V, F = _grid(16)
+    c = 8 * 16 + 8
+    W = _pushed(V, F, c, [2.2 / 15, 0, 0])
+    lm = np.array([0, 15, 255, 240, 4 * 16 + 4])
+    out, info = untangle(V, W, F, (V, F), fixed=lm)
+    assert not flipped_faces(V, out, F).any() and info["flipped_after"] == 0 < info["flipped_before"]
+    assert np.abs(out[:, 2]).max() < 1e-12
+    assert np.array_equal(out[lm], W[lm])
+    far = np.linalg.norm(V[:, :2] - V[c, :2], axis=1) > 0.5
+    assert np.array_equal(out[far], W[far])
+
+
+def test_untangle_opens_a_fold_on_a_sphere_and_stays_on_it():
+    """On a sphere (scan: a finer sphere of the same radius), a vertex slid along the surface
+    past its ring is untangled: no flipped face, and every moved vertex lies on the scan (its
+    distance to the scan's surface at rounding level)."""
+    import trimesh
+
+    from estopmotion.closest import SurfaceIndex
+    from estopmotion.register.unfold import untangle
+
+    S = trimesh.creation.icosphere(subdivisions=3)
+    scan = trimesh.creation.icosphere(subdivisions=5)
+    V, F = np.asarray(S.vertices, dtype=float), np.asarray(S.faces)
+    index = SurfaceIndex(np.asarray(scan.vertices), np.asarray(scan.faces))
+    V = index.query(V).points  # the template on the scan
+    v = 0
+    nb = np.unique(F[(F == v).any(axis=1)])
+    t = V[nb[nb != v][0]] - V[v]
+    t -= (t @ V[v]) * V[v] / (V[v] @ V[v])
+    W = V.copy()
+    W[v] = index.query((V[v] + 1.8 * t)[None]).points[0]
+    assert flipped_faces(V, W, F).any()
+    out, info = untangle(V, W, F, (scan.vertices, scan.faces), index=index)
+    assert not flipped_faces(V, out, F).any() and info["moved_vertices"] > 0
+    assert index.query(out).distances.max() < 1e-9
+
+
+def test_untangle_without_folds_returns_the_same_array():
+    """Nothing flipped: the registration comes back as the same array (bit-identical rows)."""
+    from estopmotion.register.unfold import untangle
+
+    V, F = _grid(8)
+    W = V * 2.0
+    out, info = untangle(V, W, F, (W, F))
+    assert out is W and info["moved_vertices"] == 0
+
+
+def test_untangle_result_opens_the_plate_and_updates_its_metrics():
+    """:func:`estopmotion.register.untangle_result` on the folded plate's registration: no flipped
+    face left, its guard recomputed (zero flips), the landmarks where NRICP put them, every
+    vertex on the plane; a result without folds comes back as the same object."""
+    from estopmotion.register import untangle_result
+
+    V, F, src, tgt, base = _folded_plate()
+    plain = register(V, F, V, F, src, tgt, options=NricpOptions(**base))
+    assert plain.guard["flipped_faces"] > 0
+    out = untangle_result(plain, V, F, V, F, src)
+    assert out.guard["flipped_faces"] == 0 and not flipped_faces(V, out.V, F).any()
+    assert out.solver["untangle"]["flipped_before"] == plain.guard["flipped_faces"]
+    assert np.array_equal(out.V[src], plain.V[src]) and np.abs(out.V[:, 2]).max() < 1e-9
+    assert untangle_result(out, V, F, V, F, src) is out

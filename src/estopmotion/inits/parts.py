@@ -891,9 +891,15 @@ def run(source: Mesh, target: Mesh, pairs: LandmarkPairs, options: dict, progres
     info.update(info_scan)
     res = dataclasses.replace(res, history=[V_init] + list(res.history), solver={**res.solver, "parts": info})
     report(progress, 3, 3, "done")
-    if first is not None:
-        return _closer_of(source, res, *first, info)
-    return source.with_vertices(res.V), res
+    mesh, res = _closer_of(source, res, *first, info) if first is not None else (source.with_vertices(res.V), res)
+    if popt.unfold:  # the folds the relaxation left, untangled on the scan (issue 12, sixth round)
+        from ..register import untangle_result
+
+        opened = untangle_result(res, source.V, source.F, target.V, target.F, pairs.source_vertex)
+        if opened.V is not res.V:
+            mesh = source.with_vertices(opened.V)
+        res = opened
+    return mesh, res
 
 
 def landmark_miss(X: np.ndarray, ids: np.ndarray, Q: np.ndarray, scan_V: np.ndarray) -> float:

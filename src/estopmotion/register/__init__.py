@@ -14,6 +14,7 @@ the source's vertices (count and order), faces, UVs and material.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -149,6 +150,43 @@ def _unfold_checked(Vs, V, Fs, Vt, Ft, src_idx, box, scan_index):
         return V, {**info, "flipped_after": info["flipped_before"], "moved_vertices": 0, "landmarks_moved": 0,
                    "rejected": f"surface Hausdorff {h0:.4f} -> {h1:.4f}"}
     return V2, info
+
+
+#: :func:`untangle_result` keeps its result only when the surface-sampled Hausdorff distance grows
+#: by at most this factor (issue 12's bound for it: 5 %).
+UNTANGLE_MAX_FIT_LOSS = 1.05
+
+
+def untangle_result(res: RegistrationResult, Vs, Fs, Vt, Ft, src_idx, *, scan_index=None) -> RegistrationResult:
+    """The registration ``res`` of the template ``(Vs, Fs)`` onto the scan ``(Vt, Ft)`` with its
+    folds opened by :func:`.unfold.untangle` on the scan (landmarks ``src_idx`` pinned), the
+    metrics recomputed (:func:`fit_metrics`); ``res`` itself when it has no flipped face, when
+    nothing opens, or when the surface Hausdorff distance (5000 samples a side) grows by more than
+    :data:`UNTANGLE_MAX_FIT_LOSS`.  ``solver["untangle"]`` says what happened.
+
+    Meant for the final result of an init (the part init's, ``PartsOptions.unfold``), not inside
+    :func:`register`: the part init compares several registrations and segments a first one
+    (measured on TOSCA cat0->cat2, 12 FPS, parts auto: untangling those changed the pick and
+    took the GT mean error 2.66 -> 3.70 %)."""
+    from ..closest import SurfaceIndex
+    from ..metrics import fit_report
+    from .unfold import untangle
+
+    if not res.guard or res.guard.get("flipped_faces", 0) == 0:
+        return res
+    index = scan_index if scan_index is not None else SurfaceIndex(Vt, Ft)
+    V2, info = untangle(Vs, res.V, Fs, (Vt, Ft), fixed=src_idx, index=index)
+    if V2 is res.V:
+        return dataclasses.replace(res, solver={**res.solver, "untangle": info})
+    box = UnitBox.of(Vt)
+    h0, h1 = (fit_report(X, Fs, Vt, Ft, unit=box, scan_index=index, samples=5000)["hausdorff_surface"]
+              for X in (res.V, V2))
+    if h1 > UNTANGLE_MAX_FIT_LOSS * h0:
+        info = {**info, "flipped_after": info["flipped_before"], "moved_vertices": 0,
+                "rejected": f"surface Hausdorff {h0:.4f} -> {h1:.4f}"}
+        return dataclasses.replace(res, solver={**res.solver, "untangle": info})
+    return dataclasses.replace(res, V=V2, solver={**res.solver, "untangle": info},
+                               **fit_metrics(Vs, V2, Fs, Vt, Ft, scan_index=index))
 
 
 def register(source_V, source_F, target_V, target_F, src_idx, tgt_points, *,

@@ -31,6 +31,16 @@ it doubled the vertex Hausdorff on Hellidropter).  A result with no fewer flippe
 the registration is discarded (the registration comes back unchanged), as is a mesh without
 flips.  We chose a local fix over a fold energy inside NRICP because the flips appear only
 where the last levels' correspondences pile up; it touches nothing else.
+
+Where the relaxation leaves folds (the TOSCA quadrupeds, issue 12's sixth round: it opens none
+on the cat's twisted tail, and on the horse only by leaving the scan), :func:`untangle` is
+tried from the registration: each folded region plus two rings moves within the scan (two
+tangent coordinates per vertex, then back onto the closest scan point) to minimise the
+untangling energy of Garanzha, Kaporin, Kudryavtseva, Protais, Ray & Sokolov 2021
+("Foldover-free maps in 50 lines of code", eq. 4), each face flattened to the scan's plane at
+its centroid and compared with the template's triangle, the region's border fixed.  Its
+vertices stay on the scan as the relaxation's do, but the energy turns a face over instead of
+only averaging it with its neighbours.
 """
 from __future__ import annotations
 
@@ -39,8 +49,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.sparse.csgraph import connected_components
 
-from ..geometry import unique_edges, vertex_adjacency, vertex_normals
-from ..metrics import flipped_faces
+from ..geometry import UnitBox, unique_edges, vertex_adjacency, vertex_normals
+from ..metrics import collapsed_faces, flipped_faces
 from ..transforms import similarity_transform
 
 
@@ -176,4 +186,204 @@ def unfold(V0: np.ndarray, V: np.ndarray, F: np.ndarray, *, rings: int = 1, roun
         return V, {**info, "moved_vertices": 0}
     info.update(flipped_after=int(flip.sum()), moved_vertices=int(moved.sum()),
                 landmarks_moved=int((moved & pinned).sum()))
+    return out, info
+
+
+# --- local tangential untangling on the scan (issue 12, sixth round) --------------------------
+
+
+def _chi(D: np.ndarray, eps: float) -> np.ndarray:
+    """Garanzha et al. 2021's regularised determinant ``(D + sqrt(eps^2 + D^2)) / 2`` (eq. 3)."""
+    r = np.sqrt(eps * eps + D * D)
+    # the same value written without the cancellation of D + r for D << 0 (it would round to 0)
+    return np.where(D >= 0, 0.5 * (D + r), 0.5 * eps * eps / np.maximum(r - D, 1e-300))
+
+
+def _untangle_energy(X: np.ndarray, F: np.ndarray, B: np.ndarray, Rinv: np.ndarray, w: np.ndarray,
+                     eps: float, theta: float) -> tuple[float, np.ndarray, np.ndarray]:
+    """Garanzha et al. 2021's untangling energy of the faces ``F`` (eq. 4, "Foldover-free maps in
+    50 lines of code"), each face flattened to its own plane:
+
+        E = sum_f w_f [ (1 - theta) tr(J^T J) / chi(det J) + theta (det^2 J + 1) / chi(det J) ],
+        J_f = (B_f [x_b - x_a, x_c - x_a]) R_f^{-1},
+
+    ``B`` ``(m, 2, 3)`` the orthonormal basis of each face's plane (normal: the scan's, turned to
+    the template's orientation), ``Rinv`` ``(m, 2, 2)`` the inverse of the template face's edges in
+    its own plane (scaled to the region's area), ``w`` ``(m,)`` the template face areas.  ``det J``
+    is positive for a face turned the template's way: chi keeps the energy finite on a fold, and
+    for ``eps -> 0`` it is the barrier of a bijective map.  Returns ``E``, ``dE/dX`` ``(n, 3)``
+    and ``det J`` ``(m,)``."""
+    a, b, c = X[F[:, 0]], X[F[:, 1]], X[F[:, 2]]
+    D = np.stack([np.einsum("fij,fj->fi", B, b - a), np.einsum("fij,fj->fi", B, c - a)], axis=2)  # (m, 2, 2)
+    J = D @ Rinv
+    det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
+    tr = (J * J).sum(axis=(1, 2))
+    ch = _chi(det, eps)
+    dch = 0.5 * (1.0 + det / np.sqrt(eps * eps + det * det))
+    f = (1 - theta) * tr / ch + theta * (det * det + 1) / ch
+    cof = np.stack([np.stack([J[:, 1, 1], -J[:, 1, 0]], 1), np.stack([-J[:, 0, 1], J[:, 0, 0]], 1)], 1)
+    ddet = (-(1 - theta) * tr / ch ** 2 * dch + theta * (2 * det / ch - (det * det + 1) / ch ** 2 * dch))
+    dJ = w[:, None, None] * ((1 - theta) * 2 * J / ch[:, None, None] + ddet[:, None, None] * cof)
+    dD = dJ @ np.transpose(Rinv, (0, 2, 1))
+    g1 = np.einsum("fij,fi->fj", B, dD[:, :, 0])  # dE/d(x_b - x_a)
+    g2 = np.einsum("fij,fi->fj", B, dD[:, :, 1])
+    G = np.zeros_like(X)
+    np.add.at(G, F[:, 1], g1)
+    np.add.at(G, F[:, 2], g2)
+    np.add.at(G, F[:, 0], -g1 - g2)
+    return float((w * f).sum()), G, det
+
+
+def _plane_bases(N: np.ndarray) -> np.ndarray:
+    """``(k, 2, 3)`` orthonormal bases of the planes with unit normals ``N`` ``(k, 3)``, each
+    ``(t1, t2)`` with ``t1 x t2 = n`` (so a 2-d signed area is positive for a face turned along ``n``)."""
+    ref = np.where(np.abs(N[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
+    t1 = np.cross(N, ref)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    return np.stack([t1, np.cross(N, t1)], axis=1)
+
+
+def _scan_normals(index, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closest scan points of ``P`` and the unit normals of the scan faces holding them."""
+    cp = index.query(P)
+    Vt, Ft = index.V, index.F
+    n = np.cross(Vt[Ft[cp.faces, 1]] - Vt[Ft[cp.faces, 0]], Vt[Ft[cp.faces, 2]] - Vt[Ft[cp.faces, 0]])
+    return cp.points, n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+
+
+def _face_planes(index, X: np.ndarray, faces: np.ndarray, sign: float) -> np.ndarray:
+    """Bases of the planes the ``faces`` are flattened to: the scan's at each face's centroid, its
+    normal times ``sign``.  (One plane for the whole region, its mean normal, was measured worse on
+    the TOSCA cat: a 2-ring region around a fold on the tail or a leg curves too much for it.)"""
+    _, nf = _scan_normals(index, X[faces].mean(axis=1))
+    return _plane_bases(sign * nf)
+
+
+def untangle_region(V0: np.ndarray, V: np.ndarray, F: np.ndarray, free: np.ndarray, index, *,
+                    outer: int = 30, theta: float = 0.3, step: float = 0.5) -> np.ndarray:
+    """Positions of the ``free`` vertices (bool mask) moved on the scan so that the faces around
+    them turn the template's way; every other vertex stays fixed (the region's border).  Returns
+    a copy of ``V``.
+
+    Each outer step minimises :func:`_untangle_energy` of the faces touching a free vertex by
+    L-BFGS-B over two tangent coordinates per free vertex (the plane of the scan at its closest
+    point), each bounded by ``step`` times the mean template-scaled edge length (a larger move
+    could cross a thin tube to its far side), then puts the free vertices back onto their closest
+    scan points and updates ``eps`` as Garanzha et al. 2021 (algorithm 1) do.  ``theta``: the
+    weight of the area term, recommended 0.3 (their 1/128 left 2 faces squashed below 5 % of
+    their area on TOSCA cat0->cat2, 12 FPS, parts; 0.1 and 0.3 none, 0.3 the fewer flips).  The face normals are the scan's, turned by one sign
+    per region so that the region's unfolded faces agree with them (template and scan may be
+    oriented oppositely).  Stops once no face has ``det J <= 0`` for two steps.
+    """
+    from scipy.optimize import minimize
+
+    faces = F[free[F].any(axis=1)]
+    idx = np.flatnonzero(free)
+    out = V.copy()
+    out[idx] = index.query(out[idx]).points
+    # template triangles in their own planes, scaled to the region's current area
+    e1, e2 = V0[faces[:, 1]] - V0[faces[:, 0]], V0[faces[:, 2]] - V0[faces[:, 0]]
+    n0 = np.cross(e1, e2)
+    a0 = 0.5 * np.linalg.norm(n0, axis=1)
+    B0 = _plane_bases(n0 / np.maximum(2 * a0[:, None], 1e-300))
+    cur = 0.5 * np.linalg.norm(np.cross(out[faces[:, 1]] - out[faces[:, 0]], out[faces[:, 2]] - out[faces[:, 0]]), axis=1)
+    s = np.sqrt(max(cur.sum(), 1e-300) / max(a0.sum(), 1e-300))
+    R = s * np.stack([np.einsum("fij,fj->fi", B0, e1), np.einsum("fij,fj->fi", B0, e2)], axis=2)
+    Rinv = np.linalg.inv(R)
+    w = a0 / a0.sum()
+    h = step * s * float(np.mean(np.linalg.norm(e1, axis=1)))
+    # one orientation sign per region: the scan's normals against the registration's unfolded faces
+    _, nf = _scan_normals(index, out[faces].mean(axis=1))
+    nc = np.cross(out[faces[:, 1]] - out[faces[:, 0]], out[faces[:, 2]] - out[faces[:, 0]])
+    sign = 1.0 if (nc * nf).sum() >= 0 else -1.0
+    eps, good = 1.0, 0
+    for it in range(int(outer)):
+        P, nv = _scan_normals(index, out[idx])
+        Tb = _plane_bases(nv)  # (k, 2, 3) tangent frames of the free vertices
+        B = _face_planes(index, out, faces, sign)
+        X = out.copy()
+
+        def fun(z, P=P, Tb=Tb, B=B, X=X):
+            X[idx] = P + np.einsum("ki,kij->kj", z.reshape(-1, 2), Tb)
+            E, G, _ = _untangle_energy(X, faces, B, Rinv, w, eps, theta)
+            return E, np.einsum("kij,kj->ki", Tb, G[idx]).ravel()
+
+        E0 = fun(np.zeros(2 * len(idx)))[0]
+        r = minimize(fun, np.zeros(2 * len(idx)), jac=True, method="L-BFGS-B",
+                     bounds=[(-h, h)] * (2 * len(idx)), options={"maxiter": 50})
+        out[idx] = index.query(P + np.einsum("ki,kij->kj", r.x.reshape(-1, 2), Tb)).points
+        E1, _, det = _untangle_energy(out, faces, _face_planes(index, out, faces, sign), Rinv, w, eps, theta)
+        mindet = float(det.min())
+        sigma = max(1.0 - E1 / max(E0, 1e-300), 0.1)
+        mu = (1.0 - sigma) * float(_chi(np.array(mindet), eps))
+        eps = 2.0 * np.sqrt(mu * (mu - mindet)) if mindet < mu else 1e-10
+        good = good + 1 if mindet > 0 else 0
+        if good >= 2:
+            break
+    return out
+
+
+def untangle(V0: np.ndarray, V: np.ndarray, F: np.ndarray, target: tuple[np.ndarray, np.ndarray], *,
+             rings: int = 2, rounds: int = 3, fixed: np.ndarray | None = None, index=None,
+             outer: int = 30, theta: float = 0.3) -> tuple[np.ndarray, dict]:
+    """Open the folds of ``V`` by :func:`untangle_region` on the scan ``target`` ``(Vt, Ft)``.
+
+    Every connected region of the vertices of flipped faces (:func:`estopmotion.metrics.flipped_faces`)
+    grown by ``rings`` rings (recommended 2: the border needs room to turn a fold over) is
+    untangled with the rest of the mesh fixed, the ``fixed`` vertices (landmarks) included;
+    a region still flipped is grown by one more ring, up to ``rounds`` times.  ``index``: a
+    :class:`~estopmotion.closest.SurfaceIndex` of the scan, built when not given.  Returns the
+    positions (``V`` itself when nothing is flipped or nothing improved) and the same info as
+    :func:`unfold`."""
+    V0 = np.asarray(V0, dtype=np.float64)
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    flip = flipped_faces(V0, V, F)
+    info = {"flipped_before": int(flip.sum()), "flipped_after": int(flip.sum()), "moved_vertices": 0,
+            "poisson_regions": 0, "landmarks_moved": 0}
+    if not flip.any():
+        return V, info
+    if index is None:
+        from ..closest import SurfaceIndex
+
+        index = SurfaceIndex(np.asarray(target[0], dtype=np.float64), np.asarray(target[1], dtype=np.int64))
+    n = len(V)
+    A = vertex_adjacency(F, n)
+    pinned = np.zeros(n, dtype=bool)
+    if fixed is not None:
+        pinned[np.asarray(fixed, dtype=np.int64)] = True
+    s0, s1 = UnitBox.of(V0).scale, UnitBox.of(np.asarray(target[0], dtype=np.float64)).scale
+
+    def counts(X, faces):  # fold_guard's two counts over the faces (bool mask)
+        return (int(flipped_faces(V0, X, F)[faces].sum()),
+                int(collapsed_faces(V0, X, F, scale0=s0, scale=s1)[faces].sum()))
+
+    def better(X, Y, faces):  # fewer flips without more squashed faces
+        (fx, cx), (fy, cy) = counts(X, faces), counts(Y, faces)
+        return fx < fy and cx <= cy
+
+    out, moved = V.copy(), np.zeros(n, dtype=bool)
+    every = np.ones(len(F), dtype=bool)
+    for r in range(int(rounds)):
+        seed = np.zeros(n, dtype=bool)
+        seed[F[flip].ravel()] = True
+        region = grow_rings(seed, A, int(rings) + r) & ~pinned
+        nc, lab = connected_components(A[region][:, region], directed=False)
+        ids = np.flatnonzero(region)
+        for c in range(nc):
+            free = np.zeros(n, dtype=bool)
+            free[ids[lab == c]] = True
+            if free.all():
+                continue
+            near = grow_rings(free, A, 1)[F].any(axis=1)  # the faces the region can change, and their neighbours
+            trial = untangle_region(V0, out, F, free, index, outer=outer, theta=theta)
+            if better(trial, out, near):
+                out = trial
+                moved |= free
+        flip = flipped_faces(V0, out, F)
+        if not flip.any():
+            break
+    if not better(out, V, every):
+        return V, info
+    info.update(flipped_after=int(flip.sum()), moved_vertices=int(moved.sum()))
     return out, info
