@@ -175,12 +175,13 @@ def untangle_result(res: RegistrationResult, Vs, Fs, Vt, Ft, src_idx, *, scan_in
     if not res.guard or res.guard.get("flipped_faces", 0) == 0:
         return res
     index = scan_index if scan_index is not None else SurfaceIndex(Vt, Ft)
-    V2, info = untangle(Vs, res.V, Fs, (Vt, Ft), fixed=src_idx, index=index)
+    box = UnitBox.of(Vt)
+    h0 = fit_report(res.V, Fs, Vt, Ft, unit=box, scan_index=index, samples=5000)["hausdorff_surface"]
+    V2, info = untangle(Vs, res.V, Fs, (Vt, Ft), fixed=src_idx, index=index,
+                        max_gap=UNTANGLE_MAX_FIT_LOSS * h0 / box.scale)
     if V2 is res.V:
         return dataclasses.replace(res, solver={**res.solver, "untangle": info})
-    box = UnitBox.of(Vt)
-    h0, h1 = (fit_report(X, Fs, Vt, Ft, unit=box, scan_index=index, samples=5000)["hausdorff_surface"]
-              for X in (res.V, V2))
+    h1 = fit_report(V2, Fs, Vt, Ft, unit=box, scan_index=index, samples=5000)["hausdorff_surface"]
     if h1 > UNTANGLE_MAX_FIT_LOSS * h0:
         info = {**info, "flipped_after": info["flipped_before"], "moved_vertices": 0,
                 "rejected": f"surface Hausdorff {h0:.4f} -> {h1:.4f}"}

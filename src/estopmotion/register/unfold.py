@@ -325,14 +325,17 @@ def untangle_region(V0: np.ndarray, V: np.ndarray, F: np.ndarray, free: np.ndarr
 
 def untangle(V0: np.ndarray, V: np.ndarray, F: np.ndarray, target: tuple[np.ndarray, np.ndarray], *,
              rings: int = 2, rounds: int = 3, fixed: np.ndarray | None = None, index=None,
-             outer: int = 30, theta: float = 0.3) -> tuple[np.ndarray, dict]:
+             outer: int = 30, theta: float = 0.3, max_gap: float | None = None) -> tuple[np.ndarray, dict]:
     """Open the folds of ``V`` by :func:`untangle_region` on the scan ``target`` ``(Vt, Ft)``.
 
     Every connected region of the vertices of flipped faces (:func:`estopmotion.metrics.flipped_faces`)
     grown by ``rings`` rings (recommended 2: the border needs room to turn a fold over) is
     untangled with the rest of the mesh fixed, the ``fixed`` vertices (landmarks) included;
     a region still flipped is grown by one more ring, up to ``rounds`` times.  ``index``: a
-    :class:`~estopmotion.closest.SurfaceIndex` of the scan, built when not given.  Returns the
+    :class:`~estopmotion.closest.SurfaceIndex` of the scan, built when not given.  ``max_gap``
+    (scan units): a region's result is kept only when no scan vertex near it (within three of
+    its longest edges) ends farther than this from the mesh (or than it was): its vertices stay
+    on the scan, but sliding along it can uncover scan the mesh covered.  Returns the
     positions (``V`` itself when nothing is flipped or nothing improved) and the same info as
     :func:`unfold`."""
     V0 = np.asarray(V0, dtype=np.float64)
@@ -364,6 +367,25 @@ def untangle(V0: np.ndarray, V: np.ndarray, F: np.ndarray, target: tuple[np.ndar
 
     out, moved = V.copy(), np.zeros(n, dtype=bool)
     every = np.ones(len(F), dtype=bool)
+    if max_gap is not None:
+        from scipy.spatial import cKDTree
+
+        from ..closest import SurfaceIndex
+
+        Vt = np.asarray(target[0], dtype=np.float64)
+        tree = cKDTree(Vt)
+
+    def uncovers(X, Y, free):  # the gap near the region grows past max_gap
+        if max_gap is None:
+            return False
+        E = unique_edges(F[free[F].any(axis=1)])
+        r = 3.0 * float(np.linalg.norm(Y[E[:, 0]] - Y[E[:, 1]], axis=1).max())
+        hits = [np.asarray(h, dtype=np.int64) for h in tree.query_ball_point(Y[free], r)]
+        near_scan = np.unique(np.concatenate(hits + [np.zeros(0, dtype=np.int64)]))
+        if len(near_scan) == 0:
+            return False
+        g0, g1 = (SurfaceIndex(Z, F).query(Vt[near_scan]).distances.max() for Z in (Y, X))
+        return g1 > max(max_gap, g0)
     for r in range(int(rounds)):
         seed = np.zeros(n, dtype=bool)
         seed[F[flip].ravel()] = True
@@ -377,7 +399,7 @@ def untangle(V0: np.ndarray, V: np.ndarray, F: np.ndarray, target: tuple[np.ndar
                 continue
             near = grow_rings(free, A, 1)[F].any(axis=1)  # the faces the region can change, and their neighbours
             trial = untangle_region(V0, out, F, free, index, outer=outer, theta=theta)
-            if better(trial, out, near):
+            if better(trial, out, near) and not uncovers(trial, out, free):
                 out = trial
                 moved |= free
         flip = flipped_faces(V0, out, F)
