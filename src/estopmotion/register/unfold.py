@@ -253,8 +253,9 @@ def _scan_normals(index, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _face_planes(index, X: np.ndarray, faces: np.ndarray, sign: float) -> np.ndarray:
     """Bases of the planes the ``faces`` are flattened to: the scan's at each face's centroid, its
-    normal times ``sign``.  (One plane for the whole region, its mean normal, was measured worse on
-    the TOSCA cat: a 2-ring region around a fold on the tail or a leg curves too much for it.)"""
+    normal times ``sign``.  (One plane for the whole region, its mean normal, opened nothing more
+    on the TOSCA cat and left more faces turned over: a 2-ring region around a fold on the tail or
+    a leg curves too much for one plane.)"""
     _, nf = _scan_normals(index, X[faces].mean(axis=1))
     return _plane_bases(sign * nf)
 
@@ -271,9 +272,10 @@ def untangle_region(V0: np.ndarray, V: np.ndarray, F: np.ndarray, free: np.ndarr
     could cross a thin tube to its far side), then puts the free vertices back onto their closest
     scan points and updates ``eps`` as Garanzha et al. 2021 (algorithm 1) do.  ``theta``: the
     weight of the area term, recommended 0.3 (their 1/128 left 2 faces squashed below 5 % of
-    their area on TOSCA cat0->cat2, 12 FPS, parts; 0.1 and 0.3 none, 0.3 the fewer flips).  The face normals are the scan's, turned by one sign
-    per region so that the region's unfolded faces agree with them (template and scan may be
-    oriented oppositely).  Stops once no face has ``det J <= 0`` for two steps.
+    their area on TOSCA cat0->cat2, 12 FPS, parts; 0.1 and 0.3 none, 0.3 the fewer flips).
+    The face normals are the scan's, turned by one sign per region so that the region's faces
+    agree with them on the whole (template and scan may be oriented oppositely).  Stops once no
+    face has ``det J <= 0`` for two steps.
     """
     from scipy.optimize import minimize
 
