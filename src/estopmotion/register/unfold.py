@@ -124,6 +124,18 @@ def relax_components(V0: np.ndarray, V: np.ndarray, E: np.ndarray, region: np.nd
     return out, solved
 
 
+def _folds(V0, V, F):
+    """``(V0, V, F)`` as float64 / int64 arrays, the flipped-face mask of ``V`` against ``V0`` and
+    the info dict that :func:`unfold` and :func:`untangle` return, filled for "nothing moved"."""
+    V0 = np.asarray(V0, dtype=np.float64)
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    flip = flipped_faces(V0, V, F)
+    info = {"flipped_before": int(flip.sum()), "flipped_after": int(flip.sum()), "moved_vertices": 0,
+            "poisson_regions": 0, "landmarks_moved": 0}
+    return V0, V, F, flip, info
+
+
 def unfold(V0: np.ndarray, V: np.ndarray, F: np.ndarray, *, rings: int = 1, rounds: int = 4,
            target: tuple[np.ndarray, np.ndarray] | None = None, iters: int = 20,
            fixed: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
@@ -140,12 +152,7 @@ def unfold(V0: np.ndarray, V: np.ndarray, F: np.ndarray, *, rings: int = 1, roun
     ``{"flipped_before", "flipped_after", "moved_vertices", "poisson_regions", "landmarks_moved"}``.  Without
     flipped faces ``V`` comes back unchanged (the same array).
     """
-    V0 = np.asarray(V0, dtype=np.float64)
-    V = np.asarray(V, dtype=np.float64)
-    F = np.asarray(F, dtype=np.int64)
-    flip = flipped_faces(V0, V, F)
-    info = {"flipped_before": int(flip.sum()), "flipped_after": int(flip.sum()), "moved_vertices": 0,
-            "poisson_regions": 0, "landmarks_moved": 0}
+    V0, V, F, flip, info = _folds(V0, V, F)
     if not flip.any():
         return V, info
     n = len(V)
@@ -340,12 +347,7 @@ def untangle(V0: np.ndarray, V: np.ndarray, F: np.ndarray, target: tuple[np.ndar
     on the scan, but sliding along it can uncover scan the mesh covered.  Returns the
     positions (``V`` itself when nothing is flipped or nothing improved) and the same info as
     :func:`unfold`."""
-    V0 = np.asarray(V0, dtype=np.float64)
-    V = np.asarray(V, dtype=np.float64)
-    F = np.asarray(F, dtype=np.int64)
-    flip = flipped_faces(V0, V, F)
-    info = {"flipped_before": int(flip.sum()), "flipped_after": int(flip.sum()), "moved_vertices": 0,
-            "poisson_regions": 0, "landmarks_moved": 0}
+    V0, V, F, flip, info = _folds(V0, V, F)
     if not flip.any():
         return V, info
     if index is None:
