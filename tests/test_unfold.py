@@ -159,3 +159,54 @@ def test_untangle_result_opens_the_plate_and_updates_its_metrics():
     assert out.solver["untangle"]["flipped_before"] == plain.guard["flipped_faces"]
     assert np.array_equal(out.V[src], plain.V[src]) and np.abs(out.V[:, 2]).max() < 1e-9
     assert untangle_result(out, V, F, V, F, src) is out
+
+
+def _box_scan(h: float = 1.0):
+    """A closed box ``[0, 1]^2 x [0, h]`` as a scan (trimesh, normals out)."""
+    import trimesh
+
+    S = trimesh.creation.box(extents=(1.0, 1.0, h))
+    S.apply_translation((0.5, 0.5, h / 2))
+    return np.asarray(S.vertices, dtype=float), np.asarray(S.faces)
+
+
+def test_face_planes_mean_the_corners_normals_across_a_scan_edge():
+    """The plane a face is flattened to (issue 12, seventh round): a face with its three corners
+    on the top of a box gets the top's normal; a face with two corners on the top and one on
+    a side face gets the normalised sum 2 n_top + n_side (the centroid's normal alone would be
+    the top's); ``sign`` -1 turns the normal; the basis is orthonormal with t1 x t2 = n."""
+    from estopmotion.closest import SurfaceIndex
+    from estopmotion.register.unfold import _face_planes
+
+    Vt, Ft = _box_scan()
+    index = SurfaceIndex(Vt, Ft)
+    X = np.array([[0.4, 0.4, 1.0], [0.6, 0.4, 1.0], [0.5, 0.6, 1.0],  # on the top
+                  [0.9, 0.5, 1.0], [0.95, 0.6, 1.0], [1.0, 0.55, 0.9]])  # the last on the side x = 1
+    faces = np.array([[0, 1, 2], [3, 4, 5]])
+    B = _face_planes(index, X, faces, 1.0)
+    n = np.cross(B[:, 0], B[:, 1])
+    assert np.allclose(np.einsum("fij,fkj->fik", B, B), np.eye(2)[None], atol=1e-12)
+    assert np.allclose(n[0], [0, 0, 1], atol=1e-12)
+    assert np.allclose(n[1], np.array([1.0, 0, 2.0]) / np.sqrt(5.0), atol=1e-12)
+    assert np.allclose(np.cross(*_face_planes(index, X, faces, -1.0)[1]), -n[1], atol=1e-12)
+
+
+def test_face_planes_fall_back_to_the_centroid_on_a_thin_prism():
+    """A thin tail with three scan faces around (a triangular prism along x) and a face with one
+    corner on each side wall: the three wall normals cancel (their sum is 0), so the plane is the
+    scan's at the face's centroid, a unit normal (never the zero vector of the sum)."""
+    from estopmotion.closest import SurfaceIndex
+    from estopmotion.register.unfold import _face_planes, _scan_normals
+
+    r = 0.02
+    ang = np.pi / 2 + 2 * np.pi * np.arange(3) / 3
+    ring = np.c_[r * np.cos(ang), r * np.sin(ang)]
+    Vt = np.r_[np.c_[np.zeros(3), ring], np.c_[np.ones(3), ring]]
+    Ft = np.array([[0, 2, 1], [3, 4, 5]] + [[i, (i + 1) % 3, 3 + (i + 1) % 3] for i in range(3)]
+                  + [[i, 3 + (i + 1) % 3, 3 + i] for i in range(3)])
+    index = SurfaceIndex(Vt, Ft)
+    mids = 0.5 * (ring + np.roll(ring, -1, axis=0))  # the middle of each side wall's cross-section
+    X = np.c_[[0.5, 0.5, 0.5], mids] + [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 1e-3, 0.0]]
+    n = np.cross(*_face_planes(index, X, np.array([[0, 1, 2]]), 1.0)[0])
+    assert abs(np.linalg.norm(n) - 1) < 1e-12
+    assert np.allclose(n, _scan_normals(index, X.mean(axis=0)[None])[1][0], atol=1e-12)

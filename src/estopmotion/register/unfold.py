@@ -259,12 +259,25 @@ def _scan_normals(index, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _face_planes(index, X: np.ndarray, faces: np.ndarray, sign: float) -> np.ndarray:
-    """Bases of the planes the ``faces`` are flattened to: the scan's at each face's centroid, its
-    normal times ``sign``.  (One plane for the whole region, its mean normal, opened nothing more
-    on the TOSCA cat and left more faces turned over: a 2-ring region around a fold on the tail or
-    a leg curves too much for one plane.)"""
-    _, nf = _scan_normals(index, X[faces].mean(axis=1))
-    return _plane_bases(sign * nf)
+    """Bases of the planes the ``faces`` are flattened to: normal the mean of the scan's unit
+    normals at the closest points of each face's three vertices, times ``sign``.
+
+    The scan's normal is piecewise constant, so the normal at a face's centroid jumps when the
+    centroid crosses a scan edge, and on a thin tail or leg (a few scan faces around) a squashed
+    face's plane turns from one outer step to the next.  The mean over the three corners moves
+    less (issue 12, seventh round, on the ten saved TOSCA registrations with flips: 58 -> 40
+    faces left flipped; the scan's vertex normals interpolated at the corners instead rejected a
+    horse row whole, surface Hausdorff +9.5 %).  The normal at the centroid is still a good
+    one (measured: within 35 degrees of the corners' on every face left flipped), it is only less
+    steady.  (One plane for the whole region, its mean normal, opened nothing more on the TOSCA
+    cat and left more faces turned over: a 2-ring region on the tail or a leg curves too much.)"""
+    n = sum(_scan_normals(index, X[faces[:, k]])[1] for k in range(3))
+    ln = np.linalg.norm(n, axis=1)
+    weak = ln < 0.5  # corners on opposite walls of a thin part (their normals cancel): the centroid's
+    if weak.any():
+        n[weak] = _scan_normals(index, X[faces[weak]].mean(axis=1))[1]
+        ln[weak] = 1.0
+    return _plane_bases(sign * n / ln[:, None])
 
 
 def untangle_region(V0: np.ndarray, V: np.ndarray, F: np.ndarray, free: np.ndarray, index, *,
