@@ -265,15 +265,19 @@ def _face_planes(index, X: np.ndarray, faces: np.ndarray, sign: float) -> np.nda
     The scan's normal is piecewise constant, so the normal at a face's centroid jumps when the
     centroid crosses a scan edge, and on a thin tail or leg (a few scan faces around) a squashed
     face's plane turns from one outer step to the next.  The mean over the three corners moves
-    less (issue 12, seventh round, on the ten saved TOSCA registrations with flips: 58 -> 40
+    less (issue 12, seventh round, on the ten saved TOSCA registrations with flips: 58 -> 44
     faces left flipped; the scan's vertex normals interpolated at the corners instead rejected a
-    horse row whole, surface Hausdorff +9.5 %).  The normal at the centroid is still a good
-    one (measured: within 35 degrees of the corners' on every face left flipped), it is only less
+    horse row whole, surface Hausdorff +9.5 %).  Where the corners' normals cancel (a face across
+    a thin part, their sum 0) the centroid's is used.  The centroid's normal is not wrong (measured on the cat
+    faces left flipped: within 35 degrees of the corners'), it is only less
     steady.  (One plane for the whole region, its mean normal, opened nothing more on the TOSCA
     cat and left more faces turned over: a 2-ring region on the tail or a leg curves too much.)"""
     n = sum(_scan_normals(index, X[faces[:, k]])[1] for k in range(3))
     ln = np.linalg.norm(n, axis=1)
-    weak = ln < 0.5  # corners on opposite walls of a thin part (their normals cancel): the centroid's
+    # corners on walls whose normals cancel (a face across a thin part): the centroid's.  Only where
+    # the sum vanishes: using the centroid's below |sum| 0.5 took the ten rows' flips 44 -> 52
+    # (horse 12 FPS parts auto 4 -> 18, horse limbs parts auto 8 -> 2)
+    weak = ln < 1e-6
     if weak.any():
         n[weak] = _scan_normals(index, X[faces[weak]].mean(axis=1))[1]
         ln[weak] = 1.0
