@@ -262,16 +262,17 @@ def _face_planes(index, X: np.ndarray, faces: np.ndarray, sign: float) -> np.nda
     """Bases of the planes the ``faces`` are flattened to: normal the mean of the scan's unit
     normals at the closest points of each face's three vertices, times ``sign``.
 
-    The scan's normal is piecewise constant, so the normal at a face's centroid jumps when the
-    centroid crosses a scan edge, and on a thin tail or leg (a few scan faces around) a squashed
-    face's plane turns from one outer step to the next.  The mean over the three corners moves
-    less (issue 12, seventh round, on the ten saved TOSCA registrations with flips: 58 -> 44
-    faces left flipped; the scan's vertex normals interpolated at the corners instead rejected a
-    horse row whole, surface Hausdorff +9.5 %).  Where the corners' normals cancel (a face across
-    a thin part, their sum 0) the centroid's is used.  The centroid's normal is not wrong (measured on the cat
-    faces left flipped: within 35 degrees of the corners'), it is only less
-    steady.  (One plane for the whole region, its mean normal, opened nothing more on the TOSCA
-    cat and left more faces turned over: a 2-ring region on the tail or a leg curves too much.)"""
+    The scan's normal is piecewise constant: the normal at a face's centroid jumps when the
+    centroid crosses a scan edge, and on a thin tail or leg (a few scan faces around) a face's
+    plane turns from one outer step to the next.  Of the 58 faces the centroid's plane left
+    flipped on the ten TOSCA rows (issue 12, seventh round), 31 had a corner whose scan normal
+    was more than 60 degrees from the centroid's (25 more than 90): they straddle a sharp turn
+    of the scan.  The corners' mean moves less: 58 -> 44 faces left flipped on the same saved
+    registrations (the scan's vertex normals interpolated at the corners instead rejected a
+    horse row whole, surface Hausdorff +9.5 %).  Where the corners' normals cancel (a face
+    across a thin part, their sum 0) the centroid's is used.  (One plane for the whole region,
+    its mean normal, opened nothing more on the TOSCA cat and left more faces turned over: a
+    2-ring region on the tail or a leg curves too much.)"""
     n = sum(_scan_normals(index, X[faces[:, k]])[1] for k in range(3))
     ln = np.linalg.norm(n, axis=1)
     # corners on walls whose normals cancel (a face across a thin part): the centroid's.  Only where
