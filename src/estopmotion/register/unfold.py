@@ -259,12 +259,30 @@ def _scan_normals(index, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _face_planes(index, X: np.ndarray, faces: np.ndarray, sign: float) -> np.ndarray:
-    """Bases of the planes the ``faces`` are flattened to: the scan's at each face's centroid, its
-    normal times ``sign``.  (One plane for the whole region, its mean normal, opened nothing more
-    on the TOSCA cat and left more faces turned over: a 2-ring region around a fold on the tail or
-    a leg curves too much for one plane.)"""
-    _, nf = _scan_normals(index, X[faces].mean(axis=1))
-    return _plane_bases(sign * nf)
+    """Bases of the planes the ``faces`` are flattened to: normal the mean of the scan's unit
+    normals at the closest points of each face's three vertices, times ``sign``.
+
+    The scan's normal is piecewise constant: the normal at a face's centroid jumps when the
+    centroid crosses a scan edge, and on a thin tail or leg (a few scan faces around) a face's
+    plane turns from one outer step to the next.  Of the 58 faces the centroid's plane left
+    flipped on the ten TOSCA rows (issue 12, seventh round), 31 had a corner whose scan normal
+    was more than 60 degrees from the centroid's (25 more than 90): they straddle a sharp turn
+    of the scan.  The corners' mean moves less: 58 -> 44 faces left flipped on the same saved
+    registrations (the scan's vertex normals interpolated at the corners instead rejected a
+    horse row whole, surface Hausdorff +9.5 %).  Where the corners' normals cancel (a face
+    across a thin part, their sum 0) the centroid's is used.  (One plane for the whole region,
+    its mean normal, opened nothing more on the TOSCA cat and left more faces turned over: a
+    2-ring region on the tail or a leg curves too much.)"""
+    n = sum(_scan_normals(index, X[faces[:, k]])[1] for k in range(3))
+    ln = np.linalg.norm(n, axis=1)
+    # corners on walls whose normals cancel (a face across a thin part): the centroid's.  Only where
+    # the sum vanishes: using the centroid's below |sum| 0.5 took the ten rows' flips 44 -> 52
+    # (horse 12 FPS parts auto 4 -> 18, horse limbs parts auto 8 -> 2)
+    weak = ln < 1e-6
+    if weak.any():
+        n[weak] = _scan_normals(index, X[faces[weak]].mean(axis=1))[1]
+        ln[weak] = 1.0
+    return _plane_bases(sign * n / ln[:, None])
 
 
 def untangle_region(V0: np.ndarray, V: np.ndarray, F: np.ndarray, free: np.ndarray, index, *,
