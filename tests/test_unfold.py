@@ -210,3 +210,57 @@ def test_face_planes_fall_back_to_the_centroid_on_a_thin_prism():
     n = np.cross(*_face_planes(index, X, np.array([[0, 1, 2]]), 1.0)[0])
     assert abs(np.linalg.norm(n) - 1) < 1e-12
     assert np.allclose(n, _scan_normals(index, X.mean(axis=0)[None])[1][0], atol=1e-12)
+
+
+def test_fixed_face_planes_sum_the_registration_and_the_scan_normals():
+    """The fixed plane of issue 12's eighth round: a patch tilted by ``z = 1 + 0.1 (x - 0.5)`` over
+    the top of a box (scan normal +z) gets, on every face, the normalised sum of its own unit
+    normal (-0.1, 0, 1)/|.| and +z.  A face marked flipped, and one turned against the scan but
+    not marked, are left out of the registration's normal: both get their neighbours' (the
+    flat patch's +z, summed with the scan's +z: +z).  With ``sign`` -1 no face points along the
+    scan's turned normal, and every plane is the scan's corners' mean alone, -z."""
+    from estopmotion.closest import SurfaceIndex
+    from estopmotion.register.unfold import _fixed_face_planes
+
+    Vt, Ft = _box_scan()
+    index = SurfaceIndex(Vt, Ft)
+    V, F = _grid(5)
+    X = np.c_[0.3 + 0.4 * V[:, :2], np.ones(len(V))]
+    T = X.copy()
+    T[:, 2] += 0.1 * (T[:, 0] - 0.5)
+    B = _fixed_face_planes(index, T, F, 1.0, np.zeros(len(F), dtype=bool))
+    nm = np.array([-0.1, 0.0, 1.0]) / np.hypot(0.1, 1.0)
+    want = (nm + [0, 0, 1]) / np.linalg.norm(nm + [0, 0, 1])
+    assert np.allclose(np.cross(B[:, 0], B[:, 1]), want[None], atol=1e-12)
+    assert np.allclose(np.einsum("fij,fkj->fik", B, B), np.eye(2)[None], atol=1e-12)
+    G = F.copy()
+    G[5] = G[5, ::-1]  # turned against the scan, not marked
+    marked = np.zeros(len(F), dtype=bool)
+    marked[20] = True
+    G[20] = G[20, ::-1]  # turned and marked flipped
+    B = _fixed_face_planes(index, X, G, 1.0, marked)
+    assert np.allclose(np.cross(B[:, 0], B[:, 1]), [[0, 0, 1]], atol=1e-12)
+    B = _fixed_face_planes(index, T, F, -1.0, np.zeros(len(F), dtype=bool))  # no face along the turned scan
+    assert np.allclose(np.cross(B[:, 0], B[:, 1]), [[0, 0, -1]], atol=1e-12)
+
+
+def test_untangle_region_with_fixed_planes_opens_the_in_plane_fold():
+    """``planes="fixed"`` (one plane per face for the whole region) opens the pushed vertex of the
+    in-plane test too, every vertex stays on z = 0; an unknown ``planes`` is refused."""
+    from estopmotion.closest import SurfaceIndex
+    from estopmotion.register.unfold import grow_rings, untangle_region
+
+    V, F = _grid(16)
+    c = 8 * 16 + 8
+    W = _pushed(V, F, c, [2.2 / 15, 0, 0])
+    from estopmotion.geometry import vertex_adjacency
+
+    seed = np.zeros(len(V), dtype=bool)
+    seed[F[flipped_faces(V, W, F)].ravel()] = True
+    free = grow_rings(seed, vertex_adjacency(F, len(V)), 2)
+    index = SurfaceIndex(V, F)
+    out = untangle_region(V, W, F, free, index, planes="fixed")
+    assert not flipped_faces(V, out, F).any() and np.abs(out[:, 2]).max() < 1e-12
+    assert np.array_equal(out[~free], W[~free])
+    with pytest.raises(ValueError):
+        untangle_region(V, W, F, free, index, planes="template")

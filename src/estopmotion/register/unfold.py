@@ -285,8 +285,53 @@ def _face_planes(index, X: np.ndarray, faces: np.ndarray, sign: float) -> np.nda
     return _plane_bases(sign * n / ln[:, None])
 
 
+def _fixed_face_planes(index, X: np.ndarray, faces: np.ndarray, sign: float, flipped: np.ndarray,
+                       spread: int = 50) -> np.ndarray:
+    """Bases of one fixed plane per face, taken once before a region is untangled: normal the
+    sum of two unit normals, the registration's own (what its unfolded faces say) and the
+    scan's corners' mean (:func:`_face_planes`, times ``sign``).
+
+    The registration's normal of a face is the unit sum of its three vertex normals, each
+    the sum of the unit normals of the faces around it that are not ``flipped`` (bool over
+    ``faces``) and point along the scan (``sign`` times its normal at their centroid).  A
+    vertex with no such face takes the sum of its neighbours' over the faces, ``spread`` times
+    at most (a front from the region's unfolded faces inwards); a face still without one keeps
+    the scan's corners' mean.  Issue 12, eighth round: the corners' mean alone jumps whenever
+    a corner crosses a scan edge; fixing it (or the registration's normal alone) for a whole
+    region left more faces flipped on the ten TOSCA rows (143 -> 68 and -> 54, against 44),
+    the sum of the two -> 47, and opened other faces than the corners' mean: so
+    :func:`untangle` tries it on a region the corners' mean leaves flipped (not instead)."""
+    n = np.cross(X[faces[:, 1]] - X[faces[:, 0]], X[faces[:, 2]] - X[faces[:, 0]])
+    n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    _, ns = _scan_normals(index, X[faces].mean(axis=1))
+    src = ~flipped & ((n * ns).sum(axis=1) * sign > 0)
+    nv = np.zeros((len(X), 3))
+    for k in range(3):
+        np.add.at(nv, faces[src, k], n[src])
+    has = np.linalg.norm(nv, axis=1) > 1e-9
+    for _ in range(int(spread)):
+        if has[faces].all():
+            break
+        fh = has[faces].any(axis=1)
+        fn, add = nv[faces].sum(axis=1), np.zeros_like(nv)
+        for k in range(3):
+            np.add.at(add, faces[fh, k], fn[fh])
+        new = ~has & (np.linalg.norm(add, axis=1) > 1e-9)
+        nv[new], has = add[new], has | new
+    m = nv[faces].sum(axis=1)
+    lm = np.linalg.norm(m, axis=1, keepdims=True)
+    m = np.where(lm > 1e-9, m / np.maximum(lm, 1e-300), 0.0)
+    B = _face_planes(index, X, faces, sign)
+    m = m + np.cross(B[:, 0], B[:, 1])  # the corners' mean (unit, already times sign)
+    lm = np.linalg.norm(m, axis=1)
+    keep = lm > 1e-6
+    out = B.copy()
+    out[keep] = _plane_bases(m[keep] / lm[keep, None])
+    return out
+
+
 def untangle_region(V0: np.ndarray, V: np.ndarray, F: np.ndarray, free: np.ndarray, index, *,
-                    outer: int = 30, theta: float = 0.3, step: float = 0.5) -> np.ndarray:
+                    outer: int = 30, theta: float = 0.3, step: float = 0.5, planes: str = "scan") -> np.ndarray:
     """Positions of the ``free`` vertices (bool mask) moved on the scan so that the faces around
     them turn the template's way; every other vertex stays fixed (the region's border).  Returns
     a copy of ``V``.
@@ -299,9 +344,13 @@ def untangle_region(V0: np.ndarray, V: np.ndarray, F: np.ndarray, free: np.ndarr
     weight of the area term, recommended 0.3 (their 1/128 left 2 faces squashed below 5 % of
     their area on TOSCA cat0->cat2, 12 FPS, parts; 0.1 and 0.3 none, 0.3 the fewer flips).
     The face normals are the scan's, turned by one sign per region so that the region's faces
-    agree with them on the whole (template and scan may be oriented oppositely).  Stops once no
-    face has ``det J <= 0`` for two steps.
+    agree with them on the whole (template and scan may be oriented oppositely).  ``planes``:
+    ``"scan"`` (recommended) flattens each face to :func:`_face_planes` at every outer step,
+    ``"fixed"`` to :func:`_fixed_face_planes` taken once at the start.  Stops once no face has
+    ``det J <= 0`` for two steps.
     """
+    if planes not in ("scan", "fixed"):
+        raise ValueError(f"planes must be 'scan' or 'fixed', got {planes!r}")
     from scipy.optimize import minimize
 
     faces = F[free[F].any(axis=1)]
@@ -323,11 +372,19 @@ def untangle_region(V0: np.ndarray, V: np.ndarray, F: np.ndarray, free: np.ndarr
     _, nf = _scan_normals(index, out[faces].mean(axis=1))
     nc = np.cross(out[faces[:, 1]] - out[faces[:, 0]], out[faces[:, 2]] - out[faces[:, 0]])
     sign = 1.0 if (nc * nf).sum() >= 0 else -1.0
+    if planes == "fixed":
+        Bfix = _fixed_face_planes(index, out, faces, sign, flipped_faces(V0, out, F)[free[F].any(axis=1)])
+
+        def face_planes(X):
+            return Bfix
+    else:
+        def face_planes(X):
+            return _face_planes(index, X, faces, sign)
     eps, good = 1.0, 0
     for it in range(int(outer)):
         P, nv = _scan_normals(index, out[idx])
         Tb = _plane_bases(nv)  # (k, 2, 3) tangent frames of the free vertices
-        B = _face_planes(index, out, faces, sign)
+        B = face_planes(out)
         X = out.copy()
 
         def fun(z, P=P, Tb=Tb, B=B, X=X):
@@ -339,7 +396,7 @@ def untangle_region(V0: np.ndarray, V: np.ndarray, F: np.ndarray, free: np.ndarr
         r = minimize(fun, np.zeros(2 * len(idx)), jac=True, method="L-BFGS-B",
                      bounds=[(-h, h)] * (2 * len(idx)), options={"maxiter": 50})
         out[idx] = index.query(P + np.einsum("ki,kij->kj", r.x.reshape(-1, 2), Tb)).points
-        E1, _, det = _untangle_energy(out, faces, _face_planes(index, out, faces, sign), Rinv, w, eps, theta)
+        E1, _, det = _untangle_energy(out, faces, face_planes(out), Rinv, w, eps, theta)
         mindet = float(det.min())
         sigma = max(1.0 - E1 / max(E0, 1e-300), 0.1)
         mu = (1.0 - sigma) * float(_chi(np.array(mindet), eps))
@@ -421,7 +478,14 @@ def untangle(V0: np.ndarray, V: np.ndarray, F: np.ndarray, target: tuple[np.ndar
                 continue
             near = grow_rings(free, A, 1)[F].any(axis=1)  # the faces the region can change, and their neighbours
             trial = untangle_region(V0, out, F, free, index, outer=outer, theta=theta)
-            if better(trial, out, near) and not uncovers(trial, out, free):
+            if not better(trial, out, near) or uncovers(trial, out, free):
+                trial = out
+            if counts(trial, near)[0] > 0:
+                # still folded: fixed planes (issue 12, eighth round), kept only when they do better
+                alt = untangle_region(V0, out, F, free, index, outer=outer, theta=theta, planes="fixed")
+                if better(alt, trial, near) and not uncovers(alt, out, free):
+                    trial = alt
+            if trial is not out:
                 out = trial
                 moved |= free
         flip = flipped_faces(V0, out, F)
