@@ -415,7 +415,10 @@ def untangle(V0: np.ndarray, V: np.ndarray, F: np.ndarray, target: tuple[np.ndar
     Every connected region of the vertices of flipped faces (:func:`estopmotion.metrics.flipped_faces`)
     grown by ``rings`` rings (recommended 2: the border needs room to turn a fold over) is
     untangled with the rest of the mesh fixed, the ``fixed`` vertices (landmarks) included;
-    a region still flipped is grown by one more ring, up to ``rounds`` times.  ``index``: a
+    a region still flipped is grown by one more ring, up to ``rounds`` times.  A region the scan's
+    planes leave with flipped faces near it is untangled once more from the same start with
+    fixed planes (``untangle_region(planes="fixed")``), and that result is kept when it is better
+    (issue 12, eighth round: 44 -> 31 flips left on the ten TOSCA rows, 1.6x the CPU time).  ``index``: a
     :class:`~estopmotion.closest.SurfaceIndex` of the scan, built when not given.  ``max_gap``
     (scan units): a region's result is kept only when no scan vertex near it (within three of
     its longest edges) ends farther than this from the mesh (or than it was): its vertices stay
