@@ -425,12 +425,12 @@ def untangle(V0: np.ndarray, V: np.ndarray, F: np.ndarray, target: tuple[np.ndar
     on the scan, but sliding along it can uncover scan the mesh covered.  Returns the
     positions (``V`` itself when nothing is flipped or nothing improved) and the same info as
     :func:`unfold`."""
+    from ..closest import SurfaceIndex
+
     V0, V, F, flip, info = _folds(V0, V, F)
     if not flip.any():
         return V, info
     if index is None:
-        from ..closest import SurfaceIndex
-
         index = SurfaceIndex(np.asarray(target[0], dtype=np.float64), np.asarray(target[1], dtype=np.int64))
     n = len(V)
     A = vertex_adjacency(F, n)
@@ -451,8 +451,6 @@ def untangle(V0: np.ndarray, V: np.ndarray, F: np.ndarray, target: tuple[np.ndar
     every = np.ones(len(F), dtype=bool)
     if max_gap is not None:
         from scipy.spatial import cKDTree
-
-        from ..closest import SurfaceIndex
 
         Vt = np.asarray(target[0], dtype=np.float64)
         tree = cKDTree(Vt)
