@@ -409,3 +409,18 @@ def test_component_roots_partition_equals_scipy():
     # a long path given in shuffled order: one component labelled by its smallest node
     order = rng.permutation(5000)
     assert (G.component_roots(5000, order[:-1], order[1:]) == 0).all()
+
+
+def test_edge_graph_weights_each_edge_by_its_length_both_ways():
+    """A right triangle with legs 3 and 4: the graph holds every edge once each way with its
+    length, and Dijkstra over it gives the shorter path along the edges."""
+    from scipy.sparse.csgraph import dijkstra
+
+    from estopmotion.geometry import edge_graph
+
+    V = np.array([[0.0, 0, 0], [3, 0, 0], [0, 4, 0]])
+    G = edge_graph(V, np.array([[0, 1, 2]]))
+    assert G.shape == (3, 3) and G.nnz == 6
+    want = np.array([[0, 3, 4], [3, 0, 5], [4, 5, 0]], dtype=float)
+    assert np.array_equal(G.toarray(), want)
+    assert np.array_equal(dijkstra(G, indices=[0]), [[0.0, 3.0, 4.0]])

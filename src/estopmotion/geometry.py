@@ -149,6 +149,16 @@ def vertex_adjacency(F: np.ndarray, n: int) -> sp.csr_matrix:
     return (A + A.T).tocsr()
 
 
+def edge_graph(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
+    """Symmetric ``n x n`` edge graph weighted by edge length (mesh units): the input of
+    ``scipy.sparse.csgraph``'s shortest paths, whose distances are edge-path distances along
+    the mesh (a few % above the geodesic distance on a regular mesh)."""
+    n = len(V)
+    E = unique_edges(np.asarray(F))
+    L = edge_lengths(np.asarray(V, dtype=np.float64), E)
+    return sp.coo_matrix((np.r_[L, L], (np.r_[E[:, 0], E[:, 1]], np.r_[E[:, 1], E[:, 0]])), shape=(n, n)).tocsr()
+
+
 def connected_components(F: np.ndarray, n: int) -> tuple[int, np.ndarray]:
     """Number of components among referenced vertices and a label per vertex.
 

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import MeshError, OptionError
-from ..geometry import bounding_box_diagonal, edge_lengths, gaussian_curvature, unique_edges, vertex_areas
+from ..geometry import bounding_box_diagonal, edge_graph, gaussian_curvature, vertex_areas
 from ..landmarks import farthest_point_sample, suppress_nearby
 
 #: Radius of the ball over which angle defects are summed, as a fraction of the bbox diagonal.
@@ -111,15 +111,11 @@ def average_geodesic_distance(V: np.ndarray, F: np.ndarray, sources: int = AGD_S
     vertices nearer to it than to any other source.  A source in another connected component
     than a vertex does not count for it (a multi-component mesh gets per-component means).
     """
-    import scipy.sparse as sp
     from scipy.sparse.csgraph import dijkstra
 
     n = len(V)
-    E = unique_edges(F)
-    L = edge_lengths(V, E)
-    G = sp.coo_matrix((np.r_[L, L], (np.r_[E[:, 0], E[:, 1]], np.r_[E[:, 1], E[:, 0]])), shape=(n, n)).tocsr()
     src = farthest_point_sample(V, min(int(sources), n))
-    D = dijkstra(G, indices=src)
+    D = dijkstra(edge_graph(V, F), indices=src)
     D = np.where(np.isfinite(D), D, np.nan)
     near = np.nanargmin(np.where(np.isnan(D), np.inf, D), axis=0)
     w = np.bincount(near, weights=vertex_areas(V, F), minlength=len(src))

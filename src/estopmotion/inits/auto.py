@@ -240,16 +240,11 @@ def blend_weights(V: np.ndarray, F: np.ndarray, selected: np.ndarray, ramp: floa
     """``(n,)`` weights in [0, 1]: 1 on the ``selected`` vertices, falling to 0 with the edge-path
     distance ``r`` from them along the mesh ``(V, F)`` as the smoothstep of ``1 - r / ramp``
     (mesh units; :func:`merge` passes :data:`MERGE_RAMP` times the largest displacement it blends)."""
-    import scipy.sparse as sp
     from scipy.sparse.csgraph import dijkstra
 
-    from ..geometry import edge_lengths, unique_edges
+    from ..geometry import edge_graph
 
-    n = len(V)
-    E = unique_edges(np.asarray(F))
-    L = edge_lengths(np.asarray(V, dtype=np.float64), E)
-    G = sp.coo_matrix((np.r_[L, L], (np.r_[E[:, 0], E[:, 1]], np.r_[E[:, 1], E[:, 0]])), shape=(n, n)).tocsr()
-    r = dijkstra(G, indices=np.flatnonzero(selected), min_only=True, limit=ramp)
+    r = dijkstra(edge_graph(V, F), indices=np.flatnonzero(selected), min_only=True, limit=ramp)
     x = np.clip(1.0 - r / ramp, 0.0, 1.0) if ramp > 0 else np.asarray(selected, dtype=np.float64)
     return x * x * (3.0 - 2.0 * x)
 

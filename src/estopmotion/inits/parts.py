@@ -931,16 +931,13 @@ def landmark_gap(V: np.ndarray, F: np.ndarray, ids: np.ndarray) -> float:
     20 farthest-point landmarks of TOSCA cat0 -> cat2 0.15 (docs/benchmarks.md "Parts, fifth
     round").  ``PartsOptions.landmark_gap`` (0.2) sets the dense pull of a large pose by it.
     """
-    import scipy.sparse as sp
     from scipy.sparse.csgraph import dijkstra
 
-    from ..geometry import bounding_box_diagonal, unique_edges
+    from ..geometry import bounding_box_diagonal, edge_graph
 
     V = np.asarray(V, dtype=np.float64)
-    E = unique_edges(np.asarray(F, dtype=np.int64))
-    w = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
-    G = sp.coo_matrix((np.r_[w, w], (np.r_[E[:, 0], E[:, 1]], np.r_[E[:, 1], E[:, 0]])), shape=(len(V),) * 2).tocsr()
-    d = dijkstra(G, indices=np.unique(np.asarray(ids, dtype=np.int64)), min_only=True)
+    d = dijkstra(edge_graph(V, np.asarray(F, dtype=np.int64)), indices=np.unique(np.asarray(ids, dtype=np.int64)),
+                 min_only=True)
     return float(d.max() / max(bounding_box_diagonal(V), 1e-300))
 
 
